@@ -1,0 +1,1 @@
+"""Simulated school (paper section 4.1): publishes /school/centroid (and /clock) in place of camera and tracker."""

@@ -1,0 +1,1 @@
+"""Virtual fish display: agent action -> virtual-fish motion (first-order lag), rendered to a window or /display/image."""

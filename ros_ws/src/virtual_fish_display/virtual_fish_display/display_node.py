@@ -1,0 +1,34 @@
+"""Thin ROS wrapper of virtual_fish_display (placeholder: starts, logs its parameter, spins until Ctrl-C)."""
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+
+class Placeholder(Node):
+    def __init__(self):
+        super().__init__('virtual_fish_display')
+        self.declare_parameter('frame_rate', 30.0, ParameterDescriptor(
+            description='display_frame_rate_hz', floating_point_range=[FloatingPointRange(
+                from_value=0.001, to_value=1000.0, step=0.0)]))
+        self.get_logger().info(
+            f"display_node started (frame_rate={self.get_parameter('frame_rate').value}); placeholder, no work yet")
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Placeholder()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,68 @@
+"""Test-suite wiring: every test run gets its own isolated ROS graph.
+
+At import time (before any rclpy.init in this process or any node started by a test) we pick a
+ROS_DOMAIN_ID for this run and restrict discovery to localhost, so parallel runs, pytest-xdist workers
+and other machines on the network never see each other's topics. Child processes inherit both.
+"""
+
+import os
+import random
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'tests'))
+sys.path.insert(0, str(ROOT / 'tools'))
+
+
+def _pick_domain_id():
+    # xdist workers get distinct ids from one base chosen per run; plain runs pick at random.
+    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
+    index = int(worker[2:]) if worker.startswith('gw') and worker[2:].isdigit() else 0
+    base = int(os.environ.setdefault('FISHRIG_TEST_DOMAIN_BASE', str(random.SystemRandom().randrange(1, 90))))
+    return 1 + (base + index) % 100   # 1..100: valid Fast DDS domain ids with room for ports
+
+
+os.environ['ROS_DOMAIN_ID'] = str(_pick_domain_id())
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.pop('ROS_STATIC_PEERS', None)
+os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
+os.environ.setdefault('PYTHONUNBUFFERED', '1')
+os.environ.setdefault('SDL_VIDEODRIVER', 'dummy')
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+@pytest.fixture(scope='session')
+def ros_domain_id():
+    """The ROS_DOMAIN_ID this test run is isolated in."""
+    return int(os.environ['ROS_DOMAIN_ID'])
+
+
+@pytest.fixture
+def rclpy_node(request):
+    """An rclpy node in the test process (context initialised and shut down around the test)."""
+    import re
+
+    import rclpy
+
+    rclpy.init()
+    node = rclpy.create_node('test_' + re.sub(r'\W', '_', request.node.name)[:40])
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+@pytest.fixture
+def processes():
+    """Start project executables as separate processes; all are stopped (SIGINT, then kill) after the test."""
+    from graph_helpers import ProcessGroup
+
+    group = ProcessGroup()
+    try:
+        yield group
+    finally:
+        group.stop_all()

@@ -1,0 +1,103 @@
+"""Helpers for graph tests: real `ros2 run` processes and an rclpy node that waits for messages."""
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections import deque
+
+
+class NodeProcess:
+    """One `ros2 run PKG EXE ...` child process with its output collected line by line."""
+
+    def __init__(self, cmd, env=None, name=None):
+        self.cmd = list(cmd)
+        self.name = name or ' '.join(self.cmd[:3])
+        self.lines = deque(maxlen=5000)
+        self._lock = threading.Lock()
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, text=True, bufsize=1,
+                                     env={**os.environ, **(env or {})}, start_new_session=True)
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            with self._lock:
+                self.lines.append(line.rstrip('\n'))
+
+    @property
+    def output(self):
+        with self._lock:
+            return '\n'.join(self.lines)
+
+    def wait_for_output(self, text, timeout=20.0):
+        """Block until `text` appears in the output; raise with the output so far if it does not."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.output:
+                return True
+            if self.proc.poll() is not None:
+                time.sleep(0.2)
+                if text in self.output:
+                    return True
+                raise AssertionError(f'{self.name} exited ({self.proc.returncode}) before printing '
+                                     f'{text!r}:\n{self.output}')
+            time.sleep(0.05)
+        raise AssertionError(f'{self.name} did not print {text!r} within {timeout} s:\n{self.output}')
+
+    def signal(self, sig):
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, sig)
+
+    def stop(self, sig=signal.SIGINT, timeout=10.0):
+        """Stop like Ctrl-C would; kill if it does not exit in time. Returns the exit code."""
+        if self.proc.poll() is None:
+            self.signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.signal(signal.SIGKILL)
+                self.proc.wait(5)
+        self._reader.join(2)
+        return self.proc.returncode
+
+
+class ProcessGroup:
+    """The processes of one test; stop_all() tears them down in reverse start order."""
+
+    def __init__(self):
+        self.items = []
+
+    def ros2_run(self, package, executable, *args, params=None, env=None):
+        cmd = ['ros2', 'run', package, executable, *args]
+        if params:
+            cmd += ['--ros-args'] + [w for k, v in params.items() for w in ('-p', f'{k}:={v}')]
+        proc = NodeProcess(cmd, env=env, name=f'{package}/{executable}')
+        self.items.append(proc)
+        return proc
+
+    def start(self, cmd, env=None, name=None):
+        proc = NodeProcess(cmd, env=env, name=name)
+        self.items.append(proc)
+        return proc
+
+    def stop_all(self):
+        for proc in reversed(self.items):
+            proc.stop()
+
+
+def spin_until(node, predicate, timeout=10.0, executor=None):
+    """Spin `node` until predicate() is true; returns whether it became true in time."""
+    import rclpy
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        if executor is not None:
+            executor.spin_once(timeout_sec=0.05)
+        else:
+            rclpy.spin_once(node, timeout_sec=0.05)
+    return predicate()
