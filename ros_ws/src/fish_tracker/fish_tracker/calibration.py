@@ -1,0 +1,137 @@
+"""The rig's one calibration file: camera -> viewport (a, b, c, d) and viewport -> display (e, f, g, h).
+
+Paper section 2.3:  x_viewport = a x_camera + b,  y_viewport = c y_camera + d
+                    x_display  = e x_viewport + f, y_display  = g y_viewport + h
+The tracker reads the first pair, the display the second; tools/calibrate writes both. The file is
+YAML, written atomically so a crash mid-write never leaves a half calibration behind.
+"""
+
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+
+import yaml
+
+
+class CalibrationError(ValueError):
+    """A calibration file that is missing, unreadable or inconsistent (message names the file)."""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    # camera pixel -> viewport [0, 1]
+    a: float = 1.0 / 1280
+    b: float = 0.0
+    c: float = 1.0 / 1080
+    d: float = 0.0
+    # viewport [0, 1] -> display pixel
+    e: float = 1366.0
+    f: float = 0.0
+    g: float = 768.0
+    h: float = 0.0
+    camera_size: tuple = (1280, 1080)     # (width, height) in pixels the a..d were measured at
+    display_size: tuple = (1366, 768)     # (width, height) of the display in pixels
+    notes: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in 'abcdefgh':
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise CalibrationError(f'calibration constant {name} must be a finite number, got {value!r}')
+        for name in 'aceg':
+            if getattr(self, name) == 0:
+                raise CalibrationError(f'calibration constant {name} must be non-zero (the map would collapse)')
+        for name in ('camera_size', 'display_size'):
+            size = getattr(self, name)
+            if len(size) != 2 or any(int(s) <= 0 for s in size):
+                raise CalibrationError(f'{name} must be two positive integers, got {size!r}')
+
+    # --- maps -------------------------------------------------------------------------------
+    def camera_to_viewport(self, u, v):
+        return self.a * u + self.b, self.c * v + self.d
+
+    def viewport_to_camera(self, x, y):
+        return (x - self.b) / self.a, (y - self.d) / self.c
+
+    def viewport_to_display(self, x, y):
+        return self.e * x + self.f, self.g * y + self.h
+
+    def display_to_viewport(self, px, py):
+        return (px - self.f) / self.e, (py - self.h) / self.g
+
+    # --- constructors from the paper's calibration procedure --------------------------------
+    @staticmethod
+    def camera_from_boundaries(left, right, top, bottom):
+        """a..d from the viewport's four boundaries picked in a camera image (pixels)."""
+        if right == left or bottom == top:
+            raise CalibrationError('viewport boundaries must enclose an area (left != right, top != bottom)')
+        a = 1.0 / (right - left)
+        c = 1.0 / (bottom - top)
+        return dict(a=a, b=-a * left, c=c, d=-c * top)
+
+    @staticmethod
+    def display_from_points(display_pts, viewport_pts):
+        """e..h from two points shown at known display pixels and their measured viewport positions."""
+        (px0, py0), (px1, py1) = display_pts
+        (x0, y0), (x1, y1) = viewport_pts
+        if x1 == x0 or y1 == y0:
+            raise CalibrationError('the two calibration points must differ in both x and y')
+        e = (px1 - px0) / (x1 - x0)
+        g = (py1 - py0) / (y1 - y0)
+        return dict(e=e, f=px0 - e * x0, g=g, h=py0 - g * y0)
+
+    @classmethod
+    def for_sizes(cls, camera_size=(1280, 1080), display_size=(1366, 768)):
+        """Camera and display both exactly covering the viewport (the simulated rig)."""
+        cw, ch = camera_size
+        dw, dh = display_size
+        return cls(a=1.0 / cw, b=0.0, c=1.0 / ch, d=0.0, e=float(dw), f=0.0, g=float(dh), h=0.0,
+                   camera_size=(int(cw), int(ch)), display_size=(int(dw), int(dh)))
+
+    def to_dict(self):
+        out = asdict(self)
+        out['camera_size'] = list(self.camera_size)
+        out['display_size'] = list(self.display_size)
+        return out
+
+
+def load_calibration(path):
+    """Read a calibration file; a clear CalibrationError naming the file on any problem."""
+    try:
+        with open(path) as fh:
+            data = yaml.safe_load(fh)
+    except OSError as err:
+        raise CalibrationError(f'cannot read calibration file {path}: {err.strerror}') from None
+    except yaml.YAMLError as err:
+        raise CalibrationError(f'calibration file {path} is not valid YAML: {err}') from None
+    if not isinstance(data, dict):
+        raise CalibrationError(f'calibration file {path} must hold a mapping of constants a..h')
+    unknown = set(data) - set(Calibration.__dataclass_fields__)
+    if unknown:
+        raise CalibrationError(f'calibration file {path} has unknown keys: {", ".join(sorted(unknown))}')
+    try:
+        data = {k: (tuple(v) if k.endswith('_size') else v) for k, v in data.items()}
+        return Calibration(**data)
+    except CalibrationError as err:
+        raise CalibrationError(f'calibration file {path}: {err}') from None
+    except TypeError as err:
+        raise CalibrationError(f'calibration file {path}: {err}') from None
+
+
+def save_calibration(path, calibration):
+    """Write atomically: temp file in the same folder, fsync, rename over the old file."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix='.calibration-', suffix='.yaml', dir=folder)
+    try:
+        with os.fdopen(fd, 'w') as fh:
+            fh.write('# fishrig calibration (paper section 2.3); written by tools/calibrate\n')
+            yaml.safe_dump(calibration.to_dict(), fh, sort_keys=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
