@@ -47,18 +47,18 @@ class NodeProcess:
             time.sleep(0.05)
         raise AssertionError(f'{self.name} did not print {text!r} within {timeout} s:\n{self.output}')
 
-    def signal(self, sig):
+    def send_signal(self, sig):
         if self.proc.poll() is None:
             os.killpg(self.proc.pid, sig)
 
     def stop(self, sig=signal.SIGINT, timeout=10.0):
         """Stop like Ctrl-C would; kill if it does not exit in time. Returns the exit code."""
         if self.proc.poll() is None:
-            self.signal(sig)
+            self.send_signal(sig)
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
-                self.signal(signal.SIGKILL)
+                self.send_signal(signal.SIGKILL)
                 self.proc.wait(5)
         self._reader.join(2)
         return self.proc.returncode
