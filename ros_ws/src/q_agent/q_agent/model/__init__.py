@@ -1,0 +1,28 @@
+"""Science core of fishrig (no rclpy): the paper's cells, reward, lags, simulated school,
+Q-learner, policies, a readable reference simulation and a fast (numba) trainer.
+
+See docs/model-api.md for the contract and ros_ws/src/q_agent/README.md for the choices made
+where the paper is silent. ``q_agent.model.fast`` (numba) and ``q_agent.model.gym_env``
+(gymnasium) are imported on demand, not here.
+"""
+
+from .cells import (absolute_action, cell_centre_x, cell_of, heading_of, mirrored_action, reward,
+                    target_cell, target_point)
+from .lag import lag_factor, lag_step
+from .learner import QLearner, QTableError, load_q, save_q
+from .params import (EVAL_STEPS, STATE_VARIANTS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams,
+                     VirtualParams, step_period)
+from .policies import (POLICIES, action_index, choose_action_index, displacement, heuristic_action,
+                       learned_action, random_action, stay_at_edge_action)
+from .school import SchoolModel
+from .virtual import VirtualFish
+
+__all__ = [
+    'AgentParams', 'SchoolParams', 'VirtualParams', 'ParameterError', 'STEP_PERIOD', 'step_period',
+    'EVAL_STEPS', 'STATE_VARIANTS',
+    'cell_of', 'cell_centre_x', 'target_cell', 'target_point', 'absolute_action', 'mirrored_action',
+    'reward', 'heading_of', 'lag_step', 'lag_factor', 'SchoolModel', 'VirtualFish',
+    'QLearner', 'QTableError', 'save_q', 'load_q',
+    'POLICIES', 'heuristic_action', 'stay_at_edge_action', 'random_action', 'learned_action',
+    'action_index', 'displacement', 'choose_action_index',
+]

@@ -1,0 +1,134 @@
+"""Tabular Q-learning (paper section 3.2): epsilon-greedy with eps_n = 1 - n/(N-1), greedy policy
+with uniform random tie-breaking, and Q-table files (.npz, atomic write, no pickles).
+
+Random draws (shared order with the fast trainer), from ``rng.random()`` (u in [0, 1)):
+  - ``select``: u; explore if u < epsilon, then u -> action index int(u * |A|);
+    otherwise ``greedy``.
+  - ``greedy``: if k > 1 actions tie for the max, u -> the int(u * k)-th of them (in index order);
+    no draw when the max is unique.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .params import AgentParams, ParameterError
+
+
+class QTableError(ValueError):
+    """A Q-table file is missing, unreadable or has the wrong shape (message names the file)."""
+
+
+class QLearner:
+    def __init__(self, params: AgentParams = AgentParams(), rng=None, q=None):
+        self.params = params
+        self.rng = rng if rng is not None else np.random.default_rng()
+        shape = params.q_shape
+        if q is None:
+            self.q = np.zeros(shape, dtype=np.float64)
+        else:
+            q = np.array(q, dtype=np.float64)
+            if q.shape != shape:
+                raise ParameterError(f'q must have shape {shape} for these parameters, got {q.shape}')
+            self.q = q
+
+    @staticmethod
+    def epsilon(n, n_total):
+        """eps_n = 1 - n/(N-1), clipped to [0, 1]; N <= 1 -> 0 (pure greedy)."""
+        if n_total <= 1:
+            return 0.0
+        e = 1.0 - n / (n_total - 1)
+        return min(max(e, 0.0), 1.0)
+
+    def greedy(self, state) -> int:
+        """Index of a maximal action in ``state``, ties broken uniformly at random."""
+        row = self.q[tuple(state)]
+        best = row[0]
+        ties = [0]
+        for a in range(1, row.shape[0]):
+            v = row[a]
+            if v > best:
+                best = v
+                ties = [a]
+            elif v == best:
+                ties.append(a)
+        if len(ties) == 1:
+            return ties[0]
+        return ties[int(self.rng.random() * len(ties))]
+
+    def select(self, state, epsilon) -> int:
+        """epsilon-greedy action index (paper's pi_n)."""
+        if self.rng.random() < epsilon:
+            return int(self.rng.random() * self.params.num_actions)
+        return self.greedy(state)
+
+    def update(self, state, action_index, reward, next_state):
+        """Q(s,a) <- Q(s,a) + alpha [r + gamma max_a' Q(s',a') - Q(s,a)]; returns the new Q(s,a)."""
+        p = self.params
+        idx = tuple(state) + (int(action_index),)
+        q_sa = self.q[idx]
+        m = self.q[tuple(next_state)].max()
+        new = q_sa + p.alpha * (reward + p.gamma * m - q_sa)
+        self.q[idx] = new
+        return new
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def save_q(path, q, metadata=None):
+    """Write ``q`` and ``metadata`` (JSON-able dict, stored as the string array ``meta``) to ``path``
+    atomically (temp file in the same folder, fsync, os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = json.dumps(_jsonable(dict(metadata or {})), sort_keys=True)
+    fd, tmp = tempfile.mkstemp(prefix='.' + path.name + '.', suffix='.tmp', dir=path.parent)
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            np.savez(f, q=np.asarray(q, dtype=np.float64), meta=np.array(meta))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def load_q(path, expected_shape=None):
+    """Read a Q table written by :func:`save_q` -> (q, metadata). Raises QTableError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise QTableError(f'Q table file {path} does not exist')
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if 'q' not in data.files:
+                raise QTableError(f'Q table file {path} has no array "q"')
+            q = np.array(data['q'], dtype=np.float64)
+            meta = json.loads(str(data['meta'])) if 'meta' in data.files else {}
+    except QTableError:
+        raise
+    except Exception as exc:   # zip/format/json errors: a corrupt file
+        raise QTableError(f'Q table file {path} is unreadable or corrupt: {exc}') from None
+    if expected_shape is not None and q.shape != tuple(expected_shape):
+        raise QTableError(f'Q table file {path} has shape {q.shape}, expected {tuple(expected_shape)}')
+    if not np.all(np.isfinite(q)):
+        raise QTableError(f'Q table file {path} contains non-finite values')
+    return q, meta

@@ -1,0 +1,172 @@
+"""Reference (step-by-step, readable) simulation of the paper's MDP and the study's loops.
+
+One agent step (duration ``step_period``, 1 s in the paper):
+  1. state s = (w_real, w_virtual[, heading]) in the mirrored frame from the current positions;
+  2. the policy picks an action index (draws from ``rng`` as documented in learner/policies);
+  3. target cell clip(w_virtual + dw, 0, W-1) -> virtual target point (cell centre x, y_real now);
+  4. one step of exact motion of both: the virtual fish by their closed-form lag, the school by
+     ``SchoolModel.advance`` which sees the virtual position at every segment boundary inside the step;
+  5. reward r = 2(x_real - 0.5) (guiding right; mirrored for left) at the end of the step, and s'.
+In training, Q(s, a) is updated with (r, s') after each step.
+
+The offline study guides towards the right edge only (direction = +1): by the paper's left-right
+symmetry assumption the learned policy, expressed in the mirrored frame, applies to both directions.
+
+The fast trainer (``fast.py``) implements exactly this, drawing its random numbers in the same
+order; ``tests/model`` checks that the two give identical trajectories from one stream.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cells import cell_of, heading_of, reward, target_point
+from .learner import QLearner
+from .params import (EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams, VirtualParams,
+                     check_direction, check_int, check_positive)
+from .policies import check_policy, choose_action_index
+from .school import SchoolModel
+from .virtual import VirtualFish
+
+
+class UniformStream:
+    """A prerecorded stream of uniforms in [0, 1) with ``.random()`` (drop-in for a Generator's
+    scalar ``random()``): lets the reference and the fast trainer consume the very same numbers."""
+
+    def __init__(self, values):
+        self.values = np.asarray(values, dtype=np.float64)
+        self.pos = 0
+
+    def random(self):
+        if self.pos >= self.values.shape[0]:
+            raise IndexError(f'uniform stream exhausted after {self.pos} draws')
+        u = float(self.values[self.pos])
+        self.pos += 1
+        return u
+
+
+class ReferenceSim:
+    """The MDP of section 3.1 with the simulated school of section 4.1."""
+
+    def __init__(self, agent: AgentParams = AgentParams(), school: SchoolParams = SchoolParams(),
+                 virtual: VirtualParams = VirtualParams(), rng=None, direction=1,
+                 step_period=STEP_PERIOD, x_real0=(0.5, 0.5), x_virtual0=(0.5, 0.5)):
+        self.agent = agent
+        self.school_params = school
+        self.virtual_params = virtual
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self.direction = check_direction(direction)
+        self.step_period = check_positive('step_period (s)', step_period)
+        self.x_real0 = tuple(float(v) for v in x_real0)
+        self.x_virtual0 = tuple(float(v) for v in x_virtual0)
+        self.reset()
+
+    def reset(self):
+        """Start positions; no random draw (the school's first segment starts at the first step)."""
+        self.school = SchoolModel(self.school_params, self.rng, self.x_real0)
+        self.virtual = VirtualFish(self.virtual_params, self.x_virtual0)
+        self.heading = 0
+        self.n = 0
+        return self.state()
+
+    def state(self):
+        W = self.agent.num_cells
+        s = (cell_of(self.school.position[0], self.direction, W),
+             cell_of(self.virtual.position[0], self.direction, W))
+        if self.agent.state_variant == 'heading':
+            s = s + (self.heading,)
+        return s
+
+    def step(self, action_idx):
+        """Apply an action index (None: no virtual fish shown) for one step -> (reward, next state)."""
+        W = self.agent.num_cells
+        h = self.step_period
+        x_before, y_real = self.school.position
+        if action_idx is None:
+            self.school.advance(h, None)          # nothing displayed: the virtual group stays put, unseen
+        else:
+            w_virtual = cell_of(self.virtual.position[0], self.direction, W)
+            dw = int(action_idx) - self.agent.dw_max
+            tx, ty, _ = target_point(w_virtual, dw, y_real, self.direction, W)
+            self.virtual.set_target((tx, ty))
+            self.school.advance(h, self.virtual.position_at)
+            self.virtual.advance(h)
+        x_after = self.school.position[0]
+        self.heading = heading_of(x_after - x_before, self.direction)
+        self.n += 1
+        return reward(x_after, self.direction), self.state()
+
+
+@dataclass
+class Trajectory:
+    states: list = field(default_factory=list)
+    actions: list = field(default_factory=list)    # action index, -1 for no_stimulus
+    rewards: list = field(default_factory=list)
+
+    def as_arrays(self):
+        return (np.array(self.states, dtype=np.int64).reshape(len(self.states), -1),
+                np.array(self.actions, dtype=np.int64), np.array(self.rewards, dtype=np.float64))
+
+
+def run_policy(sim: ReferenceSim, policy, n_steps, learner: QLearner | None = None, n_total=None,
+               n_start=0, record: Trajectory | None = None):
+    """Run ``n_steps`` steps of ``policy`` on ``sim``; returns the mean reward.
+
+    ``train``: epsilon-greedy with eps_n = 1 - n/(N-1) (n = n_start + i, N = n_total, default
+    n_steps) and Q update after every step. ``learned``: greedy on ``learner.q``.
+    """
+    check_policy(policy)
+    n_steps = check_int('n_steps', n_steps, 0)
+    if policy in ('train', 'learned') and learner is None:
+        raise ParameterError(f'policy {policy!r} needs a learner')
+    if n_total is None:
+        n_total = n_steps
+    rng = sim.rng
+    params = sim.agent
+    s = sim.state()
+    total = 0.0
+    for i in range(n_steps):
+        eps = QLearner.epsilon(n_start + i, n_total) if policy == 'train' else 0.0
+        a = choose_action_index(policy, s, params, rng=rng, learner=learner, epsilon=eps)
+        r, s2 = sim.step(a)
+        if policy == 'train':
+            learner.update(s, a, r, s2)
+        if record is not None:
+            record.states.append(s)
+            record.actions.append(-1 if a is None else a)
+            record.rewards.append(r)
+        total += r
+        s = s2
+    return total / n_steps if n_steps else 0.0
+
+
+def train(n_train, agent=AgentParams(), school=SchoolParams(), virtual=VirtualParams(), rng=None,
+          record=None, q=None):
+    """Q-learning for N = n_train steps from a fresh sim (Q = 0 unless given) -> QLearner."""
+    rng = rng if rng is not None else np.random.default_rng()
+    learner = QLearner(agent, rng, q=q)
+    sim = ReferenceSim(agent, school, virtual, rng)
+    run_policy(sim, 'train', n_train, learner, n_total=n_train, record=record)
+    return learner
+
+
+def evaluate(policy, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
+             virtual=VirtualParams(), rng=None, learner=None, record=None):
+    """Mean reward R over ``m_eval`` steps of ``policy`` from a fresh sim."""
+    rng = rng if rng is not None else np.random.default_rng()
+    if learner is not None:
+        learner.rng = rng
+    sim = ReferenceSim(agent, school, virtual, rng)
+    return run_policy(sim, policy, m_eval, learner, record=record)
+
+
+def train_and_evaluate(n_train, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
+                       virtual=VirtualParams(), rng=None, record=None):
+    """One trial of the study: train N steps, then R of the greedy policy over M fresh steps.
+    Returns (R, q). Both phases draw from the same ``rng`` (in this order)."""
+    rng = rng if rng is not None else np.random.default_rng()
+    learner = train(n_train, agent, school, virtual, rng, record=record)
+    R = evaluate('learned', m_eval, agent, school, virtual, rng, learner, record=record)
+    return R, learner.q
