@@ -1,0 +1,437 @@
+"""Decision logic of the q_agent node, free of rclpy (tested without ROS).
+
+The node feeds observations in (``on_virtual``, ``on_centroid``, ``tick``) and publishes what comes
+out (a :class:`StepRecord` per step taken, :class:`Missed` notices for step boundaries without a fresh
+centroid). Everything the paper defines (cells, reward, target rule, Q-learning, policies) comes from
+:mod:`q_agent.model`; this module adds the rig's timing and bookkeeping:
+
+Step-boundary rule
+    Boundaries are at t_k = k * step_period on the agent's ROS clock (sim or wall time). A step is
+    taken on the FIRST /school/centroid whose observation time (its header stamp: the camera frame's
+    capture time; the node's clock when the stamp is zero) lies in [t_k, t_k + stale_timeout]; that is
+    the paper's 10n-th frame at 10 fps. Centroids later than t_k + stale_timeout do not start a step
+    for boundary k (stale); boundary k is then *missed*. Messages whose stamp is older than
+    ``stale_timeout`` relative to the node clock on arrival (delayed data) are ignored as well.
+Missed boundaries
+    No action, no learning, the node logs a throttled warning; the next step taken is marked as
+    following a gap, so no Q update spans it (the transition (s_n, a_n, r_{n+1}, s_{n+1}) needs
+    consecutive boundaries k and k+1). Recovery is automatic.
+Q-learning
+    On a train-mode step n+1 whose predecessor n was a train-mode step at the previous boundary, with
+    the same target direction, and whose both states are valid: Q(s_n, a_n) += alpha (r_{n+1} +
+    gamma max_a Q(s_{n+1}, a) - Q(s_n, a_n)). No update across a direction switch: the mirrored
+    frame flips between s_n and s_{n+1}, so (s_n, a_n) -> s_{n+1} is not a transition of the MDP
+    (the school did not move to s_{n+1}; the frame did) and r_{n+1} is measured against the new
+    target. The first transition after a switch is simply not learned (1 in K steps).
+epsilon
+    eps_n = 1 - n/(N-1) with n = number of train-mode steps taken so far (N = ``train_steps``); n is
+    kept in checkpoints so a restarted training run continues its schedule.
+State
+    w_real = cell of the school's x. w_virtual from ``virtual_state_source``: ``measured`` = cell of
+    the latest /virtual/centroid (not older than ``virtual_timeout``); ``commanded`` = the target cell
+    commanded at the previous step (the paper's rig shortcut, section 5.1), recomputed in the current
+    mirrored frame from its absolute x. When the chosen source has no value (start-up, after
+    no_stimulus, display silent) the other one is used if available, else the viewport centre; such a
+    step acts but its state is marked invalid (no Q update into or out of it).
+Mode / direction changes
+    Requested changes (service or parameter) are applied at the start of the next step. Every
+    ``switch_every`` steps taken (0 = hold) the direction flips automatically; the counter restarts on
+    any mode or direction change, so each phase starts a fresh block.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from q_agent.model import cells
+from q_agent.model.learner import QLearner, QTableError, load_q, save_q
+from q_agent.model.params import AgentParams, ParameterError, check_direction
+from q_agent.model.policies import (POLICIES, action_index, displacement, heuristic_action,
+                                    stay_at_edge_action)
+
+STATE_SOURCES = ('measured', 'commanded')
+NAN = float('nan')
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Everything the core needs; validated on construction (ParameterError names the parameter)."""
+
+    mode: str = 'train'
+    direction: int = 1
+    train_steps: int = 1800
+    switch_every: int = 0
+    step_period: float = 1.0
+    stale_timeout: float = 0.5
+    virtual_timeout: float = 1.0
+    virtual_state_source: str = 'measured'
+    gamma: float = 0.9
+    alpha: float = 0.1
+    num_cells: int = 10
+    dw_max: int = 2
+    heuristic_lead: int = 3
+    state_variant: str = 'paper'
+
+    def __post_init__(self):
+        check_mode(self.mode)
+        check_direction_param(self.direction)
+        if not isinstance(self.train_steps, int) or self.train_steps < 1:
+            raise ParameterError(f'train_steps (N) must be an integer >= 1, got {self.train_steps!r}')
+        if not isinstance(self.switch_every, int) or self.switch_every < 0:
+            raise ParameterError(f'switch_every (K) must be an integer >= 0 (0 = hold), got {self.switch_every!r}')
+        for name in ('step_period', 'stale_timeout', 'virtual_timeout'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ParameterError(f'{name} must be a finite number of seconds > 0, got {v!r}')
+        if self.stale_timeout >= self.step_period:
+            raise ParameterError(f'stale_timeout ({self.stale_timeout} s) must be shorter than '
+                                 f'step_period ({self.step_period} s)')
+        if self.virtual_state_source not in STATE_SOURCES:
+            raise ParameterError(f'virtual_state_source must be one of {", ".join(STATE_SOURCES)}, '
+                                 f'got {self.virtual_state_source!r}')
+        if not isinstance(self.heuristic_lead, int) or self.heuristic_lead < 0:
+            raise ParameterError(f'heuristic_lead must be an integer >= 0, got {self.heuristic_lead!r}')
+        self.agent_params()   # gamma, alpha, W, dw_max, state_variant
+
+    def agent_params(self) -> AgentParams:
+        return AgentParams(gamma=self.gamma, alpha=self.alpha, num_cells=self.num_cells,
+                           dw_max=self.dw_max, state_variant=self.state_variant)
+
+
+def check_mode(mode):
+    if mode not in POLICIES:
+        raise ParameterError(f'mode must be one of {", ".join(POLICIES)}, got {mode!r}')
+    return mode
+
+
+def check_direction_param(direction):
+    if isinstance(direction, bool) or direction not in (1, -1):
+        raise ParameterError(f'direction must be +1 (guide right) or -1 (guide left), got {direction!r}')
+    return int(direction)
+
+
+@dataclass
+class StepRecord:
+    """One step as published on /agent/step (fields as in fish_msgs/msg/AgentStep)."""
+
+    stamp: float
+    step: int
+    episode_step: int
+    mode: str
+    direction: int
+    num_cells: int
+    w_real: int
+    w_virtual: int
+    action: int
+    action_absolute: int
+    w_target: int
+    x_target: float
+    y_target: float
+    reward: float
+    epsilon: float
+    learned: bool
+    x_real: float
+    y_real: float
+    x_virtual: float
+    y_virtual: float
+    q_max: float
+    boundary: int = 0
+    publish_action: bool = True      # False in no_stimulus: nothing goes on /agent/action
+    after_gap: bool = False          # the previous boundary was missed (or this is the first step)
+    direction_switched: bool = False
+    state_valid: bool = True
+
+
+@dataclass
+class Missed:
+    """Step boundary k passed with no fresh centroid."""
+
+    boundary: int
+    time: float
+    reason: str
+
+
+@dataclass
+class _Prev:
+    boundary: int
+    mode: str
+    direction: int
+    state: tuple
+    action_index: int | None
+    state_valid: bool
+    x_real: float
+
+
+class AgentCore:
+    def __init__(self, config: AgentConfig, rng=None, q=None, train_steps_done=0):
+        self.config = config
+        self.params = config.agent_params()
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self.learner = QLearner(self.params, self.rng, q)
+        self.mode = config.mode
+        self.direction = int(config.direction)
+        self.switch_every = int(config.switch_every)
+        self.train_steps_done = int(train_steps_done)
+        self._pending_mode = None
+        self._pending_direction = None
+        self.step_count = 0
+        self.episode_step = 0
+        self.steps_since_switch = 0
+        self.updates = 0
+        self.missed_total = 0
+        self._last_boundary = None        # boundary index of the last step taken
+        self._checked_boundary = None     # highest boundary already judged (taken or missed)
+        self._prev: _Prev | None = None
+        self._virtual = None              # (x, y, t) latest measured virtual centroid
+        self._virtual_absent = False      # the display reports no virtual fish
+        self._commanded_x = None          # absolute x of the last commanded target
+        self.recent_rewards = deque(maxlen=1000)
+        self.dirty = False                # Q changed since the last checkpoint
+
+    # -- requests -----------------------------------------------------------------------------------
+    def request_mode(self, mode):
+        self._pending_mode = check_mode(mode)
+
+    def request_direction(self, direction):
+        self._pending_direction = check_direction_param(direction)
+
+    def set_switch_every(self, k):
+        if not isinstance(k, int) or k < 0:
+            raise ParameterError(f'switch_every (K) must be an integer >= 0 (0 = hold), got {k!r}')
+        self.switch_every = k
+
+    # -- inputs -------------------------------------------------------------------------------------
+    def on_virtual(self, x, y, t):
+        """Measured centroid of the virtual group at time t (NaN x: no virtual fish shown)."""
+        if x is None or not math.isfinite(x) or not math.isfinite(y):
+            self._virtual = None
+            return
+        self._virtual = (float(x), float(y), float(t))
+
+    def boundary_of(self, t):
+        # small tolerance so a frame stamped exactly on k*P (float rounding) counts for boundary k
+        return int(math.floor(t / self.config.step_period + 1e-9))
+
+    def tick(self, now):
+        """Judge boundaries whose freshness window has closed by ``now``; returns new Missed notices."""
+        out = []
+        if self._checked_boundary is None:
+            return out            # nothing seen yet: not started (the node warns about silence itself)
+        last_closed = self.boundary_of(now - self.config.stale_timeout)
+        # boundaries after the last judged one whose window [t_k, t_k + stale] ended before now
+        k = self._checked_boundary + 1
+        while k <= last_closed and now - k * self.config.step_period > self.config.stale_timeout:
+            out.append(Missed(k, k * self.config.step_period, 'no fresh /school/centroid'))
+            self._checked_boundary = k
+            self.missed_total += 1
+            k += 1
+            if len(out) > 10000:    # clock jumped far ahead: summarise, do not loop forever
+                self._checked_boundary = last_closed
+                break
+        return out
+
+    def on_centroid(self, x, y, stamp, now):
+        """A /school/centroid observation (stamp = frame time, now = node clock on arrival).
+
+        Returns (StepRecord or None, [Missed, ...]).
+        """
+        if x is None or not (math.isfinite(x) and math.isfinite(y)):
+            return None, []
+        t = stamp if stamp > 0.0 else now
+        if now - t > self.config.stale_timeout:
+            return None, []                       # delayed message: stale for any boundary
+        k = self.boundary_of(t)
+        if self._checked_boundary is not None and k <= self._checked_boundary:
+            return None, []                       # this boundary already has its step (or was missed)
+        missed = []
+        started = self._checked_boundary is not None
+        if started:
+            for j in range(self._checked_boundary + 1, k):
+                missed.append(Missed(j, j * self.config.step_period, 'no fresh /school/centroid'))
+            self.missed_total += len(missed)
+        self._checked_boundary = k
+        if t - k * self.config.step_period > self.config.stale_timeout:
+            if started:       # before the first step a late frame is just "not started yet"
+                missed.append(Missed(k, k * self.config.step_period,
+                                     'first centroid after the boundary came too late'))
+                self.missed_total += 1
+            return None, missed
+        return self._step(k, float(x), float(y), t), missed
+
+    # -- the step -----------------------------------------------------------------------------------
+    def _virtual_state(self, t):
+        """(w_virtual, x_virtual, y_virtual, valid) in the current frame; x/y = measured or NaN."""
+        W, d = self.params.num_cells, self.direction
+        meas = None
+        if self._virtual is not None and t - self._virtual[2] <= self.config.virtual_timeout:
+            meas = self._virtual
+        xv, yv = (meas[0], meas[1]) if meas is not None else (NAN, NAN)
+        if self.config.virtual_state_source == 'measured':
+            if meas is not None:
+                return cells.cell_of(meas[0], d, W), xv, yv, True
+            if self._commanded_x is not None:
+                return cells.cell_of(self._commanded_x, d, W), xv, yv, False
+        else:
+            if self._commanded_x is not None:
+                return cells.cell_of(self._commanded_x, d, W), xv, yv, True
+            if meas is not None:
+                return cells.cell_of(meas[0], d, W), xv, yv, False
+        return cells.cell_of(0.5, d, W), xv, yv, False
+
+    def _step(self, k, x, y, t):
+        cfg, p = self.config, self.params
+        switched = False
+        if self._pending_mode is not None:
+            if self._pending_mode != self.mode:
+                self.mode = self._pending_mode
+                self.episode_step = 0
+                self.steps_since_switch = 0
+            self._pending_mode = None
+        if self._pending_direction is not None:
+            if self._pending_direction != self.direction:
+                self.direction = self._pending_direction
+                switched = True
+            self.steps_since_switch = 0
+            self._pending_direction = None
+        if self.switch_every > 0 and self.steps_since_switch >= self.switch_every:
+            self.direction = -self.direction
+            self.steps_since_switch = 0
+            switched = True
+        mode, d, W = self.mode, self.direction, p.num_cells
+
+        w_real = cells.cell_of(x, d, W)
+        r = cells.reward(x, d)
+        prev = self._prev
+        after_gap = prev is None or prev.boundary != k - 1
+        no_stim = mode == 'no_stimulus'
+        if no_stim:
+            w_virtual, xv, yv, state_valid = -1, NAN, NAN, False
+            self._virtual = None
+        else:
+            w_virtual, xv, yv, state_valid = self._virtual_state(t)
+        state = self._state(w_real, w_virtual, x, prev, after_gap)
+
+        learned = False
+        if (mode == 'train' and prev is not None and not after_gap and prev.mode == 'train'
+                and prev.direction == d and prev.state_valid and state_valid
+                and prev.action_index is not None):
+            self.learner.update(prev.state, prev.action_index, r, state)
+            learned = True
+            self.updates += 1
+            self.dirty = True
+
+        eps = 0.0
+        ai = None
+        if mode == 'train':
+            eps = self.learner.epsilon(self.train_steps_done, cfg.train_steps)
+            ai = self.learner.select(state, eps)
+            self.train_steps_done += 1
+        elif mode == 'learned':
+            ai = self.learner.greedy(state)
+        elif mode == 'stay_at_edge':
+            ai = action_index(stay_at_edge_action(p), p)
+        elif mode == 'heuristic':
+            ai = action_index(heuristic_action(w_real, w_virtual, p, cfg.heuristic_lead), p)
+        elif mode == 'random':
+            ai = int(self.rng.random() * p.num_actions)
+
+        if ai is None:
+            dw = dw_abs = 0
+            w_t, x_t, y_t = -1, NAN, NAN
+            self._commanded_x = None
+            q_max = 0.0
+        else:
+            dw = displacement(ai, p)
+            dw_abs = cells.absolute_action(dw, d)
+            x_t, y_t, w_t = cells.target_point(w_virtual, dw, y, d, W)
+            self._commanded_x = x_t
+            q_max = float(self.learner.q[tuple(state)].max()) if mode in ('train', 'learned') else 0.0
+
+        rec = StepRecord(
+            stamp=t, step=self.step_count, episode_step=self.episode_step, mode=mode, direction=d,
+            num_cells=W, w_real=w_real, w_virtual=w_virtual, action=dw, action_absolute=dw_abs,
+            w_target=w_t, x_target=x_t, y_target=y_t, reward=r, epsilon=eps, learned=learned,
+            x_real=x, y_real=y, x_virtual=xv, y_virtual=yv, q_max=q_max, boundary=k,
+            publish_action=ai is not None, after_gap=after_gap, direction_switched=switched,
+            state_valid=state_valid)
+        self._prev = _Prev(k, mode, d, state, ai, state_valid, x)
+        self._last_boundary = k
+        self.step_count += 1
+        self.episode_step += 1
+        self.steps_since_switch += 1
+        self.recent_rewards.append(r)
+        return rec
+
+    def _state(self, w_real, w_virtual, x, prev, after_gap):
+        if self.params.state_variant == 'heading':
+            dx = 0.0 if (prev is None or after_gap) else x - prev.x_real
+            return (w_real, max(w_virtual, 0), cells.heading_of(dx, self.direction))
+        return (w_real, max(w_virtual, 0))
+
+    # -- summaries ----------------------------------------------------------------------------------
+    def mean_reward(self, last=None):
+        if not self.recent_rewards:
+            return NAN
+        vals = list(self.recent_rewards)[-last:] if last else list(self.recent_rewards)
+        return float(np.mean(vals))
+
+    def metadata(self):
+        c = self.config
+        return {'source': 'q_agent', 'train_steps_done': self.train_steps_done,
+                'train_steps': c.train_steps, 'updates': self.updates, 'steps': self.step_count,
+                'gamma': c.gamma, 'alpha': c.alpha, 'num_cells': c.num_cells, 'dw_max': c.dw_max,
+                'state_variant': c.state_variant, 'virtual_state_source': c.virtual_state_source}
+
+
+# -- Q-table files ----------------------------------------------------------------------------------
+def load_table(path, params: AgentParams):
+    """(q, metadata) from ``path``; QTableError (naming the file) if missing/corrupt/wrong shape."""
+    return load_q(path, expected_shape=params.q_shape)
+
+
+def resume_count(metadata, train_steps):
+    """train-mode steps already done, when the table is a q_agent checkpoint of the same schedule."""
+    if metadata.get('source') == 'q_agent' and metadata.get('train_steps') == train_steps:
+        return int(metadata.get('train_steps_done', 0))
+    return 0
+
+
+def write_checkpoint(path, q, metadata):
+    """Atomically replace ``path`` with ``q`` -- only after the new file has been written, read back
+    and verified (shape, finite, equal to ``q``). A failure leaves the previous file untouched and
+    raises QTableError."""
+    path = Path(path)
+    q = np.asarray(q, dtype=np.float64)
+    if not np.all(np.isfinite(q)):
+        raise QTableError(f'refusing to write checkpoint {path}: the Q table contains non-finite values')
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix='.' + path.name + '.', suffix='.new.npz', dir=path.parent)
+    os.close(fd)
+    try:
+        save_q(tmp, q, metadata)                   # itself atomic: temp + fsync + replace
+        q2, _ = load_q(tmp, expected_shape=q.shape)
+        if not np.array_equal(q2, q):
+            raise QTableError(f'checkpoint {path}: read-back differs from the table in memory')
+        os.replace(tmp, path)
+        try:
+            dfd = os.open(path.parent, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        except OSError:
+            pass
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
