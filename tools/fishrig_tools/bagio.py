@@ -1,0 +1,623 @@
+"""rosbag2 I/O shared by `record` and `analyze` (no rclpy import here).
+
+- Type store: rosbags' ROS 2 Jazzy store plus the project's own interfaces, registered from their
+  .msg files found through the ament index (share/fish_msgs/msg/*.msg), falling back to the
+  source tree (ros_ws/src/fish_msgs/msg). Never hand-copied definitions.
+- BagWriter: a thread-safe rosbags Writer wrapper with periodic flushing, so a bag cut by SIGKILL is
+  readable up to its last flushed chunk (MCAP: the pending chunk is closed and written out every
+  flush period; sqlite3: the open transaction is committed every flush period).
+- read_bag: reads a complete bag with rosbags' Reader, and a bag without metadata.yaml or with a cut
+  storage file by scanning the storage file itself (MCAP records in order / sqlite tables), reporting
+  it as truncated ("bag truncated: read N messages up to t=...").
+"""
+
+from __future__ import annotations
+
+import json
+import mmap
+import os
+import sqlite3
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PROJECT_INTERFACE_PACKAGES = ('fish_msgs',)
+RUN_INFO_TOPIC = '/fishrig/run_info'
+RUN_INFO_KEY = 'fishrig.run_info'
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+
+
+class BagError(Exception):
+    """A bag (or a path given as one) cannot be read; the message is meant for the user."""
+
+
+# --------------------------------------------------------------------------------------------
+# Type store
+# --------------------------------------------------------------------------------------------
+
+def interface_dir(package: str) -> Path | None:
+    """share/<package> from the ament index, else the source tree's package folder, else None."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+        try:
+            share = Path(get_package_share_directory(package))
+            if any(share.glob('msg/*.msg')):
+                return share
+        except PackageNotFoundError:
+            pass
+    except ImportError:
+        pass
+    src = ROOT / 'ros_ws' / 'src' / package
+    return src if src.is_dir() else None
+
+
+def types_from_package(package: str) -> dict:
+    """Typesdict of every msg/*.msg of a package (types named <package>/msg/<Name>)."""
+    from rosbags.typesys import get_types_from_msg
+
+    base = interface_dir(package)
+    if base is None:
+        return {}
+    typs = {}
+    for path in sorted(base.glob('msg/*.msg')):
+        typs.update(get_types_from_msg(path.read_text(), f'{package}/msg/{path.stem}'))
+    # srv/*.srv are not registered: bags hold topics only, and rosbags' store names only msg types.
+    return typs
+
+
+_STORE = None
+_STORE_LOCK = threading.Lock()
+
+
+def project_typestore():
+    """rosbags Typestore: ROS 2 Jazzy + the project's interfaces (cached; extended on demand)."""
+    global _STORE
+    with _STORE_LOCK:
+        if _STORE is None:
+            from rosbags.typesys import Stores, get_typestore
+            store = get_typestore(Stores.ROS2_JAZZY)
+            for package in PROJECT_INTERFACE_PACKAGES:
+                store.register(types_from_package(package))
+            _STORE = store
+        return _STORE
+
+
+def ensure_type(store, msgtype: str) -> bool:
+    """Make msgtype (and what it references) known to store, from the ament index; False if impossible."""
+    from rosbags.typesys import get_types_from_msg
+
+    for _ in range(32):
+        try:
+            store.generate_msgdef(msgtype, ros_version=2)
+            return True
+        except Exception as err:   # noqa: BLE001 - rosbags raises KeyError/TypesysError for unknown types
+            missing = _missing_type_name(err, store, msgtype)
+            if missing is None:
+                return False
+            pkg, kind, name = (missing.split('/') + ['', '', ''])[:3]
+            base = interface_dir(pkg)
+            path = base / kind / f'{name}.{kind}' if base else None
+            if path is None or not path.is_file() or kind != 'msg':
+                return False
+            try:
+                store.register(get_types_from_msg(path.read_text(), missing))
+            except Exception:   # noqa: BLE001
+                return False
+    return False
+
+
+def _missing_type_name(err, store, msgtype):
+    text = str(err.args[0]) if err.args else str(err)
+    if msgtype not in store.fielddefs:
+        return msgtype
+    text = text.strip("'\"")
+    return text if text.count('/') == 2 else None
+
+
+def msgdef_and_hash(store, msgtype: str) -> tuple[str, str]:
+    """(concatenated .msg definition, RIHS01 type hash) as rosbag2 stores them."""
+    msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
+    return msgdef, store.hash_rihs01(msgtype)
+
+
+def typestore_for_connections(connections) -> object:
+    """A store that decodes a bag with the definitions the bag itself carries (falls back to the project's)."""
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+
+    typs = {}
+    for conn in connections:
+        fmt, data = conn.msgdef_format, conn.msgdef
+        if not data:
+            continue
+        try:
+            if fmt == MessageDefinitionFormat.MSG or fmt == 'ros2msg':
+                typs.update(get_types_from_msg(data, conn.msgtype))
+            else:
+                sep = '=' * 80 + '\n'
+                if data.startswith(f'{sep}IDL: '):
+                    for part in data.split(sep)[1:]:
+                        typs.update(get_types_from_idl(part.split('\n', 1)[1]))
+                else:
+                    typs.update(get_types_from_idl(data))
+        except Exception:   # noqa: BLE001 - a broken definition: use the project's one instead
+            continue
+    store = get_typestore(Stores.EMPTY)
+    try:
+        store.register(typs)
+    except Exception:   # noqa: BLE001
+        store = get_typestore(Stores.EMPTY)
+    base = project_typestore()
+    store.register({k: v for k, v in base.fielddefs.items() if k not in store.fielddefs})
+    return store
+
+
+# --------------------------------------------------------------------------------------------
+# QoS (plain values; record.py converts from rclpy)
+# --------------------------------------------------------------------------------------------
+
+def adapt_qos(offers: list[dict], depth: int = 1000) -> dict:
+    """The subscription QoS that matches every publisher's offer, as rosbag2's recorder chooses it.
+
+    offers: [{'reliability': 'reliable'|'best_effort', 'durability': 'transient_local'|'volatile', ...}]
+    Reliable only if every publisher is reliable (a reliable reader never matches a best-effort
+    writer); transient local only if every publisher offers it (else volatile, which matches all).
+    """
+    reliable = bool(offers) and all(o.get('reliability') == 'reliable' for o in offers)
+    transient = bool(offers) and all(o.get('durability') == 'transient_local' for o in offers)
+    return {'history': 'keep_last', 'depth': int(depth),
+            'reliability': 'reliable' if reliable else 'best_effort',
+            'durability': 'transient_local' if transient else 'volatile'}
+
+
+def rosbags_qos(offer: dict):
+    """A rosbags Qos from a plain dict (names as in adapt_qos; times as (sec, nsec))."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    def enum(cls, name, default):
+        try:
+            return cls[str(name).upper()]
+        except KeyError:
+            return default
+
+    def qtime(value):
+        sec, nsec = value if value else (0, 0)
+        return QosTime(int(sec), int(nsec))
+
+    return Qos(history=enum(QosHistory, offer.get('history', 'keep_last'), QosHistory.UNKNOWN),
+               depth=int(offer.get('depth', 0)),
+               reliability=enum(QosReliability, offer.get('reliability'), QosReliability.UNKNOWN),
+               durability=enum(QosDurability, offer.get('durability'), QosDurability.UNKNOWN),
+               deadline=qtime(offer.get('deadline')), lifespan=qtime(offer.get('lifespan')),
+               liveliness=enum(QosLiveliness, offer.get('liveliness', 'automatic'), QosLiveliness.UNKNOWN),
+               liveliness_lease_duration=qtime(offer.get('liveliness_lease_duration')),
+               avoid_ros_namespace_conventions=bool(offer.get('avoid_ros_namespace_conventions', False)))
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------
+
+class BagWriter:
+    """rosbags Writer + lock + counts + periodic flush (MCAP chunk close / sqlite commit).
+
+    What a hard kill loses: the messages since the last flush (at most `flush_period` seconds' worth,
+    or the 1 MiB chunk rosbags closes by itself), the MCAP summary/index and metadata.yaml (read_bag
+    rebuilds what it needs by scanning). Writing relies on rosbags 0.11's storage plugins
+    (McapWriter.close_chunk/bio, Sqlite3Writer.conn), pinned in requirements/constraints.txt.
+    """
+
+    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f'{self.path} exists already, not overwriting')
+        plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+        if storage not in plugins:
+            raise BagError(f'unknown storage {storage!r} (mcap or sqlite3)')
+        self.storage = storage
+        self.store = store or project_typestore()
+        self.flush_period = float(flush_period)
+        self.lock = threading.Lock()
+        self.writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        self.writer.open()
+        self.connections = {}           # topic -> rosbags Connection
+        self.counts = {}                # topic -> messages written
+        self.types = {}                 # topic -> msgtype
+        self._last_flush = time.monotonic()
+        self.closed = False
+
+    def add_topic(self, topic, msgtype, offers=(), rihs01=None):
+        """Register a topic (its type must be known to the store); returns the connection."""
+        with self.lock:
+            if topic in self.connections:
+                return self.connections[topic]
+            if not ensure_type(self.store, msgtype):
+                raise BagError(f'no message definition for {msgtype} (topic {topic})')
+            msgdef, digest = msgdef_and_hash(self.store, msgtype)
+            conn = self.writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs01 or digest,
+                                              offered_qos_profiles=[rosbags_qos(o) for o in offers])
+            self.connections[topic] = conn
+            self.counts[topic] = 0
+            self.types[topic] = msgtype
+            return conn
+
+    def write(self, topic, timestamp_ns, data):
+        with self.lock:
+            self._write(topic, timestamp_ns, data)
+
+    def write_many(self, items):
+        """items: iterable of (topic, timestamp_ns, data); one lock acquisition."""
+        with self.lock:
+            for topic, stamp, data in items:
+                self._write(topic, stamp, data)
+
+    def _write(self, topic, stamp, data):
+        self.writer.write(self.connections[topic], int(stamp), data)
+        self.counts[topic] += 1
+        if self.flush_period >= 0 and time.monotonic() - self._last_flush >= self.flush_period:
+            self._flush()
+
+    def write_message(self, topic, timestamp_ns, msg, msgtype):
+        self.write(topic, timestamp_ns, self.store.serialize_cdr(msg, msgtype))
+
+    def set_custom_data(self, key, value: str):
+        with self.lock:
+            self.writer.set_custom_data(key, value)
+
+    def flush(self):
+        with self.lock:
+            self._flush()
+
+    def _flush(self):
+        self._last_flush = time.monotonic()
+        storage = self.writer.storage
+        if storage is None:
+            return
+        if self.storage == 'mcap':
+            if storage.chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+            os.fsync(storage.bio.fileno())
+        else:
+            storage.conn.commit()
+
+    def close(self):
+        with self.lock:
+            if not self.closed:
+                self.closed = True
+                self.writer.close()
+        return dict(self.counts)
+
+
+def write_synthetic_bag(path, messages, storage='mcap', custom_data=None, offers=None):
+    """Write a bag from (topic, msgtype, timestamp_ns, message_object) tuples (tests, benches)."""
+    writer = BagWriter(path, storage=storage, flush_period=-1)
+    try:
+        for key, value in (custom_data or {}).items():
+            writer.set_custom_data(key, value)
+        for topic, msgtype, stamp, msg in messages:
+            if topic not in writer.connections:
+                writer.add_topic(topic, msgtype, offers=(offers or {}).get(topic, ()))
+            writer.write_message(topic, stamp, msg, msgtype)
+    finally:
+        writer.close()
+    return Path(path)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class ConnInfo:
+    topic: str
+    msgtype: str
+    msgdef: str = ''
+    msgdef_format: object = 'ros2msg'
+    digest: str = ''
+    count: int = 0
+    offered_qos: str | list = ''
+
+
+@dataclass
+class BagContents:
+    """What read_bag found: connections, raw messages of the requested topics, and how complete it is."""
+    path: Path
+    storage: str
+    connections: list = field(default_factory=list)
+    messages: dict = field(default_factory=dict)      # topic -> list of (timestamp_ns, raw bytes)
+    message_count: int = 0                             # all topics
+    start_ns: int | None = None
+    end_ns: int | None = None
+    truncated: bool = False
+    note: str = ''                                     # "bag truncated: ..." or ''
+    custom_data: dict = field(default_factory=dict)
+    _store: object = None
+
+    def topics(self):
+        return {c.topic: c.msgtype for c in self.connections}
+
+    def topic_of_type(self, msgtype):
+        return [c.topic for c in self.connections if c.msgtype == msgtype]
+
+    @property
+    def store(self):
+        if self._store is None:
+            self._store = typestore_for_connections(self.connections)
+        return self._store
+
+    def deserialize(self, topic):
+        """[(timestamp_ns, message)] of one topic (an undecodable message ends the list, noted)."""
+        msgtype = self.topics()[topic]
+        out = []
+        for stamp, raw in self.messages.get(topic, []):
+            try:
+                out.append((stamp, self.store.deserialize_cdr(raw, msgtype)))
+            except Exception:   # noqa: BLE001 - a cut message at the very end of a salvaged bag
+                self.note = (self.note + '; ' if self.note else '') + f'undecodable message on {topic}'
+                break
+        return out
+
+    def run_info(self):
+        """The recorder's run context: last /fishrig/run_info message, else custom metadata, else {}."""
+        if RUN_INFO_TOPIC in self.messages and self.messages[RUN_INFO_TOPIC]:
+            try:
+                return json.loads(self.deserialize(RUN_INFO_TOPIC)[-1][1].data)
+            except (ValueError, IndexError, AttributeError):
+                pass
+        try:
+            return json.loads(self.custom_data.get(RUN_INFO_KEY, '{}'))
+        except ValueError:
+            return {}
+
+
+def is_bag_dir(path) -> bool:
+    path = Path(path)
+    return path.is_dir() and ((path / 'metadata.yaml').is_file() or any(path.glob('*.mcap'))
+                              or any(path.glob('*.db3')))
+
+
+def read_bag(path, topics=None) -> BagContents:
+    """Read a bag folder (or a lone .mcap/.db3 file). topics: keep raw messages of these only (None: all)."""
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f'{path}: no such file or directory')
+    if path.is_file():
+        if path.suffix not in ('.mcap', '.db3'):
+            raise BagError(f'{path}: not a rosbag2 bag (expected a bag folder, .mcap or .db3)')
+        files, folder = [path], path.parent
+    else:
+        folder = path
+        files = sorted(path.glob('*.mcap')) + sorted(path.glob('*.db3'))
+        if not files and not (path / 'metadata.yaml').is_file():
+            raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml, .mcap or .db3 inside)')
+    wanted = None if topics is None else set(topics)
+    if path.is_dir() and (path / 'metadata.yaml').is_file():
+        try:
+            return _read_complete(path, wanted)
+        except BagError:
+            raise
+        except Exception as err:   # noqa: BLE001 - cut or damaged storage: fall back to scanning
+            reason = f'rosbags could not read it ({type(err).__name__}: {err})'
+    else:
+        reason = 'metadata.yaml missing (recording was not closed)'
+    if not files:
+        raise BagError(f'{path}: bag has metadata.yaml but no storage file')
+    result = None
+    for file in files:
+        part = _scan_mcap(file, wanted) if file.suffix == '.mcap' else _scan_sqlite(file, wanted)
+        result = part if result is None else _merge(result, part)
+    result.path = folder
+    if result.truncated or reason:
+        result.truncated = True
+        when = ('no messages' if result.start_ns is None else
+                f'up to t={(result.end_ns - result.start_ns) * 1e-9:.3f} s after the first message '
+                f'(stamp {result.end_ns * 1e-9:.3f})')
+        result.note = f'bag truncated: read {result.message_count} messages {when}; {reason}'
+    return result
+
+
+def _read_complete(path, wanted):
+    from rosbags.rosbag2 import Reader
+
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as err:   # noqa: BLE001
+        raise RuntimeError(str(err)) from err
+    try:
+        conns = [ConnInfo(c.topic, c.msgtype, c.msgdef.data, c.msgdef.format, c.digest, c.msgcount,
+                          getattr(c.ext, 'offered_qos_profiles', '')) for c in reader.connections]
+        meta = getattr(getattr(reader, 'storage', None), 'metadata', None)
+        out = BagContents(path=path, storage=_storage_name(path), connections=conns,
+                          custom_data=dict(getattr(meta, 'custom', None) or {}))
+        out.message_count = reader.message_count
+        if reader.message_count:
+            out.start_ns, out.end_ns = reader.start_time, reader.end_time - 1
+        select = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        for conn in reader.connections:
+            if wanted is None or conn.topic in wanted:
+                out.messages.setdefault(conn.topic, [])
+        if select:
+            for conn, stamp, raw in reader.messages(connections=select):
+                out.messages[conn.topic].append((stamp, bytes(raw)))
+        return out
+    finally:
+        reader.close()
+
+
+def _storage_name(path):
+    return 'mcap' if any(Path(path).glob('*.mcap')) else 'sqlite3'
+
+
+def _merge(a, b):
+    a.connections += [c for c in b.connections if c.topic not in {x.topic for x in a.connections}]
+    for topic, msgs in b.messages.items():
+        a.messages.setdefault(topic, []).extend(msgs)
+    a.message_count += b.message_count
+    starts = [x for x in (a.start_ns, b.start_ns) if x is not None]
+    ends = [x for x in (a.end_ns, b.end_ns) if x is not None]
+    a.start_ns, a.end_ns = (min(starts) if starts else None), (max(ends) if ends else None)
+    a.truncated = a.truncated or b.truncated
+    return a
+
+
+def _read_string(buf, pos):
+    (n,) = struct.unpack_from('<I', buf, pos)
+    return bytes(buf[pos + 4:pos + 4 + n]).decode('utf8', 'replace'), pos + 4 + n
+
+
+def _scan_mcap(file, wanted):
+    """Read an MCAP file record by record from the start, up to the last complete record."""
+    out = BagContents(path=file.parent, storage='mcap')
+    size = file.stat().st_size
+    if size < 8:
+        raise BagError(f'{file}: empty or cut before the MCAP header (0 messages recorded)')
+    with file.open('rb') as fh:
+        buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            if buf[:8] != MCAP_MAGIC:
+                raise BagError(f'{file}: not an MCAP file (bad magic)')
+            schemas, channels, complete = {}, {}, False
+            pos = 8
+            while pos + 9 <= size:
+                op = buf[pos]
+                (length,) = struct.unpack_from('<Q', buf, pos + 1)
+                start, end = pos + 9, pos + 9 + length
+                if end > size:
+                    break
+                if op == 0x06:
+                    try:
+                        records = _chunk_records(buf, start, end)
+                    except Exception:   # noqa: BLE001 - a damaged chunk ends the readable part
+                        break
+                    _mcap_records(records, 0, len(records), schemas, channels, out, wanted)
+                elif op in (0x03, 0x04, 0x05):
+                    _mcap_records(buf, pos, end, schemas, channels, out, wanted)
+                elif op in (0x0F, 0x02):
+                    complete = True
+                    break
+                pos = end
+        finally:
+            buf.close()
+    out.truncated = not complete
+    return out
+
+
+def _chunk_records(buf, start, end):
+    # Chunk: start u64, end u64, uncompressed size u64, crc u32, compression str, records (u64 len + bytes)
+    pos = start + 28
+    compression, pos = _read_string(buf, pos)
+    (n,) = struct.unpack_from('<Q', buf, pos)
+    data = bytes(buf[pos + 8:pos + 8 + n])
+    if compression == 'zstd':
+        try:
+            from compression import zstd
+        except ImportError:
+            from backports import zstd
+        data = zstd.decompress(data)
+    elif compression == 'lz4':
+        from lz4.frame import decompress
+        data = decompress(data)
+    elif compression:
+        raise BagError(f'unknown MCAP chunk compression {compression!r}')
+    return data
+
+
+def _mcap_records(buf, pos, end, schemas, channels, out, wanted):
+    while pos + 9 <= end:
+        op = buf[pos]
+        (length,) = struct.unpack_from('<Q', buf, pos + 1)
+        body, nxt = pos + 9, pos + 9 + length
+        if nxt > end:
+            break
+        if op == 0x03:       # schema: id u16, name, encoding, data (u32 len)
+            (sid,) = struct.unpack_from('<H', buf, body)
+            name, p = _read_string(buf, body + 2)
+            encoding, p = _read_string(buf, p)
+            data, _ = _read_string(buf, p)
+            schemas[sid] = (name, encoding, data)
+        elif op == 0x04:     # channel: id u16, schema id u16, topic, encoding, metadata map
+            cid, sid = struct.unpack_from('<HH', buf, body)
+            topic, p = _read_string(buf, body + 4)
+            _encoding, p = _read_string(buf, p)
+            qos = ''
+            (mlen,) = struct.unpack_from('<I', buf, p)
+            q, mend = p + 4, p + 4 + mlen
+            while q < mend:
+                key, q = _read_string(buf, q)
+                value, q = _read_string(buf, q)
+                if key == 'offered_qos_profiles':
+                    qos = value
+            name, encoding, data = schemas.get(sid, ('', 'ros2msg', ''))
+            channels[cid] = topic
+            if topic not in {c.topic for c in out.connections}:
+                out.connections.append(ConnInfo(topic, name, data, encoding, '', 0, qos))
+            if wanted is None or topic in wanted:
+                out.messages.setdefault(topic, [])
+        elif op == 0x05:     # message: channel u16, sequence u32, log time u64, publish time u64, data
+            (cid,) = struct.unpack_from('<H', buf, body)
+            (stamp,) = struct.unpack_from('<Q', buf, body + 6)
+            topic = channels.get(cid)
+            if topic is not None:
+                out.message_count += 1
+                out.start_ns = stamp if out.start_ns is None else min(out.start_ns, stamp)
+                out.end_ns = stamp if out.end_ns is None else max(out.end_ns, stamp)
+                for conn in out.connections:
+                    if conn.topic == topic:
+                        conn.count += 1
+                        break
+                if wanted is None or topic in wanted:
+                    out.messages[topic].append((stamp, bytes(buf[body + 22:nxt])))
+        pos = nxt
+
+
+def _scan_sqlite(file, wanted):
+    """Read the committed part of a .db3 (a hot journal from a killed writer is rolled back)."""
+    out = BagContents(path=file.parent, storage='sqlite3')
+    conn = None
+    try:
+        try:
+            conn = sqlite3.connect(f'file:{file}?mode=ro', uri=True)
+            conn.execute('SELECT count(*) FROM topics').fetchone()
+        except sqlite3.Error:
+            if conn is not None:
+                conn.close()
+            conn = sqlite3.connect(str(file))   # needs write access to roll back the cut transaction
+        defs = {}
+        try:
+            defs = {t: (e, d) for t, e, d in conn.execute(
+                'SELECT topic_type, encoding, encoded_message_definition FROM message_definitions')}
+        except sqlite3.Error:
+            pass
+        ids = {}
+        for tid, name, msgtype, qos in conn.execute('SELECT id, name, type, offered_qos_profiles FROM topics'):
+            enc, data = defs.get(msgtype, ('ros2msg', ''))
+            ids[tid] = name
+            out.connections.append(ConnInfo(name, msgtype, data, enc, '', 0, qos))
+            if wanted is None or name in wanted:
+                out.messages.setdefault(name, [])
+        counts = dict(conn.execute('SELECT topic_id, count(*) FROM messages GROUP BY topic_id'))
+        for c in out.connections:
+            c.count = counts.get(next(k for k, v in ids.items() if v == c.topic), 0)
+        row = conn.execute('SELECT count(*), min(timestamp), max(timestamp) FROM messages').fetchone()
+        out.message_count, out.start_ns, out.end_ns = row[0], row[1], row[2]
+        keep = [k for k, v in ids.items() if wanted is None or v in wanted]
+        if keep:
+            marks = ','.join('?' * len(keep))
+            for tid, stamp, data in conn.execute(
+                    f'SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({marks}) '
+                    'ORDER BY timestamp, id', keep):
+                out.messages[ids[tid]].append((stamp, bytes(data)))
+    except sqlite3.Error as err:
+        raise BagError(f'{file}: not a readable sqlite3 bag ({err})') from None
+    finally:
+        if conn is not None:
+            conn.close()
+    out.truncated = False
+    return out
