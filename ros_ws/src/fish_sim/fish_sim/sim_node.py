@@ -1,34 +1,145 @@
-"""Thin ROS wrapper of fish_sim (placeholder: starts, logs its parameter, spins until Ctrl-C)."""
+"""fish_sim node: the paper's simulated school (section 4.1) in place of camera + tracker.
 
-import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+Thin ROS wiring of ``core`` (school stepping, clock pacing) and ``outputs`` (what is published per
+tick); see README.md. With publish_clock:=true this node IS the graph's clock: it advances sim time
+by 1/rate per tick at rate x speedup ticks per wall second and publishes /clock before each tick's
+outputs, so every node started with use_sim_time:=true runs speedup x faster than real time.
+"""
+
+import sys
+import time
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PointStamped
+from q_agent.model.params import ParameterError, SchoolParams
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from .core import SimCore, TickPacer, VirtualInput
+from .outputs import OUTPUTS, create_output
+from .ros_params import StartupError, declare, run
 
 
-class Placeholder(Node):
+def _time_msg(t):
+    sec = int(t)
+    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1000000000)
+
+
+class SimNode(Node):
     def __init__(self):
         super().__init__('fish_sim')
-        self.declare_parameter('rate', 10.0, ParameterDescriptor(
-            description='centroid_rate_hz', floating_point_range=[FloatingPointRange(
-                from_value=0.001, to_value=1000.0, step=0.0)]))
+        d = {}
+        d['output'] = declare(self, 'output', 'centroid', 'what the sim publishes per tick', choices=tuple(OUTPUTS))
+        d['rate'] = declare(self, 'rate', 10.0, 'ticks per sim second = camera frame rate (Hz)', lo=0.1, hi=1000.0)
+        d['publish_clock'] = declare(self, 'publish_clock', False, 'publish /clock (this node is the clock)')
+        d['speedup'] = declare(self, 'speedup', 1.0, 'sim seconds per wall second when publish_clock',
+                               lo=0.01, hi=10000.0)
+        d['seed'] = declare(self, 'seed', 0, 'random seed of the school model (-1: from OS entropy)', lo=-1)
+        d['virtual_timeout'] = declare(self, 'virtual_timeout', 0.5, 'a /virtual/centroid older than this '
+                                       '(sim s) counts as absent: no virtual fish, the school never reacts',
+                                       lo=0.0, hi=1e6)
+        d['publish_truth'] = declare(self, 'publish_truth', False, 'also publish /sim/school_truth')
+        d['initial_x'] = declare(self, 'initial_x', 0.5, 'school start x (viewport)', lo=0.0, hi=1.0)
+        d['initial_y'] = declare(self, 'initial_y', 0.5, 'school start y (viewport)', lo=0.0, hi=1.0)
+        # paper Table 2 (Table 1 of the simulation study)
+        d['dt_max'] = declare(self, 'dt_max', 3.0, 'Delta t_max, max segment duration (s)', lo=1e-3, hi=1e4)
+        d['theta'] = declare(self, 'theta', 0.3, 'theta, max reaction distance (viewport widths)', lo=1e-6, hi=10.0)
+        d['p_ignore'] = declare(self, 'p_ignore', 0.6, 'p, probability of ignoring close virtual fish',
+                                lo=0.0, hi=1.0)
+        d['dx_max'] = declare(self, 'dx_max', 0.2, 'delta x_max, max random x displacement (viewport widths)',
+                              lo=1e-6, hi=1.0)
+        d['dy_max'] = declare(self, 'dy_max', 0.2, 'delta y_max, max random y displacement (viewport heights)',
+                              lo=1e-6, hi=1.0)
+        d['inv_tau_real'] = declare(self, 'inv_tau_real', 1.0, '1/tau_real, school lag inverse time constant '
+                                    '(1/s)', lo=1e-3, hi=1e3)
+        self.cfg = d
+        seed = d['seed']
+        if seed < 0:
+            import secrets
+            seed = secrets.randbelow(2 ** 31)
+        try:
+            params = SchoolParams(dt_max=d['dt_max'], theta=d['theta'], p_ignore=d['p_ignore'],
+                                  dx_max=d['dx_max'], dy_max=d['dy_max'], inv_tau_real=d['inv_tau_real'])
+            self.core = SimCore(params, d['rate'], seed, (d['initial_x'], d['initial_y']))
+            self.virtual = VirtualInput(d['virtual_timeout'])
+        except ParameterError as err:
+            raise StartupError(f'bad parameter {err}') from None
+
+        self.output = create_output(d['output'], self)
+        self._truth_pub = None
+        if d['publish_truth']:
+            self._truth_pub = self.create_publisher(PointStamped, '/sim/school_truth', 10)
+            self._truth = PointStamped()
+            self._truth.header.frame_id = 'viewport'
+        self.create_subscription(PointStamped, '/virtual/centroid', self._on_virtual, 10)
+
+        if d['publish_clock']:
+            self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
+            self._clock_msg = ClockMsg()
+            self.pacer = TickPacer(d['rate'], d['speedup'], time.monotonic())
+            # the clock's own pacing timer runs on wall (steady) time, never on the sim time it makes
+            self.timer = self.create_timer(1.0 / (d['rate'] * d['speedup']), self._on_wall_tick,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._last_behind_log = 0.0
+        else:
+            self._last = None
+            self.timer = self.create_timer(1.0 / d['rate'], self._on_ros_tick)
         self.get_logger().info(
-            f"sim_node started (rate={self.get_parameter('rate').value}); placeholder, no work yet")
+            f"fish_sim ready: output={d['output']} rate={d['rate']:g} Hz seed={seed} "
+            + (f"publish_clock speedup={d['speedup']:g}" if d['publish_clock'] else
+               f"clock=node (use_sim_time={self.get_parameter('use_sim_time').value})")
+            + f" p_ignore={d['p_ignore']:g} theta={d['theta']:g} dt_max={d['dt_max']:g}")
+
+    # --- callbacks ---------------------------------------------------------------------------
+    def _now(self):
+        if self.cfg['publish_clock']:
+            return self.core.time
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_virtual(self, msg):
+        self.virtual.update(msg.point.x, msg.point.y, self._now())
+
+    def _emit(self, stamp):
+        self.output.publish(stamp, self.core)
+        if self._truth_pub is not None:
+            m = self._truth
+            m.header.stamp = stamp
+            m.point.x, m.point.y = self.core.model.position
+            self._truth_pub.publish(m)
+
+    def _on_wall_tick(self):
+        core = self.core
+        for _ in range(self.pacer.due(time.monotonic())):
+            t_prev = core.time
+            t = core.tick(self.virtual.get(t_prev))
+            stamp = _time_msg(t)
+            self._clock_msg.clock = stamp
+            self._clock_pub.publish(self._clock_msg)
+            self._emit(stamp)
+        if self.pacer.behind:
+            now = time.monotonic()
+            if now - self._last_behind_log > 10.0:
+                self._last_behind_log = now
+                self.get_logger().warning(
+                    f'cannot keep up with speedup {self.cfg["speedup"]:g}: {self.pacer.behind} ticks '
+                    'dropped so far (sim time runs slower than asked)')
+
+    def _on_ros_tick(self):
+        now = self.get_clock().now()
+        t = now.nanoseconds * 1e-9
+        if self._last is not None and t > self._last:
+            self.core.advance(min(t - self._last, 10.0), self.virtual.get(self._last))
+        self._last = t
+        self._emit(now.to_msg())
+
+    def close(self):
+        self.output.close()
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = Placeholder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run(SimNode, 'fish_sim')
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -1,34 +1,199 @@
-"""Thin ROS wrapper of virtual_fish_display (placeholder: starts, logs its parameter, spins until Ctrl-C)."""
+"""virtual_fish_display node: /agent/action -> virtual-group motion (first-order lag) -> display.
 
-import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+Thin ROS wiring of ``group`` (motion) and ``renderer`` / ``window`` (pixels); see README.md.
+"""
+
+import os
+import sys
+
+from fish_msgs.msg import AgentStep
+from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+from std_msgs.msg import Int8
+
+from .group import DEFAULT_OFFSETS, VirtualGroup
+from .renderer import STIMULI, RenderError, Renderer, load_sprite
+from .ros_params import StartupError, declare, run
+
+OUTPUTS = ('window', 'headless', 'none')
+NO_STIMULUS = 'no_stimulus'
 
 
-class Placeholder(Node):
+class QuitRequested(Exception):
+    """The user closed the window (Esc / q)."""
+
+
+def default_sprite_path():
+    """share/virtual_fish_display/fish_sprite.png, or the source tree's data/ copy."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        path = os.path.join(get_package_share_directory('virtual_fish_display'), 'fish_sprite.png')
+        if os.path.isfile(path):
+            return path
+    except Exception:   # noqa: BLE001 - not installed: fall back to the source tree
+        pass
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'data', 'fish_sprite.png')
+
+
+def default_calibration_path():
+    return os.path.join(os.environ.get('FISHRIG_ROOT', os.getcwd()), 'config', 'calibration.yaml')
+
+
+class DisplayNode(Node):
     def __init__(self):
         super().__init__('virtual_fish_display')
-        self.declare_parameter('frame_rate', 30.0, ParameterDescriptor(
-            description='display_frame_rate_hz', floating_point_range=[FloatingPointRange(
-                from_value=0.001, to_value=1000.0, step=0.0)]))
+        p = {}
+        p['output'] = declare(self, 'output', 'window', 'window: full screen (pygame); headless: publish '
+                              '/display/image; none: no pixels, /virtual/centroid only', choices=OUTPUTS)
+        p['frame_rate'] = declare(self, 'frame_rate', 30.0, 'frames per second on the ROS clock (Hz)',
+                                  lo=0.1, hi=1000.0)
+        p['monitor'] = declare(self, 'monitor', 0, 'monitor index for output window', lo=0, hi=63)
+        p['fullscreen'] = declare(self, 'fullscreen', True, 'output window: full screen (else a window)')
+        p['inv_tau_virtual'] = declare(self, 'inv_tau_virtual', 1.0, '1/tau_virtual, inverse time '
+                                       'constant of the virtual group (1/s; rig Table 3: 1, sim Table 1: 3)',
+                                       lo=1e-3, hi=1e3)
+        p['num_cells'] = declare(self, 'num_cells', 10, 'W, number of cells across the viewport', lo=2, hi=1000)
+        p['offsets'] = declare(self, 'offsets', list(DEFAULT_OFFSETS), 'fish positions relative to the '
+                               'group centroid, flat [x0, y0, x1, y1, ...] (viewport units, facing right)')
+        p['initial_x'] = declare(self, 'initial_x', 0.5, 'start position x (viewport)', lo=0.0, hi=1.0)
+        p['initial_y'] = declare(self, 'initial_y', 0.5, 'start position y (viewport)', lo=0.0, hi=1.0)
+        p['follow_school_y'] = declare(self, 'follow_school_y', False, 'target y follows every '
+                                       '/school/centroid (true) or is taken when the action arrives (false, paper)')
+        p['stimulus'] = declare(self, 'stimulus', 'fish', 'what is drawn per fish', choices=STIMULI)
+        p['sprite'] = declare(self, 'sprite', '', 'PNG with alpha facing right ("" = the packaged tetra)')
+        p['fish_length'] = declare(self, 'fish_length', 0.12, 'drawn fish length (viewport widths)',
+                                   lo=0.005, hi=1.0)
+        p['dot_radius'] = declare(self, 'dot_radius', 0.015, 'dots stimulus radius (viewport widths)',
+                                  lo=0.001, hi=0.5)
+        p['stripe_period'] = declare(self, 'stripe_period', 0.03, 'stripes stimulus bar period '
+                                     '(viewport widths)', lo=0.002, hi=1.0)
+        p['background_color'] = declare(self, 'background_color', [220, 230, 240],
+                                        'uniform background, R G B 0..255')
+        p['stimulus_color'] = declare(self, 'stimulus_color', [40, 40, 40],
+                                      'colour of silhouette/dots/stripes, R G B 0..255')
+        p['calibration'] = declare(self, 'calibration', '', 'calibration file with e, f, g, h '
+                                   '("" = $FISHRIG_ROOT/config/calibration.yaml)')
+        self.params = p
+
+        try:
+            self.group = VirtualGroup(p['inv_tau_virtual'], p['num_cells'], p['offsets'],
+                                      (p['initial_x'], p['initial_y']))
+        except ValueError as err:
+            raise StartupError(f'bad parameter: {err}') from None
+        self._fish_xy = None
+        self.visible = True
+        self.school_y = None
+        self.output = p['output']
+        self.renderer = None
+        self.window = None
+        self._image_pub = None
+        if self.output != 'none':
+            self._setup_rendering(p)
+
+        self._msg = PointStamped()
+        self._msg.header.frame_id = 'viewport'
+        self.pub = self.create_publisher(PointStamped, '/virtual/centroid', 10)
+        self.create_subscription(Int8, '/agent/action', self._on_action, 10)
+        self.create_subscription(PointStamped, '/school/centroid', self._on_school, 10)
+        self.create_subscription(AgentStep, '/agent/step', self._on_step, 10)
+        self.frames = 0
+        self.timer = self.create_timer(1.0 / p['frame_rate'], self._on_frame)
         self.get_logger().info(
-            f"display_node started (frame_rate={self.get_parameter('frame_rate').value}); placeholder, no work yet")
+            f"virtual_fish_display ready: output={self.output} frame_rate={p['frame_rate']:g} Hz "
+            f"inv_tau_virtual={p['inv_tau_virtual']:g} 1/s W={p['num_cells']} fish={len(self.group.offsets)} "
+            f"stimulus={p['stimulus']} use_sim_time={self.get_parameter('use_sim_time').value}")
+
+    def _setup_rendering(self, p):
+        from fish_tracker.calibration import CalibrationError, load_calibration
+        path = p['calibration'] or default_calibration_path()
+        try:
+            cal = load_calibration(path)
+        except CalibrationError as err:
+            raise StartupError(f'bad parameter calibration: {err}') from None
+        try:
+            sprite = None
+            if p['stimulus'] in ('fish', 'silhouette'):
+                sprite = load_sprite(p['sprite'] or default_sprite_path())
+            self.renderer = Renderer(cal, p['stimulus'], sprite, p['background_color'], p['stimulus_color'],
+                                     p['fish_length'], p['dot_radius'], p['stripe_period'])
+        except RenderError as err:
+            raise StartupError(f'bad parameter {err}') from None
+        width, height = self.renderer.size
+        if self.output == 'headless':
+            self._image_pub = self.create_publisher(Image, '/display/image', qos_profile_sensor_data)
+            self._img = Image()
+            self._img.header.frame_id = 'display'
+            self._img.height, self._img.width = height, width
+            self._img.encoding = 'bgr8'
+            self._img.step = 3 * width
+        else:
+            from .window import Window, WindowError
+            try:
+                self.window = Window((width, height), p['monitor'], p['fullscreen'])
+            except WindowError as err:
+                raise StartupError(str(err)) from None
+            except Exception as err:  # noqa: BLE001 - SDL without a display
+                raise StartupError(f'output window: cannot open a window ({err}); use output:=headless '
+                                   'or set SDL_VIDEODRIVER') from None
+            if self.window.desktop_size != (width, height):
+                self.get_logger().warning(
+                    f'monitor {p["monitor"]} is {self.window.desktop_size[0]}x{self.window.desktop_size[1]}, '
+                    f'the calibration expects {width}x{height}; frames are drawn at the calibration size')
+
+    # --- callbacks (lean: they run hundreds of times per wall second in the fast sim) -----------
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_action(self, msg):
+        self.group.apply_action(msg.data, self._now(), self.school_y)
+        self.visible = True
+
+    def _on_school(self, msg):
+        self.school_y = msg.point.y
+        if self.params['follow_school_y']:
+            self.group.advance_to(self._now())
+            self.group.set_target_y(msg.point.y)
+
+    def _on_step(self, msg):
+        self.visible = msg.mode != NO_STIMULUS
+
+    def _on_frame(self):
+        now = self.get_clock().now()
+        x, y = self.group.advance_to(now.nanoseconds * 1e-9)
+        stamp = now.to_msg()
+        if self.visible:
+            m = self._msg
+            m.header.stamp = stamp
+            m.point.x = x
+            m.point.y = y
+            self.pub.publish(m)
+        self.frames += 1
+        if self.renderer is None:
+            return
+        if self.visible:
+            self._fish_xy = self.group.fish_positions(self._fish_xy)
+            frame = self.renderer.render(self._fish_xy, self.group.heading)
+        else:
+            frame = self.renderer.render(None)
+        if self._image_pub is not None:
+            img = self._img
+            img.header.stamp = stamp
+            img.data = frame.tobytes()
+            self._image_pub.publish(img)
+        elif not self.window.show(frame):
+            raise QuitRequested('window closed by the user')
+
+    def close(self):
+        if self.window is not None:
+            self.window.close()
+            self.window = None
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = Placeholder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run(DisplayNode, 'virtual_fish_display', quiet_exceptions=(QuitRequested,))
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

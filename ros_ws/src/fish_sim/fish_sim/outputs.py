@@ -1,0 +1,55 @@
+"""fish_sim output modes: what the sim publishes for each tick of the school.
+
+An output is a class with ``__init__(node)`` (create its publishers/subscriptions; may raise
+StartupError), ``publish(stamp, core)`` (called once per tick with the tick's builtin_interfaces/Time
+and the SimCore; keep it lean: it runs rate x speedup times per wall second) and ``close()``.
+Register new modes in OUTPUTS as 'module:Class' (imported on demand, so a mode's heavy imports cost
+nothing to the others):
+
+- ``centroid`` (here): /school/centroid, geometry_msgs/PointStamped, frame_id "viewport"
+- ``image`` (vision issue; fish_sim/image_output.py, class ImageOutput): /camera/image_raw
+"""
+
+import importlib
+
+from geometry_msgs.msg import PointStamped
+
+from .ros_params import StartupError
+
+OUTPUTS = {
+    'centroid': 'fish_sim.outputs:CentroidOutput',
+    'image': 'fish_sim.image_output:ImageOutput',
+}
+
+
+class CentroidOutput:
+    """The school's centroid itself, as the tracker would measure it (no camera, no tracker)."""
+
+    def __init__(self, node):
+        self.pub = node.create_publisher(PointStamped, '/school/centroid', 10)
+        self.msg = PointStamped()
+        self.msg.header.frame_id = 'viewport'
+
+    def publish(self, stamp, core):
+        m = self.msg
+        m.header.stamp = stamp
+        m.point.x, m.point.y = core.model.position
+        self.pub.publish(m)
+
+    def close(self):
+        pass
+
+
+def create_output(name, node):
+    spec = OUTPUTS.get(name)
+    if spec is None:
+        raise StartupError(f"bad parameter output: {name!r} is not one of {', '.join(OUTPUTS)}")
+    module_name, cls_name = spec.split(':')
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        if err.name != module_name:
+            raise
+        raise StartupError(f'bad parameter output: {name!r} is not available in this build '
+                           f'({module_name} is missing)') from None
+    return getattr(module, cls_name)(node)
