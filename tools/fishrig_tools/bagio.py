@@ -249,17 +249,25 @@ class BagWriter:
     def write(self, topic, timestamp_ns, data):
         with self.lock:
             self._write(topic, timestamp_ns, data)
+            self._flush_if_due()
 
     def write_many(self, items):
         """items: iterable of (topic, timestamp_ns, data); one lock acquisition."""
         with self.lock:
             for topic, stamp, data in items:
                 self._write(topic, stamp, data)
+            self._flush_if_due()
 
     def _write(self, topic, stamp, data):
         self.writer.write(self.connections[topic], int(stamp), data)
         self.counts[topic] += 1
-        if self.flush_period >= 0 and time.monotonic() - self._last_flush >= self.flush_period:
+
+    def flush_if_due(self):
+        with self.lock:
+            self._flush_if_due()
+
+    def _flush_if_due(self):
+        if self.flush_period > 0 and not self.closed and time.monotonic() - self._last_flush >= self.flush_period:
             self._flush()
 
     def write_message(self, topic, timestamp_ns, msg, msgtype):
