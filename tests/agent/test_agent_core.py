@@ -197,6 +197,15 @@ def test_mode_change_restarts_switch_block():
     assert [s.direction for s in steps] == [1, 1, 1, 1, -1]
 
 
+def test_same_mode_request_starts_new_phase():
+    core = make(mode='no_stimulus', switch_every=3)
+    feed(core, 2.0)
+    core.request_mode('no_stimulus')
+    steps = feed(core, 6.0)
+    assert [s.episode_step for s in steps] == [0, 1, 2, 3]
+    assert [s.direction for s in steps] == [1, 1, 1, -1]
+
+
 def test_no_learning_from_non_train_step():
     core = make(mode='stay_at_edge')
     feed(core, 3.0, xv=0.5)

@@ -34,9 +34,10 @@ State
     no_stimulus, display silent) the other one is used if available, else the viewport centre; such a
     step acts but its state is marked invalid (no Q update into or out of it).
 Mode / direction changes
-    Requested changes (service or parameter) are applied at the start of the next step. Every
+    Requested changes (service or parameter) are applied at the start of the next step. A mode
+    request starts a new phase (episode_step = 0) even if the mode is unchanged. Every
     ``switch_every`` steps taken (0 = hold) the direction flips automatically; the counter restarts on
-    any mode or direction change, so each phase starts a fresh block.
+    any mode or direction request, so each phase starts a fresh block.
 """
 
 from __future__ import annotations
@@ -289,10 +290,11 @@ class AgentCore:
         cfg, p = self.config, self.params
         switched = False
         if self._pending_mode is not None:
-            if self._pending_mode != self.mode:
-                self.mode = self._pending_mode
-                self.episode_step = 0
-                self.steps_since_switch = 0
+            # a mode request starts a new phase even when the mode is unchanged (e.g. a no_stimulus
+            # evaluation after a no_stimulus rest): episode_step and the switching block restart
+            self.mode = self._pending_mode
+            self.episode_step = 0
+            self.steps_since_switch = 0
             self._pending_mode = None
         if self._pending_direction is not None:
             if self._pending_direction != self.direction:

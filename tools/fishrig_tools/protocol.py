@@ -1,0 +1,690 @@
+"""The paper's rig protocol (section 5.2) through the real ROS graph, on any graph configuration.
+
+  tools/protocol --config sim --out runs/protocol                 # full protocol, simulated school
+  tools/protocol --out /tmp/quick --steps-scale 0.1 --speedup 30  # a quick run
+
+Steps: (1) warm-start Q from the offline trainer (p = 0.6, N = 1e6; trained on demand and cached);
+(2) start the graph (fish_sim/camera+tracker, virtual_fish_display, q_agent) with the agent in
+no_stimulus; (3) phases driven through /q_agent/set_mode, each counted in /agent/step messages:
+train 1800, rest, learned 900, rest, stay_at_edge 900, rest, no_stimulus 900 (rests = no_stimulus,
+nothing shown, not recorded); every phase starts guiding right and the target direction flips every
+--switch-every steps; (4) one rosbag2 bag per recorded phase, DIR/<phase>/, holding exactly that
+phase's /agent/step messages (and the other loop topics meanwhile); (5) tools/analyze into
+DIR/analysis/ (conditions learned, stay_at_edge, no_stimulus; train as the learning curve) and a
+summary table. DIR/protocol.json keeps the parameters, phase step ranges and timings; DIR/logs/ the
+nodes' output. Ctrl-C or a dying node stops everything cleanly (the report names the process).
+Exit codes: 0 done, 1 a run failure (node died, stall, analysis problem), 2 bad arguments, 130 Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PHASE_ORDER = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
+CONDITIONS = ('learned', 'stay_at_edge', 'no_stimulus')
+RECORD_TOPICS = {
+    '/agent/step': 'fish_msgs/msg/AgentStep',
+    '/agent/action': 'std_msgs/msg/Int8',
+    '/agent/reward': 'std_msgs/msg/Float32',
+    '/school/centroid': 'geometry_msgs/msg/PointStamped',
+    '/virtual/centroid': 'geometry_msgs/msg/PointStamped',
+}
+PAPER_TABLE4 = {'learned': (0.358, 0.525, 0.166, 1.46e-51),
+                'stay_at_edge': (0.461, 0.562, 0.101, 8.48e-15),
+                'no_stimulus': (0.501, 0.495, -0.006, 5.80e-1)}
+
+
+class ProtocolError(Exception):
+    """A failure of the run; one line for the user."""
+
+
+class UsageError(Exception):
+    """Bad arguments; one line for the user."""
+
+
+# ------------------------------------------------------------------------------------------------
+# plan
+# ------------------------------------------------------------------------------------------------
+
+def scaled(n, scale):
+    return max(1, int(round(n * scale)))
+
+
+def make_plan(train_steps=1800, eval_steps=900, rest_steps=120, switch_every=60, steps_scale=1.0):
+    """[(phase name, agent mode, steps, recorded)] and the switching period actually used.
+
+    --steps-scale scales every phase length; K is kept (the school needs K steps to follow a switch)
+    but capped at half an evaluation phase so each condition sees both target directions.
+    """
+    if steps_scale <= 0:
+        raise UsageError('--steps-scale must be > 0')
+    n_train, n_eval = scaled(train_steps, steps_scale), scaled(eval_steps, steps_scale)
+    n_rest = 0 if rest_steps == 0 else scaled(rest_steps, steps_scale)
+    k = switch_every
+    if k > 0 and n_eval >= 2:
+        k = min(k, n_eval // 2)
+    plan = [('train', 'train', n_train, True)]
+    for cond in CONDITIONS:
+        if n_rest:
+            plan.append((f'rest_before_{cond}', 'no_stimulus', n_rest, False))
+        plan.append((cond, cond, n_eval, True))
+    return plan, k
+
+
+# ------------------------------------------------------------------------------------------------
+# warm start
+# ------------------------------------------------------------------------------------------------
+
+def warm_start_path(cache_dir, p_ignore, n_train, seed):
+    return Path(cache_dir) / f'warm_start_q_p{p_ignore:g}_N{n_train:d}_seed{seed}.npz'
+
+
+def ensure_warm_start(path, p_ignore=0.6, n_train=1_000_000, seed=0, log=print):
+    """The offline-trained warm-start Q table at ``path`` -> (path, how).
+
+    The science core's ``q_agent.model.study.ensure_warm_start_q`` does the work: it reuses the file
+    when its metadata matches (p, N, seed), else trains trial 0 of the study's (p, N) cell with the
+    fast trainer (paper Table 1 sim parameters, 1/tau_virtual = 3 1/s, guiding right) and saves it
+    atomically -- the same table `tools/sim_study --seed SEED` saves.
+    """
+    from q_agent.model.learner import QTableError, load_q
+    from q_agent.model.study import ensure_warm_start_q
+
+    path = Path(path)
+    before = None
+    if path.exists():
+        try:
+            before = load_q(path)[1]
+        except QTableError:
+            before = None
+    t0 = time.monotonic()
+    log(f'protocol: warm start (p = {p_ignore:g}, N = {n_train:g}, seed {seed}): {path}')
+    _, meta = ensure_warm_start_q(path, p=p_ignore, N=int(n_train), seed=seed)
+    how = 'cached' if before == meta else f'trained offline in {time.monotonic() - t0:.1f} s'
+    return path, how
+
+
+# ------------------------------------------------------------------------------------------------
+# graph
+# ------------------------------------------------------------------------------------------------
+
+class _Proc:
+    def __init__(self, name, cmd, log_path, env):
+        self.name = name
+        self.cmd = cmd
+        self.tail = deque(maxlen=40)
+        self.log = open(log_path, 'w')
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, text=True, bufsize=1, env=env,
+                                     start_new_session=True)
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.tail.append(line.rstrip('\n'))
+            try:
+                self.log.write(line)
+                self.log.flush()
+            except ValueError:
+                pass
+
+    def output(self):
+        return '\n'.join(self.tail)
+
+    def stop(self, timeout=10.0):
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGINT)
+                self.proc.wait(timeout)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                try:
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                self.proc.wait(5)
+        self.reader.join(2)
+        self.log.close()
+        return self.proc.returncode
+
+
+class FallbackGraph:
+    """Minimal stand-in for fishrig_tools.graph (start_graph(config, overrides) -> handle): the `sim`
+    configuration as separate `ros2 run` processes."""
+
+    NODES = [('fish_sim', 'fish_sim', 'sim_node'), ('virtual_fish_display', 'virtual_fish_display', 'display_node'),
+             ('q_agent', 'q_agent', 'agent_node')]
+    DEFAULTS = {
+        'fish_sim': {'output': 'centroid', 'publish_clock': True, 'rate': 10.0},
+        'virtual_fish_display': {'output': 'none', 'use_sim_time': True, 'frame_rate': 10.0,
+                                 'inv_tau_virtual': 1.0},
+        'q_agent': {'use_sim_time': True},
+    }
+
+    def __init__(self, config, overrides, log_dir):
+        if config != 'sim':
+            raise UsageError(f'--config {config}: only "sim" is available until tools/graph lands')
+        self.procs = []
+        log_dir = Path(log_dir)
+        log_dir.mkdir(parents=True, exist_ok=True)
+        env = dict(os.environ)
+        for name, pkg, exe in self.NODES:
+            params = dict(self.DEFAULTS.get(name, {}))
+            params.update(overrides.get(name, {}))
+            cmd = ['ros2', 'run', pkg, exe, '--ros-args']
+            for k, v in params.items():
+                cmd += ['-p', f'{k}:={_param_text(v)}']
+            self.procs.append(_Proc(name, cmd, log_dir / f'{name}.log', env))
+
+    def dead(self):
+        return [(p.name, p.proc.returncode, p.output()) for p in self.procs if p.proc.poll() is not None]
+
+    def stop(self):
+        codes = {}
+        for p in reversed(self.procs):
+            codes[p.name] = p.stop()
+        return codes
+
+
+def _param_text(v):
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    return str(v)
+
+
+def start_graph(config, overrides, log_dir):
+    """The graph engineer's fishrig_tools.graph.start_graph if present, else FallbackGraph."""
+    try:
+        from fishrig_tools import graph as graph_mod
+    except ImportError:
+        graph_mod = None
+    if graph_mod is not None and hasattr(graph_mod, 'start_graph'):
+        return GraphAdapter(graph_mod.start_graph(config, overrides=overrides, log_dir=log_dir))
+    return FallbackGraph(config, overrides, log_dir)
+
+
+class GraphAdapter:
+    """Uniform .dead() / .stop() over whatever fishrig_tools.graph returns."""
+
+    def __init__(self, handle):
+        self.h = handle
+
+    def dead(self):
+        h = self.h
+        if hasattr(h, 'dead'):
+            return list(h.dead())
+        if hasattr(h, 'poll'):
+            return list(h.poll() or [])
+        return []
+
+    def stop(self):
+        return self.h.stop()
+
+
+# ------------------------------------------------------------------------------------------------
+# ROS side: phase driver + per-phase bags
+# ------------------------------------------------------------------------------------------------
+
+class PhaseBag:
+    def __init__(self, path, storage, run_info):
+        from fishrig_tools import bagio
+        self.bagio = bagio
+        self.writer = bagio.BagWriter(path, storage=storage, flush_period=1.0)
+        for topic, msgtype in RECORD_TOPICS.items():
+            self.writer.add_topic(topic, msgtype, offers=[{'history': 'keep_last', 'depth': 10,
+                                                          'reliability': 'reliable', 'durability': 'volatile'}])
+        self.writer.add_topic(bagio.RUN_INFO_TOPIC, 'std_msgs/msg/String',
+                              offers=[{'history': 'keep_last', 'depth': 1, 'reliability': 'reliable',
+                                       'durability': 'transient_local'}])
+        self.run_info = run_info
+
+    def start(self, stamp_ns):
+        String = self.bagio.project_typestore().types['std_msgs/msg/String']
+        self.writer.write_message(self.bagio.RUN_INFO_TOPIC, stamp_ns, String(data=json.dumps(self.run_info)),
+                                  'std_msgs/msg/String')
+
+    def write(self, topic, stamp_ns, data):
+        self.writer.write(topic, stamp_ns, data)
+
+    def close(self, extra=None):
+        if extra:
+            self.run_info.update(extra)
+        self.writer.set_custom_data(self.bagio.RUN_INFO_KEY, json.dumps(self.run_info))
+        return self.writer.close()
+
+
+def make_driver(use_sim_time=True):
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+
+    from fish_msgs.msg import AgentStep
+    from fish_msgs.srv import SetMode
+
+    class Driver(Node):
+        def __init__(self):
+            super().__init__('fishrig_protocol')
+            if use_sim_time:
+                self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
+            self.client = self.create_client(SetMode, '/q_agent/set_mode')
+            self.bag = None
+            self.phase = None               # dict: mode, n, after_step, started, count
+            self.last_step = -1
+            self.last_step_wall = None
+            self.steps_seen = 0
+            self.on_phase_step = None
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+            for topic, msgtype in RECORD_TOPICS.items():
+                pkg, kind, name = msgtype.split('/')
+                cls = getattr(__import__(f'{pkg}.{kind}', fromlist=[name]), name)
+                if topic == '/agent/step':
+                    self.create_subscription(cls, topic, self._on_step_raw, qos, raw=True)
+                else:
+                    self.create_subscription(cls, topic, lambda d, t=topic: self._on_raw(t, d), qos, raw=True)
+            self._AgentStep = AgentStep
+            self._deserialize = deserialize_message
+
+        def stamp_ns(self):
+            ns = self.get_clock().now().nanoseconds
+            return ns if ns > 0 else time.time_ns()
+
+        def _on_raw(self, topic, data):
+            if self.bag is not None:
+                self.bag.write(topic, self.stamp_ns(), data)
+
+        def _on_step_raw(self, data):
+            m = self._deserialize(data, self._AgentStep)
+            self.last_step = int(m.step)
+            self.last_step_wall = time.monotonic()
+            self.steps_seen += 1
+            ph = self.phase
+            if ph is None or ph['done']:
+                return
+            if not ph['started']:
+                if m.mode == ph['mode'] and m.episode_step == 0 and m.step > ph['after_step']:
+                    ph['started'] = True
+                    ph['first_step'] = int(m.step)
+                    ph['t_start'] = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                    if ph['bag'] is not None:
+                        self.bag = ph['bag']
+                        self.bag.start(self.stamp_ns())
+                else:
+                    return
+            if m.mode != ph['mode']:
+                ph['foreign'] += 1          # should not happen: someone else switched the agent
+            ph['count'] += 1
+            if self.bag is not None:
+                self.bag.write('/agent/step', self.stamp_ns(), data)
+            if self.on_phase_step:
+                self.on_phase_step(m)
+            if ph['count'] >= ph['n']:
+                ph['done'] = True
+                ph['last_step'] = int(m.step)
+                ph['t_end'] = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                self.bag = None             # nothing after the phase's last step goes into its bag
+
+        def request(self, mode, direction, timeout, spin):
+            req = SetMode.Request(mode=mode, direction=direction)
+            deadline = time.monotonic() + timeout
+            while not self.client.service_is_ready():
+                if time.monotonic() > deadline:
+                    raise ProtocolError('/q_agent/set_mode is not available (is q_agent running?)')
+                spin(0.05)
+            fut = self.client.call_async(req)
+            while not fut.done():
+                if time.monotonic() > deadline:
+                    raise ProtocolError(f'/q_agent/set_mode did not answer within {timeout:g} s')
+                spin(0.02)
+            res = fut.result()
+            if not res.success:
+                raise ProtocolError(f'q_agent refused mode {mode!r}: {res.message}')
+            return res
+
+    return Driver()
+
+
+# ------------------------------------------------------------------------------------------------
+# the run
+# ------------------------------------------------------------------------------------------------
+
+def git_revision():
+    try:
+        rev = subprocess.run(['git', '-C', str(ROOT), 'rev-parse', 'HEAD'], capture_output=True, text=True,
+                             timeout=5).stdout.strip()
+        dirty = bool(subprocess.run(['git', '-C', str(ROOT), 'status', '--porcelain', '--untracked-files=no'],
+                                    capture_output=True, text=True, timeout=5).stdout.strip())
+        return {'revision': rev, 'dirty': dirty} if rev else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def parse_sets(items):
+    out = {}
+    for item in items:
+        if '=' not in item or '.' not in item.split('=', 1)[0]:
+            raise UsageError(f'--set {item!r}: expected NODE.PARAM=VALUE')
+        key, value = item.split('=', 1)
+        node, param = key.split('.', 1)
+        out.setdefault(node, {})[param] = _auto(value)
+    return out
+
+
+def _auto(v):
+    low = v.lower()
+    if low in ('true', 'false'):
+        return low == 'true'
+    for conv in (int, float):
+        try:
+            return conv(v)
+        except ValueError:
+            pass
+    return v
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog='tools/protocol', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--config', default='sim', help='graph configuration (default sim; sim-image, rig with tools/graph)')
+    p.add_argument('--out', default='runs/protocol', help='output folder (default runs/protocol)')
+    p.add_argument('--force', action='store_true', help='replace the phase bags/analysis of an existing --out')
+    p.add_argument('--seed', type=int, default=0, help='seed of the sim, the agent and the warm start (default 0)')
+    p.add_argument('--speedup', type=float, default=25.0, help='sim /clock speed-up over wall time (default 25)')
+    p.add_argument('--steps-scale', type=float, default=1.0, help='scale every phase length (e.g. 0.1 for a quick run)')
+    p.add_argument('--p-ignore', type=float, default=0.6, help='p of the simulated school (default 0.6)')
+    p.add_argument('--train-steps', type=int, default=1800, help='training phase steps (paper 1800)')
+    p.add_argument('--eval-steps', type=int, default=900, help='steps of each evaluated condition (paper 900)')
+    p.add_argument('--rest-steps', type=int, default=120,
+                   help='no-stimulus rest before each condition, in steps (default 120; paper >= 10 min)')
+    p.add_argument('--switch-every', type=int, default=60,
+                   help='flip the target direction every K steps (default 60; 0 = hold)')
+    p.add_argument('--virtual-state-source', choices=('measured', 'commanded'), default='measured',
+                   help="q_agent's w_virtual source (default measured)")
+    p.add_argument('--warm-start', default=None, metavar='PATH',
+                   help='Q table to warm-start from (default: offline-trained, cached in runs/cache/)')
+    p.add_argument('--no-warm-start', action='store_true', help='start the rig training from Q = 0')
+    p.add_argument('--warm-start-steps', type=float, default=1e6, help='N of the offline warm start (default 1e6)')
+    p.add_argument('--warm-start-p', type=float, default=0.6, help='p of the offline warm start (default 0.6)')
+    p.add_argument('--cache-dir', default=str(ROOT / 'runs' / 'cache'), help='where warm-start tables are cached')
+    p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                   help='extra node parameter (repeatable), e.g. --set virtual_fish_display.inv_tau_virtual=3.0')
+    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap', help='bag storage (default mcap)')
+    p.add_argument('--stall-timeout', type=float, default=30.0,
+                   help='wall seconds without an /agent/step before the run is declared stalled (default 30)')
+    p.add_argument('--startup-timeout', type=float, default=60.0, help='wall seconds to wait for the first step')
+    p.add_argument('--no-analysis', action='store_true', help='skip tools/analyze')
+    p.add_argument('--no-progress', action='store_true', help='no progress bars')
+    return p
+
+
+def check_args(args):
+    if args.speedup <= 0 or not math.isfinite(args.speedup):
+        raise UsageError('--speedup must be > 0')
+    if not 0.0 <= args.p_ignore <= 1.0:
+        raise UsageError('--p-ignore must be in [0, 1]')
+    if not 0.0 <= args.warm_start_p <= 1.0:
+        raise UsageError('--warm-start-p must be in [0, 1]')
+    for name in ('train_steps', 'eval_steps'):
+        if getattr(args, name) < 1:
+            raise UsageError(f'--{name.replace("_", "-")} must be >= 1')
+    if args.rest_steps < 0 or args.switch_every < 0:
+        raise UsageError('--rest-steps and --switch-every must be >= 0')
+    if args.warm_start_steps < 1:
+        raise UsageError('--warm-start-steps must be >= 1')
+    if args.warm_start and args.no_warm_start:
+        raise UsageError('--warm-start and --no-warm-start exclude each other')
+
+
+def prepare_out(out, force):
+    out = Path(out)
+    leftovers = [out / n for n in (*PHASE_ORDER, 'analysis', 'protocol.json')] if out.exists() else []
+    leftovers = [p for p in leftovers if p.exists()]
+    if leftovers and not force:
+        raise UsageError(f'{out} already holds a protocol run ({leftovers[0].name}); use --force or another --out')
+    for p in leftovers:
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def run(args, log=print):
+    check_args(args)
+    plan, k_used = make_plan(args.train_steps, args.eval_steps, args.rest_steps, args.switch_every,
+                             args.steps_scale)
+    overrides_extra = parse_sets(args.set)
+    out = prepare_out(args.out, args.force)
+    t_run = time.monotonic()
+
+    # 1. warm start
+    if args.no_warm_start:
+        q_path, q_how = None, 'none (Q = 0)'
+    elif args.warm_start:
+        from q_agent.model.learner import QTableError, load_q
+        from q_agent.model.params import AgentParams
+        try:
+            load_q(args.warm_start, AgentParams().q_shape)
+        except QTableError as err:
+            raise UsageError(f'--warm-start: {err}') from None
+        q_path, q_how = Path(args.warm_start), 'given'
+    else:
+        cache = warm_start_path(args.cache_dir, args.warm_start_p, int(args.warm_start_steps), args.seed)
+        q_path, q_how = ensure_warm_start(cache, args.warm_start_p, int(args.warm_start_steps), args.seed, log)
+    log(f'protocol: warm start: {q_path or "-"} ({q_how})')
+
+    n_train = plan[0][2]
+    overrides = {
+        'fish_sim': {'seed': args.seed, 'p_ignore': args.p_ignore, 'speedup': args.speedup,
+                     'publish_clock': True},
+        'virtual_fish_display': {'use_sim_time': True},
+        'q_agent': {'use_sim_time': True, 'mode': 'no_stimulus', 'direction': 1, 'train_steps': n_train,
+                    'switch_every': k_used, 'seed': args.seed, 'checkpoint': str(out / 'q_checkpoint.npz'),
+                    'virtual_state_source': args.virtual_state_source, 'log_every': 300},
+    }
+    if q_path:
+        overrides['q_agent']['q_table'] = str(Path(q_path).resolve())
+    if args.config != 'sim':
+        overrides.pop('fish_sim')
+    for node, params in overrides_extra.items():
+        overrides.setdefault(node, {}).update(params)
+
+    meta = {'tool': 'fishrig protocol', 'created': dt.datetime.now(dt.timezone.utc).isoformat(),
+            'command': ['tools/protocol'] + list(args._argv), 'git': git_revision(),
+            'config': args.config, 'seed': args.seed, 'speedup': args.speedup, 'steps_scale': args.steps_scale,
+            'p_ignore': args.p_ignore, 'switch_every': k_used, 'switch_every_requested': args.switch_every,
+            'virtual_state_source': args.virtual_state_source,
+            'warm_start': {'path': str(q_path) if q_path else None, 'how': q_how,
+                           'p_ignore': args.warm_start_p, 'N': int(args.warm_start_steps)},
+            'plan': [{'phase': n, 'mode': m, 'steps': s, 'recorded': r} for n, m, s, r in plan],
+            'overrides': overrides, 'phases': []}
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    graph = None
+    bags = []
+    rclpy.init(args=['fishrig_protocol'])
+    driver = None
+    try:
+        log(f'protocol: starting graph {args.config!r} (speed-up {args.speedup:g}x, seed {args.seed})')
+        graph = start_graph(args.config, overrides, out / 'logs')
+        driver = make_driver(use_sim_time=True)
+        executor = SingleThreadedExecutor()
+        executor.add_node(driver)
+
+        def spin(seconds):
+            end = time.monotonic() + seconds
+            while True:
+                executor.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
+                if time.monotonic() >= end:
+                    return
+
+        def check_health():
+            dead = graph.dead()
+            if dead:
+                name, code, tail = dead[0]
+                lines = '\n'.join(('    ' + ln) for ln in str(tail).splitlines()[-12:])
+                raise ProtocolError(f'process {name} died (exit code {code}); its last output:\n{lines}')
+
+        # wait for the loop to run (the agent steps in no_stimulus until the first phase)
+        deadline = time.monotonic() + args.startup_timeout
+        while driver.steps_seen < 2:
+            check_health()
+            if time.monotonic() > deadline:
+                raise ProtocolError(f'no /agent/step within {args.startup_timeout:g} s of starting the graph')
+            spin(0.05)
+        log(f'protocol: graph running (agent at step {driver.last_step})')
+
+        progress = not args.no_progress
+        for name, mode, n, recorded in plan:
+            bag = None
+            if recorded:
+                info = {'tool': 'fishrig protocol', 'phase': name, 'mode': mode, 'steps': n,
+                        'label': f'protocol {args.config} phase {name}', 'git': meta['git'],
+                        'start_time': dt.datetime.now(dt.timezone.utc).isoformat(),
+                        'command': meta['command'], 'protocol': {k: meta[k] for k in (
+                            'config', 'seed', 'speedup', 'p_ignore', 'switch_every', 'virtual_state_source',
+                            'warm_start')}}
+                bag = PhaseBag(out / name, args.storage, info)
+                bags.append(bag)
+            ph = {'name': name, 'mode': mode, 'n': n, 'bag': bag, 'started': False, 'done': False, 'count': 0,
+                  'foreign': 0, 'after_step': driver.last_step}
+            bar = None
+            if progress:
+                from tqdm import tqdm
+                bar = tqdm(total=n, desc=f'{name:<24}', unit='step', file=sys.stderr, leave=True,
+                           dynamic_ncols=True)
+                driver.on_phase_step = lambda m, b=bar: b.update(1)
+            driver.phase = ph
+            t0 = time.monotonic()
+            driver.request(mode, 1, 15.0, spin)
+            driver.last_step_wall = time.monotonic()
+            while not ph['done']:
+                check_health()
+                if time.monotonic() - driver.last_step_wall > args.stall_timeout:
+                    raise ProtocolError(f'phase {name}: no /agent/step for {args.stall_timeout:g} s '
+                                        f'({ph["count"]}/{n} steps done)')
+                spin(0.05)
+            if bar is not None:
+                bar.close()
+            driver.on_phase_step = None
+            wall = time.monotonic() - t0
+            rec = {'phase': name, 'mode': mode, 'steps': ph['count'], 'first_step': ph.get('first_step'),
+                   'last_step': ph.get('last_step'), 't_start': ph.get('t_start'), 't_end': ph.get('t_end'),
+                   'wall_s': round(wall, 2), 'steps_per_wall_s': round(ph['count'] / wall, 1) if wall else None,
+                   'recorded': recorded, 'foreign_mode_steps': ph['foreign']}
+            meta['phases'].append(rec)
+            if bag is not None:
+                counts = bag.close({'end_time': dt.datetime.now(dt.timezone.utc).isoformat(), 'phase_record': rec})
+                rec['bag'] = str(out / name)
+                rec['messages'] = counts
+                bags.remove(bag)
+            if args.no_progress:
+                log(f'protocol: phase {name}: {ph["count"]} steps in {wall:.1f} s')
+            if ph['foreign']:
+                raise ProtocolError(f'phase {name}: {ph["foreign"]} steps in another mode (someone else '
+                                    'switched the agent?)')
+        # back to rest while we shut down
+        try:
+            driver.request('no_stimulus', 0, 5.0, spin)
+        except ProtocolError:
+            pass
+    finally:
+        for bag in bags:
+            try:
+                bag.close({'interrupted': True})
+            except Exception:   # noqa: BLE001
+                pass
+        if driver is not None:
+            driver.destroy_node()
+        rclpy.try_shutdown()
+        if graph is not None:
+            codes = graph.stop()
+            meta['exit_codes'] = codes if isinstance(codes, dict) else None
+        meta['wall_s'] = round(time.monotonic() - t_run, 1)
+        (out / 'protocol.json').write_text(json.dumps(meta, indent=2, default=str))
+
+    # analysis
+    results = None
+    if not args.no_analysis:
+        from fishrig_tools.analyze import AnalyzeError, analyze_paths
+        log('protocol: analysing the bags ...')
+        try:
+            results = analyze_paths([str(out)], str(out / 'analysis'), progress=not args.no_progress)
+        except AnalyzeError as err:
+            raise ProtocolError(f'analysis failed: {err}') from None
+        meta['analysis'] = str(out / 'analysis')
+        (out / 'protocol.json').write_text(json.dumps(meta, indent=2, default=str))
+    return meta, results
+
+
+def summary_table(results):
+    rows = ['condition       n_left n_right  mean_left mean_right  difference     Welch p  Bhattacharyya'
+            '   | paper: left  right   diff   Welch p']
+    for name in CONDITIONS:
+        r = (results or {}).get('conditions', {}).get(name)
+        if r is None:
+            rows.append(f'{name:<15} (missing)')
+            continue
+        pl, pr, pd, pp = PAPER_TABLE4[name]
+
+        def f(v, fmt):
+            return format(v, fmt) if isinstance(v, (int, float)) and v is not None and math.isfinite(v) else str(v)
+        rows.append(f'{name:<15} {r.get("n_left", 0):>6} {r.get("n_right", 0):>7}  {f(r.get("mean_left"), ".3f"):>9} '
+                    f'{f(r.get("mean_right"), ".3f"):>10}  {f(r.get("difference"), "+.3f"):>10}  '
+                    f'{f(r.get("welch_p"), ".2e"):>10}  {f(r.get("bhattacharyya"), ".4f"):>13}'
+                    f'   |        {pl:.3f}  {pr:.3f} {pd:+.3f}  {pp:.2e}')
+    return '\n'.join(rows)
+
+
+def _external_shutdown():
+    try:
+        from rclpy.executors import ExternalShutdownException
+        return ExternalShutdownException
+    except ImportError:
+        return KeyboardInterrupt
+
+
+def main(argv=None) -> int:
+    raw = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(raw)
+    args._argv = raw
+    try:
+        meta, results = run(args)
+    except UsageError as err:
+        print(f'protocol: {err}', file=sys.stderr)
+        return 2
+    except ProtocolError as err:
+        print(f'protocol: failed: {err}', file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, _external_shutdown()):
+        print('protocol: interrupted (Ctrl-C); graph stopped, partial bags closed', file=sys.stderr)
+        return 130
+    print(f'protocol: done in {meta["wall_s"]:.0f} s wall -> {args.out}')
+    for ph in meta['phases']:
+        print(f'  {ph["phase"]:<26} {ph["steps"]:>5} steps  {ph["wall_s"]:>7.1f} s wall  '
+              f'({ph["steps_per_wall_s"]} steps/s){"  -> " + ph["bag"] if ph.get("bag") else ""}')
+    if results is not None:
+        print(summary_table(results))
+        print(f'report: {Path(args.out) / "analysis" / "report.md"}')
+        if results.get('problems'):
+            print('protocol: analysis problems: ' + '; '.join(results['problems']), file=sys.stderr)
+            return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
