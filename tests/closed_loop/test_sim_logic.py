@@ -40,12 +40,13 @@ def test_virtual_input_times_out():
 
 
 def test_pacer_runs_at_speedup_catches_up_small_delays_and_drops_big_ones():
-    p = TickPacer(rate=10.0, speedup=50.0, start=0.0)       # 500 ticks per wall second
+    p = TickPacer(rate=10.0, speedup=50.0, start=0.0, max_burst=3)     # 500 ticks per wall second
     assert p.due(0.001) == 0
-    assert p.due(0.0101) == 5
-    assert p.due(0.05) == 20                              # 25 due in total by t = 0.05
-    assert p.due(10.0) == p.max_burst and p.behind > 4000  # a stall: debt dropped, not flooded
-    assert p.due(10.002) == 1
+    assert p.due(0.0021) == 1
+    assert p.due(0.0061) == 2                             # 3 due in total by t = 6 ms
+    assert p.due(0.0121) == 3 and p.behind == 0           # 6 due: a burst of 3 catches up
+    assert p.due(10.0) == 3 and p.behind > 4900           # a stall: the debt is dropped, not flooded
+    assert p.due(10.002) == 1 and p.due(10.0021) == 0
 
 
 def test_bad_core_parameters_name_the_parameter():

@@ -72,16 +72,17 @@ class SimCore:
 class TickPacer:
     """How many ticks are due at wall time ``now`` so that sim time runs at ``speedup`` x wall time.
 
-    Catches up small delays with a burst of at most ``max_burst`` ticks; a larger debt (the machine
-    cannot keep up) is dropped, so the sim slows down instead of flooding the graph. ``behind``
-    counts the dropped ticks.
+    Catches up a small delay with a burst of at most ``max_burst`` ticks (default 2: consumers see
+    /clock jump by at most 0.2 s at 10 Hz, well inside the agent's freshness window); a larger debt
+    (the process was descheduled, the machine cannot keep up) is dropped, so sim time slows down
+    instead of flooding the graph with stale-on-arrival messages. ``behind`` counts dropped ticks.
     """
 
-    def __init__(self, rate, speedup, start, max_burst=None):
+    def __init__(self, rate, speedup, start, max_burst=2):
         self.tick_rate = check_positive('rate (Hz)', rate) * check_positive('speedup', speedup)
         self.start = start
         self.done = 0
-        self.max_burst = max_burst or max(2, int(math.ceil(0.05 * self.tick_rate)))
+        self.max_burst = max(1, int(max_burst))
         self.behind = 0
 
     def due(self, now):

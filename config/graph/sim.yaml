@@ -1,0 +1,46 @@
+description: >-
+  Simulated school in the loop, centroid only (no camera, no tracker, no pixels): fish_sim is the
+  clock (25x real time), the display moves the virtual group without drawing it, the agent acts.
+# Every node runs on the sim's /clock.
+use_sim_time: true
+
+# tools/graph --record DIR runs: tools/record --out DIR --use-sim-time <args>
+record:
+  args: []
+
+nodes:
+  - name: fish_sim
+    package: fish_sim
+    executable: sim_node
+    parameters:
+      output: centroid
+      publish_clock: true
+      speedup: 25.0            # sim seconds per wall second (the bench reaches >= 50 on 2 cores)
+      rate: 10.0               # Hz: the camera's frame rate (paper 2.4)
+      seed: 0
+      virtual_timeout: 0.5     # s (sim): an older /virtual/centroid = no virtual fish
+      # paper Table 2 (simulation study); the rig protocol in simulation uses p = 0.6
+      dt_max: 3.0
+      theta: 0.3
+      p_ignore: 0.6
+      dx_max: 0.2
+      dy_max: 0.2
+      inv_tau_real: 1.0
+
+  - name: virtual_fish_display
+    package: virtual_fish_display
+    executable: display_node
+    parameters:
+      output: none             # nobody looks at pixels here: /virtual/centroid only
+      frame_rate: 10.0         # sim Hz: one frame per sim tick
+      # 1/tau_virtual = 3 1/s as in the simulation study (Table 1) that the protocol warm-starts
+      # from, so the graph is the same MDP as the offline trainer; the rig's Table 3 value is 1 1/s
+      # (the display's default): --set virtual_fish_display.inv_tau_virtual=1.0
+      inv_tau_virtual: 3.0
+      num_cells: 10
+
+  - name: q_agent
+    package: q_agent
+    executable: agent_node
+    parameters:              # owned by tools/protocol, which overrides them per phase
+      mode: learned

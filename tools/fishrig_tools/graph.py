@@ -1,0 +1,403 @@
+"""Start a fishrig node graph: every node its own `ros2 run` process, plus the recorder.
+
+  tools/graph sim                                   # config/graph/sim.yaml, Ctrl-C stops it
+  tools/graph sim --set fish_sim.speedup=50 --set q_agent.mode=train
+  tools/graph sim --record bags/run1 --duration 120
+  tools/graph path/to/my.yaml --print               # show the commands and parameters, run nothing
+  tools/graph --list
+
+A configuration (config/graph/<name>.yaml) lists the nodes with package, executable and parameters,
+and a global use_sim_time given to every node. Each process's output is printed line by line with
+its name in front. Ctrl-C (or SIGTERM) stops the graph: SIGINT to every node, wait, SIGINT to the
+recorder, wait, SIGKILL to stragglers. A process that exits on its own is reported with its exit
+code and last log lines, the others are stopped and the tool exits 1.
+
+Python API (used by tools/protocol):
+
+    from fishrig_tools.graph import start_graph
+    with start_graph('sim', overrides={'q_agent.mode': 'train'}, record_dir='out/bag') as g:
+        ...; g.check(raise_on_dead=True)      # GraphError naming the dead process
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG_DIR = ROOT / 'config' / 'graph'
+RECORD_TOOL = ROOT / 'tools' / 'record'
+RECORDER_NAME = 'record'
+TAIL_LINES = 40
+
+
+class GraphError(RuntimeError):
+    """A configuration that cannot be started, or a graph process that died (message says which)."""
+
+
+# --- configuration ---------------------------------------------------------------------------
+def config_path(name_or_path):
+    """A config name (`sim` -> config/graph/sim.yaml) or a path to a YAML file."""
+    p = Path(name_or_path)
+    if p.suffix in ('.yaml', '.yml') or p.is_file():
+        if not p.is_file():
+            raise GraphError(f'graph configuration file {p} does not exist')
+        return p
+    p = CONFIG_DIR / f'{name_or_path}.yaml'
+    if not p.is_file():
+        raise GraphError(f'unknown graph configuration {name_or_path!r} (available: '
+                         f'{", ".join(available_configs()) or "none"}; or give a path to a .yaml file)')
+    return p
+
+
+def available_configs():
+    return sorted(p.stem for p in CONFIG_DIR.glob('*.yaml')) if CONFIG_DIR.is_dir() else []
+
+
+def load_config(name_or_path):
+    """Read and check a configuration -> dict with `nodes` (list of dicts with name, package,
+    executable, parameters, args), `use_sim_time`, `record` ({'args': [...]}), `description`."""
+    path = config_path(name_or_path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise GraphError(f'cannot read graph configuration {path}: {err}') from None
+    if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:
+        raise GraphError(f'graph configuration {path} must be a mapping with a non-empty list `nodes`')
+    unknown = set(data) - {'description', 'use_sim_time', 'nodes', 'record'}
+    if unknown:
+        raise GraphError(f'graph configuration {path}: unknown keys {", ".join(sorted(unknown))}')
+    nodes, names = [], set()
+    for i, node in enumerate(data['nodes']):
+        if not isinstance(node, dict) or not node.get('package') or not node.get('executable'):
+            raise GraphError(f'graph configuration {path}: node #{i + 1} needs `package` and `executable`')
+        bad = set(node) - {'name', 'package', 'executable', 'parameters', 'args'}
+        if bad:
+            raise GraphError(f'graph configuration {path}: node #{i + 1} has unknown keys {", ".join(sorted(bad))}')
+        name = str(node.get('name') or node['package'])
+        if name in names or name == RECORDER_NAME:
+            raise GraphError(f'graph configuration {path}: node name {name!r} is used twice (or reserved)')
+        names.add(name)
+        params = node.get('parameters') or {}
+        if not isinstance(params, dict):
+            raise GraphError(f'graph configuration {path}: parameters of {name} must be a mapping')
+        args = node.get('args') or []
+        if not isinstance(args, list):
+            raise GraphError(f'graph configuration {path}: args of {name} must be a list')
+        nodes.append(dict(name=name, package=str(node['package']), executable=str(node['executable']),
+                          parameters=dict(params), args=[str(a) for a in args]))
+    record = data.get('record') or {}
+    return dict(path=str(path), description=data.get('description', ''),
+                use_sim_time=bool(data.get('use_sim_time', False)), nodes=nodes,
+                record=dict(args=[str(a) for a in (record.get('args') or [])]))
+
+
+def parse_override(text):
+    """'node.param=value' (or 'use_sim_time=value') -> (key, value); value read as YAML."""
+    if '=' not in text:
+        raise GraphError(f'--set {text!r}: expected NODE.PARAM=VALUE')
+    key, raw = text.split('=', 1)
+    key = key.strip()
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ''
+    except yaml.YAMLError:
+        value = raw
+    return key, value
+
+
+def apply_overrides(config, overrides):
+    """Overrides {'node.param': value} or ['node.param=value', ...] (+ 'use_sim_time'). An integer
+    given for a parameter the configuration holds as a float becomes a float (ROS is strict)."""
+    if not overrides:
+        return config
+    items = overrides.items() if isinstance(overrides, dict) else [parse_override(o) for o in overrides]
+    by_name = {n['name']: n for n in config['nodes']}
+    for key, value in items:
+        if key == 'use_sim_time':
+            config['use_sim_time'] = bool(value)
+            continue
+        node_name, _, param = key.partition('.')
+        if not param or node_name not in by_name:
+            raise GraphError(f'--set {key}: expected NODE.PARAM with NODE one of {", ".join(by_name)}')
+        params = by_name[node_name]['parameters']
+        old = params.get(param)
+        if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        params[param] = value
+    return config
+
+
+def node_command(node, params_file):
+    return ['ros2', 'run', node['package'], node['executable'], *node['args'],
+            '--ros-args', '--params-file', str(params_file)]
+
+
+def write_params_file(folder, node, use_sim_time):
+    params = dict(node['parameters'])
+    params['use_sim_time'] = use_sim_time
+    path = Path(folder) / f"{node['name']}.params.yaml"
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=False))
+    return path
+
+
+# --- processes -------------------------------------------------------------------------------
+class GraphProcess:
+    """One process of the graph; its output lines go to `log` with the name in front."""
+
+    def __init__(self, name, cmd, log, width, env=None):
+        self.name = name
+        self.cmd = list(cmd)
+        self.tail = deque(maxlen=TAIL_LINES)
+        self.stopping = False
+        self._log = log
+        self._prefix = f'[{name}]'.ljust(width + 2) + ' '
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, text=True, bufsize=1, errors='replace',
+                                     env={**os.environ, **(env or {})}, start_new_session=True)
+        self.pid = self.proc.pid
+        self._reader = threading.Thread(target=self._read, name=f'graph-{name}', daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            line = line.rstrip('\n')
+            self.tail.append(line)
+            if self._log is not None:
+                self._log(self._prefix + line)
+
+    @property
+    def returncode(self):
+        return self.proc.poll()
+
+    @property
+    def alive(self):
+        return self.proc.poll() is None
+
+    def send(self, sig):
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.pid, sig)       # its own session: the node and anything it spawned
+            except ProcessLookupError:
+                pass
+
+    def wait(self, timeout):
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def describe_exit(self):
+        code = self.proc.poll()
+        if code is None:
+            return 'still running'
+        if code < 0:
+            try:
+                sig = signal.Signals(-code).name
+            except ValueError:
+                sig = f'signal {-code}'
+            return f'killed by {sig} (exit code {code})'
+        return f'exit code {code}'
+
+    def report(self, lines=15):
+        self._reader.join(1.0)
+        tail = list(self.tail)[-lines:]
+        text = f'process {self.name} died: {self.describe_exit()}'
+        if tail:
+            text += f'; last {len(tail)} log line(s):\n' + '\n'.join('    ' + t for t in tail)
+        else:
+            text += ' (it printed nothing)'
+        return text
+
+
+class GraphHandle:
+    """A running graph: `.processes` (name -> GraphProcess, recorder under 'record'), `.check()`,
+    `.wait()`, `.stop()`; a context manager that stops the graph on exit."""
+
+    def __init__(self, config, log=print):
+        self.config = config
+        self.log = log
+        self.processes = {}
+        self._tmp = tempfile.TemporaryDirectory(prefix='fishrig-graph-')
+        self.stopped = False
+
+    @property
+    def nodes(self):
+        return {k: p for k, p in self.processes.items() if k != RECORDER_NAME}
+
+    def check(self, raise_on_dead=False):
+        """Processes that exited although nobody asked them to (empty list: all alive)."""
+        dead = [p for p in self.processes.values() if not p.alive and not p.stopping]
+        if dead and raise_on_dead:
+            raise GraphError('\n'.join(p.report() for p in dead))
+        return dead
+
+    def wait(self, timeout=None, poll=0.2, stop_event=None):
+        """Block until a process dies, `stop_event` is set or `timeout` s pass; returns check()."""
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            dead = self.check()
+            if dead or (stop_event is not None and stop_event.is_set()):
+                return dead
+            if end is not None and time.monotonic() >= end:
+                return dead
+            time.sleep(poll if end is None else max(0.0, min(poll, end - time.monotonic())))
+
+    def stop(self, timeout=10.0):
+        """SIGINT to every node (reverse start order), wait up to `timeout` s; then the same for
+        the recorder (so it records to the end); SIGKILL to any straggler. Returns
+        {name: (exit code, killed)}; idempotent."""
+        result = {}
+        nodes = [p for p in reversed(list(self.processes.values())) if p.name != RECORDER_NAME]
+        recorder = self.processes.get(RECORDER_NAME)
+        for group in (nodes, [recorder] if recorder else []):
+            for p in group:
+                p.stopping = True
+                p.send(signal.SIGINT)
+            end = time.monotonic() + timeout
+            for p in group:
+                code = p.wait(max(0.0, end - time.monotonic()))
+                killed = False
+                if code is None:
+                    p.send(signal.SIGKILL)
+                    code = p.wait(5.0)
+                    killed = True
+                    if self.log is not None:
+                        self.log(f'[graph] {p.name} did not stop within {timeout:g} s after SIGINT: killed')
+                result[p.name] = (code, killed)
+        for p in self.processes.values():
+            p._reader.join(1.0)
+        if not self.stopped:
+            self._tmp.cleanup()
+        self.stopped = True
+        return result
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False
+
+
+def _default_log(line, _lock=threading.Lock()):
+    with _lock:
+        sys.stdout.write(line + '\n')
+        sys.stdout.flush()
+
+
+def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_default_log, exclude=(),
+                record_args=(), env=None):
+    """Start a configuration; returns a GraphHandle (raises GraphError on a bad configuration).
+
+    overrides: {'node.param': value} or ['node.param=value']; record_dir: start tools/record
+    --out record_dir first (must not exist); log: called with each prefixed output line (None:
+    keep only the per-process tail); exclude: node names not to start; env: extra environment."""
+    config = apply_overrides(load_config(config_name_or_path), overrides)
+    unknown = set(exclude) - {n['name'] for n in config['nodes']}
+    if unknown:
+        raise GraphError(f'cannot exclude unknown node(s) {", ".join(sorted(unknown))}')
+    nodes = [n for n in config['nodes'] if n['name'] not in set(exclude)]
+    if record_dir is not None and Path(record_dir).exists():
+        raise GraphError(f'record folder {record_dir} already exists (the recorder never overwrites a bag)')
+    handle = GraphHandle(config, log)
+    width = max([len(n['name']) for n in nodes] + [len(RECORDER_NAME)])
+    try:
+        if record_dir is not None:
+            cmd = [str(RECORD_TOOL), '--out', str(record_dir)]
+            if config['use_sim_time']:
+                cmd.append('--use-sim-time')
+            cmd += config['record']['args'] + list(record_args)
+            handle.processes[RECORDER_NAME] = GraphProcess(RECORDER_NAME, cmd, log, width, env)
+        for node in nodes:
+            params_file = write_params_file(handle._tmp.name, node, config['use_sim_time'])
+            handle.processes[node['name']] = GraphProcess(node['name'], node_command(node, params_file),
+                                                          log, width, env)
+    except BaseException:
+        handle.stop(timeout=5.0)
+        raise
+    return handle
+
+
+# --- command line ----------------------------------------------------------------------------
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog='tools/graph', description=__doc__.split('\n\n')[0],
+                                     epilog='Configurations: ' + (', '.join(available_configs()) or 'none'),
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('config', nargs='?', help='configuration name (config/graph/NAME.yaml) or YAML path')
+    parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                        help='override a node parameter (repeatable; VALUE read as YAML); use_sim_time=BOOL')
+    parser.add_argument('--record', metavar='DIR', help='also run tools/record --out DIR')
+    parser.add_argument('--without', action='append', default=[], metavar='NODE', help='do not start NODE')
+    parser.add_argument('--duration', type=float, default=0.0, help='stop after this many wall seconds (0 = Ctrl-C)')
+    parser.add_argument('--stop-timeout', type=float, default=10.0,
+                        help='seconds to wait after SIGINT before SIGKILL (default 10)')
+    parser.add_argument('--print', dest='dry_run', action='store_true', help='print commands and parameters, run nothing')
+    parser.add_argument('--list', action='store_true', help='list the configurations')
+    args = parser.parse_args(argv)
+
+    if args.list:
+        for name in available_configs():
+            desc = ''
+            try:
+                desc = load_config(name)['description'].strip().splitlines()[0]
+            except (GraphError, IndexError):
+                pass
+            print(f'{name:12s} {desc}')
+        return 0
+    if not args.config:
+        parser.print_usage(sys.stderr)
+        print('tools/graph: error: give a configuration name (see --list)', file=sys.stderr)
+        return 2
+    try:
+        if args.dry_run:
+            config = apply_overrides(load_config(args.config), args.overrides)
+            print(f"# {config['path']} (use_sim_time: {str(config['use_sim_time']).lower()})")
+            for node in config['nodes']:
+                if node['name'] in args.without:
+                    continue
+                print(' '.join(node_command(node, f"<{node['name']}.params.yaml>")))
+                print(yaml.safe_dump({'/**': {'ros__parameters': {**node['parameters'],
+                                                                  'use_sim_time': config['use_sim_time']}}},
+                                     sort_keys=False).rstrip())
+            return 0
+        stop = threading.Event()
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        handle = start_graph(args.config, args.overrides, args.record, exclude=args.without)
+    except GraphError as err:
+        print(f'tools/graph: {err}', file=sys.stderr)
+        return 1
+    names = ', '.join(f'{n} (pid {p.pid})' for n, p in handle.processes.items())
+    _default_log(f"[graph] {Path(handle.config['path']).stem}: started {names}; Ctrl-C stops")
+    t0 = time.monotonic()
+    dead = handle.wait(timeout=args.duration or None, stop_event=stop)
+    for p in dead:
+        _default_log('[graph] ' + p.report())
+    reason = 'a process died' if dead else ('Ctrl-C' if stop.is_set() else f'--duration {args.duration:g} s')
+    _default_log(f'[graph] stopping ({reason})')
+    result = handle.stop(timeout=args.stop_timeout)
+    killed = [n for n, (_, k) in result.items() if k]
+    codes = ', '.join(f'{n}={c}' for n, (c, _) in result.items())
+    _default_log(f'[graph] stopped after {time.monotonic() - t0:.1f} s: exit codes {codes}'
+                 + (f'; killed: {", ".join(killed)}' if killed else ''))
+    if dead:
+        print(f'tools/graph: {", ".join(p.name for p in dead)} died ({dead[0].describe_exit()})', file=sys.stderr)
+        return 1
+    if killed:
+        print(f'tools/graph: {", ".join(killed)} had to be killed', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
