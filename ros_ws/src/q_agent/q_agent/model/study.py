@@ -1,0 +1,103 @@
+"""The simulation study of section 4.2 (grid of p x N, trials, heuristic baseline) on the fast
+trainer, as plain functions: seeding, one trial, the warm-start Q table for the rig.
+
+Seeding: every trial has its own generator, ``FastRNG.from_seed(trial_key(...))``, keyed by
+(seed, kind, state variant, p, N, trial) only — so a trial's result does not depend on which other
+trials run, in which order, or on how many worker processes (``tools/sim_study --jobs``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from .learner import QTableError, load_q, save_q
+from .params import EVAL_STEPS, STATE_VARIANTS, AgentParams, ParameterError, SchoolParams, VirtualParams
+
+GRID_P = (0.0, 0.3, 0.6, 0.9)
+GRID_N = tuple(10 ** k for k in range(2, 8))
+TRIALS = 10
+HEURISTIC_TRIALS = 10
+WARM_START_P = 0.6
+WARM_START_N = 10 ** 6
+KIND_LEARNED, KIND_HEURISTIC = 0, 1
+
+
+def p_key(p):
+    return int(round(float(p) * 1000))
+
+
+def trial_key(seed, kind, variant, p, N, trial):
+    """Entropy for numpy.random.SeedSequence of one trial."""
+    return [int(seed), int(kind), STATE_VARIANTS.index(variant), p_key(p), int(N), int(trial)]
+
+
+def q_table_name(p, N, variant='paper'):
+    """File name of the trial-0 Q table of (p, N): q_p0.6_N1000000.npz (heading: q_heading_p...)."""
+    prefix = 'q' if variant == 'paper' else f'q_{variant}'
+    return f'{prefix}_p{float(p):g}_N{int(N)}.npz'
+
+
+def run_trial(task):
+    """One task (a dict): kind 'learned' (train N steps then R of the greedy policy over M steps,
+    returns Q too) or 'heuristic' (R of pi-hat over M steps). Runs in worker processes."""
+    from .fast import FastRNG, evaluate_fast, train_and_evaluate_fast
+    agent = AgentParams(**task['agent'])
+    school = SchoolParams(**task['school'])
+    virtual = VirtualParams(**task['virtual'])
+    kind = task['kind']
+    rng = FastRNG.from_seed(trial_key(task['seed'], KIND_LEARNED if kind == 'learned' else KIND_HEURISTIC,
+                                      agent.state_variant, school.p_ignore, task['N'], task['trial']))
+    out = dict(task)
+    if kind == 'learned':
+        R, q = train_and_evaluate_fast(task['N'], task['M'], agent, school, virtual, rng)
+        out['q'] = q if task.get('return_q', True) else None
+    else:
+        R = evaluate_fast('heuristic', task['M'], agent, school, virtual, rng)
+    out['R'] = float(R)
+    return out
+
+
+def make_task(kind, p, N, trial, seed, M=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
+              virtual=VirtualParams(), return_q=True):
+    school_d = asdict(school)
+    school_d['p_ignore'] = float(p)
+    SchoolParams(**school_d)   # validate
+    return {'kind': kind, 'p': float(p), 'N': int(N), 'trial': int(trial), 'seed': int(seed), 'M': int(M),
+            'agent': asdict(agent), 'school': school_d, 'virtual': asdict(virtual), 'return_q': return_q,
+            'variant': agent.state_variant}
+
+
+def warm_start_metadata(p, N, seed, R, agent, school, virtual, M, trial=0):
+    return {'source': 'q_agent.model.study (fast trainer)', 'p': float(p), 'N': int(N), 'seed': int(seed),
+            'trial': int(trial), 'R': float(R), 'M': int(M), 'state_variant': agent.state_variant,
+            'agent': asdict(agent), 'school': asdict(school), 'virtual': asdict(virtual),
+            'q_index': '[w_real, w_virtual, (heading,) action_index]; action_index = dw + dw_max; '
+                       'mirrored frame (cell W-1 = target end)'}
+
+
+def ensure_warm_start_q(path, p=WARM_START_P, N=WARM_START_N, seed=0, agent=AgentParams(),
+                        school=SchoolParams(), virtual=VirtualParams(), M=EVAL_STEPS):
+    """Return (q, metadata) of the rig's warm-start table at ``path``; if the file is absent or
+    does not match (shape, p, N, seed), train it with the fast trainer (trial 0 of the study's
+    (p, N) cell, identical to what ``tools/sim_study --seed SEED`` saves) and save it atomically."""
+    path = Path(path)
+    N = int(N)
+    if N < 1 or not math.isfinite(float(p)):
+        raise ParameterError(f'N must be >= 1 and p finite, got N={N}, p={p}')
+    try:
+        q, meta = load_q(path, expected_shape=agent.q_shape)
+        if (meta.get('p') == float(p) and meta.get('N') == N and meta.get('seed') == int(seed)
+                and meta.get('state_variant', 'paper') == agent.state_variant):
+            return q, meta
+    except QTableError:
+        pass
+    task = make_task('learned', p, N, 0, seed, M, agent, school, virtual)
+    res = run_trial(task)
+    school_p = SchoolParams(**task['school'])
+    meta = warm_start_metadata(p, N, seed, res['R'], agent, school_p, virtual, M)
+    save_q(path, res['q'], meta)
+    return res['q'], meta
