@@ -1,0 +1,106 @@
+"""tools/graph: configuration handling (pure), and the real `sim` graph started, killed, stopped."""
+
+import os
+import re
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from fishrig_tools import graph
+
+ROOT = Path(__file__).resolve().parents[2]
+TOOL = str(ROOT / 'tools' / 'graph')
+NODES = ('fish_sim', 'virtual_fish_display', 'q_agent')
+
+
+def test_sim_config_and_overrides():
+    cfg = graph.load_config('sim')
+    assert [n['name'] for n in cfg['nodes']] == list(NODES) and cfg['use_sim_time'] is True
+    sim = cfg['nodes'][0]['parameters']
+    assert sim['publish_clock'] is True and sim['output'] == 'centroid'
+    graph.apply_overrides(cfg, ['fish_sim.speedup=50', 'q_agent.mode=train', 'use_sim_time=false',
+                                'virtual_fish_display.offsets=[0.1, 0.0, -0.1, 0.0]'])
+    assert sim['speedup'] == 50.0 and isinstance(sim['speedup'], float)     # int -> float (ROS is strict)
+    assert cfg['nodes'][2]['parameters']['mode'] == 'train' and cfg['use_sim_time'] is False
+    assert cfg['nodes'][1]['parameters']['offsets'] == [0.1, 0.0, -0.1, 0.0]
+    with pytest.raises(graph.GraphError, match='NODE one of fish_sim'):
+        graph.apply_overrides(cfg, ['camera.fps=3'])
+    with pytest.raises(graph.GraphError, match='NODE.PARAM=VALUE'):
+        graph.apply_overrides(cfg, ['speedup'])
+    with pytest.raises(graph.GraphError, match="unknown graph configuration 'nope'.*sim"):
+        graph.load_config('nope')
+
+
+def test_bad_config_files(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    for text, msg in [('nodes: []', 'non-empty list'), ('nodes: [{package: x}]', 'executable'),
+                      ('nodes: [{package: a, executable: b}, {package: a, executable: c}]', 'used twice'),
+                      ('nodez: 1', 'non-empty list'), ('nodes: [{package: a, executable: b, param: 1}]', 'unknown keys')]:
+        bad.write_text(text)
+        with pytest.raises(graph.GraphError, match=msg):
+            graph.load_config(bad)
+
+
+def test_api_reports_a_node_that_dies_at_start(tmp_path):
+    cfg = tmp_path / 'g.yaml'
+    cfg.write_text('use_sim_time: false\nnodes:\n'
+                   '  - {name: sim, package: fish_sim, executable: sim_node, parameters: {p_ignore: 2.0}}\n')
+    lines = []
+    with graph.start_graph(cfg, log=lines.append) as g:
+        assert set(g.processes) == {'sim'}
+        dead = g.wait(timeout=30)
+        assert [p.name for p in dead] == ['sim']
+        with pytest.raises(graph.GraphError, match=r'(?s)process sim died: exit code 1.*bad parameter p_ignore'):
+            g.check(raise_on_dead=True)
+    assert any(line.startswith('[sim]') and 'p_ignore' in line for line in lines)
+
+
+def _pids(output):
+    return {name: int(pid) for name, pid in re.findall(r'(\w+) \(pid (\d+)\)', output)}
+
+
+def _wait_ready(proc):
+    for name in NODES:
+        proc.wait_for_output(f'[{name}]', timeout=30)
+        proc.wait_for_output(f'{name} ready', timeout=30)
+
+
+def _gone(pid, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_cli_starts_sim_prefixes_logs_records_and_stops_cleanly_on_sigint(processes, tmp_path):
+    bag = tmp_path / 'bag'
+    proc = processes.start([TOOL, 'sim', '--set', 'q_agent.log_every=20', '--set', 'fish_sim.speedup=10',
+                            '--record', str(bag)], name='tools/graph')
+    _wait_ready(proc)
+    proc.wait_for_output('steps=20', timeout=30)         # the agent steps on the sim's clock
+    assert re.search(r'^\[q_agent\]\s+\[INFO\].*steps=20', proc.output, re.M)
+    pids = _pids(proc.output.split('Ctrl-C stops')[0])
+    assert set(pids) == {*NODES, 'record'}
+    proc.send_signal(signal.SIGINT)                           # what Ctrl-C in the terminal does
+    assert proc.proc.wait(40) == 0, proc.output
+    assert re.search(r'exit codes (\w+=0, ){3}record=0', proc.output), proc.output
+    assert all(_gone(pid) for pid in pids.values())
+    assert (bag / 'metadata.yaml').is_file()
+
+
+def test_cli_reports_a_killed_process_with_its_exit_code(processes):
+    proc = processes.start([TOOL, 'sim', '--set', 'fish_sim.speedup=5'], name='tools/graph')
+    _wait_ready(proc)
+    pids = _pids(proc.output.split('Ctrl-C stops')[0])
+    os.kill(pids['virtual_fish_display'], signal.SIGKILL)
+    assert proc.proc.wait(40) == 1
+    out = proc.output
+    assert 'process virtual_fish_display died: killed by SIGKILL (exit code -9)' in out
+    assert 'last' in out and 'virtual_fish_display ready' in out.split('died:')[1]   # its last log lines
+    assert 'tools/graph: virtual_fish_display died' in out
+    assert all(_gone(pids[n]) for n in ('fish_sim', 'q_agent'))
