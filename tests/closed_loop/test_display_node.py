@@ -53,10 +53,21 @@ class Rig:
         assert spin_until(self.node, lambda: any(abs(s - t) < 1e-6 for s, _, _ in self.virtual), timeout), \
             f'no /virtual/centroid stamped {t}; got {self.virtual[-3:]}'
 
-    def wait_image_at(self, t, timeout=10.0):
-        assert spin_until(self.node, lambda: any(abs(s - t) < 1e-6 for s, _ in self.images), timeout), \
-            f'no /display/image stamped {t}'
-        return [img for s, img in self.images if abs(s - t) < 1e-6][-1]
+    def image_after(self, t, timeout=15.0):
+        """(stamp, frame) of a /display/image stamped after t. Images are best effort (sensor-data
+        QoS), so a lost frame is normal: tick the clock on until one arrives."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            got = [(s, img) for s, img in self.images if s > t + 1e-6]
+            if got:
+                return got[-1]
+            if not spin_until(self.node, lambda: any(s > t + 1e-6 for s, _ in self.images), 0.5):
+                self.tick()
+        raise AssertionError(f'no /display/image stamped after {t}')
+
+    def virtual_at(self, t):
+        self.wait_virtual_at(t)
+        return [(x, y) for s, x, y in self.virtual if abs(s - t) < 1e-6][-1]
 
     def run(self, seconds, dt=0.1):
         for _ in range(int(round(seconds / dt))):
@@ -104,8 +115,8 @@ def test_action_moves_the_group_by_the_lag_law_and_no_stimulus_hides_it(display)
 
     # headless frame: the fish are drawn around the group's display position (default calibration:
     # e = 1366, g = 768, f = h = 0), and nowhere far from it
-    img = rig.wait_image_at(rig.t)
-    x, y = after[-1][1], after[-1][2]
+    t_img, img = rig.image_after(rig.t - 0.5)
+    x, y = rig.virtual_at(t_img)
     bg = img[0, 0]
     ys, xs = np.nonzero(np.any(img != bg, axis=2))
     assert len(xs) > 2000
@@ -119,7 +130,7 @@ def test_action_moves_the_group_by_the_lag_law_and_no_stimulus_hides_it(display)
     for _ in range(10):
         rig.tick()
         spin_until(rig.node, lambda: False, 0.03)
-    img = rig.wait_image_at(rig.t)
+    _, img = rig.image_after(t_hide + 0.2)
     assert (img == img[0, 0]).all() and tuple(img[0, 0]) == tuple(bg)
     spin_until(rig.node, lambda: False, 0.5)
     assert not [s for s, _, _ in rig.virtual if s > t_hide + 1e-6]
