@@ -87,16 +87,26 @@ def message_class(msgtype):
 
 
 class WriterThread(threading.Thread):
-    """Takes (topic, stamp, bytes) from a queue and writes them in batches; the ROS thread only enqueues."""
+    """Owns the bag: creates, writes, flushes and closes it in this one thread (sqlite3 objects are
+    thread-bound). The ROS thread only enqueues (topic, stamp, bytes) or calls call(fn, ...)."""
 
-    def __init__(self, writer: bagio.BagWriter):
+    def __init__(self, make_writer):
         super().__init__(name='bag-writer', daemon=True)
-        self.writer = writer
+        self.make_writer = make_writer
+        self.writer = None
         self.queue = queue.SimpleQueue()
         self.error = None
+        self.ready = threading.Event()
         self._stop_flag = threading.Event()
 
     def run(self):
+        try:
+            self.writer = self.make_writer()
+        except BaseException as err:   # noqa: BLE001 - reported by main
+            self.error = err
+            self.ready.set()
+            return
+        self.ready.set()
         try:
             while True:
                 try:
@@ -106,15 +116,36 @@ class WriterThread(threading.Thread):
                         return
                     self.writer.flush_if_due()
                     continue
-                batch = [item]
-                try:
-                    while len(batch) < 5000:
-                        batch.append(self.queue.get_nowait())
-                except queue.Empty:
-                    pass
-                self.writer.write_many(batch)
+                batch = []
+                while True:
+                    if len(item) == 4:              # a call: run it in order with the writes
+                        if batch:
+                            self.writer.write_many(batch)
+                            batch = []
+                        fn, args, future = item[1:]
+                        try:
+                            future.set_result(fn(*args))
+                        except BaseException as err:   # noqa: BLE001 - handed to the caller
+                            future.set_exception(err)
+                    else:
+                        batch.append(item)
+                    if len(batch) >= 5000:
+                        break
+                    try:
+                        item = self.queue.get_nowait()
+                    except queue.Empty:
+                        break
+                if batch:
+                    self.writer.write_many(batch)
         except Exception as err:   # noqa: BLE001 - reported by main, recording stops
             self.error = err
+
+    def call(self, fn, *args, timeout=30.0):
+        """Run fn(*args) in the writer thread after what is queued; return its result (or raise)."""
+        from concurrent.futures import Future
+        future = Future()
+        self.queue.put(('call', fn, args, future))
+        return future.result(timeout)
 
     def stop(self):
         self._stop_flag.set()
@@ -161,18 +192,18 @@ def main(argv=None) -> int:
     if out.exists():
         print(f'record: {out} exists already, not overwriting', file=sys.stderr)
         return 2
-    try:
-        writer = bagio.BagWriter(out, storage=args.storage, flush_period=args.flush_period)
-    except (bagio.BagError, OSError) as err:
-        print(f'record: cannot create bag {out}: {err}', file=sys.stderr)
+    thread = WriterThread(lambda: bagio.BagWriter(out, storage=args.storage, flush_period=args.flush_period))
+    thread.start()
+    thread.ready.wait()
+    if thread.error is not None:
+        print(f'record: cannot create bag {out}: {thread.error}', file=sys.stderr)
         return 2
+    writer = thread.writer
 
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=['record'] + raw_argv)
     node = None
-    thread = WriterThread(writer)
-    thread.start()
     start_wall = time.monotonic()
     rc = 0
     try:
@@ -191,14 +222,14 @@ def main(argv=None) -> int:
     finally:
         if node is not None:
             node.finish()
-        thread.stop()
         try:
             if node is not None:
                 writer.set_custom_data(bagio.RUN_INFO_KEY, json.dumps(node.run_info(final=True)))
-            counts = writer.close()
+            counts = thread.call(writer.close) if thread.error is None else writer.close()
         except Exception as err:   # noqa: BLE001
             print(f'record: error closing the bag: {err}', file=sys.stderr)
             counts, rc = writer.counts, 1
+        thread.stop()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
@@ -241,9 +272,9 @@ def _make_node_class():
             self.argv = ['tools/record'] + list(argv)
             self.git = git_info()
             self.last_status = time.monotonic()
-            writer.add_topic(bagio.RUN_INFO_TOPIC, 'std_msgs/msg/String',
-                             offers=[{'history': 'keep_last', 'depth': 1, 'reliability': 'reliable',
-                                      'durability': 'transient_local'}])
+            thread.call(writer.add_topic, bagio.RUN_INFO_TOPIC, 'std_msgs/msg/String',
+                        [{'history': 'keep_last', 'depth': 1, 'reliability': 'reliable',
+                          'durability': 'transient_local'}])
             self._write_run_info('start')
             self.discover()
             self.timer = self.create_timer(args.discovery_period, self.discover)
@@ -319,7 +350,7 @@ def _make_node_class():
                     self.get_logger().warning(f'{topic}: publisher type hash {theirs} differs from the '
                                               f'local {msgtype} definition ({ours})')
                     self.mismatched[topic] = {'publisher': theirs, 'local': ours}
-                self.writer.add_topic(topic, msgtype, offers=offers, rihs01=theirs)
+                self.thread.call(self.writer.add_topic, topic, msgtype, offers, theirs)
             except bagio.BagError as err:
                 self.skipped[topic] = str(err)
                 self.get_logger().warning(f'not recording {topic}: {err}')

@@ -8,6 +8,7 @@ histograms) and ints; JSON encoding of those is the caller's business (see analy
 from __future__ import annotations
 
 import math
+import warnings
 from itertools import combinations
 
 import numpy as np
@@ -55,7 +56,14 @@ def welch(left, right) -> dict:
     out = {'t': math.nan, 'p': math.nan, 'df': math.nan}
     if len(left) < 2 or len(right) < 2:
         return out
-    res = sps.ttest_ind(right, left, equal_var=False)
+    if np.ptp(left) == 0 and np.ptp(right) == 0:    # no variance at all: t is +/-inf or undefined
+        diff = float(right.mean() - left.mean())
+        if diff:
+            out['t'], out['p'] = math.copysign(math.inf, diff), 0.0
+        return out
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', RuntimeWarning)   # near-constant samples: scipy still answers
+        res = sps.ttest_ind(right, left, equal_var=False)
     out['t'], out['p'] = float(res.statistic), float(res.pvalue)
     df = getattr(res, 'df', None)
     out['df'] = float(df) if df is not None else math.nan
