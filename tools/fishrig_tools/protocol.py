@@ -24,12 +24,10 @@ import json
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -121,117 +119,49 @@ def ensure_warm_start(path, p_ignore=0.6, n_train=1_000_000, seed=0, log=print):
 # graph
 # ------------------------------------------------------------------------------------------------
 
-class _Proc:
-    def __init__(self, name, cmd, log_path, env):
-        self.name = name
-        self.cmd = cmd
-        self.tail = deque(maxlen=40)
-        self.log = open(log_path, 'w')
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, text=True, bufsize=1, env=env,
-                                     start_new_session=True)
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
+def start_graph(config, overrides, log_dir, exclude=()):
+    """Start ``config`` with fishrig_tools.graph (each node a `ros2 run` process); nested
+    ``overrides`` {node: {param: value}}; every process's output goes to log_dir/graph.log (with the
+    process name in front), not to the terminal. Returns a GraphAdapter."""
+    from fishrig_tools import graph as graph_mod
 
-    def _read(self):
-        for line in self.proc.stdout:
-            self.tail.append(line.rstrip('\n'))
+    log_dir = Path(log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    flat = {f'{node}.{k}': v for node, params in overrides.items() for k, v in params.items()}
+    logfile = open(log_dir / 'graph.log', 'a', buffering=1)
+    lock = threading.Lock()
+
+    def log(line):
+        with lock:
             try:
-                self.log.write(line)
-                self.log.flush()
+                logfile.write(line + '\n')
             except ValueError:
                 pass
-
-    def output(self):
-        return '\n'.join(self.tail)
-
-    def stop(self, timeout=10.0):
-        if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGINT)
-                self.proc.wait(timeout)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                try:
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                self.proc.wait(5)
-        self.reader.join(2)
-        self.log.close()
-        return self.proc.returncode
-
-
-class FallbackGraph:
-    """Minimal stand-in for fishrig_tools.graph (start_graph(config, overrides) -> handle): the `sim`
-    configuration as separate `ros2 run` processes."""
-
-    NODES = [('fish_sim', 'fish_sim', 'sim_node'), ('virtual_fish_display', 'virtual_fish_display', 'display_node'),
-             ('q_agent', 'q_agent', 'agent_node')]
-    DEFAULTS = {
-        'fish_sim': {'output': 'centroid', 'publish_clock': True, 'rate': 10.0},
-        'virtual_fish_display': {'output': 'none', 'use_sim_time': True, 'frame_rate': 10.0,
-                                 'inv_tau_virtual': 1.0},
-        'q_agent': {'use_sim_time': True},
-    }
-
-    def __init__(self, config, overrides, log_dir):
-        if config != 'sim':
-            raise UsageError(f'--config {config}: only "sim" is available until tools/graph lands')
-        self.procs = []
-        log_dir = Path(log_dir)
-        log_dir.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ)
-        for name, pkg, exe in self.NODES:
-            params = dict(self.DEFAULTS.get(name, {}))
-            params.update(overrides.get(name, {}))
-            cmd = ['ros2', 'run', pkg, exe, '--ros-args']
-            for k, v in params.items():
-                cmd += ['-p', f'{k}:={_param_text(v)}']
-            self.procs.append(_Proc(name, cmd, log_dir / f'{name}.log', env))
-
-    def dead(self):
-        return [(p.name, p.proc.returncode, p.output()) for p in self.procs if p.proc.poll() is not None]
-
-    def stop(self):
-        codes = {}
-        for p in reversed(self.procs):
-            codes[p.name] = p.stop()
-        return codes
-
-
-def _param_text(v):
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    return str(v)
-
-
-def start_graph(config, overrides, log_dir):
-    """The graph engineer's fishrig_tools.graph.start_graph if present, else FallbackGraph."""
     try:
-        from fishrig_tools import graph as graph_mod
-    except ImportError:
-        graph_mod = None
-    if graph_mod is not None and hasattr(graph_mod, 'start_graph'):
-        return GraphAdapter(graph_mod.start_graph(config, overrides=overrides, log_dir=log_dir))
-    return FallbackGraph(config, overrides, log_dir)
+        handle = graph_mod.start_graph(config, overrides=flat, log=log, exclude=exclude)
+    except graph_mod.GraphError as err:
+        logfile.close()
+        raise UsageError(f'--config {config}: {err}') from None
+    return GraphAdapter(handle, logfile)
 
 
 class GraphAdapter:
-    """Uniform .dead() / .stop() over whatever fishrig_tools.graph returns."""
+    """.dead() -> [(name, exit description, report text)], .stop() -> {name: (code, killed)}."""
 
-    def __init__(self, handle):
+    def __init__(self, handle, logfile=None):
         self.h = handle
+        self.logfile = logfile
 
     def dead(self):
-        h = self.h
-        if hasattr(h, 'dead'):
-            return list(h.dead())
-        if hasattr(h, 'poll'):
-            return list(h.poll() or [])
-        return []
+        return [(p.name, p.describe_exit(), p.report()) for p in self.h.check()]
 
     def stop(self):
-        return self.h.stop()
+        try:
+            return self.h.stop()
+        finally:
+            if self.logfile is not None:
+                self.logfile.close()
+                self.logfile = None
 
 
 # ------------------------------------------------------------------------------------------------
@@ -426,6 +356,9 @@ def build_parser():
     p.add_argument('--stall-timeout', type=float, default=30.0,
                    help='wall seconds without an /agent/step before the run is declared stalled (default 30)')
     p.add_argument('--startup-timeout', type=float, default=60.0, help='wall seconds to wait for the first step')
+    p.add_argument('--domain-id', default='auto',
+                   help='ROS_DOMAIN_ID of the run: auto (default) = $ROS_DOMAIN_ID if set, else a random '
+                        'private id in 101..199 with localhost-only discovery, so concurrent runs never mix')
     p.add_argument('--no-analysis', action='store_true', help='skip tools/analyze')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     return p
@@ -461,8 +394,28 @@ def prepare_out(out, force):
     return out
 
 
+def choose_domain(spec, environ=os.environ):
+    """The ROS domain of the run (sets ROS_DOMAIN_ID / discovery range in ``environ``)."""
+    if spec == 'auto':
+        if environ.get('ROS_DOMAIN_ID'):
+            return int(environ['ROS_DOMAIN_ID'])
+        import random
+        dom = random.SystemRandom().randrange(101, 200)
+        environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    else:
+        try:
+            dom = int(spec)
+        except ValueError:
+            raise UsageError(f'--domain-id {spec!r}: expected auto or an integer 0..232') from None
+        if not 0 <= dom <= 232:
+            raise UsageError(f'--domain-id {dom}: expected 0..232')
+    environ['ROS_DOMAIN_ID'] = str(dom)
+    return dom
+
+
 def run(args, log=print):
     check_args(args)
+    domain = choose_domain(args.domain_id)
     plan, k_used = make_plan(args.train_steps, args.eval_steps, args.rest_steps, args.switch_every,
                              args.steps_scale)
     overrides_extra = parse_sets(args.set)
@@ -503,7 +456,7 @@ def run(args, log=print):
 
     meta = {'tool': 'fishrig protocol', 'created': dt.datetime.now(dt.timezone.utc).isoformat(),
             'command': ['tools/protocol'] + list(args._argv), 'git': git_revision(),
-            'config': args.config, 'seed': args.seed, 'speedup': args.speedup, 'steps_scale': args.steps_scale,
+            'config': args.config, 'ros_domain_id': domain, 'seed': args.seed, 'speedup': args.speedup, 'steps_scale': args.steps_scale,
             'p_ignore': args.p_ignore, 'switch_every': k_used, 'switch_every_requested': args.switch_every,
             'virtual_state_source': args.virtual_state_source,
             'warm_start': {'path': str(q_path) if q_path else None, 'how': q_how,
@@ -519,7 +472,8 @@ def run(args, log=print):
     rclpy.init(args=['fishrig_protocol'])
     driver = None
     try:
-        log(f'protocol: starting graph {args.config!r} (speed-up {args.speedup:g}x, seed {args.seed})')
+        log(f'protocol: starting graph {args.config!r} (speed-up {args.speedup:g}x, seed {args.seed}, '
+            f'ROS_DOMAIN_ID={domain})')
         graph = start_graph(args.config, overrides, out / 'logs')
         driver = make_driver(use_sim_time=True)
         executor = SingleThreadedExecutor()
@@ -535,9 +489,7 @@ def run(args, log=print):
         def check_health():
             dead = graph.dead()
             if dead:
-                name, code, tail = dead[0]
-                lines = '\n'.join(('    ' + ln) for ln in str(tail).splitlines()[-12:])
-                raise ProtocolError(f'process {name} died (exit code {code}); its last output:\n{lines}')
+                raise ProtocolError(dead[0][2])
 
         # wait for the loop to run (the agent steps in no_stimulus until the first phase)
         deadline = time.monotonic() + args.startup_timeout

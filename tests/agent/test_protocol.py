@@ -1,0 +1,60 @@
+"""tools/protocol end to end, scaled down: the real graph (fish_sim, display, q_agent) at high speed-up,
+phase-exact bags and the analysis report."""
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_protocol_quick_run_leaves_bags_and_analysis(tmp_path):
+    out = tmp_path / 'run'
+    cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--steps-scale', '0.05', '--speedup', '30',
+           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress',
+           '--switch-every', '10', '--seed', '3']
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=220)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+    from fishrig_tools import bagio
+    plan = {'train': ('train', 90), 'learned': ('learned', 45), 'stay_at_edge': ('stay_at_edge', 45),
+            'no_stimulus': ('no_stimulus', 45)}
+    for phase, (mode, n) in plan.items():
+        bag = bagio.read_bag(out / phase)
+        steps = bag.deserialize('/agent/step')
+        assert len(steps) == n, phase
+        msgs = [m for _, m in steps]
+        assert {m.mode for m in msgs} == {mode}, phase
+        assert [m.episode_step for m in msgs] == list(range(n)), phase      # exactly the phase, in order
+        assert {m.direction for m in msgs} == {1, -1}, phase                # K = 10: both directions
+        actions = bag.deserialize('/agent/action') if '/agent/action' in bag.topics() else []
+        if mode == 'no_stimulus':
+            assert actions == [] and all(m.w_virtual == -1 for m in msgs)
+            # no virtual fish exist: the display publishes no /virtual/centroid during the phase
+            virt = bag.deserialize('/virtual/centroid') if '/virtual/centroid' in bag.topics() else []
+            assert len(virt) <= 2, f'{len(virt)} /virtual/centroid messages during no_stimulus'
+        else:
+            assert abs(len(actions) - n) <= 2
+        assert bag.run_info().get('phase') == phase
+    assert not (out / 'rest_before_learned').exists()
+
+    res = json.loads((out / 'analysis' / 'results.json').read_text())
+    for cond in ('learned', 'stay_at_edge', 'no_stimulus'):
+        c = res['conditions'][cond]
+        assert c['n_left'] + c['n_right'] == 45 and c['n_left'] > 0 and c['n_right'] > 0
+    assert 'train' in res['training']
+    meta = json.loads((out / 'protocol.json').read_text())
+    assert [p['phase'] for p in meta['phases']] == ['train', 'rest_before_learned', 'learned',
+                                                    'rest_before_stay_at_edge', 'stay_at_edge',
+                                                    'rest_before_no_stimulus', 'no_stimulus']
+    assert 'Welch' in proc.stdout and 'learned' in proc.stdout
+    assert (out / 'q_checkpoint.npz').exists()
+
+
+def test_protocol_refuses_bad_arguments(tmp_path):
+    proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--out', str(tmp_path / 'x'), '--speedup', '0'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and 'speedup' in proc.stderr and 'Traceback' not in proc.stderr
