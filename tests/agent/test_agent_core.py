@@ -91,6 +91,16 @@ def test_tick_reports_missed_boundaries_and_recovery():
     assert steps[0].after_gap and not steps[0].learned and steps[1].learned
 
 
+def test_clock_jumping_back_restarts_step_timing():
+    core = make(mode='train')
+    feed(core, 50.0, xv=0.5)
+    core._test_t = 0.0                      # a restarted sim: time starts again at 0
+    steps = feed(core, 3.0, xv=0.5)
+    assert [s.boundary for s in steps] == [0, 1, 2]
+    assert steps[0].after_gap and not steps[0].learned and steps[1].learned
+    assert core.clock_resets == 1
+
+
 def test_nan_centroid_is_ignored():
     core = make(mode='stay_at_edge')
     rec, missed = core.on_centroid(float('nan'), 0.5, 0.0, 0.0)

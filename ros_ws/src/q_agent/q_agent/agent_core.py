@@ -14,7 +14,8 @@ Step-boundary rule
     ``stale_timeout`` relative to the node clock on arrival (delayed data) are ignored as well.
 Missed boundaries
     No action, no learning, the node logs a throttled warning; the next step taken is marked as
-    following a gap, so no Q update spans it (the transition (s_n, a_n, r_{n+1}, s_{n+1}) needs
+    following a gap, so no Q update spans it (likewise after the clock jumps back by more than a
+    step, e.g. a restarted sim: the step timing restarts) (the transition (s_n, a_n, r_{n+1}, s_{n+1}) needs
     consecutive boundaries k and k+1). Recovery is automatic.
 Q-learning
     On a train-mode step n+1 whose predecessor n was a train-mode step at the previous boundary, with
@@ -187,6 +188,7 @@ class AgentCore:
         self.steps_since_switch = 0
         self.updates = 0
         self.missed_total = 0
+        self.clock_resets = 0
         self._last_boundary = None        # boundary index of the last step taken
         self._checked_boundary = None     # highest boundary already judged (taken or missed)
         self._prev: _Prev | None = None
@@ -249,6 +251,12 @@ class AgentCore:
         if now - t > self.config.stale_timeout:
             return None, []                       # delayed message: stale for any boundary
         k = self.boundary_of(t)
+        if self._checked_boundary is not None and k < self._checked_boundary - 1:
+            # the clock went back (sim restarted, bag replay): restart the step timing; the next
+            # step follows a gap, so nothing is learned across the jump
+            self.clock_resets += 1
+            self._checked_boundary = None
+            self._prev = None
         if self._checked_boundary is not None and k <= self._checked_boundary:
             return None, []                       # this boundary already has its step (or was missed)
         missed = []

@@ -158,7 +158,11 @@ class AgentNode(Node):
 
     def _on_centroid(self, msg):
         self._last_centroid_wall = time.monotonic()
+        resets = self.core.clock_resets
         rec, missed = self.core.on_centroid(msg.point.x, msg.point.y, self._stamp(msg), self._now())
+        if self.core.clock_resets != resets:
+            self.get_logger().warning('the clock went back (sim restarted?): step timing restarted, '
+                                      'no learning across the jump')
         if missed:
             self._report_missed(missed)
         if rec is None:
