@@ -303,8 +303,16 @@ def _make_node_class():
                                    self.writer.store.serialize_cdr(String(data=json.dumps(info)), 'std_msgs/msg/String')))
 
         def _now(self):
-            ns = self.get_clock().now().nanoseconds
-            return ns if ns > 0 else time.time_ns()
+            # ROS time (sim time with --use-sim-time); before the first /clock (or after the context
+            # was shut down) the last ROS time seen, else wall time.
+            try:
+                ns = self.get_clock().now().nanoseconds
+            except Exception:   # noqa: BLE001 - clock unusable after shutdown
+                ns = 0
+            if ns > 0:
+                self._last_ns = ns
+                return ns
+            return getattr(self, '_last_ns', 0) or time.time_ns()
 
         # ---------------------------------------------------------------- discovery
         def discover(self):
