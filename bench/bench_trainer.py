@@ -9,6 +9,7 @@ is the fairer one-core figure. Targets: >= 15 M steps/s, ratio >= 100x, grid < 2
 """
 
 import argparse
+import resource
 import subprocess
 import sys
 import tempfile
@@ -57,9 +58,13 @@ def main(argv=None):
     if not args.skip_grid:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
+            ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             subprocess.run([str(ROOT / 'tools' / 'sim_study'), '--paper', '--jobs', '2', '--out', tmp,
                             '--no-progress'], check=True, stdout=subprocess.DEVNULL)
             grid_wall = time.perf_counter() - t0
+            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            grid_cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
+            load = open('/proc/loadavg').read().split()[0] if Path('/proc/loadavg').exists() else '?'
 
     print(f'fast trainer (heading state): {head_cpu / 1e6:.1f} M steps/s (cpu)')
     print(f'fast trainer: {fast_cpu / 1e6:.1f} M learning steps/s on one core (cpu time; wall {fast_wall / 1e6:.1f} M/s)'
@@ -67,6 +72,8 @@ def main(argv=None):
     print(f'reference: {ref_cpu / 1e3:.1f} k learning steps/s (cpu time; wall {ref_wall / 1e3:.1f} k/s)')
     print(f'ratio fast/reference: {fast_cpu / ref_cpu:.0f}x  [target >= 100]')
     if grid_wall is not None:
+        print(f'full --paper grid: {grid_cpu:.1f} CPU-s in total (= {grid_cpu / 2:.1f} s on 2 idle cores); '
+              f'load average during the run {load}')
         print(f'full --paper grid, --jobs 2: {grid_wall:.1f} s wall (incl. start-up and outputs)  [target < 20]')
     else:
         print('full --paper grid: skipped (--skip-grid)')
