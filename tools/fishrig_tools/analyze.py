@@ -272,7 +272,8 @@ def analyze_paths(paths=(), out_dir='analysis', *, conditions=None, bins=20, ste
             figs[f'hist_{name}'] = plots.histograms(name, res, edges, out, formats)
     bvals = {n: r['bhattacharyya'] for n, r in results['conditions'].items()}
     if bvals:
-        figs['bhattacharyya'] = plots.bhattacharyya_bars(bvals, out, formats)
+        sizes = {n: (r['n_left'], r['n_right']) for n, r in results['conditions'].items()}
+        figs['bhattacharyya'] = plots.bhattacharyya_bars(bvals, out, formats, sizes)
     for name, s in trains.items():
         if len(s):
             figs[f'learning_curve_{name}'] = plots.learning_curve(name, s, window, out, formats)

@@ -94,8 +94,10 @@ def histograms(name, result, edges, out_dir, formats=('png', 'svg')) -> list[str
     return save(fig, out_dir, f'hist_{name}', formats)
 
 
-def bhattacharyya_bars(values: dict, out_dir, formats=('png', 'svg')) -> list[str]:
-    """Fig. 12: Bhattacharyya distance between the left/right histograms per condition."""
+def bhattacharyya_bars(values: dict, out_dir, formats=('png', 'svg'), sizes=None) -> list[str]:
+    """Fig. 12: Bhattacharyya distance between the left/right histograms per condition.
+
+    sizes: {name: (n_left, n_right)} shown under the condition names."""
     names = list(values)
     if not names:
         return []
@@ -112,9 +114,10 @@ def bhattacharyya_bars(values: dict, out_dir, formats=('png', 'svg')) -> list[st
             ax.text(i, v, f'{v:.3f}', ha='center', va='bottom', fontsize=8)
         else:
             ax.text(i, 0.02 * top, 'n/a', ha='center', va='bottom', fontsize=8)
-    ax.set_xticks(range(len(names)), names)
+    labels = [f'{n}\n(n = {sizes[n][0]} / {sizes[n][1]})' if sizes and n in sizes else n for n in names]
+    ax.set_xticks(range(len(names)), labels)
     ax.set_ylabel('Bhattacharyya distance $D_B$')
-    ax.set_xlabel('condition')
+    ax.set_xlabel('condition (n = steps guiding left / right)' if sizes else 'condition')
     ax.set_ylim(0, top * 1.3)
     ax.set_xlim(-0.6, len(names) - 0.4)
     fig.tight_layout()
