@@ -1,0 +1,53 @@
+"""Tracker accuracy on frames rendered by fish_sim.camera_view, whose ground truth is known."""
+
+import numpy as np
+import pytest
+
+from fish_tracker.pipeline import Tracker
+
+
+@pytest.fixture(scope='module')
+def tracker(sim_rig, trained):
+    return Tracker(sim_rig.background, trained[1], threshold=40.0, opening_iterations=2, kernel_size=3,
+                   calibration=sim_rig.cal)
+
+
+def test_centroid_error_below_001_including_overlaps(sim_rig, tracker):
+    rng = np.random.default_rng(11)
+    errors, overlaps = [], 0
+    for k in range(120):
+        school = tuple(rng.uniform(0.06, 0.94, 2))
+        if k % 2:   # virtual fish on top of / right next to the real ones
+            virtual = (school[0] + rng.uniform(-0.03, 0.03), school[1] + rng.uniform(-0.03, 0.03))
+        else:
+            virtual = tuple(rng.uniform(0.05, 0.95, 2))
+        sim_rig.view.step_fish()
+        img, truth = sim_rig.view.render(sim_rig.display(virtual, seed=k), school)
+        assert truth is not None
+        result = tracker.process(img)
+        assert result.centroid is not None, f'frame {k}: real fish visible but no centroid'
+        errors.append(np.hypot(result.centroid[0] - truth[0], result.centroid[1] - truth[1]))
+        if k % 2:
+            # count frames where virtual sprites really overlap the real fish in the image
+            bg_only, _ = sim_rig.view.render(sim_rig.display(virtual, seed=k), None)
+            fish = sim_rig.view.fish_mask(school) > 0
+            d = bg_only.astype(int) - sim_rig.background.astype(int)
+            sprite = np.einsum('ijk,ijk->ij', d, d) > 40 ** 2
+            overlaps += bool((fish & sprite).any())
+    assert overlaps >= 20
+    assert max(errors) < 0.01, f'max error {max(errors):.4f}'
+
+
+def test_virtual_fish_alone_never_produce_a_centroid(sim_rig, tracker):
+    rng = np.random.default_rng(12)
+    for k in range(40):
+        img, truth = sim_rig.view.render(sim_rig.display(tuple(rng.uniform(0.05, 0.95, 2)), seed=100 + k), None)
+        assert truth is None
+        result = tracker.process(img)
+        assert result.n_foreground > 0            # the sprites are seen ...
+        assert result.centroid is None            # ... but not taken for fish
+
+
+def test_fish_leaving_the_view_give_no_centroid(sim_rig, tracker):
+    img, truth = sim_rig.view.render(sim_rig.display(None), (-0.5, -0.5))
+    assert truth is None and tracker.process(img).centroid is None
