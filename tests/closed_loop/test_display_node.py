@@ -149,10 +149,24 @@ def test_action_moves_the_group_by_the_lag_law_and_no_stimulus_hides_it(display)
     (dict(output='headless', calibration='/nonexistent/cal.yaml'), 'calibration'),
     (dict(num_cells=1), 'num_cells'),
     (dict(frame_rate='fast'), 'frame_rate'),
+    (dict(output='window', monitor=7), 'monitor'),          # SDL's dummy driver has one display
+    (dict(output='headless', stimulus='fish', sprite='/nonexistent.png'), 'sprite'),
 ])
 def test_bad_parameters_are_refused_at_start(processes, params, expect):
     proc = processes.ros2_run('virtual_fish_display', 'display_node', params={'output': 'none', **params})
     rc = proc.proc.wait(30)
     assert rc != 0
     assert f'bad parameter {expect}' in proc.output, proc.output
+    assert 'Traceback' not in proc.output
+
+
+def test_window_output_runs_on_sdl_dummy_and_stops_cleanly(processes, rclpy_node):
+    proc = processes.ros2_run('virtual_fish_display', 'display_node', params=dict(
+        output='window', frame_rate=20.0, stimulus='dots'), env={'SDL_VIDEODRIVER': 'dummy'})
+    proc.wait_for_output('virtual_fish_display ready')
+    got = []
+    rclpy_node.create_subscription(PointStamped, '/virtual/centroid', got.append, 10)
+    assert spin_until(rclpy_node, lambda: len(got) >= 5, 20), proc.output
+    assert (got[-1].point.x, got[-1].point.y) == (0.5, 0.5)
+    assert proc.stop() == 0, proc.output                 # SIGINT: a normal stop, no traceback
     assert 'Traceback' not in proc.output
