@@ -39,11 +39,13 @@ class Listener:
 
 def test_clock_speedup_stamps_range_and_seeded_reproducibility(processes, rclpy_node):
     sims = {'sim_a': 7, 'sim_b': 7, 'sim_c': 8}
+    lis = {name: Listener(rclpy_node, name) for name in sims}      # listening before the sims start
     for name, seed in sims.items():
-        start_sim(processes, name, seed).wait_for_output('fish_sim ready')
-    lis = {name: Listener(rclpy_node, name) for name in sims}
-    assert spin_until(rclpy_node, lambda: all(len(v.centroids) > 150 for v in lis.values()), 30)
+        start_sim(processes, name, seed)
     a, b, c = (lis[n] for n in sims)
+    # each sim's time starts at 0 when it starts: wait until the stamp ranges overlap enough
+    assert spin_until(rclpy_node, lambda: min(len(set(a.centroids) & set(b.centroids)),
+                                              len(set(a.centroids) & set(c.centroids))) > 150, 40)
 
     # /clock: never faster than asked; not far slower either (the machine is shared, so loosely)
     (w0, s0), (w1, s1) = a.clock[5], a.clock[-1]
@@ -51,8 +53,9 @@ def test_clock_speedup_stamps_range_and_seeded_reproducibility(processes, rclpy_
     assert 0.3 * SPEEDUP < ratio < 1.15 * SPEEDUP, ratio
     # sim time steps by exactly 1/rate and every centroid is stamped with a /clock time
     times = [s for _, s in a.clock]
-    steps = {round(t1 - t0, 6) for t0, t1 in zip(times, times[1:])}
-    assert steps == {0.1}, steps
+    steps = [round((t1 - t0) * 10, 6) for t0, t1 in zip(times, times[1:])]
+    assert all(k >= 1 and k == int(k) for k in steps), steps      # (this listener may miss a few)
+    assert steps.count(1.0) > 0.9 * len(steps)
     assert all(abs(t * 10 - round(t * 10)) < 1e-6 for t in a.centroids)
 
     for lst in (a, b, c):
