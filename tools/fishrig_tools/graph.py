@@ -330,7 +330,7 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
 
 # --- command line ----------------------------------------------------------------------------
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog='tools/graph', description=__doc__.split('\n\n')[0],
+    parser = argparse.ArgumentParser(prog='tools/graph', description=__doc__.split('Python API')[0].strip(),
                                      epilog='Configurations: ' + (', '.join(available_configs()) or 'none'),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('config', nargs='?', help='configuration name (config/graph/NAME.yaml) or YAML path')
