@@ -2,9 +2,11 @@
 
 For each speed-up: start the real graph (fish_sim publishing /clock, virtual_fish_display output
 none, q_agent mode learned; separate `ros2 run` processes), let it warm up, then count for
---seconds wall seconds what arrives in this process: agent steps (/agent/step), school and virtual
-centroids, and sim seconds (/clock). Baseline measured in the same run: the sim alone (no display,
-no agent) at the highest speed-up. Last lines: the figures and the ratio to the 50 steps/s target.
+--seconds wall seconds the agent's steps (/agent/step: 1 message per sim second, so this listener
+adds little load); sim seconds come from the steps' stamps (sim time of the centroid each step was
+taken on), missed steps = sim seconds - steps. Baseline measured in the same run: the sim alone (no
+display, no agent) at the highest speed-up, its sim rate from /clock (best effort, depth 1).
+Last lines: the figures and the ratio to the 50 steps/s target.
 
   scripts/with-env python bench/closed_loop_rates.py [--speedups 25 50 75] [--seconds 8]
 """
@@ -24,49 +26,46 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 import rclpy  # noqa: E402
 from fish_msgs.msg import AgentStep  # noqa: E402
 from fishrig_tools.graph import start_graph  # noqa: E402
-from geometry_msgs.msg import PointStamped  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
 
 class Counter:
     def __init__(self, node):
-        self.n = {'step': 0, 'school': 0, 'virtual': 0}
-        self.clock = None
-        self.steps = []
+        self.stamps = []
+        self.clock = []
         node.create_subscription(AgentStep, '/agent/step', self._step, 100)
-        node.create_subscription(PointStamped, '/school/centroid', lambda m: self._inc('school'), 100)
-        node.create_subscription(PointStamped, '/virtual/centroid', lambda m: self._inc('virtual'), 100)
-        node.create_subscription(Clock, '/clock', self._clock, 10)
-
-    def _inc(self, k):
-        self.n[k] += 1
+        node.create_subscription(Clock, '/clock', self._clock, QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
 
     def _step(self, m):
-        self.n['step'] += 1
-        self.steps.append(m.step)
+        self.stamps.append((time.monotonic(), m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))
 
     def _clock(self, m):
-        self.clock = m.clock.sec + m.clock.nanosec * 1e-9
+        self.clock.append((time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9))
 
     def reset(self):
-        self.n = dict.fromkeys(self.n, 0)
-        self.steps = []
+        self.stamps, self.clock = [], []
 
 
-def measure(node, ex, counter, seconds, warmup=3.0):
+def measure(ex, counter, seconds, warmup=3.0):
     end = time.monotonic() + warmup
     while time.monotonic() < end:
         ex.spin_once(timeout_sec=0.05)
     counter.reset()
-    c0, t0 = counter.clock or 0.0, time.monotonic()
+    t0 = time.monotonic()
     while time.monotonic() - t0 < seconds:
         ex.spin_once(timeout_sec=0.05)
-    wall = time.monotonic() - t0
-    sim = (counter.clock or 0.0) - c0
-    rates = {k: v / wall for k, v in counter.n.items()}
-    rates['sim_rate'] = sim / wall
-    rates['missed'] = max(0, int(round(sim)) - counter.n['step'])
-    return rates
+    out = {}
+    for key, series in (('steps', counter.stamps), ('clock', counter.clock)):
+        if len(series) >= 2:
+            (w0, s0), (w1, s1) = series[0], series[-1]
+            out[key + '_sim_rate'] = (s1 - s0) / (w1 - w0)
+    out['steps_per_s'] = len(counter.stamps) / seconds
+    if len(counter.stamps) >= 2:
+        sim = counter.stamps[-1][1] - counter.stamps[0][1]
+        out['missed'] = max(0, int(round(sim)) + 1 - len(counter.stamps))
+    return out
 
 
 def main():
@@ -83,24 +82,25 @@ def main():
     top = max(args.speedups)
     with start_graph('sim', overrides={'fish_sim.speedup': top}, log=None,
                      exclude=('virtual_fish_display', 'q_agent')) as g:
-        base = measure(node, ex, counter, args.seconds)
+        base = measure(ex, counter, args.seconds)
         assert not g.check(), [p.report() for p in g.check()]
-    print(f'baseline sim alone @{top:g}x: centroids/s={base["school"]:.0f} sim_rate={base["sim_rate"]:.1f}x')
+    print(f'baseline sim alone @{top:g}x: sim_rate={base["clock_sim_rate"]:.1f}x')
     for s in args.speedups:
         with start_graph('sim', overrides={'fish_sim.speedup': s, 'q_agent.log_every': 0}, log=None) as g:
-            r = measure(node, ex, counter, args.seconds)
+            r = measure(ex, counter, args.seconds)
             dead = g.check()
             assert not dead, [p.report() for p in dead]
         results[s] = r
-        print(f'graph @{s:g}x: steps/s={r["step"]:.1f} centroids/s={r["school"]:.0f} '
-              f'virtual/s={r["virtual"]:.0f} sim_rate={r["sim_rate"]:.1f}x missed_steps={r["missed"]}')
+        print(f'graph @{s:g}x: steps/s={r["steps_per_s"]:.1f} sim_rate={r.get("steps_sim_rate", 0):.1f}x '
+              f'missed_steps={r.get("missed", 0)} ({r.get("missed", 0) / max(1, r["steps_per_s"] * args.seconds):.1%})')
     node.destroy_node()
     rclpy.try_shutdown()
-    best = max(results.values(), key=lambda r: r['step'])
+    best = max(results.values(), key=lambda r: r['steps_per_s'])
     at_top = results[top]
-    print(f'sim_rate with display+agent / sim alone @{top:g}x: {at_top["sim_rate"] / base["sim_rate"]:.2f}')
-    print(f'steps/s @{top:g}x = {at_top["step"]:.1f} (target 50: ratio {at_top["step"] / 50:.2f}); '
-          f'best {best["step"]:.1f}')
+    print(f'sim_rate with display+agent / sim alone @{top:g}x: '
+          f'{at_top.get("steps_sim_rate", 0) / base["clock_sim_rate"]:.2f}')
+    print(f'steps/s @{top:g}x = {at_top["steps_per_s"]:.1f} (target 50: ratio {at_top["steps_per_s"] / 50:.2f}); '
+          f'best {best["steps_per_s"]:.1f}')
     return 0
 
 
