@@ -8,7 +8,7 @@ from fish_tracker.pipeline import Tracker
 
 @pytest.fixture(scope='module')
 def tracker(sim_rig, trained):
-    return Tracker(sim_rig.background, trained[1], threshold=40.0, opening_iterations=2, kernel_size=3,
+    return Tracker(sim_rig.background, trained[1], threshold=40.0, opening_iterations=2, kernel_size=5,
                    calibration=sim_rig.cal)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 
 class CameraView:
-    def __init__(self, calibration, size=None, n_fish=3, fish_length=0.06, spread=0.04, noise=3.0,
+    def __init__(self, calibration, size=None, n_fish=3, fish_length=0.12, spread=0.06, noise=3.0,
                  blur_sigma=0.7, gain=0.95, outside_colour=(40, 40, 40), seed=None):
         """size = (width, height) rendered; default the calibration's camera_size. Lengths in viewport x units."""
         self.cal = calibration

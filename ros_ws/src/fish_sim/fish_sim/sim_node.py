@@ -103,9 +103,13 @@ class SimNode(Node):
     def _emit(self, stamp):
         self.output.publish(stamp, self.core)
         if self._truth_pub is not None:
+            # image output: the truth is the centroid of the real-fish pixels it drew (None: none visible)
+            xy = self.output.truth if hasattr(self.output, 'truth') else self.core.model.position
+            if xy is None:
+                return
             m = self._truth
             m.header.stamp = stamp
-            m.point.x, m.point.y = self.core.model.position
+            m.point.x, m.point.y = xy
             self._truth_pub.publish(m)
 
     def _on_wall_tick(self):

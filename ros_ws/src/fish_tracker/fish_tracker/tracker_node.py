@@ -1,5 +1,6 @@
 """Thin ROS wrapper of the tracker pipeline: /camera/image_raw -> /school/centroid (viewport frame)."""
 
+import os
 import sys
 import time
 
@@ -19,6 +20,16 @@ from .pipeline import FrameError, Tracker, load_background
 
 class StartupError(Exception):
     pass
+
+
+def resolve_path(path):
+    """A relative path that does not exist from the working directory is tried under $FISHRIG_ROOT
+    (graph configurations name files like config/sim/background.png)."""
+    if path and not os.path.isabs(path) and not os.path.exists(path) and os.environ.get('FISHRIG_ROOT'):
+        candidate = os.path.join(os.environ['FISHRIG_ROOT'], path)
+        if os.path.exists(candidate):
+            return candidate
+    return path
 
 
 class TrackerNode(Node):
@@ -47,7 +58,7 @@ class TrackerNode(Node):
             description='seconds between diagnostic summaries and between repeated frame errors',
             floating_point_range=[FloatingPointRange(from_value=0.1, to_value=3600.0, step=0.0)]))
         g = lambda name: self.get_parameter(name).value  # noqa: E731
-        bg_path = g('background_file')
+        bg_path = resolve_path(g('background_file'))
         if not bg_path:
             raise StartupError('parameter background_file is required (a PNG written by tools/background)')
         try:
@@ -57,13 +68,13 @@ class TrackerNode(Node):
         lut = None
         if g('lut_file'):
             try:
-                lut = ColourLut.load(g('lut_file'))
+                lut = ColourLut.load(resolve_path(g('lut_file')))
             except ModelError as err:
                 raise StartupError(f'parameter lut_file: {err}') from None
         calibration = None
         if g('calibration_file'):
             try:
-                calibration = load_calibration(g('calibration_file'))
+                calibration = load_calibration(resolve_path(g('calibration_file')))
             except CalibrationError as err:
                 raise StartupError(f'parameter calibration_file: {err}') from None
         else:

@@ -1,0 +1,44 @@
+description: >-
+  The real rig: camera (V4L2/UVC) -> tracker -> agent -> display window behind the tank, on the
+  wall clock. Needs tools/calibrate, tools/background and tools/train_classifier run first (files
+  under config/rig/ and config/calibration.yaml).
+use_sim_time: false
+
+record:
+  args: []
+
+nodes:
+  - name: fish_camera
+    package: fish_camera
+    executable: camera_node
+    parameters:
+      source: /dev/video0
+      fps: 10.0                # paper 2.3: 10 fps
+      width: 1280              # paper's FLIR Flea3: 1280x1080 (refused settings are logged)
+      height: 1080
+      frame_id: camera
+
+  - name: fish_tracker
+    package: fish_tracker
+    executable: tracker_node
+    parameters:
+      background_file: config/rig/background.png
+      lut_file: config/rig/classifier_lut.npz
+      calibration_file: config/calibration.yaml
+      threshold: 40.0
+      opening_iterations: 2
+      kernel_size: 3
+
+  - name: virtual_fish_display
+    package: virtual_fish_display
+    executable: display_node
+    parameters:
+      output: window           # full screen on the display behind the tank
+      frame_rate: 30.0
+      num_cells: 10
+
+  - name: q_agent
+    package: q_agent
+    executable: agent_node
+    parameters:
+      mode: learned
