@@ -93,11 +93,12 @@ class Tracker:
         if pts is None:
             return np.empty((0, 2), np.int32), np.empty((0, 3), np.uint8)
         pts = pts.reshape(-1, 2)
-        x, y = pts[:, 0], pts[:, 1]
-        d = diff[y, x].astype(np.int32)
+        flat = pts[:, 1] * self.width + pts[:, 0]
+        d = np.take(diff.reshape(-1, 3), flat, axis=0).astype(np.int32)
         keep = np.einsum('ij,ij->i', d, d) > self.threshold ** 2
-        pts = pts[keep]
-        return pts, frame[pts[:, 1], pts[:, 0]]
+        if not keep.all():
+            pts, flat = pts[keep], flat[keep]
+        return pts, np.take(frame.reshape(-1, 3), flat, axis=0)
 
     # --- all steps ------------------------------------------------------------------------------
     def process(self, frame, want_mask=False):
@@ -114,8 +115,9 @@ class Tracker:
             result.mask = np.zeros((self.height, self.width), np.uint8)
         if not len(real):
             return result
-        x0, y0 = np.maximum(real.min(axis=0) - self.margin, 0)
-        x1, y1 = np.minimum(real.max(axis=0) + self.margin + 1, (self.width, self.height))
+        bx, by, bw, bh = cv2.boundingRect(np.ascontiguousarray(real, dtype=np.int32).reshape(-1, 1, 2))
+        x0, y0 = max(bx - self.margin, 0), max(by - self.margin, 0)
+        x1, y1 = min(bx + bw + self.margin, self.width), min(by + bh + self.margin, self.height)
         roi = np.zeros((y1 - y0, x1 - x0), np.uint8)
         roi[real[:, 1] - y0, real[:, 0] - x0] = 255
         if self.opening_iterations:
