@@ -122,7 +122,7 @@ def test_node_publishes_a_file_then_exits_zero(processes, rclpy_node, tmp_path):
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
-    path = write_video(tmp_path / 'v.avi', n=30)
+    path = write_video(tmp_path / 'v.avi', n=100)   # 5 s at 20 fps: ample time for discovery
     got = []
     rclpy_node.create_subscription(Image, '/camera/image_raw', got.append, qos_profile_sensor_data)
     # fps 0 = the file's own 20 fps
@@ -132,7 +132,7 @@ def test_node_publishes_a_file_then_exits_zero(processes, rclpy_node, tmp_path):
     assert p.proc.returncode == 0, p.output
     assert 'end of video file' in p.output
     spin_until(rclpy_node, lambda: False, timeout=0.3)
-    assert len(got) >= 10       # best effort, late-joining subscriber: most of the 30
+    assert len(got) >= 30       # best effort, late-joining subscriber: most of the 100
     m = got[-1]
     assert (m.encoding, m.width, m.height, m.step, m.header.frame_id) == ('bgr8', 64, 48, 192, 'cam0')
     assert m.header.stamp.sec > 0

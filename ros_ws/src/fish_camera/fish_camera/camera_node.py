@@ -2,6 +2,7 @@
 
 import array
 import sys
+import time
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -10,7 +11,7 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
-from .sources import KINDS, EndOfSource, Reopener, SourceError, open_source
+from .sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, open_source
 
 
 class Finished(Exception):
@@ -45,6 +46,8 @@ class CameraNode(Node):
                                                           'manual, 3 aperture priority); -1 = leave'))
         self.declare_parameter('gain', -1.0, _float(-1.0, 1e6, 'device: CAP_PROP_GAIN; -1 = leave'))
         self.declare_parameter('frame_id', 'camera', ParameterDescriptor(description='header.frame_id'))
+        self.declare_parameter('stats_period', 10.0, _float(0.1, 3600.0, 'seconds between published-rate '
+                                                            'log lines (wall clock)'))
         self.declare_parameter('reopen_max_delay', 8.0, _float(0.1, 3600.0, 'device: longest wait between '
                                                                 'reopen attempts (s, capped exponential)'))
         g = lambda name: self.get_parameter(name).value  # noqa: E731
@@ -59,6 +62,8 @@ class CameraNode(Node):
         for name, (asked, got) in self.source.refused.items():
             if name != 'buffersize':
                 self.get_logger().warn(f'camera refused {name}={asked:g} (backend reports {got:g})')
+        if not self.live:
+            self.source = Prefetcher(self.source)     # decode the next frame while this one is published
         if self.live:
             self.source = Reopener(self.source, lambda: open_source(spec, 'device', loop, settings),
                                    maximum=g('reopen_max_delay'))
@@ -69,7 +74,10 @@ class CameraNode(Node):
         self.pub = self.create_publisher(Image, '/camera/image_raw', qos_profile_sensor_data)
         self.count = 0
         self.timer = self.create_timer(1.0 / fps, self.on_timer)
-        self.get_logger().info(f'camera ready: source {spec} ({type(self.source).__name__ if not self.live else "device"}'
+        from rclpy.clock import Clock, ClockType
+        self._stats = (time.monotonic(), 0)
+        self.create_timer(g('stats_period'), self.on_stats, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f'camera ready: source {spec} ({"device" if self.live else "file/folder"}'
                                f'{", loop" if loop else ""}) at {fps:g} fps, frame_id {self.frame_id}')
 
     def on_timer(self):
@@ -97,6 +105,13 @@ class CameraNode(Node):
         self.pub.publish(msg)
         self.count += 1
 
+    def on_stats(self):
+        t0, n0 = self._stats
+        now = time.monotonic()
+        self._stats = (now, self.count)
+        self.get_logger().info(f'published {self.count - n0} frames in {now - t0:.1f} s '
+                               f'({(self.count - n0) / max(now - t0, 1e-9):.1f} fps)')
+
     def destroy_node(self):
         self.source.close()
         return super().destroy_node()
@@ -116,6 +131,9 @@ def main(args=None):
         rclpy.logging.get_logger('fish_camera').info(f'{end}; published {node.count} frames, exiting')
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:   # a callback publishing while SIGINT/SIGTERM invalidates the context: a normal stop
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -277,3 +277,55 @@ class Reopener:
         if self.source is not None:
             self.source.close()
             self.source = None
+
+
+class Prefetcher:
+    """Decodes the next frames of a file source in a background thread (OpenCV releases the GIL while
+    decoding), so decoding overlaps publishing: read() hands out the next decoded frame or None if it
+    is not ready yet; EndOfSource is passed on in order."""
+
+    def __init__(self, source, depth=2):
+        import queue
+        import threading
+
+        self.source = source
+        self.rate = source.rate
+        self.live = source.live
+        self.refused = source.refused
+        self._queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='fish_camera-decode', daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        import queue
+        while not self._stop.is_set():
+            try:
+                item = self.source.read()
+            except EndOfSource as end:
+                item = end
+            except Exception as err:   # noqa: BLE001 - handed to the reader
+                item = EndOfSource(f'reading the source failed: {err}')
+            while not self._stop.is_set():
+                try:
+                    self._queue.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if isinstance(item, EndOfSource):
+                return
+
+    def read(self):
+        import queue
+        try:
+            item = self._queue.get_nowait()
+        except queue.Empty:
+            return None
+        if isinstance(item, EndOfSource):
+            raise item
+        return item
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2.0)
+        self.source.close()

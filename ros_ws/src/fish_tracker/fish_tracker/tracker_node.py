@@ -153,6 +153,9 @@ def main(args=None):
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:   # a callback publishing while SIGINT/SIGTERM invalidates the context: a normal stop
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
