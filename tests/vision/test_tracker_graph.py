@@ -1,0 +1,103 @@
+"""The tracker node in its own process (ros2 run), fed rendered frames by a test publisher."""
+
+import numpy as np
+import pytest
+from graph_helpers import spin_until
+
+from fish_tracker.calibration import save_calibration
+from fish_tracker.image_msg import fill_image
+from fish_tracker.pipeline import save_background
+
+
+@pytest.fixture
+def rig_files(tmp_path, sim_rig, trained):
+    save_background(tmp_path / 'bg.png', sim_rig.background)
+    trained[1].save(tmp_path / 'lut.npz')
+    save_calibration(tmp_path / 'cal.yaml', sim_rig.cal)
+    return {'background_file': str(tmp_path / 'bg.png'), 'lut_file': str(tmp_path / 'lut.npz'),
+            'calibration_file': str(tmp_path / 'cal.yaml'), 'kernel_size': 5, 'diagnostics_period': 1.0}
+
+
+def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rclpy_node, rig_files, sim_rig):
+    from geometry_msgs.msg import PointStamped
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    node = processes.ros2_run('fish_tracker', 'tracker_node', params=rig_files)
+    node.wait_for_output('tracker ready', timeout=30)
+    got = []
+    rclpy_node.create_subscription(PointStamped, '/school/centroid', got.append, 10)
+    pub = rclpy_node.create_publisher(Image, '/camera/image_raw', qos_profile_sensor_data)
+    assert spin_until(rclpy_node, lambda: pub.get_subscription_count() > 0, timeout=20)
+
+    frames = {}
+    rng = np.random.default_rng(4)
+    for k in range(8):
+        school = tuple(rng.uniform(0.2, 0.8, 2))
+        img, truth = sim_rig.view.render(sim_rig.display((school[0] + 0.03, school[1]), seed=k), school)
+        msg = fill_image(Image(), img)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 1000 + k, 5
+        msg.header.frame_id = 'camera'
+        frames[1000 + k] = (msg, truth)
+
+    bad = Image()
+    fill_image(bad, np.zeros((10, 10, 3), np.uint8))                   # wrong size vs background
+    mono = Image(height=540, width=640, encoding='mono8', step=640, data=bytes(640 * 540))
+    empty = Image()
+
+    def send_all():
+        for b in (bad, mono, empty):
+            pub.publish(b)
+        for msg, _ in frames.values():
+            pub.publish(msg)
+
+    seen = {}
+    for _ in range(10):              # best effort: resend until every frame had its centroid
+        send_all()
+        spin_until(rclpy_node, lambda: False, timeout=0.5)
+        for m in got:
+            seen[m.header.stamp.sec] = m
+        if len(seen) == len(frames):
+            break
+    assert set(seen) == set(frames)
+    for sec, m in seen.items():
+        truth = frames[sec][1]
+        assert m.header.frame_id == 'viewport' and m.header.stamp.nanosec == 5
+        assert np.isfinite(m.point.x) and np.isfinite(m.point.y)
+        assert np.hypot(m.point.x - truth[0], m.point.y - truth[1]) < 0.01
+    node.wait_for_output('frame skipped', timeout=10)
+    out = node.output
+    assert 'unsupported encoding' in out or 'empty image' in out or 'background' in out
+    assert node.proc.poll() is None        # still running after the bad frames
+
+
+def test_virtual_only_frames_give_no_centroid_but_a_diagnostic(processes, rclpy_node, rig_files, sim_rig):
+    from geometry_msgs.msg import PointStamped
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    node = processes.ros2_run('fish_tracker', 'tracker_node', params=rig_files)
+    node.wait_for_output('tracker ready', timeout=30)
+    got = []
+    rclpy_node.create_subscription(PointStamped, '/school/centroid', got.append, 10)
+    pub = rclpy_node.create_publisher(Image, '/camera/image_raw', qos_profile_sensor_data)
+    assert spin_until(rclpy_node, lambda: pub.get_subscription_count() > 0, timeout=20)
+    img, truth = sim_rig.view.render(sim_rig.display((0.5, 0.5)), None)
+    msg = fill_image(Image(), img)
+    for _ in range(10):
+        pub.publish(msg)
+        spin_until(rclpy_node, lambda: False, timeout=0.2)
+    node.wait_for_output('no real-fish pixels', timeout=10)
+    assert got == []
+
+
+@pytest.mark.parametrize('param,value,why', [
+    ('background_file', '/nonexistent/bg.png', 'parameter background_file'),
+    ('lut_file', '/nonexistent/lut.npz', 'parameter lut_file'),
+    ('calibration_file', '/nonexistent/cal.yaml', 'parameter calibration_file'),
+])
+def test_tracker_node_refuses_bad_files(processes, rig_files, param, value, why):
+    params = dict(rig_files, **{param: value})
+    node = processes.ros2_run('fish_tracker', 'tracker_node', params=params)
+    node.wait_for_output(why, timeout=30)
+    assert node.proc.wait(20) != 0
