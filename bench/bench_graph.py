@@ -12,8 +12,10 @@
 3. Graph vs offline trainer: the same training run (p = 0.6, N = --train-steps, guiding right, Q = 0,
    1/tau_virtual = 3 1/s as in Table 1) through the graph and with the fast trainer for several seeds;
    both Q tables evaluated with the reference evaluator (q_agent.model.reference.evaluate, M = 9000,
-   several evaluation seeds). Equal policy quality within noise: |R_graph - mean R_offline| compared
-   with the offline seeds' spread.
+   several evaluation seeds). Equal policy quality within noise: R_graph is placed in the distribution
+   of the offline runs (difference in offline sd, percentile). At N = 3000 that spread is wide (single
+   runs range from about -0.4 to 0.75), so one graph run is a coarse check; larger --train-steps
+   narrow it at N / speed-up wall seconds.
 Figures on the last lines.
 """
 
@@ -110,11 +112,14 @@ def throughput(args, log_dir):
             spin_for(ex, args.throughput_seconds)
             n1, t1 = len(col.steps), time.monotonic()
             rate = (n1 - n0) / (t1 - t0)
-            gaps = sum(1 for a, b in zip(col.steps, col.steps[1:]) if b.step != a.step + 1)
-            results[speedup] = rate
+            window = col.steps[n0:n1]
+            stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in window]
+            missed = sum(max(0, int(round(b - a)) - 1) for a, b in zip(stamps, stamps[1:]))
+            frac = missed / max(1, missed + len(window))
+            results[speedup] = (rate, frac)
             print(f'throughput: speedup {speedup:g}x -> {rate:.1f} steps/s wall '
                   f'({n1 - n0} steps in {t1 - t0:.1f} s; {rate / speedup * 100:.0f}% of the asked rate; '
-                  f'{gaps} step-index gaps)', flush=True)
+                  f'{missed} step boundaries missed = {frac * 100:.1f}%)', flush=True)
         finally:
             node.destroy_node()
             rclpy.try_shutdown()
@@ -225,7 +230,8 @@ def graph_vs_offline(args, log_dir):
     wall = time.monotonic() - t0
     q_graph, meta = load_q(ck, agent.q_shape)
     done = meta.get('train_steps_done')
-    print(f'graph training: {done} train steps (asked {N}) in {wall:.1f} s wall', flush=True)
+    print(f'graph training: {done} train steps (asked {N}), {meta.get("updates")} Q updates, in {wall:.1f} s wall',
+          flush=True)
 
     def score(q, seeds):
         return float(np.mean([evaluate('learned', 9000, agent, school, virtual, np.random.default_rng(s),
@@ -241,38 +247,45 @@ def graph_vs_offline(args, log_dir):
     mean_off, sd_off = statistics.mean(r_off), statistics.stdev(r_off) if len(r_off) > 1 else math.nan
     diff = r_graph - mean_off
     z = diff / sd_off if sd_off and sd_off > 0 else math.nan
+    rank = sum(1 for r in r_off if r < r_graph) / len(r_off)
+    print(f'graph-trained R = {r_graph:.4f}: percentile {rank * 100:.0f} of the offline runs', flush=True)
     print(f'offline trainer, {args.offline_seeds} seeds: R = {mean_off:.4f} +- {sd_off:.4f} (sd); '
           f'values {", ".join(f"{r:.3f}" for r in r_off)}', flush=True)
-    return r_graph, mean_off, sd_off, diff, z, r_hat, done
+    return r_graph, mean_off, sd_off, diff, z, r_hat, done, rank
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--speedups', type=float, nargs='+', default=[60.0, 120.0])
-    p.add_argument('--throughput-seconds', type=float, default=8.0)
+    p.add_argument('--speedups', type=float, nargs='+', default=[50.0, 80.0, 120.0])
+    p.add_argument('--throughput-seconds', type=float, default=6.0)
     p.add_argument('--latency-seconds', type=float, default=20.0)
-    p.add_argument('--train-steps', type=int, default=5000)
-    p.add_argument('--train-speedup', type=float, default=80.0)
-    p.add_argument('--offline-seeds', type=int, default=8)
-    p.add_argument('--eval-seeds', type=int, default=3)
+    p.add_argument('--train-steps', type=int, default=3000)
+    p.add_argument('--train-speedup', type=float, default=25.0,
+                   help='speed-up of the graph training run (default 25, the protocol default: the loop must '
+                        'keep up, or steps are missed and the school stops seeing the virtual fish)')
+    p.add_argument('--offline-seeds', type=int, default=24)
+    p.add_argument('--eval-seeds', type=int, default=2)
     p.add_argument('--skip', nargs='*', default=[], choices=['throughput', 'latency', 'training'])
     args = p.parse_args(argv)
     log_dir = Path(tempfile.mkdtemp(prefix='bench_graph_logs_'))
     lines = []
     if 'throughput' not in args.skip:
         res = throughput(args, log_dir)
-        best = max(res.values())
-        lines.append(f'FIGURE throughput_steps_per_wall_s {best:.1f} (best of speedups '
-                     f'{", ".join(f"{k:g}x: {v:.1f}" for k, v in res.items())}; target >= 50; '
-                     f'ratio to target {best / 50:.2f})')
+        best = max(v[0] for v in res.values())
+        healthy = max([v[0] for v in res.values() if v[1] <= 0.01] or [float('nan')])
+        lines.append(f'FIGURE throughput_steps_per_wall_s {best:.1f} (healthy, <= 1% boundaries missed: '
+                     f'{healthy:.1f}; speedups ' + ', '.join(f'{k:g}x: {v[0]:.1f} steps/s {v[1] * 100:.1f}% missed'
+                                                           for k, v in res.items())
+                     + f'; target >= 50; ratio to target {best / 50:.2f})')
     if 'latency' not in args.skip:
         p50, p99, n = latency(args, log_dir)
         lines.append(f'FIGURE latency_centroid_to_action_ms p50 {p50:.2f} p99 {p99:.2f} (n = {n}; target p99 < 10; '
                      f'ratio p99/target {p99 / 10:.2f})')
     if 'training' not in args.skip:
-        r_graph, mean_off, sd_off, diff, z, r_hat, done = graph_vs_offline(args, log_dir)
+        r_graph, mean_off, sd_off, diff, z, r_hat, done, rank = graph_vs_offline(args, log_dir)
         lines.append(f'FIGURE policy_quality N={args.train_steps} p=0.6: R_graph {r_graph:.4f}  '
-                     f'R_offline {mean_off:.4f} +- {sd_off:.4f}  difference {diff:+.4f} ({z:+.2f} sd)  '
+                     f'R_offline {mean_off:.4f} +- {sd_off:.4f} (sd, {args.offline_seeds} seeds)  difference {diff:+.4f} '
+                     f'({z:+.2f} sd, percentile {rank * 100:.0f})  '
                      f'R_hat(heuristic) {r_hat:.4f}  ratios R/R_hat graph {r_graph / r_hat:.3f} '
                      f'offline {mean_off / r_hat:.3f}')
     print(f'(node logs: {log_dir})')

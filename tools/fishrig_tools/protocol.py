@@ -14,6 +14,17 @@ DIR/analysis/ (conditions learned, stay_at_edge, no_stimulus; train as the learn
 summary table. DIR/protocol.json keeps the parameters, phase step ranges and timings; DIR/logs/ the
 nodes' output. Ctrl-C or a dying node stops everything cleanly (the report names the process).
 Exit codes: 0 done, 1 a run failure (node died, stall, analysis problem), 2 bad arguments, 130 Ctrl-C.
+
+Choices where the paper is silent: the target flips every K = 60 steps (1 min at the rig; --switch-
+every; with --steps-scale K is capped at half an evaluation phase so both directions occur); every
+phase starts guiding right; rests are 120 steps of no_stimulus (the paper: >= 10 min; --rest-steps)
+and are not recorded; a bag starts at its phase's first /agent/step (episode_step 0 in the phase's
+mode) and ends at its N-th, so the analysis sees exactly the phase; the warm start is the study's
+trial 0 for (p = 0.6, N = 1e6, --seed) from q_agent.model.study.ensure_warm_start_q (cached in
+runs/cache/); the graph's own configuration decides the rest (config/graph/sim.yaml: 1/tau_virtual =
+3 1/s, the simulation study's value; the rig's Table 3 value is --set virtual_fish_display.
+inv_tau_virtual=1.0); each run gets its own ROS_DOMAIN_ID (--domain-id) so concurrent graphs on one
+machine never mix.
 """
 
 from __future__ import annotations
