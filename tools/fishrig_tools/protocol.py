@@ -426,6 +426,11 @@ def choose_domain(spec, environ=os.environ):
 
 def run(args, log=print):
     check_args(args)
+    try:
+        from fishrig_tools.graph import GraphError, load_config
+        node_names = {n['name'] for n in load_config(args.config)['nodes']}
+    except GraphError as err:
+        raise UsageError(f'--config {args.config}: {err}') from None
     domain = choose_domain(args.domain_id)
     plan, k_used = make_plan(args.train_steps, args.eval_steps, args.rest_steps, args.switch_every,
                              args.steps_scale)
@@ -460,8 +465,9 @@ def run(args, log=print):
     }
     if q_path:
         overrides['q_agent']['q_table'] = str(Path(q_path).resolve())
-    if args.config != 'sim':
-        overrides.pop('fish_sim')
+    for node in list(overrides):
+        if node not in node_names:
+            overrides.pop(node)         # e.g. the rig has no fish_sim: no seed/p/speed-up to set
     for node, params in overrides_extra.items():
         overrides.setdefault(node, {}).update(params)
 
