@@ -45,15 +45,18 @@ def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rcl
     mono = Image(height=540, width=640, encoding='mono8', step=640, data=bytes(640 * 540))
     empty = Image()
 
-    def send_all():
-        for b in (bad, mono, empty):
-            pub.publish(b)
-        for msg, _ in frames.values():
-            pub.publish(msg)
-
     seen = {}
+
+    def send(msg):                   # paced: the subscriber keeps the last 5 (sensor-data QoS)
+        pub.publish(msg)
+        spin_until(rclpy_node, lambda: False, timeout=0.05)
+
+    for b in (bad, mono, empty):
+        send(b)
     for _ in range(10):              # best effort: resend until every frame had its centroid
-        send_all()
+        for sec, (msg, _) in frames.items():
+            if sec not in seen:
+                send(msg)
         spin_until(rclpy_node, lambda: False, timeout=0.5)
         for m in got:
             seen[m.header.stamp.sec] = m
