@@ -2,7 +2,9 @@
 subscriber in this process while the node runs as its own `ros2 run` process.
 
   python bench/bench_camera.py [--seconds 8] [--rates 60 120]
-Target: >= 60 frames/s published at 1280x1080. Last lines: the figures.
+Target: >= 60 frames/s published at 1280x1080. Measured with Fast DDS's default transports and with
+config/dds/fastdds_large_images.xml (32 MB shared-memory segment: 4 MB frames stay off UDP fragments,
+which lose best-effort samples). The node's own log shows what it published. Last lines: the figures.
 """
 
 import argparse
@@ -77,15 +79,23 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument('--seconds', type=float, default=8.0)
     ap.add_argument('--rates', type=float, nargs='+', default=[60.0, 120.0])
+    ap.add_argument('--transports', nargs='+', default=['default', 'large'],
+                    help="'default' Fast DDS transports, 'large' = config/dds/fastdds_large_images.xml")
     args = ap.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 40))
     video = make_video(CACHE / 'camera_1280x1080.avi')
     lines = []
-    for fps in args.rates:
-        n, rate = measure(video, fps, args.seconds)
-        lines.append(f'camera node, 1280x1080 MJPG file, asked {fps:g} fps: received {rate:.1f} frames/s '
-                     f'({n} frames in {args.seconds:g} s; target >= 60; ratio to asked {rate / fps:.2f})')
+    for transport in args.transports:
+        if transport == 'large':
+            os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')
+        else:
+            os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+        for fps in args.rates:
+            n, rate = measure(video, fps, args.seconds)
+            lines.append(f'camera node, 1280x1080 MJPG file, asked {fps:g} fps, {transport} DDS transport: received '
+                         f'{rate:.1f} frames/s ({n} frames in {args.seconds:g} s; target >= 60; ratio to asked '
+                         f'{rate / fps:.2f})')
     print('\n'.join(lines))
 
 

@@ -93,10 +93,22 @@ def main():
         few = frames[:max(3, args.frames // 10)]
         t_svm_frame = time_frames(slow.process, few)
         same = all(slow.process(f).centroid == tracker.process(f).centroid for f in few)
+        sim_model_path = ROOT / 'config' / 'sim' / 'classifier_model.npz'
+        if sim_model_path.exists():      # a harder classifier (virtual sprites with black bars): more SVs
+            from fish_tracker.classifier import PixelSvm
+            sim_model = PixelSvm.load(sim_model_path)
+
+            class SimSvm:
+                is_real_bgr = staticmethod(sim_model.is_real_bgr)
+            t_sim_svm = time_frames(Tracker(bg, SimSvm, threshold=40.0, calibration=cal).process, few[:3])
+            sim_note = (f'; per-pixel SVM of config/sim ({len(sim_model.support_vectors)} SVs) '
+                        f'{1e3 * t_sim_svm:.0f} ms/frame = {t_sim_svm / t_lut_frame:.0f}x the LUT')
+        else:
+            sim_note = ''
         lines.append(f'{size[0]}x{size[1]}: LUT pipeline {1e3 * t_lut_frame:.2f} ms/frame = {1 / t_lut_frame:.0f} '
                      f'frames/s (target >= 200 at 1280x1080); per-pixel SVM {1e3 * t_svm_frame:.1f} ms/frame; '
                      f'ratio {t_svm_frame / t_lut_frame:.0f}x; ~{fg_mean:.0f} foreground px/frame; '
-                     f'identical centroids: {same}')
+                     f'identical centroids: {same}{sim_note}')
     if not args.no_footage:
         import footage
         from fish_tracker.calibration import Calibration

@@ -73,6 +73,8 @@ class CameraNode(Node):
         self.frame_id = g('frame_id')
         self.pub = self.create_publisher(Image, '/camera/image_raw', qos_profile_sensor_data)
         self.count = 0
+        self.wait = 0.5 / fps
+        self.busy = 0.0
         self.timer = self.create_timer(1.0 / fps, self.on_timer)
         from rclpy.clock import Clock, ClockType
         self._stats = (time.monotonic(), 0)
@@ -82,7 +84,8 @@ class CameraNode(Node):
 
     def on_timer(self):
         try:
-            frame = self.source.read()
+            # a file frame still being decoded is waited for (up to half a period) rather than skipped
+            frame = self.source.read() if self.live else self.source.read(self.wait)
         except EndOfSource as end:
             raise Finished(str(end)) from None
         stamp = self.get_clock().now().to_msg()          # at capture, on the node's ROS clock
@@ -102,7 +105,9 @@ class CameraNode(Node):
         data = array.array('B')
         data.frombytes(frame.data)      # one copy, no per-pixel Python
         msg.data = data
+        t0 = time.perf_counter()
         self.pub.publish(msg)
+        self.busy += time.perf_counter() - t0
         self.count += 1
 
     def on_stats(self):
@@ -110,7 +115,8 @@ class CameraNode(Node):
         now = time.monotonic()
         self._stats = (now, self.count)
         self.get_logger().info(f'published {self.count - n0} frames in {now - t0:.1f} s '
-                               f'({(self.count - n0) / max(now - t0, 1e-9):.1f} fps)')
+                               f'({(self.count - n0) / max(now - t0, 1e-9):.1f} fps; publish '
+                               f'{1e3 * self.busy / max(1, self.count):.1f} ms per frame)')
 
     def destroy_node(self):
         self.source.close()

@@ -315,10 +315,11 @@ class Prefetcher:
             if isinstance(item, EndOfSource):
                 return
 
-    def read(self):
+    def read(self, timeout=0.0):
+        """The next decoded frame; waits up to `timeout` s for it (None if still not ready)."""
         import queue
         try:
-            item = self._queue.get_nowait()
+            item = self._queue.get(timeout=timeout) if timeout > 0 else self._queue.get_nowait()
         except queue.Empty:
             return None
         if isinstance(item, EndOfSource):
