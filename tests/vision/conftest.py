@@ -13,8 +13,9 @@ from fish_tracker.pipeline import median_background
 
 class SimRig:
     def __init__(self, size=(640, 540), seed=1):
-        # camera sees the viewport with a margin: viewport spans pixels 20..620 x 15..525
-        cal_kw = Calibration.camera_from_boundaries(20, 620, 15, 525)
+        # camera sees the viewport with a margin: at 640x540 the viewport spans pixels 20..620 x 15..525
+        sx, sy = size[0] / 640, size[1] / 540
+        cal_kw = Calibration.camera_from_boundaries(20 * sx, 620 * sx, 15 * sy, 525 * sy)
         self.cal = Calibration(**cal_kw, e=1366.0, f=0.0, g=768.0, h=0.0, camera_size=size,
                                display_size=(1366, 768))
         self.view = CameraView(self.cal, seed=seed)
@@ -41,6 +42,13 @@ class SimRig:
 @pytest.fixture(scope='session')
 def sim_rig():
     return SimRig()
+
+
+@pytest.fixture(scope='session')
+def small_rig():
+    """320x270 frames (260 kB): below Fast DDS's default 512 kB shared-memory segment, so graph tests
+    do not depend on UDP fragments of best-effort samples arriving (see fish_camera README)."""
+    return SimRig(size=(320, 270), seed=2)
 
 
 @pytest.fixture(scope='session')

@@ -10,15 +10,15 @@ from fish_tracker.pipeline import save_background
 
 
 @pytest.fixture
-def rig_files(tmp_path, sim_rig, trained):
-    save_background(tmp_path / 'bg.png', sim_rig.background)
+def rig_files(tmp_path, small_rig, trained):   # the LUT is colour-only: the 640x540 rig's serves
+    save_background(tmp_path / 'bg.png', small_rig.background)
     trained[1].save(tmp_path / 'lut.npz')
-    save_calibration(tmp_path / 'cal.yaml', sim_rig.cal)
+    save_calibration(tmp_path / 'cal.yaml', small_rig.cal)
     return {'background_file': str(tmp_path / 'bg.png'), 'lut_file': str(tmp_path / 'lut.npz'),
-            'calibration_file': str(tmp_path / 'cal.yaml'), 'kernel_size': 5, 'diagnostics_period': 1.0}
+            'calibration_file': str(tmp_path / 'cal.yaml'), 'kernel_size': 3, 'diagnostics_period': 1.0}
 
 
-def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rclpy_node, rig_files, sim_rig):
+def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rclpy_node, rig_files, small_rig):
     from geometry_msgs.msg import PointStamped
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
@@ -34,7 +34,7 @@ def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rcl
     rng = np.random.default_rng(4)
     for k in range(8):
         school = tuple(rng.uniform(0.2, 0.8, 2))
-        img, truth = sim_rig.view.render(sim_rig.display((school[0] + 0.03, school[1]), seed=k), school)
+        img, truth = small_rig.view.render(small_rig.display((school[0] + 0.03, school[1]), seed=k), school)
         msg = fill_image(Image(), img)
         msg.header.stamp.sec, msg.header.stamp.nanosec = 1000 + k, 5
         msg.header.frame_id = 'camera'
@@ -42,7 +42,7 @@ def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rcl
 
     bad = Image()
     fill_image(bad, np.zeros((10, 10, 3), np.uint8))                   # wrong size vs background
-    mono = Image(height=540, width=640, encoding='mono8', step=640, data=bytes(640 * 540))
+    mono = Image(height=270, width=320, encoding='mono8', step=320, data=bytes(320 * 270))
     empty = Image()
 
     seen = {}
@@ -62,7 +62,7 @@ def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rcl
             seen[m.header.stamp.sec] = m
         if len(seen) == len(frames):
             break
-    assert set(seen) == set(frames)
+    assert set(seen) == set(frames), node.output[-3000:]
     for sec, m in seen.items():
         truth = frames[sec][1]
         assert m.header.frame_id == 'viewport' and m.header.stamp.nanosec == 5
@@ -74,7 +74,7 @@ def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rcl
     assert node.proc.poll() is None        # still running after the bad frames
 
 
-def test_virtual_only_frames_give_no_centroid_but_a_diagnostic(processes, rclpy_node, rig_files, sim_rig):
+def test_virtual_only_frames_give_no_centroid_but_a_diagnostic(processes, rclpy_node, rig_files, small_rig):
     from geometry_msgs.msg import PointStamped
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
@@ -85,7 +85,7 @@ def test_virtual_only_frames_give_no_centroid_but_a_diagnostic(processes, rclpy_
     rclpy_node.create_subscription(PointStamped, '/school/centroid', got.append, 10)
     pub = rclpy_node.create_publisher(Image, '/camera/image_raw', qos_profile_sensor_data)
     assert spin_until(rclpy_node, lambda: pub.get_subscription_count() > 0, timeout=20)
-    img, truth = sim_rig.view.render(sim_rig.display((0.5, 0.5)), None)
+    img, truth = small_rig.view.render(small_rig.display((0.5, 0.5)), None)
     msg = fill_image(Image(), img)
     for _ in range(10):
         pub.publish(msg)
