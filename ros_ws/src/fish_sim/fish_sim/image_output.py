@@ -16,7 +16,7 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
 from .camera_view import CameraView
-from .ros_params import StartupError, declare
+from q_agent.ros_params import StartupError, declare
 
 
 def default_calibration_path():

@@ -14,7 +14,7 @@ import importlib
 
 from geometry_msgs.msg import PointStamped
 
-from .ros_params import StartupError
+from q_agent.ros_params import StartupError
 
 OUTPUTS = {
     'centroid': 'fish_sim.outputs:CentroidOutput',

@@ -18,7 +18,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from .core import SimCore, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
-from .ros_params import StartupError, declare, run
+from q_agent.ros_params import StartupError, declare, run
 
 
 def _time_msg(t):

@@ -15,7 +15,7 @@ from std_msgs.msg import Int8
 
 from .group import DEFAULT_OFFSETS, VirtualGroup
 from .renderer import STIMULI, RenderError, Renderer, load_sprite
-from .ros_params import StartupError, declare, run
+from q_agent.ros_params import StartupError, declare, run
 
 OUTPUTS = ('window', 'headless', 'none')
 NO_STIMULUS = 'no_stimulus'

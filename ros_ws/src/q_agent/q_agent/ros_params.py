@@ -1,4 +1,5 @@
-"""Declaring read-only node parameters with descriptors, ranges and clear start-up errors.
+"""Declaring read-only node parameters with descriptors, ranges and clear start-up errors (shared by
+the fish_sim and virtual_fish_display nodes, which depend on q_agent for the science core anyway).
 
 ``declare(node, name, default, description, ...)`` checks the value given on the command line or in
 a parameter file BEFORE declaring it, so a bad value ends the node with one message naming the
