@@ -2,6 +2,11 @@ description: >-
   The real rig: camera (V4L2/UVC) -> tracker -> agent -> display window behind the tank, on the
   wall clock. Needs tools/calibrate, tools/background and tools/train_classifier run first (files
   under config/rig/ and config/calibration.yaml).
+# Camera-sized images between processes: Fast DDS with a large shared-memory segment (without it,
+# best-effort frames of several MB go out as UDP fragments and many are lost).
+env:
+  FASTRTPS_DEFAULT_PROFILES_FILE: $FISHRIG_ROOT/config/dds/fastdds_large_images.xml
+
 use_sim_time: false
 
 record:

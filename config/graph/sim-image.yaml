@@ -3,6 +3,11 @@ description: >-
   headless frames warped through the calibration as the backlit background, the school as dark fish
   silhouettes, noise) at 640x540 on /camera/image_raw, and the real tracker measures /school/centroid
   from it. Slower than `sim` (pixels at every step): 5x real time.
+# Camera-sized images between processes: Fast DDS with a large shared-memory segment (without it,
+# best-effort frames of several MB go out as UDP fragments and many are lost).
+env:
+  FASTRTPS_DEFAULT_PROFILES_FILE: $FISHRIG_ROOT/config/dds/fastdds_large_images.xml
+
 # Every node runs on the sim's /clock.
 use_sim_time: true
 

@@ -74,7 +74,7 @@ def load_config(name_or_path):
         raise GraphError(f'cannot read graph configuration {path}: {err}') from None
     if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:
         raise GraphError(f'graph configuration {path} must be a mapping with a non-empty list `nodes`')
-    unknown = set(data) - {'description', 'use_sim_time', 'nodes', 'record'}
+    unknown = set(data) - {'description', 'use_sim_time', 'nodes', 'record', 'env'}
     if unknown:
         raise GraphError(f'graph configuration {path}: unknown keys {", ".join(sorted(unknown))}')
     nodes, names = [], set()
@@ -97,9 +97,14 @@ def load_config(name_or_path):
         nodes.append(dict(name=name, package=str(node['package']), executable=str(node['executable']),
                           parameters=dict(params), args=[str(a) for a in args]))
     record = data.get('record') or {}
+    env = data.get('env') or {}
+    if not isinstance(env, dict):
+        raise GraphError(f'graph configuration {path}: env must be a mapping NAME: value')
+    # $FISHRIG_ROOT (and other variables) expand, so configs can name files of the checkout
+    env = {str(k): os.path.expandvars(str(v).replace('$FISHRIG_ROOT', str(ROOT))) for k, v in env.items()}
     return dict(path=str(path), description=data.get('description', ''),
                 use_sim_time=bool(data.get('use_sim_time', False)), nodes=nodes,
-                record=dict(args=[str(a) for a in (record.get('args') or [])]))
+                record=dict(args=[str(a) for a in (record.get('args') or [])]), env=env)
 
 
 def parse_override(text):
@@ -309,6 +314,7 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     nodes = [n for n in config['nodes'] if n['name'] not in set(exclude)]
     if record_dir is not None and Path(record_dir).exists():
         raise GraphError(f'record folder {record_dir} already exists (the recorder never overwrites a bag)')
+    env = {**config['env'], **(env or {})}
     handle = GraphHandle(config, log)
     width = max([len(n['name']) for n in nodes] + [len(RECORDER_NAME)])
     try:
