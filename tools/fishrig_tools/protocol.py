@@ -344,7 +344,8 @@ def build_parser():
     p.add_argument('--out', default='runs/protocol', help='output folder (default runs/protocol)')
     p.add_argument('--force', action='store_true', help='replace the phase bags/analysis of an existing --out')
     p.add_argument('--seed', type=int, default=0, help='seed of the sim, the agent and the warm start (default 0)')
-    p.add_argument('--speedup', type=float, default=25.0, help='sim /clock speed-up over wall time (default 25)')
+    p.add_argument('--speedup', type=float, default=None,
+                   help="sim /clock speed-up over wall time (default: the configuration's, sim 25x, sim-image 5x)")
     p.add_argument('--steps-scale', type=float, default=1.0, help='scale every phase length (e.g. 0.1 for a quick run)')
     p.add_argument('--p-ignore', type=float, default=0.6, help='p of the simulated school (default 0.6)')
     p.add_argument('--train-steps', type=int, default=1800, help='training phase steps (paper 1800)')
@@ -376,7 +377,7 @@ def build_parser():
 
 
 def check_args(args):
-    if args.speedup <= 0 or not math.isfinite(args.speedup):
+    if args.speedup is not None and (args.speedup <= 0 or not math.isfinite(args.speedup)):
         raise UsageError('--speedup must be > 0')
     if not 0.0 <= args.p_ignore <= 1.0:
         raise UsageError('--p-ignore must be in [0, 1]')
@@ -428,9 +429,13 @@ def run(args, log=print):
     check_args(args)
     try:
         from fishrig_tools.graph import GraphError, load_config
-        node_names = {n['name'] for n in load_config(args.config)['nodes']}
+        config_nodes = {n['name']: n for n in load_config(args.config)['nodes']}
     except GraphError as err:
         raise UsageError(f'--config {args.config}: {err}') from None
+    node_names = set(config_nodes)
+    # the speed-up in force: --speedup, else the configuration's own (image mode runs slower)
+    speedup = args.speedup if args.speedup is not None else \
+        config_nodes.get('fish_sim', {}).get('parameters', {}).get('speedup', 1.0)
     domain = choose_domain(args.domain_id)
     plan, k_used = make_plan(args.train_steps, args.eval_steps, args.rest_steps, args.switch_every,
                              args.steps_scale)
@@ -456,8 +461,8 @@ def run(args, log=print):
 
     n_train = plan[0][2]
     overrides = {
-        'fish_sim': {'seed': args.seed, 'p_ignore': args.p_ignore, 'speedup': args.speedup,
-                     'publish_clock': True},
+        'fish_sim': {'seed': args.seed, 'p_ignore': args.p_ignore, 'publish_clock': True,
+                     **({} if args.speedup is None else {'speedup': args.speedup})},
         'virtual_fish_display': {'use_sim_time': True},
         'q_agent': {'use_sim_time': True, 'mode': 'no_stimulus', 'direction': 1, 'train_steps': n_train,
                     'switch_every': k_used, 'seed': args.seed, 'checkpoint': str(out / 'q_checkpoint.npz'),
@@ -473,7 +478,7 @@ def run(args, log=print):
 
     meta = {'tool': 'fishrig protocol', 'created': dt.datetime.now(dt.timezone.utc).isoformat(),
             'command': ['tools/protocol'] + list(args._argv), 'git': git_revision(),
-            'config': args.config, 'ros_domain_id': domain, 'seed': args.seed, 'speedup': args.speedup, 'steps_scale': args.steps_scale,
+            'config': args.config, 'ros_domain_id': domain, 'seed': args.seed, 'speedup': speedup, 'steps_scale': args.steps_scale,
             'p_ignore': args.p_ignore, 'switch_every': k_used, 'switch_every_requested': args.switch_every,
             'virtual_state_source': args.virtual_state_source,
             'warm_start': {'path': str(q_path) if q_path else None, 'how': q_how,
@@ -489,7 +494,7 @@ def run(args, log=print):
     rclpy.init(args=['fishrig_protocol'])
     driver = None
     try:
-        log(f'protocol: starting graph {args.config!r} (speed-up {args.speedup:g}x, seed {args.seed}, '
+        log(f'protocol: starting graph {args.config!r} (speed-up {speedup:g}x, seed {args.seed}, '
             f'ROS_DOMAIN_ID={domain})')
         graph = start_graph(args.config, overrides, out / 'logs')
         driver = make_driver(use_sim_time=True)
