@@ -22,7 +22,6 @@ import csv
 import json
 import math
 import multiprocessing as mp
-import os
 import platform
 import subprocess
 import sys
@@ -33,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from q_agent.model import AgentParams, ParameterError, SchoolParams, VirtualParams, save_q
+from q_agent.model.atomic import atomic_write
 from q_agent.model.params import STATE_VARIANTS
 from q_agent.model.study import (GRID_N, GRID_P, HEURISTIC_TRIALS, TRIALS, ensure_warm_start_q,  # noqa: F401
                                  make_task, q_table_name, run_trial, warm_start_metadata)
@@ -237,12 +237,7 @@ def software_versions():
 
 
 def _atomic_write_text(path, text):
-    tmp = path.with_name('.' + path.name + '.tmp')
-    with open(tmp, 'w') as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: f.write(text), binary=False)
 
 
 def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams(), school=SchoolParams(),
@@ -255,10 +250,7 @@ def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams()
     for r in sorted(results, key=lambda r: (r['kind'] != 'learned', r['variant'], r['p'], r['N'], r['trial'])):
         lines.append([r['variant'] if r['kind'] == 'learned' else '', r['kind'], f"{r['p']:g}", r['N'],
                       r['trial'], r['M'], repr(r['R'])])
-    tmp = out / '.results.csv.tmp'
-    with open(tmp, 'w', newline='') as f:
-        csv.writer(f).writerows(lines)
-    os.replace(tmp, out / 'results.csv')
+    atomic_write(out / 'results.csv', lambda f: csv.writer(f).writerows(lines), binary=False)
     files.append('results.csv')
     # Q tables (trial 0)
     if cfg['q_tables']:

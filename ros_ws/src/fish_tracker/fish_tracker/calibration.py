@@ -7,11 +7,11 @@ YAML, written atomically so a crash mid-write never leaves a half calibration be
 """
 
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 
 import yaml
+
+from .atomic import atomic_write
 
 
 class CalibrationError(ValueError):
@@ -121,17 +121,7 @@ def load_calibration(path):
 
 def save_calibration(path, calibration):
     """Write atomically: temp file in the same folder, fsync, rename over the old file."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix='.calibration-', suffix='.yaml', dir=folder)
-    try:
-        with os.fdopen(fd, 'w') as fh:
-            fh.write('# fishrig calibration (paper section 2.3); written by tools/calibrate\n')
-            yaml.safe_dump(calibration.to_dict(), fh, sort_keys=False)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    def write(fh):
+        fh.write('# fishrig calibration (paper section 2.3); written by tools/calibrate\n')
+        yaml.safe_dump(calibration.to_dict(), fh, sort_keys=False)
+    atomic_write(path, write, binary=False)

@@ -18,10 +18,10 @@ down to single colours.
 """
 
 import hashlib
-import os
-import tempfile
 
 import numpy as np
+
+from .atomic import atomic_write
 
 MODEL_KIND = 'fishrig-pixel-svm-v1'
 LUT_KIND = 'fishrig-colour-lut-v1'
@@ -44,19 +44,7 @@ def index_to_rgb(index):
 
 
 def _atomic_savez(path, **arrays):
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix='.tmp-', suffix='.npz', dir=folder)
-    try:
-        with os.fdopen(fd, 'wb') as fh:
-            np.savez_compressed(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 
 
 def _load_npz(path, required):

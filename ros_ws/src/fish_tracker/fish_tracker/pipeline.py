@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from .calibration import Calibration
+from .atomic import atomic_write
 from .classifier import ColourLut
 
 
@@ -170,22 +171,9 @@ def load_background(path):
 
 def save_background(path, image):
     import os
-    import tempfile
     check_frame(image, 'background image')
     ext = os.path.splitext(str(path))[1] or '.png'
     ok, buf = cv2.imencode(ext, image)
     if not ok:
         raise FrameError(f'cannot encode background as {ext}')
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix='.background-', suffix=ext, dir=folder)
-    try:
-        with os.fdopen(fd, 'wb') as fh:
-            fh.write(buf.tobytes())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda fh: fh.write(buf.tobytes()))

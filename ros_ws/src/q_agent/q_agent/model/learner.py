@@ -11,12 +11,11 @@ Random draws (shared order with the fast trainer), from ``rng.random()`` (u in [
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .params import AgentParams, ParameterError
 
 
@@ -93,23 +92,9 @@ def _jsonable(value):
 def save_q(path, q, metadata=None):
     """Write ``q`` and ``metadata`` (JSON-able dict, stored as the string array ``meta``) to ``path``
     atomically (temp file in the same folder, fsync, os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     meta = json.dumps(_jsonable(dict(metadata or {})), sort_keys=True)
-    fd, tmp = tempfile.mkstemp(prefix='.' + path.name + '.', suffix='.tmp', dir=path.parent)
-    try:
-        with os.fdopen(fd, 'wb') as f:
-            np.savez(f, q=np.asarray(q, dtype=np.float64), meta=np.array(meta))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
+    q = np.asarray(q, dtype=np.float64)
+    return atomic_write(path, lambda f: np.savez(f, q=q, meta=np.array(meta)))
 
 
 def load_q(path, expected_shape=None):
