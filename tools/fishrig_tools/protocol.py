@@ -539,8 +539,9 @@ def run(args, log=print):
             bar = None
             if progress:
                 from tqdm import tqdm
+                # a log file (CI, nohup) gets a line every 15 s, not one per redraw
                 bar = tqdm(total=n, desc=f'{name:<24}', unit='step', file=sys.stderr, leave=True,
-                           dynamic_ncols=True)
+                           dynamic_ncols=True, mininterval=0.1 if sys.stderr.isatty() else 15.0)
                 driver.on_phase_step = lambda m, b=bar: b.update(1)
             driver.phase = ph
             t0 = time.monotonic()
