@@ -8,7 +8,7 @@ import pytest
 
 from q_agent.agent_core import AgentConfig, AgentCore, resume_count, write_checkpoint
 from q_agent.model import cells
-from q_agent.model.learner import QTableError, load_q, save_q
+from q_agent.model.learner import QTableError, load_q
 from q_agent.model.params import ParameterError
 
 

@@ -3,7 +3,6 @@ environment (sim time under the test's control)."""
 
 import math
 import signal
-import time
 
 import numpy as np
 import pytest
@@ -144,7 +143,6 @@ def test_silent_centroid_source_pauses_and_resumes(processes, rclpy_node):
     gap = env.run(4.0, centroid=False)                  # clock runs, no centroid: boundaries missed
     assert gap == [] and len(env.actions) == a0
     agent.wait_for_output('no fresh /school/centroid', timeout=10)
-    t_silence = time.monotonic()
     env.spin(2.6)                                       # sim completely silent (no clock either)
     agent.wait_for_output('wall time', timeout=5)
     after = env.run(4.0)

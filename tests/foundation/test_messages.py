@@ -6,7 +6,6 @@ import random
 
 import pytest
 
-from graph_helpers import NodeProcess
 
 STEP_TYPE = 'fish_msgs/msg/AgentStep'
 

@@ -208,7 +208,6 @@ class PhaseBag:
 
 
 def make_driver(use_sim_time=True):
-    import rclpy
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy

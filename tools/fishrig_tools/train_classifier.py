@@ -126,7 +126,6 @@ def sim_training_set(args):
 
 
 def body(args):
-    import cv2
     from fish_tracker.classifier import ColourLut, train_svm
     from fish_tracker.pipeline import FrameError, Tracker, load_background
 

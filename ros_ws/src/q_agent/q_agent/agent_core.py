@@ -47,14 +47,14 @@ import math
 import os
 import tempfile
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from q_agent.model import cells
 from q_agent.model.learner import QLearner, QTableError, load_q, save_q
-from q_agent.model.params import AgentParams, ParameterError, check_direction
+from q_agent.model.params import AgentParams, ParameterError
 from q_agent.model.policies import (POLICIES, action_index, displacement, heuristic_action,
                                     stay_at_edge_action)
 

@@ -20,7 +20,6 @@ def draw_fish(width=WIDTH, height=HEIGHT, supersample=4):
     w, h = width * s, height * s
     cy = h // 2
     colour = np.zeros((h, w, 3), np.uint8)
-    alpha = np.zeros((h, w), np.uint8)
     body_mask = np.zeros((h, w), np.uint8)
 
     # body: an ellipse from x = 0.26 w (caudal peduncle) to 0.97 w (snout)

@@ -12,7 +12,6 @@ import math
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 
 from .learner import QTableError, load_q, save_q
 from .params import EVAL_STEPS, STATE_VARIANTS, AgentParams, ParameterError, SchoolParams, VirtualParams
