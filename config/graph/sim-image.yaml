@@ -25,7 +25,11 @@ nodes:
       speedup: 5.0             # sim seconds per wall second (camera frames: 50 per wall second)
       rate: 10.0               # Hz: the camera's frame rate (paper 2.4)
       seed: 0
-      virtual_timeout: 0.5     # s (sim): an older /virtual/centroid = no virtual fish
+      # s (sim): an older /virtual/centroid = no virtual fish. 2 s, not the node default 0.5: at 25x
+      # a display hiccup of 20 ms wall already ages its 10 Hz messages by 0.5 sim-s, and the school
+      # then ignored fish that were on screen (graph-trained Q tables degraded; 3 runs at 3 s were
+      # as good as offline training). no_stimulus is unaffected: its phases follow a 120-step rest.
+      virtual_timeout: 2.0
       publish_truth: true      # /sim/school_truth: centroid of the drawn real-fish pixels
       calibration: ''          # '' = $FISHRIG_ROOT/config/calibration.yaml (camera 640x540, display 1366x768)
       camera_width: 640

@@ -18,7 +18,11 @@ nodes:
       speedup: 25.0            # sim seconds per wall second (the bench reaches >= 50 on 2 cores)
       rate: 10.0               # Hz: the camera's frame rate (paper 2.4)
       seed: 0
-      virtual_timeout: 0.5     # s (sim): an older /virtual/centroid = no virtual fish
+      # s (sim): an older /virtual/centroid = no virtual fish. 2 s, not the node default 0.5: at 25x
+      # a display hiccup of 20 ms wall already ages its 10 Hz messages by 0.5 sim-s, and the school
+      # then ignored fish that were on screen (graph-trained Q tables degraded; 3 runs at 3 s were
+      # as good as offline training). no_stimulus is unaffected: its phases follow a 120-step rest.
+      virtual_timeout: 2.0
       # paper Table 2 (simulation study); the rig protocol in simulation uses p = 0.6
       dt_max: 3.0
       theta: 0.3
