@@ -26,6 +26,10 @@ def test_protocol_quick_run_leaves_bags_and_analysis(tmp_path):
         bag = bagio.read_bag(out / phase)
         steps = bag.deserialize('/agent/step')
         assert len(steps) == n, phase
+        # bag log time is sim time throughout (it starts at 0 here): a wall-time stamp (~1.8e18 ns)
+        # would sort those messages after the rest of the phase
+        stamps = [ns for msgs in bag.messages.values() for ns, _ in msgs]
+        assert max(stamps) < 10**15, f'{phase}: a bag stamp is not sim time'
         msgs = [m for _, m in steps]
         assert {m.mode for m in msgs} == {mode}, phase
         assert [m.episode_step for m in msgs] == list(range(n)), phase      # exactly the phase, in order

@@ -83,6 +83,33 @@ def test_records_a_live_graph_intact_with_qos_and_run_info(processes, tmp_path):
     assert '"label": "live graph test"' in bag.custom_data[bagio.RUN_INFO_KEY]
 
 
+def test_sim_time_messages_before_the_first_clock_keep_their_order(processes, tmp_path):
+    # With --use-sim-time, ROS time is 0 until /clock arrives. Messages of that window must not get
+    # wall-time stamps (they would sort after the whole sim-time run, as seen once in CI): they are
+    # held and stamped with the first sim time, so the bag keeps arrival order and stays in sim time.
+    rec = start_recorder(processes, tmp_path / 'bag', '--use-sim-time')
+    steps = pub(processes, '--topic', '/agent/step', '--count', '200', '--rate', '50', '--wait-subscribers', '1')
+    steps.wait_for_output('publishing', timeout=60)
+    time.sleep(1.0)                                   # about 50 steps recorded before any clock
+    clock = pub(processes, '--topic', '/clock', '--type', 'clock', '--forever', '--rate', '100',
+                '--qos', 'best_effort')
+    steps.wait_for_output('published 200', timeout=60)
+    time.sleep(1.0)
+    assert rec.stop(signal.SIGINT) == 0, rec.output
+    clock.stop(signal.SIGINT)
+
+    bag = bagio.read_bag(tmp_path / 'bag', topics=['/agent/step', bagio.RUN_INFO_TOPIC])
+    decoded = bag.deserialize('/agent/step')
+    assert len(decoded) == 200
+    check_steps(decoded)                               # in publication order, all of them
+    stamps = [ns for ns, _ in decoded]
+    assert stamps == sorted(stamps)
+    assert 500e9 <= stamps[0] and stamps[-1] < 600e9   # sim time, never wall time (~1.8e18 ns)
+    assert stamps[0] == stamps[40]                     # the held ones share the first sim time
+    assert all(500e9 <= ns < 600e9 for ns, _ in bag.messages[bagio.RUN_INFO_TOPIC])
+    assert bag.run_info()['event'] == 'final'
+
+
 def test_sigterm_mid_run_leaves_a_valid_bag(processes, tmp_path):
     from rosbags.rosbag2 import Reader
 

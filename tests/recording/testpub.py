@@ -42,7 +42,7 @@ def fill(msg, values):
 def main():
     p = argparse.ArgumentParser()
     p.add_argument('--topic', default='/agent/step')
-    p.add_argument('--type', choices=('agentstep', 'int32', 'point', 'image'), default='agentstep')
+    p.add_argument('--type', choices=('agentstep', 'int32', 'point', 'image', 'clock'), default='agentstep')
     p.add_argument('--count', type=int, default=100)
     p.add_argument('--rate', type=float, default=100.0)
     p.add_argument('--qos', choices=('reliable', 'best_effort', 'transient_local'), default='reliable')
@@ -71,6 +71,13 @@ def main():
 
         def make(i):
             return cls(data=i)
+    elif args.type == 'clock':
+        from rosgraph_msgs.msg import Clock as cls
+
+        def make(i):            # sim time 500 s + 10 ms per message
+            m = cls()
+            m.clock.sec, m.clock.nanosec = 500 + i // 100, (i % 100) * 10_000_000
+            return m
     elif args.type == 'image':
         from sensor_msgs.msg import Image as cls
 

@@ -228,6 +228,7 @@ def make_driver(use_sim_time=True):
             self.last_step_wall = None
             self.steps_seen = 0
             self.on_phase_step = None
+            self.last_ns = 0
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
             for topic, msgtype in RECORD_TOPICS.items():
                 pkg, kind, name = msgtype.split('/')
@@ -239,9 +240,18 @@ def make_driver(use_sim_time=True):
             self._AgentStep = AgentStep
             self._deserialize = deserialize_message
 
+        def clock_running(self):
+            return not use_sim_time or self.get_clock().now().nanoseconds > 0
+
         def stamp_ns(self):
+            # Bag log time is sim time. The run waits for /clock (clock_running) before the first
+            # phase, so 0 cannot occur there; wall time must never be mixed in: it would sort ahead
+            # of every sim-time stamp of the same bag.
             ns = self.get_clock().now().nanoseconds
-            return ns if ns > 0 else time.time_ns()
+            if ns > 0:
+                self.last_ns = max(ns, self.last_ns)
+                return ns
+            return self.last_ns or time.time_ns()
 
         def _on_raw(self, topic, data):
             if self.bag is not None:
@@ -512,12 +522,14 @@ def run(args, log=print):
             if dead:
                 raise ProtocolError(dead[0][2])
 
-        # wait for the loop to run (the agent steps in no_stimulus until the first phase)
+        # wait for the loop to run (the agent steps in no_stimulus until the first phase), and for
+        # this process's own clock to follow /clock: bags are stamped in sim time
         deadline = time.monotonic() + args.startup_timeout
-        while driver.steps_seen < 2:
+        while driver.steps_seen < 2 or not driver.clock_running():
             check_health()
             if time.monotonic() > deadline:
-                raise ProtocolError(f'no /agent/step within {args.startup_timeout:g} s of starting the graph')
+                what = '/agent/step' if driver.steps_seen < 2 else '/clock (the protocol\'s sim clock)'
+                raise ProtocolError(f'no {what} within {args.startup_timeout:g} s of starting the graph')
             spin(0.05)
         log(f'protocol: graph running (agent at step {driver.last_step})')
 

@@ -253,6 +253,8 @@ def _make_node_class():
     from rclpy.node import Node
 
     class _RecorderNode(Node):
+        MAX_HELD = 200_000      # messages held while waiting for /clock; beyond, wall-time stamps
+
         def __init__(self, args, writer, thread, argv):
             super().__init__('fishrig_record', automatically_declare_parameters_from_overrides=False)
             if args.use_sim_time:
@@ -272,12 +274,18 @@ def _make_node_class():
             self.argv = ['tools/record'] + list(argv)
             self.git = git_info()
             self.last_status = time.monotonic()
+            self.held = []          # (topic, bytes) received with --use-sim-time before the first /clock
+            self.last_ns = 0        # last ROS time a message was stamped with
             thread.call(writer.add_topic, bagio.RUN_INFO_TOPIC, 'std_msgs/msg/String',
                         [{'history': 'keep_last', 'depth': 1, 'reliability': 'reliable',
                           'durability': 'transient_local'}])
             self._write_run_info('start')
             self.discover()
-            self.timer = self.create_timer(args.discovery_period, self.discover)
+            # steady clock: with --use-sim-time a ROS-clock timer would not fire before the first
+            # /clock, and the recorder would subscribe to nothing until then
+            from rclpy.clock import Clock, ClockType
+            self.timer = self.create_timer(args.discovery_period, self.discover,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         # ---------------------------------------------------------------- run info
         def run_info(self, final=False):
@@ -299,20 +307,39 @@ def _make_node_class():
             info = self.run_info()
             info['event'] = event
             String = bagio.project_typestore().types['std_msgs/msg/String']
-            self.thread.queue.put((bagio.RUN_INFO_TOPIC, self._now(),
-                                   self.writer.store.serialize_cdr(String(data=json.dumps(info)), 'std_msgs/msg/String')))
+            self._put(bagio.RUN_INFO_TOPIC,
+                      self.writer.store.serialize_cdr(String(data=json.dumps(info)), 'std_msgs/msg/String'))
 
-        def _now(self):
-            # ROS time (sim time with --use-sim-time); before the first /clock (or after the context
-            # was shut down) the last ROS time seen, else wall time.
+        def _put(self, topic, data):
+            """Queue one message for the bag, stamped with ROS time (sim time with --use-sim-time).
+
+            With --use-sim-time and no /clock received yet, ROS time is 0. Stamping those messages with
+            wall time (about 1.8e18 ns) would sort them after everything stamped in sim time once /clock
+            arrives, so they are held and stamped with the first sim time seen: order is kept, nothing
+            is lost. Without sim time, a clock at 0 cannot happen; wall time is the safe fallback."""
             try:
                 ns = self.get_clock().now().nanoseconds
             except Exception:   # noqa: BLE001 - clock unusable after shutdown
                 ns = 0
-            if ns > 0:
-                self._last_ns = ns
-                return ns
-            return getattr(self, '_last_ns', 0) or time.time_ns()
+            if ns <= 0:
+                if self.args.use_sim_time and len(self.held) < self.MAX_HELD:
+                    self.held.append((topic, data))
+                    return
+                ns = self.last_ns or time.time_ns()
+                if self.args.use_sim_time:
+                    self._release_held(ns, f'over {self.MAX_HELD} with no /clock; stamped with wall time')
+            self._release_held(ns)
+            self.last_ns = max(ns, self.last_ns)
+            self.thread.queue.put((topic, ns, data))
+
+        def _release_held(self, ns, why=''):
+            if not self.held:
+                return
+            if why:
+                self.get_logger().warning(f'{len(self.held)} messages arrived before any /clock: {why}')
+            for topic, data in self.held:
+                self.thread.queue.put((topic, ns, data))
+            self.held = []
 
         # ---------------------------------------------------------------- discovery
         def discover(self):
@@ -369,11 +396,8 @@ def _make_node_class():
                 else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if qos['durability'] == 'transient_local'
                 else DurabilityPolicy.VOLATILE)
-            put = self.thread.queue.put
-            clock = self.get_clock()
-
             def callback(data, topic=topic):
-                put((topic, clock.now().nanoseconds or time.time_ns(), data))
+                self._put(topic, data)
             sub = self.create_subscription(cls, topic, callback, profile, raw=True)
             self.subs[topic] = {'type': msgtype, 'sub': sub, 'qos': qos, 'publisher_hashes': sorted(hashes)}
             print(f'record: subscribed {topic} [{msgtype}] {qos["reliability"]}/{qos["durability"]}', flush=True)
@@ -436,6 +460,8 @@ def _make_node_class():
             for fqn in list(self.pending):
                 self._drop(fqn)
             self._write_run_info('final')
+            self._release_held(self.last_ns or time.time_ns(),
+                               'no sim time ever came (is anything publishing /clock?); stamped with wall time')
 
     return _RecorderNode
 
