@@ -296,13 +296,10 @@ def test_corrupt_table_never_replaces_good_checkpoint(tmp_path, monkeypatch):
         write_checkpoint(path, bad, {})
     assert path.read_bytes() == before
     # a writer that produces garbage: read-back validation refuses it, old file kept
-    import q_agent.agent_core as ac
-
-    def broken_save(p, q, meta):
-        with open(p, 'wb') as f:
-            f.write(b'PK\x03\x04 not a zip')
-    monkeypatch.setattr(ac, 'save_q', broken_save)
-    with pytest.raises(QTableError):
+    def broken_savez(f, **arrays):
+        f.write(b'PK\x03\x04 not a zip')
+    monkeypatch.setattr(np, 'savez', broken_savez)
+    with pytest.raises(QTableError, match='read-back'):
         write_checkpoint(path, good * 2, {})
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ['ck.npz']
@@ -312,13 +309,10 @@ def test_interrupted_write_leaves_old_file(tmp_path, monkeypatch):
     path = tmp_path / 'ck.npz'
     write_checkpoint(path, np.ones((10, 10, 5)), {})
     before = path.read_bytes()
-    import q_agent.agent_core as ac
-
-    def dying_save(p, q, meta):
-        with open(p, 'wb') as f:
-            f.write(b'PK')
+    def dying_savez(f, **arrays):          # Ctrl-C in the middle of writing the new table
+        f.write(b'PK')
         raise KeyboardInterrupt
-    monkeypatch.setattr(ac, 'save_q', dying_save)
+    monkeypatch.setattr(np, 'savez', dying_savez)
     with pytest.raises(KeyboardInterrupt):
         write_checkpoint(path, np.zeros((10, 10, 5)), {})
     assert path.read_bytes() == before

@@ -5,10 +5,12 @@ import tempfile
 from pathlib import Path
 
 
-def atomic_write(path, write, binary=True):
-    """Call ``write(fh)`` on a temp file in ``path``'s folder, fsync it, then rename it over ``path``.
+def atomic_write(path, write, binary=True, check=None):
+    """Call ``write(fh)`` on a temp file in ``path``'s folder, fsync it, optionally ``check(temp_path)``
+    (raise to refuse it), then rename it over ``path`` and fsync the folder.
 
-    On any error the temp file is removed and the previous ``path`` (if any) is left untouched."""
+    On any error -- in ``write``, in ``check``, or an interrupt -- the temp file is removed and the
+    previous ``path`` (if any) is left untouched."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix='.' + path.name + '.', suffix='.tmp', dir=path.parent)
@@ -17,6 +19,8 @@ def atomic_write(path, write, binary=True):
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        if check is not None:
+            check(Path(tmp))
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -24,4 +28,12 @@ def atomic_write(path, write, binary=True):
         except OSError:
             pass
         raise
+    try:                                 # make the rename itself durable (not possible everywhere)
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
     return path

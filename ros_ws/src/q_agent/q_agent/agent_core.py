@@ -44,8 +44,6 @@ Mode / direction changes
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -421,27 +419,14 @@ def write_checkpoint(path, q, metadata):
     q = np.asarray(q, dtype=np.float64)
     if not np.all(np.isfinite(q)):
         raise QTableError(f'refusing to write checkpoint {path}: the Q table contains non-finite values')
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix='.' + path.name + '.', suffix='.new.npz', dir=path.parent)
-    os.close(fd)
-    try:
-        save_q(tmp, q, metadata)                   # itself atomic: temp + fsync + replace
-        q2, _ = load_q(tmp, expected_shape=q.shape)
+
+    def verify(new_file):
+        try:
+            q2, _ = load_q(new_file, expected_shape=q.shape)
+        except QTableError as err:
+            raise QTableError(f'checkpoint {path}: the new file failed its read-back ({err}); '
+                              'previous checkpoint kept') from None
         if not np.array_equal(q2, q):
-            raise QTableError(f'checkpoint {path}: read-back differs from the table in memory')
-        os.replace(tmp, path)
-        try:
-            dfd = os.open(path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
+            raise QTableError(f'checkpoint {path}: read-back differs from the table in memory; '
+                              'previous checkpoint kept')
+    return save_q(path, q, metadata, check=verify)

@@ -89,12 +89,13 @@ def _jsonable(value):
     return value
 
 
-def save_q(path, q, metadata=None):
+def save_q(path, q, metadata=None, check=None):
     """Write ``q`` and ``metadata`` (JSON-able dict, stored as the string array ``meta``) to ``path``
-    atomically (temp file in the same folder, fsync, os.replace)."""
+    atomically (temp file in the same folder, fsync, os.replace). ``check(temp_path)`` may refuse the
+    new file before it replaces the old one (see atomic_write)."""
     meta = json.dumps(_jsonable(dict(metadata or {})), sort_keys=True)
     q = np.asarray(q, dtype=np.float64)
-    return atomic_write(path, lambda f: np.savez(f, q=q, meta=np.array(meta)))
+    return atomic_write(path, lambda f: np.savez(f, q=q, meta=np.array(meta)), check=check)
 
 
 def load_q(path, expected_shape=None):
