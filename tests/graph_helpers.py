@@ -101,3 +101,18 @@ def spin_until(node, predicate, timeout=10.0, executor=None):
         else:
             rclpy.spin_once(node, timeout_sec=0.05)
     return predicate()
+
+
+def call_service(node, client, request, timeout=15.0, resend_after=3.0):
+    """Call an idempotent service and spin until it answers; returns the response (None on timeout).
+
+    A response can be lost for good when the server's response writer has not yet discovered the
+    client's response reader (Fast DDS drops it after 100 ms: ros2/ros2#1253, rmw_fastrtps#704), so
+    the request is sent again every ``resend_after`` s -- only safe for idempotent requests."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        future = client.call_async(request)
+        if spin_until(node, future.done, min(resend_after, max(0.0, deadline - time.monotonic()))):
+            return future.result()
+        client.remove_pending_request(future)
+    return None

@@ -5,7 +5,7 @@ control) and collects /agent/action, /agent/step and /agent/reward."""
 import math
 import time
 
-from graph_helpers import spin_until
+from graph_helpers import call_service, spin_until
 
 FRAME = 0.1     # s of sim time per camera frame (10 fps)
 
@@ -48,7 +48,7 @@ class ScriptedEnv:
         assert ok, 'q_agent did not connect (subscriptions / service) in time'
         # publish the clock once so the agent's sim time is defined
         self.publish_clock()
-        self.spin(0.2)
+        self.spin(0.5)          # and let the agent's service discover our client's response reader
 
     def publish_clock(self):
         from builtin_interfaces.msg import Time
@@ -108,10 +108,10 @@ class ScriptedEnv:
         assert cli.wait_for_service(timeout_sec=10.0)
         req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                                 for k, v in values.items()])
-        fut = cli.call_async(req)
-        assert spin_until(self.node, fut.done, 10.0)
+        res = call_service(self.node, cli, req, timeout=10.0)
+        assert res is not None, 'set_parameters did not answer'
         self.node.destroy_client(cli)
-        return fut.result().results
+        return res.results
 
 
 def agent_params(**kw):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from rcl_interfaces.srv import GetParameters
 
-from graph_helpers import spin_until
+from graph_helpers import call_service, spin_until
 
 
 def _camera_folder(tmp_path):
@@ -35,7 +35,8 @@ CASES = [
      {'output': 'none', 'frame_rate': 12.0}, {'frame_rate': 12.0}),
     ('fish_tracker', 'tracker_node', 'fish_tracker', {'background_file': '<background>', 'threshold': 33.0},
      {'threshold': 33.0}),
-    ('fish_camera', 'camera_node', 'fish_camera', {'source': '<folder>', 'fps': 4.0}, {'fps': 4.0}),
+    ('fish_camera', 'camera_node', 'fish_camera', {'source': '<folder>', 'loop': True, 'fps': 4.0},
+     {'fps': 4.0}),   # looping: a one-frame folder must not end the node before the check
 ]
 
 
@@ -54,9 +55,9 @@ def test_executable_applies_parameter_and_stops_on_ctrl_c(package, executable, n
     client = rclpy_node.create_client(GetParameters, f'/{node_name}/get_parameters')
     assert spin_until(rclpy_node, lambda: client.service_is_ready() or proc.proc.poll() is not None, timeout=30)
     assert client.service_is_ready(), f'{package}/{executable} never offered its services:\n{proc.output}'
-    future = client.call_async(GetParameters.Request(names=list(expected)))
-    assert spin_until(rclpy_node, future.done, timeout=15), proc.output
-    values = [_value(v) for v in future.result().values]
+    response = call_service(rclpy_node, client, GetParameters.Request(names=list(expected)))
+    assert response is not None, f'get_parameters did not answer:\n{proc.output}'
+    values = [_value(v) for v in response.values]
     assert dict(zip(expected, values)) == expected
     assert proc.proc.poll() is None, f'{package}/{executable} exited early:\n{proc.output}'
     code = proc.stop(signal.SIGINT, timeout=15)

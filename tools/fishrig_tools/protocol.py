@@ -288,7 +288,13 @@ def make_driver(use_sim_time=True):
                 ph['t_end'] = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
                 self.bag = None             # nothing after the phase's last step goes into its bag
 
-        def request(self, mode, direction, timeout, spin):
+        def request(self, mode, direction, timeout, spin, applied=None):
+            """SetMode; ``applied()`` true (the phase's first step seen) also counts as an answer.
+
+            A service response can be lost for good when the agent's response writer has not yet
+            discovered our response reader (Fast DDS drops it after 100 ms: ros2/ros2#1253). A mode
+            request is not idempotent (each one restarts the phase), so it is never resent: the
+            agent's /agent/step stream is the proof that it was applied."""
             req = SetMode.Request(mode=mode, direction=direction)
             deadline = time.monotonic() + timeout
             while not self.client.service_is_ready():
@@ -297,6 +303,11 @@ def make_driver(use_sim_time=True):
                 spin(0.05)
             fut = self.client.call_async(req)
             while not fut.done():
+                if applied is not None and applied():
+                    self.client.remove_pending_request(fut)
+                    self.get_logger().warning(f'/q_agent/set_mode {mode!r}: no answer, but the agent '
+                                              'already steps in that mode; carrying on')
+                    return None
                 if time.monotonic() > deadline:
                     raise ProtocolError(f'/q_agent/set_mode did not answer within {timeout:g} s')
                 spin(0.02)
@@ -556,7 +567,7 @@ def run(args, log=print):
                 driver.on_phase_step = lambda m, b=bar: b.update(1)
             driver.phase = ph
             t0 = time.monotonic()
-            driver.request(mode, 1, 15.0, spin)
+            driver.request(mode, 1, 15.0, spin, applied=lambda ph=ph: ph['started'])
             driver.last_step_wall = time.monotonic()
             while not ph['done']:
                 check_health()

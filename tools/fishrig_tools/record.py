@@ -254,6 +254,8 @@ def _make_node_class():
 
     class _RecorderNode(Node):
         MAX_HELD = 200_000      # messages held while waiting for /clock; beyond, wall-time stamps
+        PARAM_TIMEOUT = 8.0     # s to get a node's parameters before recording it as unavailable
+        PARAM_RESEND = 1.5      # s without an answer before a parameter request is sent again
 
         def __init__(self, args, writer, thread, argv):
             super().__init__('fishrig_record', automatically_declare_parameters_from_overrides=False)
@@ -396,6 +398,7 @@ def _make_node_class():
                 else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if qos['durability'] == 'transient_local'
                 else DurabilityPolicy.VOLATILE)
+
             def callback(data, topic=topic):
                 self._put(topic, data)
             sub = self.create_subscription(cls, topic, callback, profile, raw=True)
@@ -414,21 +417,35 @@ def _make_node_class():
                 lister = self.create_client(ListParameters, f'{fqn}/list_parameters')
                 getter = self.create_client(GetParameters, f'{fqn}/get_parameters')
                 self.pending[fqn] = {'clients': [lister, getter], 'since': time.monotonic(), 'stage': 'wait'}
+            now = time.monotonic()
             for fqn, job in list(self.pending.items()):
                 lister, getter = job['clients']
-                if time.monotonic() - job['since'] > 5.0:
-                    self.params[fqn] = {'_unavailable': f'no parameter service answer within 5 s ({job["stage"]})'}
+                if now - job['since'] > self.PARAM_TIMEOUT:
+                    self.params[fqn] = {'_unavailable': f'no parameter service answer within '
+                                                        f'{self.PARAM_TIMEOUT:g} s ({job["stage"]})'}
                     self._drop(fqn)
                     self.param_dirty = True
                 elif job['stage'] == 'wait' and lister.service_is_ready() and getter.service_is_ready():
-                    job['stage'] = 'list'
-                    fut = lister.call_async(ListParameters.Request())
-                    fut.add_done_callback(lambda f, fqn=fqn: self._listed(fqn, f))
+                    self._send_list(fqn, job)
+                elif job['stage'] in ('list', 'get') and now - job['sent'] > self.PARAM_RESEND:
+                    # a response lost to the service discovery race (ros2/ros2#1253): ask again
+                    (self._send_list if job['stage'] == 'list' else self._send_get)(fqn, job)
+
+        def _send_list(self, fqn, job):
+            from rcl_interfaces.srv import ListParameters
+            job['stage'], job['sent'] = 'list', time.monotonic()
+            fut = job['clients'][0].call_async(ListParameters.Request())
+            fut.add_done_callback(lambda f: self._listed(fqn, f))
+
+        def _send_get(self, fqn, job):
+            from rcl_interfaces.srv import GetParameters
+            job['stage'], job['sent'] = 'get', time.monotonic()
+            fut = job['clients'][1].call_async(GetParameters.Request(names=job['names']))
+            fut.add_done_callback(lambda f: self._got(fqn, job['names'], f))
 
         def _listed(self, fqn, future):
-            from rcl_interfaces.srv import GetParameters
             job = self.pending.get(fqn)
-            if job is None:
+            if job is None or job['stage'] != 'list':      # dropped, or the answer to a resent request
                 return
             try:
                 names = list(future.result().result.names)
@@ -436,12 +453,14 @@ def _make_node_class():
                 self.params[fqn] = {'_unavailable': str(err)}
                 self._drop(fqn)
                 return
-            job['stage'] = 'get'
-            fut = job['clients'][1].call_async(GetParameters.Request(names=names))
-            fut.add_done_callback(lambda f: self._got(fqn, names, f))
+            job['names'] = names
+            self._send_get(fqn, job)
 
         def _got(self, fqn, names, future):
             from rclpy.parameter import parameter_value_to_python
+            job = self.pending.get(fqn)
+            if job is None or job['stage'] != 'get':
+                return
             try:
                 values = future.result().values
                 self.params[fqn] = {n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values)}
