@@ -51,7 +51,7 @@ def test_api_reports_a_node_that_dies_at_start(tmp_path):
         assert set(g.processes) == {'sim'}
         dead = g.wait(timeout=30)
         assert [p.name for p in dead] == ['sim']
-        with pytest.raises(graph.GraphError, match=r'(?s)process sim died: exit code 1.*bad parameter p_ignore'):
+        with pytest.raises(graph.GraphError, match=r'(?s)process sim died: exit code 2.*bad parameter p_ignore'):
             g.check(raise_on_dead=True)
     assert any(line.startswith('[sim]') and 'p_ignore' in line for line in lines)
 

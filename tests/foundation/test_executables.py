@@ -63,3 +63,27 @@ def test_executable_applies_parameter_and_stops_on_ctrl_c(package, executable, n
     code = proc.stop(signal.SIGINT, timeout=15)
     assert code == 0, f'exit code {code} after SIGINT:\n{proc.output}'
     assert 'Traceback' not in proc.output, proc.output
+
+
+BAD = [
+    # package, executable, {param: bad value}, text the one error line must hold
+    ('q_agent', 'agent_node', {'gamma': 1.5}, 'gamma'),
+    ('fish_sim', 'sim_node', {'rate': -5.0}, 'bad parameter rate'),
+    ('virtual_fish_display', 'display_node', {'output': 'none', 'frame_rate': -1.0}, 'bad parameter frame_rate'),
+    ('fish_tracker', 'tracker_node', {'background_file': '<background>', 'threshold': -3.0},
+     'bad parameter threshold'),
+    ('fish_camera', 'camera_node', {'source': '<folder>', 'fps': 'fast'}, 'bad parameter fps'),
+]
+
+
+@pytest.mark.parametrize('package,executable,params,needle', BAD, ids=[c[0] for c in BAD])
+def test_executable_refuses_a_bad_parameter_with_one_line_and_exit_2(package, executable, params, needle,
+                                                                     processes, tmp_path):
+    # the same contract for every node: a value outside its descriptor's range (or of the wrong
+    # type) ends it at start-up with exit code 2 and an error naming the parameter, no traceback
+    params = {k: (FILES[v](tmp_path) if v in FILES else v) for k, v in params.items()}
+    proc = processes.ros2_run(package, executable, params=params)
+    code = proc.proc.wait(30)
+    proc.stop()
+    assert code == 2, f'exit code {code}:\n{proc.output}'
+    assert needle in proc.output and 'Traceback' not in proc.output, proc.output

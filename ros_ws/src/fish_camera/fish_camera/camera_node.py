@@ -6,6 +6,7 @@ import time
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -123,6 +124,11 @@ class CameraNode(Node):
         return super().destroy_node()
 
 
+def describe_parameter_error(err):
+    """rclpy's declare-time ParameterException ('<why>: <name>') -> 'bad parameter <name>: <why>'."""
+    why, _, name = str(err).rpartition(': ')
+    return f'bad parameter {name}: {why}' if why else f'bad parameter: {err}'
+
 def main(args=None):
     rclpy.init(args=args)
     node = None
@@ -132,6 +138,9 @@ def main(args=None):
         rclpy.spin(node)
     except SourceError as err:
         rclpy.logging.get_logger('fish_camera').error(str(err))
+        code = 2
+    except ParameterException as err:   # a value outside its descriptor's range or of the wrong type
+        rclpy.logging.get_logger('fish_camera').error(describe_parameter_error(err))
         code = 2
     except Finished as end:
         rclpy.logging.get_logger('fish_camera').info(f'{end}; published {node.count} frames, exiting')

@@ -7,6 +7,7 @@ import time
 import rclpy
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -141,6 +142,11 @@ class TrackerNode(Node):
                 f'{c["skipped"]} skipped; {1e3 * self.busy / c["frames"]:.2f} ms per frame')
 
 
+def describe_parameter_error(err):
+    """rclpy's declare-time ParameterException ('<why>: <name>') -> 'bad parameter <name>: <why>'."""
+    why, _, name = str(err).rpartition(': ')
+    return f'bad parameter {name}: {why}' if why else f'bad parameter: {err}'
+
 def main(args=None):
     rclpy.init(args=args)
     node = None
@@ -150,6 +156,9 @@ def main(args=None):
         rclpy.spin(node)
     except StartupError as err:
         rclpy.logging.get_logger('fish_tracker').error(str(err))
+        code = 2
+    except ParameterException as err:   # a value outside its descriptor's range or of the wrong type
+        rclpy.logging.get_logger('fish_tracker').error(describe_parameter_error(err))
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -104,7 +104,7 @@ def declare(node, name, default, description, lo=None, hi=None, choices=None, re
 
 def run(node_factory, name, quiet_exceptions=()):
     """main() body as in ros2/demos: init, spin, Ctrl-C is a normal stop, a StartupError is one
-    error line and exit code 1. An exception raised while rclpy is already shutting down (a
+    error line and exit code 2. An exception raised while rclpy is already shutting down (a
     callback publishing as SIGINT invalidates the context) is part of the normal stop too."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -117,7 +117,7 @@ def run(node_factory, name, quiet_exceptions=()):
         rclpy.spin(node)
     except StartupError as err:
         rclpy.logging.get_logger(name).error(str(err))
-        code = 1
+        code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except quiet_exceptions as err:
