@@ -66,7 +66,7 @@ class ScriptedEnv:
         while time.monotonic() < end:
             rclpy.spin_once(self.node, timeout_sec=0.005)
 
-    def run(self, sim_seconds, centroid=True, virtual=True, wall_per_frame=0.004):
+    def run(self, sim_seconds, centroid=True, virtual=True, wall_per_frame=0.01):
         """Advance sim time by sim_seconds, frame by frame; returns the steps received meanwhile."""
         import rclpy
         n0 = len(self.steps)
@@ -91,8 +91,14 @@ class ScriptedEnv:
                 if time.monotonic() >= end:
                     break
             self.frame += 1
-        # let the last step's messages arrive
-        self.spin(0.15)
+        # let the last step's messages arrive: until none has come for 0.3 s (a loaded machine
+        # delays them; counted in the next run() they would start the next phase with a stale step)
+        last, quiet_since = len(self.steps), time.monotonic()
+        give_up = quiet_since + 5.0
+        while time.monotonic() - quiet_since < 0.3 and time.monotonic() < give_up:
+            rclpy.spin_once(self.node, timeout_sec=0.01)
+            if len(self.steps) != last:
+                last, quiet_since = len(self.steps), time.monotonic()
         return self.steps[n0:]
 
     def set_mode(self, mode='', direction=0, timeout=10.0):
