@@ -56,6 +56,9 @@ def test_protocol_quick_run_leaves_bags_and_analysis(tmp_path):
                                                     'rest_before_no_stimulus', 'no_stimulus']
     assert 'Welch' in proc.stdout and 'learned' in proc.stdout
     assert (out / 'q_checkpoint.npz').exists()
+    # missed step boundaries are counted per phase (0 on a quiet machine; a loaded one may miss a few)
+    assert all(isinstance(p['missed_boundaries'], int) and 0 <= p['missed_boundaries'] < p['steps']
+               for p in meta['phases'])
 
 
 def test_protocol_refuses_bad_arguments(tmp_path):

@@ -277,6 +277,12 @@ def make_driver(use_sim_time=True):
                     return
             if m.mode != ph['mode']:
                 ph['foreign'] += 1          # should not happen: someone else switched the agent
+            t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+            if ph.get('t_prev') is not None:
+                # boundaries between two consecutive steps that got no step (no fresh centroid in
+                # time: fish hidden, frames dropped, or the machine too slow for the speed-up)
+                ph['missed'] += max(0, int(round((t - ph['t_prev']) / ph['period'])) - 1)
+            ph['t_prev'] = t
             ph['count'] += 1
             if self.bag is not None:
                 self.bag.write('/agent/step', self.stamp_ns(), data)
@@ -488,6 +494,8 @@ def run(args, log=print):
                     'switch_every': k_used, 'seed': args.seed, 'checkpoint': str(out / 'q_checkpoint.npz'),
                     'virtual_state_source': args.virtual_state_source, 'log_every': 300},
     }
+    step_period = float(overrides_extra.get('q_agent', {}).get(
+        'step_period', config_nodes.get('q_agent', {}).get('parameters', {}).get('step_period', 1.0)))
     if q_path:
         overrides['q_agent']['q_table'] = str(Path(q_path).resolve())
     for node in list(overrides):
@@ -557,7 +565,7 @@ def run(args, log=print):
                 bag = PhaseBag(out / name, args.storage, info)
                 bags.append(bag)
             ph = {'name': name, 'mode': mode, 'n': n, 'bag': bag, 'started': False, 'done': False, 'count': 0,
-                  'foreign': 0, 'after_step': driver.last_step}
+                  'foreign': 0, 'after_step': driver.last_step, 'period': step_period, 'missed': 0}
             bar = None
             if progress:
                 from tqdm import tqdm
@@ -582,7 +590,8 @@ def run(args, log=print):
             rec = {'phase': name, 'mode': mode, 'steps': ph['count'], 'first_step': ph.get('first_step'),
                    'last_step': ph.get('last_step'), 't_start': ph.get('t_start'), 't_end': ph.get('t_end'),
                    'wall_s': round(wall, 2), 'steps_per_wall_s': round(ph['count'] / wall, 1) if wall else None,
-                   'recorded': recorded, 'foreign_mode_steps': ph['foreign']}
+                   'recorded': recorded, 'foreign_mode_steps': ph['foreign'],
+                   'missed_boundaries': ph['missed']}
             meta['phases'].append(rec)
             if bag is not None:
                 counts = bag.close({'end_time': dt.datetime.now(dt.timezone.utc).isoformat(), 'phase_record': rec})
@@ -590,7 +599,8 @@ def run(args, log=print):
                 rec['messages'] = counts
                 bags.remove(bag)
             if args.no_progress:
-                log(f'protocol: phase {name}: {ph["count"]} steps in {wall:.1f} s')
+                log(f'protocol: phase {name}: {ph["count"]} steps in {wall:.1f} s, '
+                    f'{ph["missed"]} boundaries missed')
             if ph['foreign']:
                 raise ProtocolError(f'phase {name}: {ph["foreign"]} steps in another mode (someone else '
                                     'switched the agent?)')
@@ -673,7 +683,8 @@ def main(argv=None) -> int:
     print(f'protocol: done in {meta["wall_s"]:.0f} s wall -> {args.out}')
     for ph in meta['phases']:
         print(f'  {ph["phase"]:<26} {ph["steps"]:>5} steps  {ph["wall_s"]:>7.1f} s wall  '
-              f'({ph["steps_per_wall_s"]} steps/s){"  -> " + ph["bag"] if ph.get("bag") else ""}')
+              f'({ph["steps_per_wall_s"]} steps/s, {ph["missed_boundaries"]} missed)'
+              f'{"  -> " + ph["bag"] if ph.get("bag") else ""}')
     if results is not None:
         print(summary_table(results))
         print(f'report: {Path(args.out) / "analysis" / "report.md"}')
