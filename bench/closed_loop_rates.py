@@ -6,9 +6,11 @@ none, q_agent mode learned; separate `ros2 run` processes), let it warm up, then
 adds little load); sim seconds come from the steps' stamps (sim time of the centroid each step was
 taken on), missed steps = sim seconds - steps. Baseline measured in the same run: the sim alone (no
 display, no agent) at the highest speed-up, its sim rate from /clock (best effort, depth 1).
+Each speed-up runs with fish_sim's lockstep off and on (--lockstep): off, a loaded machine misses
+steps; on, sim time waits for each step, so nothing is missed and steps/s drops instead.
 Last lines: the figures and the ratio to the 50 steps/s target.
 
-  scripts/with-env python bench/closed_loop_rates.py [--speedups 25 50 75] [--seconds 8]
+  scripts/with-env python bench/closed_loop_rates.py [--speedups 25 50 75] [--seconds 8] [--lockstep on]
 """
 
 import argparse
@@ -72,6 +74,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--speedups', type=float, nargs='+', default=[25.0, 50.0])
     ap.add_argument('--seconds', type=float, default=8.0)
+    ap.add_argument('--lockstep', choices=('off', 'on', 'both'), default='both')
     args = ap.parse_args()
     rclpy.init()
     node = rclpy.create_node('bench_closed_loop_rates')
@@ -80,27 +83,31 @@ def main():
     counter = Counter(node)
     results = {}
     top = max(args.speedups)
-    with start_graph('sim', overrides={'fish_sim.speedup': top}, log=None,
+    with start_graph('sim', overrides={'fish_sim.speedup': top, 'fish_sim.lockstep': False}, log=None,
                      exclude=('virtual_fish_display', 'q_agent')) as g:
         base = measure(ex, counter, args.seconds)
         assert not g.check(), [p.report() for p in g.check()]
     print(f'baseline sim alone @{top:g}x: sim_rate={base["clock_sim_rate"]:.1f}x')
+    modes = {'off': [False], 'on': [True], 'both': [False, True]}[args.lockstep]
     for s in args.speedups:
-        with start_graph('sim', overrides={'fish_sim.speedup': s, 'q_agent.log_every': 0}, log=None) as g:
-            r = measure(ex, counter, args.seconds)
-            dead = g.check()
-            assert not dead, [p.report() for p in dead]
-        results[s] = r
-        print(f'graph @{s:g}x: steps/s={r["steps_per_s"]:.1f} sim_rate={r.get("steps_sim_rate", 0):.1f}x '
-              f'missed_steps={r.get("missed", 0)} ({r.get("missed", 0) / max(1, r["steps_per_s"] * args.seconds):.1%})')
+        for lock in modes:
+            with start_graph('sim', overrides={'fish_sim.speedup': s, 'fish_sim.lockstep': lock,
+                                               'q_agent.log_every': 0}, log=None) as g:
+                r = measure(ex, counter, args.seconds)
+                dead = g.check()
+                assert not dead, [p.report() for p in dead]
+            results[(s, lock)] = r
+            print(f'graph @{s:g}x lockstep {"on " if lock else "off"}: steps/s={r["steps_per_s"]:.1f} '
+                  f'sim_rate={r.get("steps_sim_rate", 0):.1f}x missed_steps={r.get("missed", 0)} '
+                  f'({r.get("missed", 0) / max(1, r["steps_per_s"] * args.seconds):.1%})')
     node.destroy_node()
     rclpy.try_shutdown()
     best = max(results.values(), key=lambda r: r['steps_per_s'])
-    at_top = results[top]
+    at_top = results[(top, modes[-1])]
     print(f'sim_rate with display+agent / sim alone @{top:g}x: '
           f'{at_top.get("steps_sim_rate", 0) / base["clock_sim_rate"]:.2f}')
-    print(f'steps/s @{top:g}x = {at_top["steps_per_s"]:.1f} (target 50: ratio {at_top["steps_per_s"] / 50:.2f}); '
-          f'best {best["steps_per_s"]:.1f}')
+    print(f'steps/s @{top:g}x (lockstep {"on" if modes[-1] else "off"}) = {at_top["steps_per_s"]:.1f} '
+          f'(target 50: ratio {at_top["steps_per_s"] / 50:.2f}); best {best["steps_per_s"]:.1f}')
     return 0
 
 

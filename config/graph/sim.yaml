@@ -23,6 +23,10 @@ nodes:
       # then ignored fish that were on screen (graph-trained Q tables degraded; 3 runs at 3 s were
       # as good as offline training). no_stimulus is unaffected: its phases follow a 120-step rest.
       virtual_timeout: 2.0
+      # hold sim time at each step boundary until the agent's /agent/step for it arrives (wall
+      # timeout 0.5 s): a slow or loaded machine then runs the graph slower instead of missing steps
+      lockstep: true
+      lockstep_step_period: 1.0   # = q_agent step_period (tools/protocol keeps them equal)
       # paper Table 2 (simulation study); the rig protocol in simulation uses p = 0.6
       dt_max: 3.0
       theta: 0.3

@@ -76,7 +76,9 @@ class Rig:
         self.wait_virtual_at(self.t)
 
     def step(self, mode):
-        self.step_pub.publish(AgentStep(mode=mode))
+        m = AgentStep(mode=mode)
+        m.header.stamp = t_msg(self.t)
+        self.step_pub.publish(m)
 
 
 @pytest.fixture
@@ -126,6 +128,10 @@ def test_action_moves_the_group_by_the_lag_law_and_no_stimulus_hides_it(display)
     # no_stimulus: background only, and no /virtual/centroid at all (no virtual fish exist)
     rig.step('no_stimulus')
     spin_until(rig.node, lambda: False, 0.5)
+    # an action that arrives after the no_stimulus step (queued during a stall) does not show the
+    # group: the newest step by stamp decides
+    rig.action_pub.publish(Int8(data=1))
+    spin_until(rig.node, lambda: False, 0.3)
     t_hide = rig.t
     for _ in range(10):
         rig.tick()
@@ -136,6 +142,7 @@ def test_action_moves_the_group_by_the_lag_law_and_no_stimulus_hides_it(display)
     assert not [s for s, _, _ in rig.virtual if s > t_hide + 1e-6]
 
     # a stimulus mode again: the group is back where it was and moves on
+    rig.tick()
     rig.step('learned')
     spin_until(rig.node, lambda: False, 0.3)
     rig.run(0.5)
@@ -155,7 +162,7 @@ def test_action_moves_the_group_by_the_lag_law_and_no_stimulus_hides_it(display)
 def test_bad_parameters_are_refused_at_start(processes, params, expect):
     proc = processes.ros2_run('virtual_fish_display', 'display_node', params={'output': 'none', **params})
     rc = proc.proc.wait(30)
-    assert rc != 0
+    assert rc == 2
     assert f'bad parameter {expect}' in proc.output, proc.output
     assert 'Traceback' not in proc.output
 

@@ -92,6 +92,67 @@ def test_school_reacts_to_a_fresh_virtual_group_and_not_to_a_stale_one(processes
     assert dist > 0.05, 'the school kept tracking a virtual group that no longer exists'
 
 
+def _sim_seconds_in(listener, node, wall):
+    spin_until(node, lambda: False, wall)
+    return listener.clock[-1][1] if listener.clock else 0.0
+
+
+def test_lockstep_holds_the_clock_for_a_slow_agent_and_runs_free_without_one(processes, rclpy_node):
+    # A stand-in agent that needs 60 ms wall per step. fish_sim at 100x (10 s of sim per 0.1 s):
+    # without lockstep it runs ~100 sim-s per wall second whatever the agent does; with it, each
+    # 1 s step waits for the answer, so sim time is bounded by the agent, and no boundary is skipped.
+    import fish_msgs.msg
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    name = 'sim_lock'
+    lis = Listener(rclpy_node, name)
+    pub = rclpy_node.create_publisher(fish_msgs.msg.AgentStep, f'/{name}/agent/step',
+                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    answered = []
+
+    def on_centroid(m):
+        t = stamp_s(m.header.stamp)
+        k = int(t + 1e-9)
+        if not answered or k > answered[-1][0]:
+            time.sleep(0.06)                            # the slow agent
+            step = fish_msgs.msg.AgentStep()
+            step.header.stamp = m.header.stamp
+            pub.publish(step)
+            answered.append((k, t))
+    rclpy_node.create_subscription(PointStamped, f'/{name}/school/centroid', on_centroid, 100)
+
+    args = ['--ros-args', '-r', f'__node:={name}']
+    for topic in ('clock', 'school/centroid', 'virtual/centroid', 'agent/step'):
+        args += ['-r', f'/{topic}:=/{name}/{topic}']
+    for k, v in dict(publish_clock='true', speedup=100.0, seed=1, lockstep='true', lockstep_timeout=2.0).items():
+        args += ['-p', f'{k}:={v}']
+    sim = processes.start(['ros2', 'run', 'fish_sim', 'sim_node', *args], name=name)
+    sim.wait_for_output('lockstep', timeout=30)
+    assert spin_until(rclpy_node, lambda: len(answered) >= 3, 30), sim.output
+    t0, w0 = lis.clock[-1][1], time.monotonic()
+    t1 = _sim_seconds_in(lis, rclpy_node, 3.0)
+    rate = (t1 - t0) / (time.monotonic() - w0)
+    # >= 60 ms per sim second: at most ~16 sim-s per wall s (free running would be 100)
+    assert 3.0 < rate < 20.0, (rate, sim.output)
+    ks = [k for k, _ in answered]
+    assert ks == list(range(ks[0], ks[0] + len(ks))), ks          # every boundary got its step
+    assert all(t == pytest.approx(k, abs=1e-6) for k, t in answered[1:])   # on the boundary frame itself
+    assert 'Traceback' not in sim.output
+
+    # the agent goes away: after 3 timeouts (2 s each) the clock runs free
+    rclpy_node.destroy_publisher(pub)
+    answered.append((10 ** 9, 0.0))                     # stop answering
+    sim.wait_for_output('the clock runs free', timeout=30)
+    t0, w0 = lis.clock[-1][1], time.monotonic()
+    t1 = _sim_seconds_in(lis, rclpy_node, 1.5)
+    assert (t1 - t0) / (time.monotonic() - w0) > 40.0, sim.output
+
+
+def test_lockstep_needs_publish_clock(processes):
+    proc = processes.ros2_run('fish_sim', 'sim_node', params={'lockstep': True})
+    assert proc.proc.wait(30) == 2
+    assert 'bad parameter lockstep' in proc.output and 'Traceback' not in proc.output
+
+
 @pytest.mark.parametrize('params, expect', [
     (dict(p_ignore=1.5), 'p_ignore'),
     (dict(dt_max=0.0), 'dt_max'),
@@ -103,6 +164,6 @@ def test_school_reacts_to_a_fresh_virtual_group_and_not_to_a_stale_one(processes
 def test_bad_parameters_are_refused_at_start(processes, params, expect):
     proc = processes.ros2_run('fish_sim', 'sim_node', params=params)
     rc = proc.proc.wait(30)
-    assert rc != 0
+    assert rc == 2
     assert f'bad parameter {expect}' in proc.output, proc.output
     assert 'Traceback' not in proc.output

@@ -496,6 +496,8 @@ def run(args, log=print):
     }
     step_period = float(overrides_extra.get('q_agent', {}).get(
         'step_period', config_nodes.get('q_agent', {}).get('parameters', {}).get('step_period', 1.0)))
+    if config_nodes.get('fish_sim', {}).get('parameters', {}).get('lockstep'):
+        overrides['fish_sim']['lockstep_step_period'] = step_period
     if q_path:
         overrides['q_agent']['q_table'] = str(Path(q_path).resolve())
     for node in list(overrides):

@@ -85,6 +85,10 @@ class TickPacer:
         self.max_burst = max(1, int(max_burst))
         self.behind = 0
 
+    def hold(self, now):
+        """Sim time was held (lockstep) until ``now``: resume from here, not as a debt to drop."""
+        self.start = now - self.done / self.tick_rate
+
     def due(self, now):
         target = int((now - self.start) * self.tick_rate)
         n = target - self.done
@@ -95,3 +99,70 @@ class TickPacer:
         n = max(n, 0)
         self.done += n
         return n
+
+
+class StepGate:
+    """Back-pressure of the agent on the sim clock (``lockstep``): sim time waits for each step.
+
+    The agent steps on the first frame at or after each boundary k*P. Once sim time has gone
+    ``slack`` seconds past k*P, the sim holds it until an /agent/step stamped at or after k*P has
+    arrived, or until ``timeout`` wall seconds have passed. The slack (less than the agent's
+    stale_timeout) lets the graph pipeline a frame or two while the step is on its way, so a quick
+    agent costs no speed. A slow or descheduled agent (or tracker, in image mode) then makes the
+    graph run slower instead of missing steps. After ``give_up`` timeouts in a row the gate assumes
+    no agent is running and stops waiting until the next step arrives.
+    """
+
+    def __init__(self, step_period, timeout=0.5, slack=0.0, give_up=3):
+        self.period = check_positive('lockstep_step_period (s)', step_period)
+        self.timeout = check_positive('lockstep_timeout (s)', timeout)
+        self.slack = check_real('lockstep_slack (s)', slack, 0.0, self.period)
+        self.give_up = max(1, int(give_up))
+        self.latest_step = -math.inf     # sim stamp of the newest /agent/step seen
+        self.boundary = None             # index of the last boundary a frame was published for
+        self.waiting_for = None          # sim time k*P whose step we wait for, or None
+        self.since = None                # wall time the current hold began
+        self.active = True
+        self.timeouts = 0                # holds that ended by timeout (agent slow, or absent)
+        self.in_row = 0
+        self.waited = 0.0                # wall seconds spent holding the clock
+
+    def frame_published(self, t):
+        k = int(math.floor(t / self.period + 1e-9))
+        if k != self.boundary:
+            self.boundary = k
+            if self.active:
+                self.waiting_for, self.since = k * self.period, None
+
+    def step_seen(self, stamp):
+        self.latest_step = max(self.latest_step, stamp)
+        if not self.active:
+            self.active, self.in_row = True, 0
+
+    def blocked(self, now, t):
+        """True while sim time must not advance past ``t`` (the last frame's sim time; ``now``: wall
+        seconds, monotonic)."""
+        if self.waiting_for is None:
+            return False
+        if self.latest_step >= self.waiting_for - 1e-6:
+            self._done(now)
+            self.in_row = 0
+            return False
+        if t < self.waiting_for + self.slack - 1e-9:
+            return False                 # inside the slack: the step may still be on its way
+        if self.since is None:
+            self.since = now
+            return True
+        if now - self.since > self.timeout:
+            self._done(now)
+            self.timeouts += 1
+            self.in_row += 1
+            if self.in_row >= self.give_up:
+                self.active = False
+            return False
+        return True
+
+    def _done(self, now):
+        if self.since is not None:
+            self.waited += now - self.since
+        self.waiting_for = self.since = None

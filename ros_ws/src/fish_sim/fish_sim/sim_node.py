@@ -16,7 +16,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from .core import SimCore, TickPacer, VirtualInput
+from .core import SimCore, StepGate, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
 from q_agent.ros_params import StartupError, declare, run
 
@@ -39,6 +39,17 @@ class SimNode(Node):
         d['virtual_timeout'] = declare(self, 'virtual_timeout', 0.5, 'a /virtual/centroid older than this '
                                        '(sim s) counts as absent: no virtual fish, the school never reacts',
                                        lo=0.0, hi=1e6)
+        d['lockstep'] = declare(self, 'lockstep', False, 'with publish_clock: after each step boundary hold '
+                                'sim time until the /agent/step for it arrives (a slow agent slows the '
+                                'graph instead of missing steps)')
+        d['lockstep_step_period'] = declare(self, 'lockstep_step_period', 1.0, "the agent's step_period "
+                                            '(sim s) that lockstep waits on', lo=1e-3, hi=1e4)
+        d['lockstep_timeout'] = declare(self, 'lockstep_timeout', 0.5, 'longest wait for one step (wall s); '
+                                        'after 3 timeouts in a row lockstep pauses until a step arrives',
+                                        lo=1e-3, hi=60.0)
+        d['lockstep_slack'] = declare(self, 'lockstep_slack', 0.2, 'sim s the clock may run past a boundary '
+                                      'before it holds for the step (keep below the agent stale_timeout)',
+                                      lo=0.0, hi=1e4)
         d['publish_truth'] = declare(self, 'publish_truth', False, 'also publish /sim/school_truth')
         d['initial_x'] = declare(self, 'initial_x', 0.5, 'school start x (viewport)', lo=0.0, hi=1.0)
         d['initial_y'] = declare(self, 'initial_y', 0.5, 'school start y (viewport)', lo=0.0, hi=1.0)
@@ -82,12 +93,28 @@ class SimNode(Node):
             self.timer = self.create_timer(1.0 / (d['rate'] * d['speedup']), self._on_wall_tick,
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
             self._last_behind_log = 0.0
+            self.gate = None
+            if d['lockstep']:
+                from fish_msgs.msg import AgentStep
+                from rclpy.qos import QoSProfile, ReliabilityPolicy
+                try:
+                    self.gate = StepGate(d['lockstep_step_period'], d['lockstep_timeout'],
+                                         d['lockstep_slack'])
+                except ParameterError as err:
+                    raise StartupError(f'bad parameter {err}') from None
+                self._gate_active = True
+                self.create_subscription(AgentStep, '/agent/step', self._on_step,
+                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         else:
+            if d['lockstep']:
+                raise StartupError('bad parameter lockstep: needs publish_clock:=true (only the node '
+                                   'that owns the clock can hold it)')
             self._last = None
             self.timer = self.create_timer(1.0 / d['rate'], self._on_ros_tick)
         self.get_logger().info(
             f"fish_sim ready: output={d['output']} rate={d['rate']:g} Hz seed={seed} "
-            + (f"publish_clock speedup={d['speedup']:g}" if d['publish_clock'] else
+            + (f"publish_clock speedup={d['speedup']:g}{' lockstep' if d['lockstep'] else ''}"
+               if d['publish_clock'] else
                f"clock=node (use_sim_time={self.get_parameter('use_sim_time').value})")
             + f" p_ignore={d['p_ignore']:g} theta={d['theta']:g} dt_max={d['dt_max']:g}")
 
@@ -112,15 +139,37 @@ class SimNode(Node):
             m.point.x, m.point.y = xy
             self._truth_pub.publish(m)
 
+    def _on_step(self, msg):
+        self.gate.step_seen(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+
     def _on_wall_tick(self):
-        core = self.core
-        for _ in range(self.pacer.due(time.monotonic())):
+        core, gate = self.core, self.gate
+        now = time.monotonic()
+        if gate is not None and gate.blocked(now, core.time):
+            self.pacer.hold(now)
+            return
+        due = self.pacer.due(now)
+        for i in range(due):
             t_prev = core.time
             t = core.tick(self.virtual.get(t_prev))
             stamp = _time_msg(t)
             self._clock_msg.clock = stamp
             self._clock_pub.publish(self._clock_msg)
             self._emit(stamp)
+            if gate is not None:
+                gate.frame_published(t)
+                if gate.blocked(now, t):    # past the boundary's slack without its step: wait
+                    self.pacer.done -= due - i - 1
+                    self.pacer.hold(now)
+                    break
+        if gate is not None and gate.active != self._gate_active:
+            self._gate_active = gate.active
+            if gate.active:
+                self.get_logger().info('lockstep: /agent/step is back; holding the clock for each step again')
+            else:
+                self.get_logger().warning(
+                    f'lockstep: no /agent/step for {gate.give_up} boundaries in a row (is q_agent running?); '
+                    'the clock runs free until a step arrives')
         if self.pacer.behind:
             now = time.monotonic()
             if now - self._last_behind_log > 10.0:

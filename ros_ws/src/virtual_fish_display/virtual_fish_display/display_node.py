@@ -84,6 +84,7 @@ class DisplayNode(Node):
             raise StartupError(f'bad parameter: {err}') from None
         self._fish_xy = None
         self.visible = True
+        self._step_stamp = None      # sim/ROS time of the newest /agent/step: it decides visibility
         self.school_y = None
         self.output = p['output']
         self.renderer = None
@@ -148,7 +149,8 @@ class DisplayNode(Node):
 
     def _on_action(self, msg):
         self.group.apply_action(msg.data, self._now(), self.school_y)
-        self.visible = True
+        if self._step_stamp is None:     # no /agent/step seen (an agent without them): an action shows
+            self.visible = True
 
     def _on_school(self, msg):
         self.school_y = msg.point.y
@@ -157,7 +159,13 @@ class DisplayNode(Node):
             self.group.set_target_y(msg.point.y)
 
     def _on_step(self, msg):
-        self.visible = msg.mode != NO_STIMULUS
+        # Visibility follows the newest step by stamp, never arrival order: after a stall, queued
+        # /agent/action messages of the previous phase must not show the group in no_stimulus.
+        # A stamp far in the past is a restarted clock, and is taken as the new newest.
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if self._step_stamp is None or t >= self._step_stamp or self._step_stamp - t > 10.0:
+            self._step_stamp = t
+            self.visible = msg.mode != NO_STIMULUS
 
     def _on_frame(self):
         now = self.get_clock().now()
