@@ -51,6 +51,7 @@ def test_protocol_quick_run_leaves_bags_and_analysis(tmp_path):
         assert c['n_left'] + c['n_right'] == 45 and c['n_left'] > 0 and c['n_right'] > 0
     assert 'train' in res['training']
     meta = json.loads((out / 'protocol.json').read_text())
+    assert meta['warm_start']['switch_every'] == 10      # trained offline on the protocol's own task
     assert [p['phase'] for p in meta['phases']] == ['train', 'rest_before_learned', 'learned',
                                                     'rest_before_stay_at_edge', 'stay_at_edge',
                                                     'rest_before_no_stimulus', 'no_stimulus']

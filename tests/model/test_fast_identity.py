@@ -18,20 +18,20 @@ def _stream(seed, n):
     return np.random.default_rng(seed).random(n)
 
 
-def _reference(policy, agent, school, virtual, values, n_steps, q0):
+def _reference(policy, agent, school, virtual, values, n_steps, q0, switch_every=0):
     stream = ref.UniformStream(values)
     learner = QLearner(agent, stream, q=q0.copy())
     sim = ref.ReferenceSim(agent, school, virtual, stream)
     traj = ref.Trajectory()
-    mean = ref.run_policy(sim, policy, n_steps, learner, n_total=n_steps, record=traj)
+    mean = ref.run_policy(sim, policy, n_steps, learner, n_total=n_steps, record=traj, switch_every=switch_every)
     return mean, traj.as_arrays(), learner.q, stream.pos, sim
 
 
-def _fast(policy, agent, school, virtual, values, n_steps, q0):
+def _fast(policy, agent, school, virtual, values, n_steps, q0, switch_every=0):
     rng = FastRNG.from_stream(values)
     sim = FastSim(agent, school, virtual, rng)
     q = q0.copy()
-    mean, traj = sim.run(policy, n_steps, q, n_total=n_steps, record=True)
+    mean, traj = sim.run(policy, n_steps, q, n_total=n_steps, record=True, switch_every=switch_every)
     return mean, traj, q, rng.consumed, sim
 
 
@@ -64,11 +64,46 @@ def test_identical_trajectories(policy, variant):
         assert set(np.unique(s1[:, 2])) == {0, 1}
 
 
+@pytest.mark.parametrize('variant', ['paper', 'heading'])
+@pytest.mark.parametrize('policy', ['train', 'learned', 'heuristic', 'no_stimulus'])
+def test_identical_with_target_switching(policy, variant):
+    # the rig protocol's task: the target direction switches every K steps (a mirror of the world)
+    agent = AgentParams(state_variant=variant)
+    school, virtual = SchoolParams(p_ignore=0.3), VirtualParams()
+    values = _stream(zlib.crc32(f"switch-{policy}-{variant}".encode()), 20 * N_STEPS)
+    q0 = np.zeros(agent.q_shape) if policy != 'learned' else \
+        np.round(np.random.default_rng(8).random(agent.q_shape) * 2) / 2
+    m1, (s1, a1, r1), q1, used1, sim1 = _reference(policy, agent, school, virtual, values, N_STEPS, q0, 60)
+    m2, (s2, a2, r2), q2, used2, sim2 = _fast(policy, agent, school, virtual, values, N_STEPS, q0, 60)
+    assert used1 == used2
+    assert np.array_equal(s1, s2) and np.array_equal(a1, a2) and np.array_equal(r1, r2)
+    assert np.array_equal(q1, q2) and m1 == m2
+    assert sim2.positions[0] == sim1.school.position
+    m0, (s0, _, _), _, _, _ = _reference(policy, agent, school, virtual, values, N_STEPS, q0, 0)
+    assert not np.array_equal(s0, s1)                  # switching really changed the run
+    if policy == 'heuristic':
+        assert m1 < m0                                  # each switch leaves the school at the wrong end
+
+
+def test_switching_needs_a_whole_number(tmp_path):
+    from q_agent.model.params import ParameterError
+    sim = ref.ReferenceSim()
+    with pytest.raises(ParameterError, match='switch_every'):
+        ref.run_policy(sim, 'heuristic', 10, switch_every=-1)
+    with pytest.raises(ParameterError, match='switch_every'):
+        FastSim(AgentParams(), SchoolParams(), VirtualParams(), FastRNG.from_seed(0)).run('heuristic', 10,
+                                                                                          switch_every=1.5)
+
+
 def test_train_then_evaluate_identical():
     agent, school, virtual = AgentParams(), SchoolParams(p_ignore=0.6), VirtualParams()
     values = _stream(99, 20 * 3000)
     R1, q1 = ref.train_and_evaluate(2000, 1000, agent, school, virtual, ref.UniformStream(values))
     R2, q2 = train_and_evaluate_fast(2000, 1000, agent, school, virtual, FastRNG.from_stream(values))
+    assert R1 == R2 and np.array_equal(q1, q2)
+    R1, q1 = ref.train_and_evaluate(2000, 1000, agent, school, virtual, ref.UniformStream(values), switch_every=60)
+    R2, q2 = train_and_evaluate_fast(2000, 1000, agent, school, virtual, FastRNG.from_stream(values),
+                                     switch_every=60)
     assert R1 == R2 and np.array_equal(q1, q2)
 
 

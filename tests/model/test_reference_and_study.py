@@ -63,3 +63,9 @@ def test_ensure_warm_start(tmp_path):
     # identical to the study's trial 0 of that cell
     res = run_trial(make_task('learned', 0.6, 2000, 0, seed=1, M=300))
     assert np.array_equal(res['q'], q)
+    # the protocol's variant: trained with the target switched every K steps, a different table
+    # (the cached one-way table does not match it and is retrained), recorded in the metadata
+    qk, metak = ensure_warm_start_q(path, N=2000, seed=1, M=300, switch_every=60)
+    assert metak['switch_every'] == 60 and meta['switch_every'] == 0 and not np.array_equal(qk, q)
+    res = run_trial(make_task('learned', 0.6, 2000, 0, seed=1, M=300, switch_every=60))
+    assert np.array_equal(res['q'], qk)

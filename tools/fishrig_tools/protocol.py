@@ -97,17 +97,21 @@ def make_plan(train_steps=1800, eval_steps=900, rest_steps=120, switch_every=60,
 # warm start
 # ------------------------------------------------------------------------------------------------
 
-def warm_start_path(cache_dir, p_ignore, n_train, seed):
-    return Path(cache_dir) / f'warm_start_q_p{p_ignore:g}_N{n_train:d}_seed{seed}.npz'
+def warm_start_path(cache_dir, p_ignore, n_train, seed, switch_every=0):
+    k = f'_K{switch_every:d}' if switch_every else ''
+    return Path(cache_dir) / f'warm_start_q_p{p_ignore:g}_N{n_train:d}_seed{seed}{k}.npz'
 
 
-def ensure_warm_start(path, p_ignore=0.6, n_train=1_000_000, seed=0, log=print):
+def ensure_warm_start(path, p_ignore=0.6, n_train=1_000_000, seed=0, log=print, switch_every=0):
     """The offline-trained warm-start Q table at ``path`` -> (path, how).
 
     The science core's ``q_agent.model.study.ensure_warm_start_q`` does the work: it reuses the file
-    when its metadata matches (p, N, seed), else trains trial 0 of the study's (p, N) cell with the
-    fast trainer (paper Table 1 sim parameters, 1/tau_virtual = 3 1/s, guiding right) and saves it
-    atomically -- the same table `tools/sim_study --seed SEED` saves.
+    when its metadata matches (p, N, seed, switch_every), else trains trial 0 of the study's (p, N)
+    cell with the fast trainer (paper Table 1 sim parameters, 1/tau_virtual = 3 1/s) and saves it
+    atomically. switch_every = 0 guides right only: the table `tools/sim_study --seed SEED` saves.
+    K > 0 (the protocol's default, its own K) switches the target every K steps during training, so
+    the table has also learned the states right after a switch (school at the far end), which a
+    one-way training rarely visits; see tools/README.md for the measured difference.
     """
     from q_agent.model.learner import QTableError, load_q
     from q_agent.model.study import ensure_warm_start_q
@@ -120,8 +124,9 @@ def ensure_warm_start(path, p_ignore=0.6, n_train=1_000_000, seed=0, log=print):
         except QTableError:
             before = None
     t0 = time.monotonic()
-    log(f'protocol: warm start (p = {p_ignore:g}, N = {n_train:g}, seed {seed}): {path}')
-    _, meta = ensure_warm_start_q(path, p=p_ignore, N=int(n_train), seed=seed)
+    log(f'protocol: warm start (p = {p_ignore:g}, N = {n_train:g}, seed {seed}, target switched every '
+        f'{switch_every or "- (never)"} steps): {path}')
+    _, meta = ensure_warm_start_q(path, p=p_ignore, N=int(n_train), seed=seed, switch_every=switch_every)
     how = 'cached' if before == meta else f'trained offline in {time.monotonic() - t0:.1f} s'
     return path, how
 
@@ -387,6 +392,10 @@ def build_parser():
     p.add_argument('--no-warm-start', action='store_true', help='start the rig training from Q = 0')
     p.add_argument('--warm-start-steps', type=float, default=1e6, help='N of the offline warm start (default 1e6)')
     p.add_argument('--warm-start-p', type=float, default=0.6, help='p of the offline warm start (default 0.6)')
+    p.add_argument('--warm-start-switch-every', type=int, default=None, metavar='K',
+                   help='the offline warm start switches the target every K steps, as this protocol does '
+                        '(default: the protocol\'s own K); 0 = guide one way only, the table of the '
+                        'paper\'s simulation study (tools/sim_study)')
     p.add_argument('--cache-dir', default=str(ROOT / 'runs' / 'cache'), help='where warm-start tables are cached')
     p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                    help='extra node parameter (repeatable), e.g. --set virtual_fish_display.inv_tau_virtual=3.0')
@@ -416,6 +425,8 @@ def check_args(args):
         raise UsageError('--rest-steps and --switch-every must be >= 0')
     if args.warm_start_steps < 1:
         raise UsageError('--warm-start-steps must be >= 1')
+    if args.warm_start_switch_every is not None and args.warm_start_switch_every < 0:
+        raise UsageError('--warm-start-switch-every must be >= 0')
     if args.warm_start and args.no_warm_start:
         raise UsageError('--warm-start and --no-warm-start exclude each other')
 
@@ -470,6 +481,7 @@ def run(args, log=print):
     t_run = time.monotonic()
 
     # 1. warm start
+    k_ws = None
     if args.no_warm_start:
         q_path, q_how = None, 'none (Q = 0)'
     elif args.warm_start:
@@ -481,8 +493,10 @@ def run(args, log=print):
             raise UsageError(f'--warm-start: {err}') from None
         q_path, q_how = Path(args.warm_start), 'given'
     else:
-        cache = warm_start_path(args.cache_dir, args.warm_start_p, int(args.warm_start_steps), args.seed)
-        q_path, q_how = ensure_warm_start(cache, args.warm_start_p, int(args.warm_start_steps), args.seed, log)
+        k_ws = k_used if args.warm_start_switch_every is None else args.warm_start_switch_every
+        cache = warm_start_path(args.cache_dir, args.warm_start_p, int(args.warm_start_steps), args.seed, k_ws)
+        q_path, q_how = ensure_warm_start(cache, args.warm_start_p, int(args.warm_start_steps), args.seed, log,
+                                          switch_every=k_ws)
     log(f'protocol: warm start: {q_path or "-"} ({q_how})')
 
     n_train = plan[0][2]
@@ -512,7 +526,8 @@ def run(args, log=print):
             'p_ignore': args.p_ignore, 'switch_every': k_used, 'switch_every_requested': args.switch_every,
             'virtual_state_source': args.virtual_state_source,
             'warm_start': {'path': str(q_path) if q_path else None, 'how': q_how,
-                           'p_ignore': args.warm_start_p, 'N': int(args.warm_start_steps)},
+                           'p_ignore': args.warm_start_p, 'N': int(args.warm_start_steps),
+                           'switch_every': None if q_how in ('given', 'none (Q = 0)') else k_ws},
             'plan': [{'phase': n, 'mode': m, 'steps': s, 'recorded': r} for n, m, s, r in plan],
             'overrides': overrides, 'phases': []}
 

@@ -140,8 +140,9 @@ def _nth_max(q, s, A, best, j):
 
 @nb.njit(cache=True, error_model='numpy')
 def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, buf, ctl, st,
-         rec_s, rec_a, rec_r):
-    """n_steps steps of one policy; returns the sum of rewards. Records if rec_r.size >= n_steps."""
+         rec_s, rec_a, rec_r, switch_every):
+    """n_steps steps of one policy; returns the sum of rewards. Records if rec_r.size >= n_steps.
+    switch_every K > 0: mirror the world (a target switch) after steps n + 1 = K, 2K, ..."""
     gamma = cfg[0]
     alpha = cfg[1]
     dt_max = cfg[2]
@@ -303,6 +304,15 @@ def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, bu
             rec_r[i] = r
         total += r
         s = s2
+        if switch_every > 0 and (n_start + i + 1) % switch_every == 0:
+            # target switch = mirror image of the world in this frame (ReferenceSim.mirror)
+            head = 1 if x_before - xr > 0.0 else 0
+            xr = 1.0 - xr
+            tx = 1.0 - tx
+            xv = 1.0 - xv
+            wr = _cell_right(xr, W, bounds)
+            wv = _cell_right(xv, W, bounds)
+            s = (wr * W + wv) * H + (head if heading_state else 0)
     sim[_XR] = xr
     sim[_YR] = yr
     sim[_XV] = xv
@@ -390,10 +400,12 @@ class FastSim:
     def new_q(self):
         return np.zeros(self.agent.q_shape, dtype=np.float64)
 
-    def run(self, policy, n_steps, q=None, n_start=0, n_total=None, record=False):
-        """Run one policy; returns mean reward, or (mean, (states, actions, rewards)) if record."""
+    def run(self, policy, n_steps, q=None, n_start=0, n_total=None, record=False, switch_every=0):
+        """Run one policy; returns mean reward, or (mean, (states, actions, rewards)) if record.
+        ``switch_every`` as in ``reference.run_policy``."""
         check_policy(policy)
         n_steps = check_int('n_steps', n_steps, 0)
+        switch_every = check_int('switch_every', switch_every, 0)
         mode = MODE[policy]
         if q is None:
             if mode in (0, 1):
@@ -413,7 +425,7 @@ class FastSim:
             rec_r = np.zeros(0, dtype=np.float64)
         r = self.rng
         total = _run(mode, n_steps, int(n_start), n_total, self.cfg, self.icfg, self.bounds, self.centres,
-                     q2, self.sim, r.buf, r.ctl, r.state, rec_s, rec_a, rec_r)
+                     q2, self.sim, r.buf, r.ctl, r.state, rec_s, rec_a, rec_r, switch_every)
         mean = total / n_steps if n_steps else 0.0
         if record:
             if self.agent.state_variant == 'paper':
@@ -428,11 +440,11 @@ class FastSim:
 
 
 def train_fast(n_train, agent=AgentParams(), school=SchoolParams(), virtual=VirtualParams(), rng=None,
-               q=None):
+               q=None, switch_every=0):
     """Q-learning for N steps from a fresh sim -> Q (as reference.train)."""
     sim = FastSim(agent, school, virtual, rng)
     q = sim.new_q() if q is None else np.array(q, dtype=np.float64)
-    sim.run('train', n_train, q, n_total=n_train)
+    sim.run('train', n_train, q, n_total=n_train, switch_every=switch_every)
     return q
 
 
@@ -444,12 +456,12 @@ def evaluate_fast(policy, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolP
 
 
 def train_and_evaluate_fast(n_train, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
-                            virtual=VirtualParams(), rng=None):
+                            virtual=VirtualParams(), rng=None, switch_every=0):
     """One study trial (as reference.train_and_evaluate) -> (R, q)."""
     rng = rng if rng is not None else FastRNG.from_seed(None)
     sim = FastSim(agent, school, virtual, rng)
     q = sim.new_q()
-    sim.run('train', n_train, q, n_total=n_train)
+    sim.run('train', n_train, q, n_total=n_train, switch_every=switch_every)
     sim.reset()
     R = sim.run('learned', m_eval, q)
     return R, q

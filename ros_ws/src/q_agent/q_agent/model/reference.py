@@ -68,7 +68,21 @@ class ReferenceSim:
         self.school = SchoolModel(self.school_params, self.rng, self.x_real0)
         self.virtual = VirtualFish(self.virtual_params, self.x_virtual0)
         self.heading = 0
+        self._last_dx = 0.0
         self.n = 0
+        return self.state()
+
+    def mirror(self):
+        """Switch the target direction. In the mirrored cell frame a switch IS the mirror image of
+        the world, x -> 1 - x for the school, its segment target and the virtual group (y, the
+        segment's remaining time and the random stream are untouched), so it is done that way:
+        states and rewards are then computed exactly as before the switch."""
+        (x, y), (tx, ty) = self.school.position, self.school.target
+        self.school.position, self.school.target = (1.0 - x, y), (1.0 - tx, ty)
+        (xv, yv), (tvx, tvy) = self.virtual.position, self.virtual.target
+        self.virtual.position, self.virtual.target = (1.0 - xv, yv), (1.0 - tvx, tvy)
+        self._last_dx = -self._last_dx
+        self.heading = heading_of(self._last_dx, self.direction)
         return self.state()
 
     def state(self):
@@ -94,7 +108,8 @@ class ReferenceSim:
             self.school.advance(h, self.virtual.position_at)
             self.virtual.advance(h)
         x_after = self.school.position[0]
-        self.heading = heading_of(x_after - x_before, self.direction)
+        self._last_dx = x_after - x_before
+        self.heading = heading_of(self._last_dx, self.direction)
         self.n += 1
         return reward(x_after, self.direction), self.state()
 
@@ -111,12 +126,16 @@ class Trajectory:
 
 
 def run_policy(sim: ReferenceSim, policy, n_steps, learner: QLearner | None = None, n_total=None,
-               n_start=0, record: Trajectory | None = None):
+               n_start=0, record: Trajectory | None = None, switch_every=0):
     """Run ``n_steps`` steps of ``policy`` on ``sim``; returns the mean reward.
 
     ``train``: epsilon-greedy with eps_n = 1 - n/(N-1) (n = n_start + i, N = n_total, default
     n_steps) and Q update after every step. ``learned``: greedy on ``learner.q``.
+    ``switch_every`` K > 0: the target direction switches after every K-th step (n + 1 = K, 2K,
+    ...; :meth:`ReferenceSim.mirror`), as in the rig protocol; no update spans a switch. The paper's
+    simulation study guides one way only (K = 0).
     """
+    switch_every = check_int('switch_every', switch_every, 0)
     check_policy(policy)
     n_steps = check_int('n_steps', n_steps, 0)
     if policy in ('train', 'learned') and learner is None:
@@ -139,16 +158,18 @@ def run_policy(sim: ReferenceSim, policy, n_steps, learner: QLearner | None = No
             record.rewards.append(r)
         total += r
         s = s2
+        if switch_every and (n_start + i + 1) % switch_every == 0:
+            s = sim.mirror()
     return total / n_steps if n_steps else 0.0
 
 
 def train(n_train, agent=AgentParams(), school=SchoolParams(), virtual=VirtualParams(), rng=None,
-          record=None, q=None):
+          record=None, q=None, switch_every=0):
     """Q-learning for N = n_train steps from a fresh sim (Q = 0 unless given) -> QLearner."""
     rng = rng if rng is not None else np.random.default_rng()
     learner = QLearner(agent, rng, q=q)
     sim = ReferenceSim(agent, school, virtual, rng)
-    run_policy(sim, 'train', n_train, learner, n_total=n_train, record=record)
+    run_policy(sim, 'train', n_train, learner, n_total=n_train, record=record, switch_every=switch_every)
     return learner
 
 
@@ -163,10 +184,11 @@ def evaluate(policy, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams
 
 
 def train_and_evaluate(n_train, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
-                       virtual=VirtualParams(), rng=None, record=None):
-    """One trial of the study: train N steps, then R of the greedy policy over M fresh steps.
+                       virtual=VirtualParams(), rng=None, record=None, switch_every=0):
+    """One trial of the study: train N steps (switching target every ``switch_every`` steps if > 0),
+    then R of the greedy policy over M fresh steps guiding one way (the study's R).
     Returns (R, q). Both phases draw from the same ``rng`` (in this order)."""
     rng = rng if rng is not None else np.random.default_rng()
-    learner = train(n_train, agent, school, virtual, rng, record=record)
+    learner = train(n_train, agent, school, virtual, rng, record=record, switch_every=switch_every)
     R = evaluate('learned', m_eval, agent, school, virtual, rng, learner, record=record)
     return R, learner.q

@@ -14,7 +14,8 @@ from pathlib import Path
 
 
 from .learner import QTableError, load_q, save_q
-from .params import EVAL_STEPS, STATE_VARIANTS, AgentParams, ParameterError, SchoolParams, VirtualParams
+from .params import (EVAL_STEPS, STATE_VARIANTS, AgentParams, ParameterError, SchoolParams, VirtualParams,
+                     check_int)
 
 GRID_P = (0.0, 0.3, 0.6, 0.9)
 GRID_N = tuple(10 ** k for k in range(2, 8))
@@ -52,7 +53,8 @@ def run_trial(task):
                                       agent.state_variant, school.p_ignore, task['N'], task['trial']))
     out = dict(task)
     if kind == 'learned':
-        R, q = train_and_evaluate_fast(task['N'], task['M'], agent, school, virtual, rng)
+        R, q = train_and_evaluate_fast(task['N'], task['M'], agent, school, virtual, rng,
+                                       switch_every=task.get('switch_every', 0))
         out['q'] = q if task.get('return_q', True) else None
     else:
         R = evaluate_fast('heuristic', task['M'], agent, school, virtual, rng)
@@ -61,28 +63,32 @@ def run_trial(task):
 
 
 def make_task(kind, p, N, trial, seed, M=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
-              virtual=VirtualParams(), return_q=True):
+              virtual=VirtualParams(), return_q=True, switch_every=0):
     school_d = asdict(school)
     school_d['p_ignore'] = float(p)
     SchoolParams(**school_d)   # validate
+    switch_every = check_int('switch_every', switch_every, 0)
     return {'kind': kind, 'p': float(p), 'N': int(N), 'trial': int(trial), 'seed': int(seed), 'M': int(M),
             'agent': asdict(agent), 'school': school_d, 'virtual': asdict(virtual), 'return_q': return_q,
-            'variant': agent.state_variant}
+            'variant': agent.state_variant, 'switch_every': switch_every}
 
 
-def warm_start_metadata(p, N, seed, R, agent, school, virtual, M, trial=0):
+def warm_start_metadata(p, N, seed, R, agent, school, virtual, M, trial=0, switch_every=0):
     return {'source': 'q_agent.model.study (fast trainer)', 'p': float(p), 'N': int(N), 'seed': int(seed),
             'trial': int(trial), 'R': float(R), 'M': int(M), 'state_variant': agent.state_variant,
+            'switch_every': int(switch_every),
             'agent': asdict(agent), 'school': asdict(school), 'virtual': asdict(virtual),
             'q_index': '[w_real, w_virtual, (heading,) action_index]; action_index = dw + dw_max; '
                        'mirrored frame (cell W-1 = target end)'}
 
 
 def ensure_warm_start_q(path, p=WARM_START_P, N=WARM_START_N, seed=0, agent=AgentParams(),
-                        school=SchoolParams(), virtual=VirtualParams(), M=EVAL_STEPS):
+                        school=SchoolParams(), virtual=VirtualParams(), M=EVAL_STEPS, switch_every=0):
     """Return (q, metadata) of the rig's warm-start table at ``path``; if the file is absent or
-    does not match (shape, p, N, seed), train it with the fast trainer (trial 0 of the study's
-    (p, N) cell, identical to what ``tools/sim_study --seed SEED`` saves) and save it atomically."""
+    does not match (shape, p, N, seed, switch_every), train it with the fast trainer and save it
+    atomically. ``switch_every`` = 0: trial 0 of the study's (p, N) cell, identical to what
+    ``tools/sim_study --seed SEED`` saves; K > 0: the same training with the target switched every
+    K steps, the task the rig protocol then runs (R is still the study's one-way evaluation)."""
     path = Path(path)
     N = int(N)
     if N < 1 or not math.isfinite(float(p)):
@@ -90,13 +96,14 @@ def ensure_warm_start_q(path, p=WARM_START_P, N=WARM_START_N, seed=0, agent=Agen
     try:
         q, meta = load_q(path, expected_shape=agent.q_shape)
         if (meta.get('p') == float(p) and meta.get('N') == N and meta.get('seed') == int(seed)
-                and meta.get('state_variant', 'paper') == agent.state_variant):
+                and meta.get('state_variant', 'paper') == agent.state_variant
+                and meta.get('switch_every', 0) == int(switch_every)):
             return q, meta
     except QTableError:
         pass
-    task = make_task('learned', p, N, 0, seed, M, agent, school, virtual)
+    task = make_task('learned', p, N, 0, seed, M, agent, school, virtual, switch_every=switch_every)
     res = run_trial(task)
     school_p = SchoolParams(**task['school'])
-    meta = warm_start_metadata(p, N, seed, res['R'], agent, school_p, virtual, M)
+    meta = warm_start_metadata(p, N, seed, res['R'], agent, school_p, virtual, M, switch_every=switch_every)
     save_q(path, res['q'], meta)
     return res['q'], meta
