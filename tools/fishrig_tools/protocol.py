@@ -313,13 +313,18 @@ def make_driver(use_sim_time=True):
                     raise ProtocolError('/q_agent/set_mode is not available (is q_agent running?)')
                 spin(0.05)
             fut = self.client.call_async(req)
+            seen_applied = None     # wall time the phase's first step was seen before the answer
             while not fut.done():
-                if applied is not None and applied():
+                now = time.monotonic()
+                if seen_applied is None and applied is not None and applied():
+                    seen_applied = now
+                if seen_applied is not None and now - seen_applied > 2.0:
+                    # the step came and the answer did not: a lost response, not a refused request
                     self.client.remove_pending_request(fut)
                     self.get_logger().warning(f'/q_agent/set_mode {mode!r}: no answer, but the agent '
-                                              'already steps in that mode; carrying on')
+                                              'steps in that mode; carrying on')
                     return None
-                if time.monotonic() > deadline:
+                if now > deadline:
                     raise ProtocolError(f'/q_agent/set_mode did not answer within {timeout:g} s')
                 spin(0.02)
             res = fut.result()
