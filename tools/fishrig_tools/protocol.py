@@ -299,32 +299,27 @@ def make_driver(use_sim_time=True):
                 ph['t_end'] = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
                 self.bag = None             # nothing after the phase's last step goes into its bag
 
-        def request(self, mode, direction, timeout, spin, applied=None):
-            """SetMode; ``applied()`` true (the phase's first step seen) also counts as an answer.
+        def send_mode(self, mode, direction, timeout, spin):
+            """Send SetMode (after waiting for the service) and return its future without waiting.
 
-            A service response can be lost for good when the agent's response writer has not yet
-            discovered our response reader (Fast DDS drops it after 100 ms: ros2/ros2#1253). A mode
-            request is not idempotent (each one restarts the phase), so it is never resent: the
-            agent's /agent/step stream is the proof that it was applied."""
-            req = SetMode.Request(mode=mode, direction=direction)
+            The phase's first /agent/step in the new mode is the proof that it was applied; the
+            answer is only checked for a refusal. Under load Fast DDS can deliver a service response
+            seconds late (a lost first transmission is repaired on the writer's next heartbeat), or
+            drop it (ros2/ros2#1253), and a mode request is not idempotent (each one restarts the
+            phase), so it is never resent and never waited for."""
             deadline = time.monotonic() + timeout
             while not self.client.service_is_ready():
                 if time.monotonic() > deadline:
                     raise ProtocolError('/q_agent/set_mode is not available (is q_agent running?)')
                 spin(0.05)
-            fut = self.client.call_async(req)
-            seen_applied = None     # wall time the phase's first step was seen before the answer
+            return self.client.call_async(SetMode.Request(mode=mode, direction=direction))
+
+        def request(self, mode, direction, timeout, spin):
+            """SetMode and wait for the answer (only where nothing else can confirm it)."""
+            deadline = time.monotonic() + timeout
+            fut = self.send_mode(mode, direction, timeout, spin)
             while not fut.done():
-                now = time.monotonic()
-                if seen_applied is None and applied is not None and applied():
-                    seen_applied = now
-                if seen_applied is not None and now - seen_applied > 2.0:
-                    # the step came and the answer did not: a lost response, not a refused request
-                    self.client.remove_pending_request(fut)
-                    self.get_logger().warning(f'/q_agent/set_mode {mode!r}: no answer, but the agent '
-                                              'steps in that mode; carrying on')
-                    return None
-                if now > deadline:
+                if time.monotonic() > deadline:
                     raise ProtocolError(f'/q_agent/set_mode did not answer within {timeout:g} s')
                 spin(0.02)
             res = fut.result()
@@ -575,6 +570,7 @@ def run(args, log=print):
         log(f'protocol: graph running (agent at step {driver.last_step})')
 
         progress = not args.no_progress
+        late_answers = 0            # mode switches whose service answer never arrived (see send_mode)
         for name, mode, n, recorded in plan:
             bag = None
             if recorded:
@@ -597,14 +593,24 @@ def run(args, log=print):
                 driver.on_phase_step = lambda m, b=bar: b.update(1)
             driver.phase = ph
             t0 = time.monotonic()
-            driver.request(mode, 1, 15.0, spin, applied=lambda ph=ph: ph['started'])
-            driver.last_step_wall = time.monotonic()
+            answer = driver.send_mode(mode, 1, 15.0, spin)
+            t_sent = driver.last_step_wall = time.monotonic()
             while not ph['done']:
                 check_health()
+                if answer is not None and answer.done():
+                    res, answer = answer.result(), None
+                    if not res.success:
+                        raise ProtocolError(f'q_agent refused mode {mode!r}: {res.message}')
+                if not ph['started'] and answer is not None and time.monotonic() - t_sent > 15.0:
+                    raise ProtocolError(f'phase {name}: /q_agent/set_mode {mode!r} got no answer and no '
+                                        'step in that mode within 15 s')
                 if time.monotonic() - driver.last_step_wall > args.stall_timeout:
                     raise ProtocolError(f'phase {name}: no /agent/step for {args.stall_timeout:g} s '
                                         f'({ph["count"]}/{n} steps done)')
                 spin(0.05)
+            if answer is not None:      # applied (its steps are in), the answer never came
+                driver.client.remove_pending_request(answer)
+                late_answers += 1
             if bar is not None:
                 bar.close()
             driver.on_phase_step = None
@@ -626,6 +632,10 @@ def run(args, log=print):
             if ph['foreign']:
                 raise ProtocolError(f'phase {name}: {ph["foreign"]} steps in another mode (someone else '
                                     'switched the agent?)')
+        meta['mode_answers_missing'] = late_answers
+        if late_answers:
+            log(f'protocol: {late_answers} mode switch answer(s) never arrived (a busy machine delays or '
+                'drops service responses); each phase\'s own steps show its mode was applied')
         # back to rest while we shut down
         try:
             driver.request('no_stimulus', 0, 5.0, spin)
