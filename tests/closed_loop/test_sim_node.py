@@ -47,8 +47,15 @@ def test_clock_speedup_stamps_range_and_seeded_reproducibility(processes, rclpy_
     assert spin_until(rclpy_node, lambda: min(len(set(a.centroids) & set(b.centroids)),
                                               len(set(a.centroids) & set(c.centroids))) > 150, 40)
 
-    # /clock: never faster than asked; not far slower either (the machine is shared, so loosely)
-    (w0, s0), (w1, s1) = a.clock[5], a.clock[-1]
+    # /clock: never faster than asked; not far slower either (the machine is shared, so loosely).
+    # Receipt times carry delivery delays (a loaded machine delivers in bursts), which inflate a
+    # naive ratio; the least-delayed sample of the first and of the last third of the run (lowest
+    # receipt time minus ideal time) stand in for the publication times.
+    third = len(a.clock) // 3
+
+    def least_delayed(part):
+        return min(part, key=lambda ws: ws[0] - ws[1] / SPEEDUP)
+    (w0, s0), (w1, s1) = least_delayed(a.clock[:third]), least_delayed(a.clock[-third:])
     ratio = (s1 - s0) / (w1 - w0)
     assert 0.3 * SPEEDUP < ratio < 1.15 * SPEEDUP, ratio
     # sim time steps by exactly 1/rate and every centroid is stamped with a /clock time
