@@ -18,7 +18,8 @@ def rig_files(tmp_path, small_rig, trained):   # the LUT is colour-only: the 640
             'calibration_file': str(tmp_path / 'cal.yaml'), 'kernel_size': 3, 'diagnostics_period': 1.0}
 
 
-def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rclpy_node, rig_files, small_rig):
+def start_tracker(processes, rclpy_node, rig_files):
+    """The tracker node running on the rig files -> (process, received centroids, image publisher)."""
     from geometry_msgs.msg import PointStamped
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
@@ -29,6 +30,13 @@ def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rcl
     rclpy_node.create_subscription(PointStamped, '/school/centroid', got.append, 10)
     pub = rclpy_node.create_publisher(Image, '/camera/image_raw', qos_profile_sensor_data)
     assert spin_until(rclpy_node, lambda: pub.get_subscription_count() > 0, timeout=20)
+    return node, got, pub
+
+
+def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rclpy_node, rig_files, small_rig):
+    from sensor_msgs.msg import Image
+
+    node, got, pub = start_tracker(processes, rclpy_node, rig_files)
 
     frames = {}
     rng = np.random.default_rng(4)
@@ -75,16 +83,9 @@ def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rcl
 
 
 def test_virtual_only_frames_give_no_centroid_but_a_diagnostic(processes, rclpy_node, rig_files, small_rig):
-    from geometry_msgs.msg import PointStamped
-    from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
-    node = processes.ros2_run('fish_tracker', 'tracker_node', params=rig_files)
-    node.wait_for_output('tracker ready', timeout=30)
-    got = []
-    rclpy_node.create_subscription(PointStamped, '/school/centroid', got.append, 10)
-    pub = rclpy_node.create_publisher(Image, '/camera/image_raw', qos_profile_sensor_data)
-    assert spin_until(rclpy_node, lambda: pub.get_subscription_count() > 0, timeout=20)
+    node, got, pub = start_tracker(processes, rclpy_node, rig_files)
     img, truth = small_rig.view.render(small_rig.display((0.5, 0.5)), None)
     msg = fill_image(Image(), img)
     for _ in range(10):
