@@ -1,0 +1,63 @@
+"""Debian packages a test needs (a browser, a virtual screen, a camera emulator), installed on demand.
+
+A test that needs a real external part calls :func:`ensure_debian` from a fixture. When the part is
+already there nothing happens; otherwise the packages are installed with apt-get (CI runs as root;
+elsewhere ``sudo -n`` is tried). When they cannot be installed the test FAILS with the reason: it
+never skips, because a skipped browser or camera test would stand in for a real one.
+
+One install at a time across pytest-xdist workers and parallel runs (a file lock), and ``apt-get
+update`` only when the package lists do not know a package yet.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import shutil
+import subprocess
+from collections.abc import Callable, Sequence
+
+LOCK_PATH = '/tmp/fishrig-apt.lock'
+
+
+class SystemDependencyError(RuntimeError):
+    """A Debian package a test needs is missing and could not be installed."""
+
+
+def _apt_prefix() -> list[str]:
+    if os.geteuid() == 0:
+        return []
+    if shutil.which('sudo') and subprocess.run(['sudo', '-n', 'true'], capture_output=True).returncode == 0:
+        return ['sudo', '-n']
+    raise SystemDependencyError('not root and no password-less sudo: install the packages by hand')
+
+
+def _apt(args: Sequence[str], prefix: list[str]) -> subprocess.CompletedProcess:
+    env = {**os.environ, 'DEBIAN_FRONTEND': 'noninteractive'}
+    return subprocess.run([*prefix, 'apt-get', *args], capture_output=True, text=True, env=env, timeout=1800)
+
+
+def ensure_debian(packages: Sequence[str], present: Callable[[], bool]) -> None:
+    """Make ``present()`` true by installing ``packages`` with apt-get if it is not already.
+
+    ``present`` checks the need itself (e.g. ``lambda: shutil.which('chromium') is not None``), so a
+    machine that has the part some other way (another distribution, a manual install) is left alone.
+    Raises SystemDependencyError naming the packages and apt's last lines when it cannot be done."""
+    if present():
+        return
+    if not shutil.which('apt-get'):
+        raise SystemDependencyError(f'{", ".join(packages)} missing and this machine has no apt-get')
+    with open(LOCK_PATH, 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if present():                      # another worker installed it while we waited
+            return
+        prefix = _apt_prefix()
+        args = ['install', '-y', '--no-install-recommends', *packages]
+        result = _apt(args, prefix)
+        if result.returncode != 0:        # stale or missing package lists: refresh once, retry
+            _apt(['update'], prefix)
+            result = _apt(args, prefix)
+        if result.returncode != 0 or not present():
+            tail = '\n'.join((result.stdout + result.stderr).strip().splitlines()[-8:])
+            raise SystemDependencyError(f'could not install {", ".join(packages)} with apt-get '
+                                        f'(exit {result.returncode}):\n{tail}')
