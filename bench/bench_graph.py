@@ -11,7 +11,7 @@
    callback path is the same as at 1 s / 10 Hz. Target p99 < 10 ms.
 3. Graph vs offline trainer: the same training run (p = 0.6, N = --train-steps, guiding right, Q = 0,
    1/tau_virtual = 3 1/s as in Table 1) through the graph and with the fast trainer for several seeds;
-   both Q tables evaluated with the reference evaluator (q_agent.model.reference.evaluate, M = 9000,
+   both Q tables evaluated with the reference evaluator (fish_core.reference.evaluate, M = 9000,
    several evaluation seeds). Equal policy quality within noise: R_graph is placed in the distribution
    of the offline runs (difference in offline sd, percentile). At N = 3000 that spread is wide (single
    runs range from about -0.4 to 0.75), so one graph run is a coarse check; larger --train-steps
@@ -195,10 +195,10 @@ def graph_vs_offline(args, log_dir):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from fishrig_tools.protocol import start_graph
-    from q_agent.model.fast import FastRNG, train_fast
-    from q_agent.model.learner import QLearner, load_q
-    from q_agent.model.params import AgentParams, SchoolParams, VirtualParams
-    from q_agent.model.reference import evaluate
+    from fish_core.fast import FastRNG, train_fast
+    from fish_core.learner import QLearner, load_q
+    from fish_core.params import AgentParams, SchoolParams, VirtualParams
+    from fish_core.reference import evaluate
 
     N = args.train_steps
     agent, school, virtual = AgentParams(), SchoolParams(p_ignore=0.6), VirtualParams(inv_tau_virtual=3.0)

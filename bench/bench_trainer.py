@@ -35,9 +35,9 @@ def main(argv=None):
     ap.add_argument('--ref-steps', type=float, default=2e4, help='reference learning steps (default 2e4)')
     args = ap.parse_args(argv)
 
-    from q_agent.model import AgentParams, QLearner, SchoolParams
-    from q_agent.model import reference as ref
-    from q_agent.model.fast import FastRNG, FastSim, warm_up
+    from fish_core import AgentParams, QLearner, SchoolParams
+    from fish_core import reference as ref
+    from fish_core.fast import FastRNG, FastSim, warm_up
     warm_up()
     school = SchoolParams(p_ignore=0.6)
     n_fast, n_ref = int(args.steps), int(args.ref_steps)

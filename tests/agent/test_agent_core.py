@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from q_agent.agent_core import AgentConfig, AgentCore, resume_count, write_checkpoint
-from q_agent.model import cells
-from q_agent.model.learner import QTableError, load_q
-from q_agent.model.params import ParameterError
+from fish_core import cells
+from fish_core.learner import QTableError, load_q
+from fish_core.params import ParameterError
 
 
 def make(**kw):

@@ -23,7 +23,7 @@ def start_agent(processes, **params):
 
 
 def test_each_mode_publishes_what_it_defines_and_switches_take_effect_next_step(processes, rclpy_node, tmp_path):
-    from q_agent.model.learner import save_q
+    from fish_core.learner import save_q
     q = np.zeros((10, 10, 5))
     q[:, :, 1] = 1.0                                   # greedy action: dw = -1 everywhere
     save_q(tmp_path / 'q.npz', q, {'note': 'test'})
@@ -101,7 +101,7 @@ def test_direction_parameter_and_auto_switch(processes, rclpy_node):
 
 
 def test_checkpoint_survives_kill_9_and_is_reloaded(processes, rclpy_node, tmp_path):
-    from q_agent.model.learner import load_q
+    from fish_core.learner import load_q
     ck = tmp_path / 'ck.npz'
     agent = start_agent(processes, mode='train', train_steps=500, checkpoint=str(ck), checkpoint_every=5)
     env = ScriptedEnv(rclpy_node)

@@ -5,8 +5,8 @@ import math
 import cv2
 import numpy as np
 import pytest
-from fish_tracker.calibration import Calibration
-from q_agent.model.params import ParameterError
+from fish_core.calibration import Calibration
+from fish_core.params import ParameterError
 from virtual_fish_display.display_node import default_sprite_path
 from virtual_fish_display.group import DEFAULT_OFFSETS, VirtualGroup, parse_offsets
 from virtual_fish_display.renderer import RenderError, Renderer, blend, load_sprite

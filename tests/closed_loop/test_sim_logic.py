@@ -2,7 +2,7 @@
 
 import pytest
 from fish_sim.core import SimCore, StepGate, TickPacer, VirtualInput
-from q_agent.model.params import ParameterError, SchoolParams
+from fish_core.params import ParameterError, SchoolParams
 
 
 def run(seed, n=300, virtual=None, params=SchoolParams()):

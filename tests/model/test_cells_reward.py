@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from q_agent.model import (ParameterError, absolute_action, cell_centre_x, cell_of, mirrored_action,
+from fish_core import (ParameterError, absolute_action, cell_centre_x, cell_of, mirrored_action,
                            reward, target_cell, target_point)
 
 

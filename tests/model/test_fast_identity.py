@@ -7,9 +7,9 @@ import zlib
 import numpy as np
 import pytest
 
-from q_agent.model import AgentParams, QLearner, SchoolParams, VirtualParams
-from q_agent.model import reference as ref
-from q_agent.model.fast import FastRNG, FastSim, train_and_evaluate_fast
+from fish_core import AgentParams, QLearner, SchoolParams, VirtualParams
+from fish_core import reference as ref
+from fish_core.fast import FastRNG, FastSim, train_and_evaluate_fast
 
 N_STEPS = 3000
 
@@ -86,7 +86,7 @@ def test_identical_with_target_switching(policy, variant):
 
 
 def test_switching_needs_a_whole_number(tmp_path):
-    from q_agent.model.params import ParameterError
+    from fish_core.params import ParameterError
     sim = ref.ReferenceSim()
     with pytest.raises(ParameterError, match='switch_every'):
         ref.run_policy(sim, 'heuristic', 10, switch_every=-1)

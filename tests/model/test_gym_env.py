@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from q_agent.model import AgentParams, SchoolParams, VirtualParams
-from q_agent.model import reference as ref
-from q_agent.model.gym_env import ENV_ID, FishSchoolEnv, register_env
+from fish_core import AgentParams, SchoolParams, VirtualParams
+from fish_core import reference as ref
+from fish_core.gym_env import ENV_ID, FishSchoolEnv, register_env
 
 
 @pytest.mark.parametrize('variant', ['paper', 'heading'])

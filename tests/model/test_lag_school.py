@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from q_agent.model import SchoolModel, SchoolParams, VirtualFish, VirtualParams, lag_step
-from q_agent.model.reference import UniformStream
+from fish_core import SchoolModel, SchoolParams, VirtualFish, VirtualParams, lag_step
+from fish_core.reference import UniformStream
 
 
 def test_lag_closed_form_and_composition():

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from q_agent.model import AgentParams, ParameterError, QLearner, QTableError, load_q, save_q
-from q_agent.model import policies
-from q_agent.model.reference import UniformStream
+from fish_core import AgentParams, ParameterError, QLearner, QTableError, load_q, save_q
+from fish_core import policies
+from fish_core.reference import UniformStream
 
 
 def test_q_update_hand_worked():

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from q_agent.model import AgentParams, ParameterError, SchoolParams, VirtualParams
+from fish_core import AgentParams, ParameterError, SchoolParams, VirtualParams
 
 
 @pytest.mark.parametrize('kwargs, name', [

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from q_agent.model import AgentParams, ParameterError, QLearner, SchoolParams, load_q
-from q_agent.model import reference as ref
-from q_agent.model.study import ensure_warm_start_q, make_task, q_table_name, run_trial
+from fish_core import AgentParams, ParameterError, QLearner, SchoolParams, load_q
+from fish_core import reference as ref
+from fish_core.study import ensure_warm_start_q, make_task, q_table_name, run_trial
 
 
 def test_step_moves_virtual_towards_target_cell_at_y_real():

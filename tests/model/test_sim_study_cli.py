@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from fishrig_tools import sim_study
-from q_agent.model import AgentParams, load_q
+from fish_core import AgentParams, load_q
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ['--quick', '--N-max', '1e3', '--trials', '2', '--heuristic-trials', '2', '--M', '500',

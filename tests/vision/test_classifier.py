@@ -6,7 +6,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from fish_tracker.calibration import Calibration, CalibrationError, load_calibration, save_calibration
+from fish_core.calibration import Calibration, CalibrationError, load_calibration, save_calibration
 from fish_tracker.classifier import ColourLut, ModelError, PixelSvm, index_to_rgb, train_svm
 
 

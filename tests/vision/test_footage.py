@@ -8,7 +8,7 @@ import pytest
 from scipy import ndimage
 
 import footage
-from fish_tracker.calibration import Calibration
+from fish_core.calibration import Calibration
 from fish_tracker.pipeline import Tracker, median_background
 
 THETA = 40.0

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fishrig_tools import background, calibrate, train_classifier
-from fish_tracker.calibration import load_calibration
+from fish_core.calibration import load_calibration
 from fish_tracker.classifier import ColourLut, PixelSvm
 from fish_tracker.pipeline import Tracker, load_background
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from graph_helpers import spin_until
 
-from fish_tracker.calibration import save_calibration
-from fish_tracker.image_msg import fill_image
+from fish_core.calibration import save_calibration
+from fish_core.image import fill_image
 from fish_tracker.pipeline import save_background
 
 

@@ -60,7 +60,7 @@ def click(frame, prompts):
 
 
 def body(args):
-    from fish_tracker.calibration import Calibration, CalibrationError, load_calibration, save_calibration
+    from fish_core.calibration import Calibration, CalibrationError, load_calibration, save_calibration
 
     base = None
     if args.keep:

@@ -20,7 +20,7 @@ every; with --steps-scale K is capped at half an evaluation phase so both direct
 phase starts guiding right; rests are 120 steps of no_stimulus (the paper: >= 10 min; --rest-steps)
 and are not recorded; a bag starts at its phase's first /agent/step (episode_step 0 in the phase's
 mode) and ends at its N-th, so the analysis sees exactly the phase; the warm start is the study's
-trial 0 for (p = 0.6, N = 1e6, --seed) from q_agent.model.study.ensure_warm_start_q (cached in
+trial 0 for (p = 0.6, N = 1e6, --seed) from fish_core.study.ensure_warm_start_q (cached in
 runs/cache/); the graph's own configuration decides the rest (config/graph/sim.yaml: 1/tau_virtual =
 3 1/s, the simulation study's value; the rig's Table 3 value is --set virtual_fish_display.
 inv_tau_virtual=1.0); each run gets its own ROS_DOMAIN_ID (--domain-id) so concurrent graphs on one
@@ -105,7 +105,7 @@ def warm_start_path(cache_dir, p_ignore, n_train, seed, switch_every=0):
 def ensure_warm_start(path, p_ignore=0.6, n_train=1_000_000, seed=0, log=print, switch_every=0):
     """The offline-trained warm-start Q table at ``path`` -> (path, how).
 
-    The science core's ``q_agent.model.study.ensure_warm_start_q`` does the work: it reuses the file
+    The science core's ``fish_core.study.ensure_warm_start_q`` does the work: it reuses the file
     when its metadata matches (p, N, seed, switch_every), else trains trial 0 of the study's (p, N)
     cell with the fast trainer (paper Table 1 sim parameters, 1/tau_virtual = 3 1/s) and saves it
     atomically. switch_every = 0 guides right only: the table `tools/sim_study --seed SEED` saves.
@@ -113,8 +113,8 @@ def ensure_warm_start(path, p_ignore=0.6, n_train=1_000_000, seed=0, log=print, 
     the table has also learned the states right after a switch (school at the far end), which a
     one-way training rarely visits; see tools/README.md for the measured difference.
     """
-    from q_agent.model.learner import QTableError, load_q
-    from q_agent.model.study import ensure_warm_start_q
+    from fish_core.learner import QTableError, load_q
+    from fish_core.study import ensure_warm_start_q
 
     path = Path(path)
     before = None
@@ -485,8 +485,8 @@ def run(args, log=print):
     if args.no_warm_start:
         q_path, q_how = None, 'none (Q = 0)'
     elif args.warm_start:
-        from q_agent.model.learner import QTableError, load_q
-        from q_agent.model.params import AgentParams
+        from fish_core.learner import QTableError, load_q
+        from fish_core.params import AgentParams
         try:
             load_q(args.warm_start, AgentParams().q_shape)
         except QTableError as err:

@@ -12,7 +12,7 @@ the same --seed gives the same numbers whatever --jobs is.
 Writes to --out DIR: results.csv (every trial), results.json (params, rows, seed, software
 versions, git revision), fig_reward_vs_N.png/.svg, fig_ratio_vs_N.png/.svg, report.md, and the
 trial-0 Q table of every (p, N) in DIR/q_tables/ (q_p{p}_N{N}.npz, loadable with
-q_agent.model.load_q; the rig warm-starts from q_p0.6_N1000000.npz).
+fish_core.load_q; the rig warm-starts from q_p0.6_N1000000.npz).
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from q_agent.model import AgentParams, ParameterError, SchoolParams, VirtualParams, save_q
-from q_agent.model.atomic import atomic_write
-from q_agent.model.params import STATE_VARIANTS
-from q_agent.model.study import (GRID_N, GRID_P, HEURISTIC_TRIALS, TRIALS, ensure_warm_start_q,  # noqa: F401
+from fish_core import AgentParams, ParameterError, SchoolParams, VirtualParams, save_q
+from fish_core.atomic import atomic_write
+from fish_core.params import STATE_VARIANTS
+from fish_core.study import (GRID_N, GRID_P, HEURISTIC_TRIALS, TRIALS, ensure_warm_start_q,  # noqa: F401
                                  make_task, q_table_name, run_trial, warm_start_metadata)
 
 PROG = 'sim_study'
@@ -153,7 +153,7 @@ def _cost(task):
 
 def run_tasks(tasks, jobs, progress=True):
     """Run every task (largest first), in ``jobs`` forked workers; results keyed by position."""
-    from q_agent.model import fast
+    from fish_core import fast
     fast.warm_up()     # compile / load the numba cache once, before forking: workers inherit it
     order = sorted(range(len(tasks)), key=lambda i: -_cost(tasks[i]))
     total = sum(_cost(t) for t in tasks)

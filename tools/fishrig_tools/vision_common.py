@@ -88,7 +88,7 @@ def frames_from_source(spec, count, every=1, progress=True):
 def frames_from_topic(topic, count, every=1, timeout=30.0, progress=True):
     """`count` frames from a live sensor_msgs/Image topic (bgr8), through rclpy."""
     import rclpy
-    from fish_tracker.image_msg import image_to_bgr
+    from fish_core.image import image_to_bgr
     from fish_tracker.pipeline import FrameError
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
@@ -146,7 +146,7 @@ def have_gui():
 def sim_rig(calibration_path, camera_size=None, seed=0, display_params=None):
     """(calibration, CameraView, display Renderer) of the simulated rig, from its calibration file."""
     from fish_sim.camera_view import CameraView
-    from fish_tracker.calibration import CalibrationError, load_calibration
+    from fish_core.calibration import CalibrationError, load_calibration
     from virtual_fish_display.renderer import Renderer
 
     try:

@@ -6,11 +6,12 @@
   <description>Camera node: V4L2/UVC device, video file or image folder -> sensor_msgs/Image on /camera/image_raw.</description>
   <maintainer email="dev@fishrig.org">fishrig developers</maintainer>
   <license>Apache-2.0</license>
-
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>fish_core</exec_depend>
+  <exec_depend>fish_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -6,14 +6,16 @@
   <description>Simulated school (paper section 4.1): publishes /school/centroid (and /clock) in place of camera and tracker.</description>
   <maintainer email="dev@fishrig.org">fishrig developers</maintainer>
   <license>Apache-2.0</license>
-
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>q_agent</exec_depend>
   <exec_depend>fish_msgs</exec_depend>
+  <exec_depend>fish_core</exec_depend>
+  <exec_depend>fish_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -6,13 +6,14 @@
   <description>Real-fish tracker: camera image -> real-school centroid in viewport coordinates (paper section 5.1).</description>
   <maintainer email="dev@fishrig.org">fishrig developers</maintainer>
   <license>Apache-2.0</license>
-
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>fish_core</exec_depend>
+  <exec_depend>fish_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-sklearn python3-yaml</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-sklearn</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -3,16 +3,16 @@
 <package format="3">
   <name>q_agent</name>
   <version>0.1.0</version>
-  <description>Q-learning agent of the paper (state, reward, epsilon-greedy Q-learning, baseline policies) and the shared science core.</description>
+  <description>Q-learning agent node of the paper: state, reward, epsilon-greedy Q-learning, baseline policies, checkpoints (on the fish_core model).</description>
   <maintainer email="dev@fishrig.org">fishrig developers</maintainer>
   <license>Apache-2.0</license>
-
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>fish_msgs</exec_depend>
+  <exec_depend>fish_core</exec_depend>
+  <exec_depend>fish_node</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -6,19 +6,17 @@
   <description>Virtual fish display: agent action -> virtual-fish motion (first-order lag), rendered to a window or /display/image.</description>
   <maintainer email="dev@fishrig.org">fishrig developers</maintainer>
   <license>Apache-2.0</license>
-
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>q_agent</exec_depend>
-  <exec_depend>fish_tracker</exec_depend>
   <exec_depend>fish_msgs</exec_depend>
+  <exec_depend>fish_core</exec_depend>
+  <exec_depend>fish_node</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-pygame</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

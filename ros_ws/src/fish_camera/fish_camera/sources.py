@@ -45,18 +45,18 @@ def as_bgr(frame):
 def resolve_kind(spec, kind='auto'):
     """('device', int | path) / ('file', path) / ('folder', path) for a `source` parameter value."""
     if kind not in KINDS:
-        raise SourceError(f"parameter source_type: {kind!r} is not one of {', '.join(KINDS)}")
+        raise SourceError(f"bad parameter source_type: {kind!r} is not one of {', '.join(KINDS)}")
     spec = str(spec).strip()
     if not spec:
-        raise SourceError('parameter source is empty (give /dev/videoN, a camera index, a video file or a folder)')
+        raise SourceError('bad parameter source is empty (give /dev/videoN, a camera index, a video file or a folder)')
     if kind == 'device' or (kind == 'auto' and (spec.isdigit() or re.fullmatch(r'/dev/video\d+', spec))):
         return 'device', (int(spec) if spec.isdigit() else spec)
     if kind == 'folder' or (kind == 'auto' and os.path.isdir(spec)):
         if not os.path.isdir(spec):
-            raise SourceError(f'parameter source: folder {spec} does not exist')
+            raise SourceError(f'bad parameter source: folder {spec} does not exist')
         return 'folder', spec
     if not os.path.exists(spec):
-        raise SourceError(f'parameter source: {spec} does not exist (not a device, file or folder)')
+        raise SourceError(f'bad parameter source: {spec} does not exist (not a device, file or folder)')
     return 'file', spec
 
 
@@ -91,7 +91,7 @@ class DeviceSource:
         cap = cv2.VideoCapture(self.target, self.backend)
         if not cap.isOpened():
             cap.release()
-            raise SourceError(f'parameter source: cannot open camera {self.target!r}')
+            raise SourceError(f'bad parameter source: cannot open camera {self.target!r}')
         self.refused = apply_settings(cap, self.settings)
         self.cap = cap
 
@@ -130,11 +130,11 @@ class VideoFileSource:
         self.cap = cv2.VideoCapture(path)
         if not self.cap.isOpened():
             self.cap.release()
-            raise SourceError(f'parameter source: cannot open video file {path} (not a video OpenCV can read)')
+            raise SourceError(f'bad parameter source: cannot open video file {path} (not a video OpenCV can read)')
         ok, frame = self.cap.read()
         if not ok:
             self.cap.release()
-            raise SourceError(f'parameter source: video file {path} has no readable frame')
+            raise SourceError(f'bad parameter source: video file {path} has no readable frame')
         self._first = as_bgr(frame)
         rate = self.cap.get(cv2.CAP_PROP_FPS)
         self.rate = rate if rate and math.isfinite(rate) and rate > 0 else None
@@ -175,14 +175,14 @@ class FolderSource:
         self.files = sorted(os.path.join(folder, f) for f in os.listdir(folder)
                             if f.lower().endswith(IMAGE_EXTENSIONS))
         if not self.files:
-            raise SourceError(f'parameter source: folder {folder} holds no images ({", ".join(IMAGE_EXTENSIONS)})')
+            raise SourceError(f'bad parameter source: folder {folder} holds no images ({", ".join(IMAGE_EXTENSIONS)})')
         self.index = 0
         self.frames = 0
         self.rate = None
         self.refused = {}
         self.skipped = []
         if self._peek() is None:
-            raise SourceError(f'parameter source: no image in folder {folder} is readable')
+            raise SourceError(f'bad parameter source: no image in folder {folder} is readable')
 
     def _peek(self):
         for path in self.files:

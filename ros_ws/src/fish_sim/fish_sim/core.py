@@ -1,8 +1,9 @@
 """Stepping the simulated school on a fixed tick (no rclpy): the part of fish_sim that every output
-mode shares. Outputs (``outputs.py``: centroid now, image later) only read the state it exposes.
+mode shares. Outputs (``outputs.py``: centroid; ``image_output.py``: the camera's view) only read the
+state it exposes.
 
-The school is ``q_agent.model.school.SchoolModel`` (paper section 4.1, one shared definition). One
-tick = ``1/rate`` seconds of sim time; the virtual group's position is the latest /virtual/centroid
+The school is ``fish_core.school.SchoolModel`` (paper section 4.1, one shared definition). One
+tick = ``1/rate`` seconds of sim time; the virtual group's position is the latest virtual/centroid
 if it is at most ``virtual_timeout`` seconds old (sim time), else absent (the school never reacts,
 as in no_stimulus, where the display publishes nothing).
 """
@@ -12,8 +13,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from q_agent.model.params import ParameterError, SchoolParams, check_positive, check_real
-from q_agent.model.school import SchoolModel
+from fish_core.params import ParameterError, SchoolParams, check_positive, check_real
+from fish_core.school import SchoolModel
+from fish_core.timing import boundary_index
 
 
 class VirtualInput:
@@ -128,7 +130,7 @@ class StepGate:
         self.waited = 0.0                # wall seconds spent holding the clock
 
     def frame_published(self, t):
-        k = int(math.floor(t / self.period + 1e-9))
+        k = boundary_index(t, self.period)
         if k != self.boundary:
             self.boundary = k
             if self.active:

@@ -6,15 +6,16 @@ and the SimCore; keep it lean: it runs rate x speedup times per wall second) and
 Register new modes in OUTPUTS as 'module:Class' (imported on demand, so a mode's heavy imports cost
 nothing to the others):
 
-- ``centroid`` (here): /school/centroid, geometry_msgs/PointStamped, frame_id "viewport"
-- ``image`` (vision issue; fish_sim/image_output.py, class ImageOutput): /camera/image_raw
+- ``centroid`` (here): school/centroid, geometry_msgs/PointStamped, frame_id "viewport"
+- ``image`` (fish_sim/image_output.py, class ImageOutput): camera/image_raw
 """
 
 import importlib
 
 from geometry_msgs.msg import PointStamped
 
-from q_agent.ros_params import StartupError
+from fish_core import topics
+from fish_node import StartupError
 
 OUTPUTS = {
     'centroid': 'fish_sim.outputs:CentroidOutput',
@@ -26,7 +27,7 @@ class CentroidOutput:
     """The school's centroid itself, as the tracker would measure it (no camera, no tracker)."""
 
     def __init__(self, node):
-        self.pub = node.create_publisher(PointStamped, '/school/centroid', 10)
+        self.pub = node.create_publisher(PointStamped, topics.SCHOOL_CENTROID, 10)
         self.msg = PointStamped()
         self.msg.header.frame_id = 'viewport'
 

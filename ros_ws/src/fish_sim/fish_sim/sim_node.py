@@ -10,60 +10,51 @@ import sys
 import time
 
 from builtin_interfaces.msg import Time
+from fish_core import topics
+from fish_core.params import ParameterError, SchoolParams
+from fish_core.timing import fill_stamp, stamp_to_seconds
+from fish_node import Param, StartupError, declare_table, run
 from geometry_msgs.msg import PointStamped
-from q_agent.model.params import ParameterError, SchoolParams
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from .core import SimCore, StepGate, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
-from q_agent.ros_params import StartupError, declare, run
 
-
-def _time_msg(t):
-    sec = int(t)
-    return Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1000000000)
+PARAMETERS = (
+    Param('output', 'centroid', 'what the sim publishes per tick', choices=tuple(OUTPUTS)),
+    Param('rate', 10.0, 'ticks per sim second = camera frame rate', 'Hz', lo=0.1, hi=1000.0),
+    Param('publish_clock', False, 'publish /clock (this node is the clock)'),
+    Param('speedup', 1.0, 'sim seconds per wall second when publish_clock', lo=0.01, hi=10000.0),
+    Param('seed', 0, 'random seed of the school model (-1: from OS entropy)', lo=-1),
+    Param('virtual_timeout', 0.5, 'a virtual/centroid older than this counts as absent: no virtual '
+          'fish, the school never reacts', 's (sim)', lo=0.0, hi=1e6),
+    Param('lockstep', False, 'with publish_clock: after each step boundary hold sim time until the '
+          'agent/step for it arrives (a slow agent slows the graph instead of missing steps)'),
+    Param('lockstep_step_period', 1.0, "the agent's step_period that lockstep waits on", 's (sim)',
+          lo=1e-3, hi=1e4),
+    Param('lockstep_timeout', 0.5, 'longest wait for one step; after 3 timeouts in a row lockstep '
+          'pauses until a step arrives', 's (wall)', lo=1e-3, hi=60.0),
+    Param('lockstep_slack', 0.2, 'sim time the clock may run past a boundary before it holds for the '
+          'step (keep below the agent stale_timeout)', 's (sim)', lo=0.0, hi=1e4),
+    Param('publish_truth', False, 'also publish sim/school_truth'),
+    Param('initial_x', 0.5, 'school start x', 'viewport', lo=0.0, hi=1.0),
+    Param('initial_y', 0.5, 'school start y', 'viewport', lo=0.0, hi=1.0),
+    # paper Table 2 (Table 1 of the simulation study)
+    Param('dt_max', 3.0, 'Delta t_max, max segment duration', 's', lo=1e-3, hi=1e4),
+    Param('theta', 0.3, 'theta, max reaction distance', 'viewport widths', lo=1e-6, hi=10.0),
+    Param('p_ignore', 0.6, 'p, probability of ignoring close virtual fish', lo=0.0, hi=1.0),
+    Param('dx_max', 0.2, 'delta x_max, max random x displacement', 'viewport widths', lo=1e-6, hi=1.0),
+    Param('dy_max', 0.2, 'delta y_max, max random y displacement', 'viewport heights', lo=1e-6, hi=1.0),
+    Param('inv_tau_real', 1.0, '1/tau_real, school lag inverse time constant', '1/s', lo=1e-3, hi=1e3),
+)
 
 
 class SimNode(Node):
     def __init__(self):
         super().__init__('fish_sim')
-        d = {}
-        d['output'] = declare(self, 'output', 'centroid', 'what the sim publishes per tick', choices=tuple(OUTPUTS))
-        d['rate'] = declare(self, 'rate', 10.0, 'ticks per sim second = camera frame rate (Hz)', lo=0.1, hi=1000.0)
-        d['publish_clock'] = declare(self, 'publish_clock', False, 'publish /clock (this node is the clock)')
-        d['speedup'] = declare(self, 'speedup', 1.0, 'sim seconds per wall second when publish_clock',
-                               lo=0.01, hi=10000.0)
-        d['seed'] = declare(self, 'seed', 0, 'random seed of the school model (-1: from OS entropy)', lo=-1)
-        d['virtual_timeout'] = declare(self, 'virtual_timeout', 0.5, 'a /virtual/centroid older than this '
-                                       '(sim s) counts as absent: no virtual fish, the school never reacts',
-                                       lo=0.0, hi=1e6)
-        d['lockstep'] = declare(self, 'lockstep', False, 'with publish_clock: after each step boundary hold '
-                                'sim time until the /agent/step for it arrives (a slow agent slows the '
-                                'graph instead of missing steps)')
-        d['lockstep_step_period'] = declare(self, 'lockstep_step_period', 1.0, "the agent's step_period "
-                                            '(sim s) that lockstep waits on', lo=1e-3, hi=1e4)
-        d['lockstep_timeout'] = declare(self, 'lockstep_timeout', 0.5, 'longest wait for one step (wall s); '
-                                        'after 3 timeouts in a row lockstep pauses until a step arrives',
-                                        lo=1e-3, hi=60.0)
-        d['lockstep_slack'] = declare(self, 'lockstep_slack', 0.2, 'sim s the clock may run past a boundary '
-                                      'before it holds for the step (keep below the agent stale_timeout)',
-                                      lo=0.0, hi=1e4)
-        d['publish_truth'] = declare(self, 'publish_truth', False, 'also publish /sim/school_truth')
-        d['initial_x'] = declare(self, 'initial_x', 0.5, 'school start x (viewport)', lo=0.0, hi=1.0)
-        d['initial_y'] = declare(self, 'initial_y', 0.5, 'school start y (viewport)', lo=0.0, hi=1.0)
-        # paper Table 2 (Table 1 of the simulation study)
-        d['dt_max'] = declare(self, 'dt_max', 3.0, 'Delta t_max, max segment duration (s)', lo=1e-3, hi=1e4)
-        d['theta'] = declare(self, 'theta', 0.3, 'theta, max reaction distance (viewport widths)', lo=1e-6, hi=10.0)
-        d['p_ignore'] = declare(self, 'p_ignore', 0.6, 'p, probability of ignoring close virtual fish',
-                                lo=0.0, hi=1.0)
-        d['dx_max'] = declare(self, 'dx_max', 0.2, 'delta x_max, max random x displacement (viewport widths)',
-                              lo=1e-6, hi=1.0)
-        d['dy_max'] = declare(self, 'dy_max', 0.2, 'delta y_max, max random y displacement (viewport heights)',
-                              lo=1e-6, hi=1.0)
-        d['inv_tau_real'] = declare(self, 'inv_tau_real', 1.0, '1/tau_real, school lag inverse time constant '
-                                    '(1/s)', lo=1e-3, hi=1e3)
+        d = declare_table(self, PARAMETERS)
         self.cfg = d
         seed = d['seed']
         if seed < 0:
@@ -80,13 +71,13 @@ class SimNode(Node):
         self.output = create_output(d['output'], self)
         self._truth_pub = None
         if d['publish_truth']:
-            self._truth_pub = self.create_publisher(PointStamped, '/sim/school_truth', 10)
+            self._truth_pub = self.create_publisher(PointStamped, topics.SIM_SCHOOL_TRUTH, 10)
             self._truth = PointStamped()
             self._truth.header.frame_id = 'viewport'
-        self.create_subscription(PointStamped, '/virtual/centroid', self._on_virtual, 10)
+        self.create_subscription(PointStamped, topics.VIRTUAL_CENTROID, self._on_virtual, 10)
 
         if d['publish_clock']:
-            self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
+            self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, 10)
             self._clock_msg = ClockMsg()
             self.pacer = TickPacer(d['rate'], d['speedup'], time.monotonic())
             # the clock's own pacing timer runs on wall (steady) time, never on the sim time it makes
@@ -103,7 +94,7 @@ class SimNode(Node):
                 except ParameterError as err:
                     raise StartupError(f'bad parameter {err}') from None
                 self._gate_active = True
-                self.create_subscription(AgentStep, '/agent/step', self._on_step,
+                self.create_subscription(AgentStep, topics.AGENT_STEP, self._on_step,
                                          QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         else:
             if d['lockstep']:
@@ -140,7 +131,7 @@ class SimNode(Node):
             self._truth_pub.publish(m)
 
     def _on_step(self, msg):
-        self.gate.step_seen(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+        self.gate.step_seen(stamp_to_seconds(msg.header.stamp))
 
     def _on_wall_tick(self):
         core, gate = self.core, self.gate
@@ -152,7 +143,7 @@ class SimNode(Node):
         for i in range(due):
             t_prev = core.time
             t = core.tick(self.virtual.get(t_prev))
-            stamp = _time_msg(t)
+            stamp = fill_stamp(Time(), t)
             self._clock_msg.clock = stamp
             self._clock_pub.publish(self._clock_msg)
             self._emit(stamp)

@@ -21,7 +21,7 @@ import hashlib
 
 import numpy as np
 
-from .atomic import atomic_write
+from fish_core.atomic import atomic_write
 
 MODEL_KIND = 'fishrig-pixel-svm-v1'
 LUT_KIND = 'fishrig-colour-lut-v1'

@@ -20,13 +20,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .calibration import Calibration
-from .atomic import atomic_write
+from fish_core.atomic import atomic_write
+from fish_core.calibration import Calibration
+from fish_core.image import FrameError
+
 from .classifier import ColourLut
 
-
-class FrameError(ValueError):
-    """A frame the tracker cannot use (wrong shape or type, empty, size differs from the background)."""
 
 
 @dataclass

@@ -1,102 +1,80 @@
-"""Thin ROS wrapper of the tracker pipeline: /camera/image_raw -> /school/centroid (viewport frame)."""
+"""Thin ROS wrapper of the tracker pipeline: camera/image_raw -> school/centroid (viewport frame)."""
 
-import os
 import sys
 import time
 
-import rclpy
+from fish_core import topics
+from fish_core.calibration import Calibration, CalibrationError, load_calibration
+from fish_core.image import FrameError, fill_image, image_to_bgr
+from fish_core.paths import resolve_path
+from fish_node import Param, StartupError, declare_table, run
 from geometry_msgs.msg import PointStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
-from .calibration import Calibration, CalibrationError, load_calibration
 from .classifier import ColourLut, ModelError
-from .image_msg import fill_image, image_to_bgr
-from .pipeline import FrameError, Tracker, load_background
+from .pipeline import Tracker, load_background
 
-
-class StartupError(Exception):
-    pass
-
-
-def resolve_path(path):
-    """A relative path that does not exist from the working directory is tried under $FISHRIG_ROOT
-    (graph configurations name files like config/sim/background.png)."""
-    if path and not os.path.isabs(path) and not os.path.exists(path) and os.environ.get('FISHRIG_ROOT'):
-        candidate = os.path.join(os.environ['FISHRIG_ROOT'], path)
-        if os.path.exists(candidate):
-            return candidate
-    return path
+PARAMETERS = (
+    Param('background_file', '', 'background image p~ (PNG from tools/background); required'),
+    Param('lut_file', '', "colour LUT .npz from tools/train_classifier; '' = every foreground pixel is real "
+          '(nothing displayed)'),
+    Param('calibration_file', '', "calibration YAML (tools/calibrate); '' = the camera frame covers the "
+          'viewport exactly'),
+    Param('threshold', 40.0, 'background subtraction threshold theta on ||p - p~||', 'BGR units',
+          lo=0.5, hi=441.0),
+    Param('opening_iterations', 2, 'erosions (then as many dilations) of the opening, step 3', lo=0, hi=20),
+    Param('kernel_size', 3, 'opening structuring element (ellipse) size', 'px', lo=1, hi=31),
+    Param('frame_id', 'viewport', 'frame_id of school/centroid'),
+    Param('debug', False, 'publish tracker/debug_image (mask overlay)'),
+    Param('diagnostics_period', 10.0, 'time between diagnostic summaries and between repeated frame '
+          'errors', 's', lo=0.1, hi=3600.0),
+)
 
 
 class TrackerNode(Node):
     def __init__(self):
         super().__init__('fish_tracker')
-        P = ParameterDescriptor
-        self.declare_parameter('background_file', '', P(
-            description='background image p~ (PNG from tools/background); required'))
-        self.declare_parameter('lut_file', '', P(
-            description='colour LUT .npz from tools/train_classifier; empty = every foreground pixel is real '
-                        '(nothing displayed)'))
-        self.declare_parameter('calibration_file', '', P(
-            description='calibration YAML (tools/calibrate); empty = camera frame covers the viewport exactly'))
-        self.declare_parameter('threshold', 40.0, P(
-            description='background subtraction threshold theta on ||p - p~|| (BGR units, 0..441.7)',
-            floating_point_range=[FloatingPointRange(from_value=0.5, to_value=441.0, step=0.0)]))
-        self.declare_parameter('opening_iterations', 2, P(
-            description='erosions (then as many dilations) of the opening, step 3',
-            integer_range=[IntegerRange(from_value=0, to_value=20, step=1)]))
-        self.declare_parameter('kernel_size', 3, P(
-            description='opening structuring element (ellipse) size in pixels',
-            integer_range=[IntegerRange(from_value=1, to_value=31, step=1)]))
-        self.declare_parameter('frame_id', 'viewport', P(description='frame_id of /school/centroid'))
-        self.declare_parameter('debug', False, P(description='publish /tracker/debug_image (mask overlay)'))
-        self.declare_parameter('diagnostics_period', 10.0, P(
-            description='seconds between diagnostic summaries and between repeated frame errors',
-            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=3600.0, step=0.0)]))
-        g = lambda name: self.get_parameter(name).value  # noqa: E731
-        bg_path = resolve_path(g('background_file'))
+        p = declare_table(self, PARAMETERS)
+        bg_path = resolve_path(p['background_file'])
         if not bg_path:
-            raise StartupError('parameter background_file is required (a PNG written by tools/background)')
+            raise StartupError('bad parameter background_file: required (a PNG written by tools/background)')
         try:
             background = load_background(bg_path)
         except FrameError as err:
-            raise StartupError(f'parameter background_file: {err}') from None
+            raise StartupError(f'bad parameter background_file: {err}') from None
         lut = None
-        if g('lut_file'):
+        if p['lut_file']:
             try:
-                lut = ColourLut.load(resolve_path(g('lut_file')))
+                lut = ColourLut.load(resolve_path(p['lut_file']))
             except ModelError as err:
-                raise StartupError(f'parameter lut_file: {err}') from None
+                raise StartupError(f'bad parameter lut_file: {err}') from None
         calibration = None
-        if g('calibration_file'):
+        if p['calibration_file']:
             try:
-                calibration = load_calibration(resolve_path(g('calibration_file')))
+                calibration = load_calibration(resolve_path(p['calibration_file']))
             except CalibrationError as err:
-                raise StartupError(f'parameter calibration_file: {err}') from None
+                raise StartupError(f'bad parameter calibration_file: {err}') from None
         else:
             calibration = Calibration.for_sizes((background.shape[1], background.shape[0]))
         try:
-            self.tracker = Tracker(background, lut, threshold=g('threshold'),
-                                   opening_iterations=g('opening_iterations'), kernel_size=g('kernel_size'),
+            self.tracker = Tracker(background, lut, threshold=p['threshold'],
+                                   opening_iterations=p['opening_iterations'], kernel_size=p['kernel_size'],
                                    calibration=calibration)
         except ValueError as err:
-            raise StartupError(str(err)) from None
+            raise StartupError(f'bad parameter {err}') from None
         if tuple(calibration.camera_size) != (background.shape[1], background.shape[0]):
-            self.get_logger().warn(
+            self.get_logger().warning(
                 f'calibration was measured at {calibration.camera_size[0]}x{calibration.camera_size[1]}, frames '
                 f'are {background.shape[1]}x{background.shape[0]}: pixel coordinates are rescaled before mapping')
-        self.frame_id = g('frame_id')
-        self.debug = bool(g('debug'))
-        self.period = float(g('diagnostics_period'))
-        self.pub = self.create_publisher(PointStamped, '/school/centroid', 10)
-        self.debug_pub = self.create_publisher(Image, '/tracker/debug_image', qos_profile_sensor_data) \
+        self.frame_id = p['frame_id']
+        self.debug = bool(p['debug'])
+        self.period = float(p['diagnostics_period'])
+        self.pub = self.create_publisher(PointStamped, topics.SCHOOL_CENTROID, 10)
+        self.debug_pub = self.create_publisher(Image, topics.TRACKER_DEBUG_IMAGE, qos_profile_sensor_data) \
             if self.debug else None
-        self.sub = self.create_subscription(Image, '/camera/image_raw', self.on_image, qos_profile_sensor_data)
+        self.sub = self.create_subscription(Image, topics.CAMERA_IMAGE, self.on_image, qos_profile_sensor_data)
         self.counts = dict(frames=0, published=0, no_fish=0, skipped=0)
         self.busy = 0.0
         self.create_timer(self.period, self.report)
@@ -117,7 +95,7 @@ class TrackerNode(Node):
             return
         if result.centroid is None:
             self.counts['no_fish'] += 1
-            self.get_logger().warn(
+            self.get_logger().warning(
                 f'no real-fish pixels (foreground {result.n_foreground}, real {result.n_real}); no centroid '
                 f'({self.counts["no_fish"]} such frames so far)', throttle_duration_sec=self.period)
         else:
@@ -142,36 +120,9 @@ class TrackerNode(Node):
                 f'{c["skipped"]} skipped; {1e3 * self.busy / c["frames"]:.2f} ms per frame')
 
 
-def describe_parameter_error(err):
-    """rclpy's declare-time ParameterException ('<why>: <name>') -> 'bad parameter <name>: <why>'."""
-    why, _, name = str(err).rpartition(': ')
-    return f'bad parameter {name}: {why}' if why else f'bad parameter: {err}'
-
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = TrackerNode()
-        rclpy.spin(node)
-    except StartupError as err:
-        rclpy.logging.get_logger('fish_tracker').error(str(err))
-        code = 2
-    except ParameterException as err:   # a value outside its descriptor's range or of the wrong type
-        rclpy.logging.get_logger('fish_tracker').error(describe_parameter_error(err))
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:   # a callback publishing while SIGINT/SIGTERM invalidates the context: a normal stop
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
+    return run(TrackerNode, 'fish_tracker')
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

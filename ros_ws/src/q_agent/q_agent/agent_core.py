@@ -3,7 +3,7 @@
 The node feeds observations in (``on_virtual``, ``on_centroid``, ``tick``) and publishes what comes
 out (a :class:`StepRecord` per step taken, :class:`Missed` notices for step boundaries without a fresh
 centroid). Everything the paper defines (cells, reward, target rule, Q-learning, policies) comes from
-:mod:`q_agent.model`; this module adds the rig's timing and bookkeeping:
+:mod:`fish_core`; this module adds the rig's timing and bookkeeping:
 
 Step-boundary rule
     Boundaries are at t_k = k * step_period on the agent's ROS clock (sim or wall time). A step is
@@ -50,10 +50,11 @@ from pathlib import Path
 
 import numpy as np
 
-from q_agent.model import cells
-from q_agent.model.learner import QLearner, QTableError, load_q, save_q
-from q_agent.model.params import AgentParams, ParameterError
-from q_agent.model.policies import (POLICIES, action_index, displacement, heuristic_action,
+from fish_core import cells
+from fish_core.timing import boundary_index
+from fish_core.learner import QLearner, QTableError, load_q, save_q
+from fish_core.params import AgentParams, ParameterError
+from fish_core.policies import (POLICIES, action_index, displacement, heuristic_action,
                                     stay_at_edge_action)
 
 STATE_SOURCES = ('measured', 'commanded')
@@ -217,8 +218,7 @@ class AgentCore:
         self._virtual = (float(x), float(y), float(t))
 
     def boundary_of(self, t):
-        # small tolerance so a frame stamped exactly on k*P (float rounding) counts for boundary k
-        return int(math.floor(t / self.config.step_period + 1e-9))
+        return boundary_index(t, self.config.step_period)
 
     def tick(self, now):
         """Judge boundaries whose freshness window has closed by ``now``; returns new Missed notices."""

@@ -1,98 +1,81 @@
 """q_agent node: thin ROS wiring around q_agent.agent_core.AgentCore.
 
-Subscribes /school/centroid and /virtual/centroid (geometry_msgs/PointStamped); takes one step per
-step_period of its ROS clock in the /school/centroid callback (see agent_core for the rule) and
-publishes /agent/action (std_msgs/Int8, absolute cells, + = right; nothing in no_stimulus),
-/agent/reward (std_msgs/Float32) and /agent/step (fish_msgs/msg/AgentStep). Mode and direction are
-switched by the service /q_agent/set_mode (fish_msgs/srv/SetMode) or the parameters `mode` and
-`direction`, from the next step. See the package README for parameters and choices.
+Subscribes school/centroid and virtual/centroid (geometry_msgs/PointStamped); takes one step per
+step_period of its ROS clock in the school/centroid callback (see agent_core for the rule) and
+publishes agent/action (std_msgs/Int8, absolute cells, + = right; nothing in no_stimulus),
+agent/reward (std_msgs/Float32) and agent/step (fish_msgs/msg/AgentStep). Mode and direction are
+switched by the service ~/set_mode (fish_msgs/srv/SetMode) or the parameters `mode` and `direction`,
+from the next step. Topic names are relative (a namespace moves the whole node). See the package
+README for parameters and choices.
 """
 
+import os
 import sys
 import time
 
-import rclpy
+import numpy as np
+from fish_core import topics
+from fish_core.learner import QTableError
+from fish_core.params import ParameterError
+from fish_core.policies import POLICIES
+from fish_core.timing import stamp_to_seconds
+from fish_msgs.msg import AgentStep
+from fish_msgs.srv import SetMode
+from fish_node import Param, StartupError, declare_table, run
 from geometry_msgs.msg import PointStamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from std_msgs.msg import Float32, Int8
 
-from fish_msgs.msg import AgentStep
-from fish_msgs.srv import SetMode
+from q_agent.agent_core import (STATE_SOURCES, AgentConfig, AgentCore, load_table, resume_count,
+                                write_checkpoint)
 
-from q_agent.agent_core import (STATE_SOURCES, AgentConfig, AgentCore, check_direction_param,
-                                check_mode, load_table, resume_count, write_checkpoint)
-from q_agent.model.learner import QTableError
-from q_agent.model.params import ParameterError
-from q_agent.model.policies import POLICIES
+SILENCE_WARN_WALL = 2.0     # s of wall time without any school/centroid before the node says so
+BIG = 10 ** 9
 
-SILENCE_WARN_WALL = 2.0     # s of wall time without any /school/centroid before the node says so
-
-
-class StartupError(Exception):
-    """Bad configuration at start-up; the message names the parameter or file."""
-
-
-def _float(desc, lo, hi, read_only=True):
-    return ParameterDescriptor(description=desc, read_only=read_only, floating_point_range=[
-        FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
-
-
-def _int(desc, lo, hi, read_only=True):
-    return ParameterDescriptor(description=desc, read_only=read_only, integer_range=[
-        IntegerRange(from_value=lo, to_value=hi, step=1)])
-
-
-def _str(desc, read_only=True, constraints=''):
-    return ParameterDescriptor(description=desc, read_only=read_only, additional_constraints=constraints)
-
-
-PARAMETERS = [
-    # name, default, descriptor
-    ('mode', 'train', _str('policy in force (effective from the next step)', False,
-                           'one of ' + ', '.join(POLICIES))),
-    ('direction', 1, _int('target direction: +1 guide right, -1 guide left (from the next step)', -1, 1, False)),
-    ('train_steps', 1800, _int('N of the epsilon schedule eps_n = 1 - n/(N-1) (train-mode steps)', 1, 10**9)),
-    ('switch_every', 0, _int('flip the target direction every K steps taken (0 = hold)', 0, 10**9, False)),
-    ('step_period', 1.0, _float('seconds of ROS clock per agent step (paper: 1 s = 10 frames)', 0.001, 3600.0)),
-    ('stale_timeout', 0.5, _float('s after a step boundary within which a centroid still counts for it; '
-                                  'also the max age of a centroid on arrival', 0.0001, 3600.0)),
-    ('virtual_timeout', 1.0, _float('max age (s) of /virtual/centroid used as measured state', 0.0001, 3600.0)),
-    ('virtual_state_source', 'measured', _str('w_virtual from the measured /virtual/centroid or from the '
-                                              'previous commanded target (paper rig shortcut)', True,
-                                              'one of ' + ', '.join(STATE_SOURCES))),
-    ('gamma', 0.9, _float('discount factor gamma (Table 3)', 0.0, 1.0)),
-    ('alpha', 0.1, _float('step size alpha (Table 3)', 0.0, 1.0)),
-    ('num_cells', 10, _int('number of cells W (Table 3)', 2, 1000)),
-    ('dw_max', 2, _int('max cell displacement per step (Table 3)', 1, 100)),
-    ('heuristic_lead', 3, _int('heuristic policy targets w_real + lead', 0, 1000)),
-    ('state_variant', 'paper', _str('Q-table state: paper = (w_real, w_virtual); heading adds the school heading',
-                                    True, 'paper or heading')),
-    ('q_table', '', _str('Q table (.npz from save_q / the offline trainer) to warm-start from; empty = zeros')),
-    ('checkpoint', '', _str('path the Q table is checkpointed to (atomic); empty = no checkpoints')),
-    ('checkpoint_every', 100, _int('checkpoint every this many steps taken (0 = only on shutdown)', 0, 10**9, False)),
-    ('seed', -1, _int('seed of the agent RNG (exploration, tie-breaking); -1 = from the OS', -1, 2**62)),
-    ('log_every', 100, _int('log a one-line summary every this many steps (0 = never)', 0, 10**9, False)),
-]
+PARAMETERS = (
+    Param('mode', 'train', 'policy in force (effective from the next step)', choices=POLICIES,
+          read_only=False),
+    Param('direction', 1, 'target direction: +1 guide right, -1 guide left (from the next step)',
+          choices=(1, -1), read_only=False),
+    Param('train_steps', 1800, 'N of the epsilon schedule eps_n = 1 - n/(N-1) (train-mode steps)',
+          'steps', lo=1, hi=BIG),
+    Param('switch_every', 0, 'flip the target direction every K steps taken (0 = hold)', 'steps',
+          lo=0, hi=BIG, read_only=False),
+    Param('step_period', 1.0, 'ROS-clock time per agent step (paper: 1 s = 10 frames)', 's',
+          lo=0.001, hi=3600.0),
+    Param('stale_timeout', 0.5, 'time after a step boundary within which a centroid still counts for '
+          'it; also the max age of a centroid on arrival', 's', lo=0.0001, hi=3600.0),
+    Param('virtual_timeout', 1.0, 'max age of virtual/centroid used as measured state', 's',
+          lo=0.0001, hi=3600.0),
+    Param('virtual_state_source', 'measured', 'w_virtual from the measured virtual/centroid or from the '
+          'previous commanded target (paper rig shortcut)', choices=STATE_SOURCES),
+    Param('gamma', 0.9, 'discount factor gamma (Table 3)', lo=0.0, hi=1.0),
+    Param('alpha', 0.1, 'step size alpha (Table 3)', lo=0.0, hi=1.0),
+    Param('num_cells', 10, 'number of cells W (Table 3)', lo=2, hi=1000),
+    Param('dw_max', 2, 'max cell displacement per step (Table 3)', 'cells', lo=1, hi=100),
+    Param('heuristic_lead', 3, 'heuristic policy targets w_real + lead', 'cells', lo=0, hi=1000),
+    Param('state_variant', 'paper', 'Q-table state: paper = (w_real, w_virtual); heading adds the '
+          'school heading', choices=('paper', 'heading')),
+    Param('q_table', '', 'Q table (.npz from save_q / the offline trainer) to warm-start from; '
+          "'' = zeros"),
+    Param('checkpoint', '', "path the Q table is checkpointed to (atomic); '' = no checkpoints"),
+    Param('checkpoint_every', 100, 'checkpoint every this many steps taken (0 = only on shutdown)',
+          'steps', lo=0, hi=BIG, read_only=False),
+    Param('seed', -1, 'seed of the agent RNG (exploration, tie-breaking); -1 = from the OS',
+          lo=-1, hi=2 ** 62),
+    Param('log_every', 100, 'log a one-line summary every this many steps (0 = never)', 'steps',
+          lo=0, hi=BIG, read_only=False),
+)
 
 
 class AgentNode(Node):
     def __init__(self):
         super().__init__('q_agent')
-        values = {}
-        for name, default, desc in PARAMETERS:
-            try:
-                values[name] = self.declare_parameter(name, default, desc).value
-            except ParameterException as exc:
-                raise StartupError(f"parameter '{name}': {exc}") from None
-        self._values = values
+        values = declare_table(self, PARAMETERS)
         try:
             self.config = AgentConfig(
                 mode=values['mode'], direction=values['direction'], train_steps=values['train_steps'],
@@ -102,15 +85,14 @@ class AgentNode(Node):
                 alpha=values['alpha'], num_cells=values['num_cells'], dw_max=values['dw_max'],
                 heuristic_lead=values['heuristic_lead'], state_variant=values['state_variant'])
         except ParameterError as exc:
-            raise StartupError(f'bad parameter: {exc}') from None
-        import numpy as np
+            raise StartupError(f'bad parameter {exc}') from None
         rng = np.random.default_rng(None if values['seed'] < 0 else values['seed'])
         q, done, source = None, 0, 'zeros'
         if values['q_table']:
             try:
                 q, meta = load_table(values['q_table'], self.config.agent_params())
             except QTableError as exc:
-                raise StartupError(f"parameter 'q_table': {exc} (file left untouched)") from None
+                raise StartupError(f'bad parameter q_table: {exc} (file left untouched)') from None
             done = resume_count(meta, self.config.train_steps)
             source = values['q_table']
         self.core = AgentCore(self.config, rng, q, train_steps_done=done)
@@ -118,15 +100,14 @@ class AgentNode(Node):
         self.checkpoint_every = values['checkpoint_every']
         self.log_every = values['log_every']
 
-        self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_action = self.create_publisher(Int8, '/agent/action', reliable)
-        self.pub_reward = self.create_publisher(Float32, '/agent/reward', reliable)
-        self.pub_step = self.create_publisher(AgentStep, '/agent/step', reliable)
-        self.create_subscription(PointStamped, '/school/centroid', self._on_centroid, reliable)
-        self.create_subscription(PointStamped, '/virtual/centroid', self._on_virtual, reliable)
+        self.pub_action = self.create_publisher(Int8, topics.AGENT_ACTION, reliable)
+        self.pub_reward = self.create_publisher(Float32, topics.AGENT_REWARD, reliable)
+        self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, reliable)
+        self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)
+        self.create_subscription(PointStamped, topics.VIRTUAL_CENTROID, self._on_virtual, reliable)
         self.create_service(SetMode, '~/set_mode', self._on_set_mode)
         self.create_timer(self.config.step_period / 4.0, self._on_tick)      # ROS clock (sim time aware)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -147,19 +128,15 @@ class AgentNode(Node):
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
 
-    @staticmethod
-    def _stamp(msg):
-        return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-
     # -- callbacks ----------------------------------------------------------------------------------
     def _on_virtual(self, msg):
-        t = self._stamp(msg) or self._now()
+        t = stamp_to_seconds(msg.header.stamp) or self._now()
         self.core.on_virtual(msg.point.x, msg.point.y, t)
 
     def _on_centroid(self, msg):
         self._last_centroid_wall = time.monotonic()
         resets = self.core.clock_resets
-        rec, missed = self.core.on_centroid(msg.point.x, msg.point.y, self._stamp(msg), self._now())
+        rec, missed = self.core.on_centroid(msg.point.x, msg.point.y, stamp_to_seconds(msg.header.stamp), self._now())
         if self.core.clock_resets != resets:
             self.get_logger().warning('the clock went back (sim restarted?): step timing restarted, '
                                       'no learning across the jump')
@@ -247,17 +224,6 @@ class AgentNode(Node):
                                       throttle_duration_sec=5.0)
 
     # -- mode / direction ---------------------------------------------------------------------------
-    def _validate_params(self, params):
-        try:
-            for p in params:
-                if p.name == 'mode':
-                    check_mode(p.value)
-                elif p.name == 'direction':
-                    check_direction_param(p.value)
-        except ParameterError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        return SetParametersResult(successful=True)
-
     def _apply_params(self, params):
         for p in params:
             if p.name == 'mode':
@@ -306,32 +272,16 @@ class AgentNode(Node):
         return True
 
 
+    def close(self):
+        """On shutdown: write the checkpoint if the table changed (or none exists yet)."""
+        if self.checkpoint_path and (self.core.dirty or not os.path.exists(self.checkpoint_path)):
+            if self.save_checkpoint('shutdown'):
+                print(f'q_agent: checkpoint written on shutdown: {self.checkpoint_path} '
+                      f'({self.core.step_count} steps, {self.core.updates} updates)', flush=True)
+
+
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = AgentNode()
-        rclpy.spin(node)
-    except StartupError as exc:
-        rclpy.logging.get_logger('q_agent').error(str(exc))
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            if node.checkpoint_path and (node.core.dirty or not _exists(node.checkpoint_path)):
-                if node.save_checkpoint('shutdown'):
-                    print(f'q_agent: checkpoint written on shutdown: {node.checkpoint_path} '
-                          f'({node.core.step_count} steps, {node.core.updates} updates)', flush=True)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
-
-
-def _exists(path):
-    import os
-    return os.path.exists(path)
+    return run(AgentNode, 'q_agent')
 
 
 if __name__ == '__main__':

@@ -6,7 +6,12 @@ Thin ROS wiring of ``group`` (motion) and ``renderer`` / ``window`` (pixels); se
 import os
 import sys
 
+from fish_core import topics
+from fish_core.calibration import CalibrationError, load_calibration
+from fish_core.paths import default_calibration_path
+from fish_core.timing import stamp_to_seconds
 from fish_msgs.msg import AgentStep
+from fish_node import Param, StartupError, declare_table, run
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -15,10 +20,34 @@ from std_msgs.msg import Int8
 
 from .group import DEFAULT_OFFSETS, VirtualGroup
 from .renderer import STIMULI, RenderError, Renderer, load_sprite
-from q_agent.ros_params import StartupError, declare, run
 
 OUTPUTS = ('window', 'headless', 'none')
 NO_STIMULUS = 'no_stimulus'
+
+PARAMETERS = (
+    Param('output', 'window', 'window: full screen (pygame); headless: publish display/image; none: no '
+          'pixels, virtual/centroid only', choices=OUTPUTS),
+    Param('frame_rate', 30.0, 'frames per second on the ROS clock', 'Hz', lo=0.1, hi=1000.0),
+    Param('monitor', 0, 'monitor index for output window', lo=0, hi=63),
+    Param('fullscreen', True, 'output window: full screen (else a window)'),
+    Param('inv_tau_virtual', 1.0, '1/tau_virtual, inverse time constant of the virtual group (rig Table 3: '
+          '1, sim Table 1: 3)', '1/s', lo=1e-3, hi=1e3),
+    Param('num_cells', 10, 'W, number of cells across the viewport', lo=2, hi=1000),
+    Param('offsets', list(DEFAULT_OFFSETS), 'fish positions relative to the group centroid, flat '
+          '[x0, y0, x1, y1, ...] (facing right)', 'viewport units'),
+    Param('initial_x', 0.5, 'start position x', 'viewport', lo=0.0, hi=1.0),
+    Param('initial_y', 0.5, 'start position y', 'viewport', lo=0.0, hi=1.0),
+    Param('follow_school_y', False, 'target y follows every school/centroid (true) or is taken when the '
+          'action arrives (false, paper)'),
+    Param('stimulus', 'fish', 'what is drawn per fish', choices=STIMULI),
+    Param('sprite', '', "PNG with alpha facing right ('' = the packaged tetra)"),
+    Param('fish_length', 0.12, 'drawn fish length', 'viewport widths', lo=0.005, hi=1.0),
+    Param('dot_radius', 0.015, 'dots stimulus radius', 'viewport widths', lo=0.001, hi=0.5),
+    Param('stripe_period', 0.03, 'stripes stimulus bar period', 'viewport widths', lo=0.002, hi=1.0),
+    Param('background_color', [220, 230, 240], 'uniform background, R G B', '0..255', lo=0, hi=255),
+    Param('stimulus_color', [40, 40, 40], 'colour of silhouette/dots/stripes, R G B', '0..255', lo=0, hi=255),
+    Param('calibration', '', "calibration file with e, f, g, h ('' = $FISHRIG_ROOT/config/calibration.yaml)"),
+)
 
 
 class QuitRequested(Exception):
@@ -32,49 +61,15 @@ def default_sprite_path():
         path = os.path.join(get_package_share_directory('virtual_fish_display'), 'fish_sprite.png')
         if os.path.isfile(path):
             return path
-    except Exception:   # noqa: BLE001 - not installed: fall back to the source tree
+    except (ImportError, LookupError, ValueError):   # not installed: fall back to the source tree
         pass
     return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'data', 'fish_sprite.png')
-
-
-def default_calibration_path():
-    return os.path.join(os.environ.get('FISHRIG_ROOT', os.getcwd()), 'config', 'calibration.yaml')
 
 
 class DisplayNode(Node):
     def __init__(self):
         super().__init__('virtual_fish_display')
-        p = {}
-        p['output'] = declare(self, 'output', 'window', 'window: full screen (pygame); headless: publish '
-                              '/display/image; none: no pixels, /virtual/centroid only', choices=OUTPUTS)
-        p['frame_rate'] = declare(self, 'frame_rate', 30.0, 'frames per second on the ROS clock (Hz)',
-                                  lo=0.1, hi=1000.0)
-        p['monitor'] = declare(self, 'monitor', 0, 'monitor index for output window', lo=0, hi=63)
-        p['fullscreen'] = declare(self, 'fullscreen', True, 'output window: full screen (else a window)')
-        p['inv_tau_virtual'] = declare(self, 'inv_tau_virtual', 1.0, '1/tau_virtual, inverse time '
-                                       'constant of the virtual group (1/s; rig Table 3: 1, sim Table 1: 3)',
-                                       lo=1e-3, hi=1e3)
-        p['num_cells'] = declare(self, 'num_cells', 10, 'W, number of cells across the viewport', lo=2, hi=1000)
-        p['offsets'] = declare(self, 'offsets', list(DEFAULT_OFFSETS), 'fish positions relative to the '
-                               'group centroid, flat [x0, y0, x1, y1, ...] (viewport units, facing right)')
-        p['initial_x'] = declare(self, 'initial_x', 0.5, 'start position x (viewport)', lo=0.0, hi=1.0)
-        p['initial_y'] = declare(self, 'initial_y', 0.5, 'start position y (viewport)', lo=0.0, hi=1.0)
-        p['follow_school_y'] = declare(self, 'follow_school_y', False, 'target y follows every '
-                                       '/school/centroid (true) or is taken when the action arrives (false, paper)')
-        p['stimulus'] = declare(self, 'stimulus', 'fish', 'what is drawn per fish', choices=STIMULI)
-        p['sprite'] = declare(self, 'sprite', '', 'PNG with alpha facing right ("" = the packaged tetra)')
-        p['fish_length'] = declare(self, 'fish_length', 0.12, 'drawn fish length (viewport widths)',
-                                   lo=0.005, hi=1.0)
-        p['dot_radius'] = declare(self, 'dot_radius', 0.015, 'dots stimulus radius (viewport widths)',
-                                  lo=0.001, hi=0.5)
-        p['stripe_period'] = declare(self, 'stripe_period', 0.03, 'stripes stimulus bar period '
-                                     '(viewport widths)', lo=0.002, hi=1.0)
-        p['background_color'] = declare(self, 'background_color', [220, 230, 240],
-                                        'uniform background, R G B 0..255')
-        p['stimulus_color'] = declare(self, 'stimulus_color', [40, 40, 40],
-                                      'colour of silhouette/dots/stripes, R G B 0..255')
-        p['calibration'] = declare(self, 'calibration', '', 'calibration file with e, f, g, h '
-                                   '("" = $FISHRIG_ROOT/config/calibration.yaml)')
+        p = declare_table(self, PARAMETERS)
         self.params = p
 
         try:
@@ -95,10 +90,10 @@ class DisplayNode(Node):
 
         self._msg = PointStamped()
         self._msg.header.frame_id = 'viewport'
-        self.pub = self.create_publisher(PointStamped, '/virtual/centroid', 10)
-        self.create_subscription(Int8, '/agent/action', self._on_action, 10)
-        self.create_subscription(PointStamped, '/school/centroid', self._on_school, 10)
-        self.create_subscription(AgentStep, '/agent/step', self._on_step, 10)
+        self.pub = self.create_publisher(PointStamped, topics.VIRTUAL_CENTROID, 10)
+        self.create_subscription(Int8, topics.AGENT_ACTION, self._on_action, 10)
+        self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_school, 10)
+        self.create_subscription(AgentStep, topics.AGENT_STEP, self._on_step, 10)
         self.frames = 0
         self.timer = self.create_timer(1.0 / p['frame_rate'], self._on_frame)
         self.get_logger().info(
@@ -107,7 +102,6 @@ class DisplayNode(Node):
             f"stimulus={p['stimulus']} use_sim_time={self.get_parameter('use_sim_time').value}")
 
     def _setup_rendering(self, p):
-        from fish_tracker.calibration import CalibrationError, load_calibration
         path = p['calibration'] or default_calibration_path()
         try:
             cal = load_calibration(path)
@@ -123,7 +117,7 @@ class DisplayNode(Node):
             raise StartupError(f'bad parameter {err}') from None
         width, height = self.renderer.size
         if self.output == 'headless':
-            self._image_pub = self.create_publisher(Image, '/display/image', qos_profile_sensor_data)
+            self._image_pub = self.create_publisher(Image, topics.DISPLAY_IMAGE, qos_profile_sensor_data)
             self._img = Image()
             self._img.header.frame_id = 'display'
             self._img.height, self._img.width = height, width
@@ -135,7 +129,7 @@ class DisplayNode(Node):
                 self.window = Window((width, height), p['monitor'], p['fullscreen'])
             except WindowError as err:
                 raise StartupError(str(err)) from None
-            except Exception as err:  # noqa: BLE001 - SDL without a display
+            except Exception as err:  # SDL without a display raises its own error types
                 raise StartupError(f'output window: cannot open a window ({err}); use output:=headless '
                                    'or set SDL_VIDEODRIVER') from None
             if self.window.desktop_size != (width, height):
@@ -162,7 +156,7 @@ class DisplayNode(Node):
         # Visibility follows the newest step by stamp, never arrival order: after a stall, queued
         # /agent/action messages of the previous phase must not show the group in no_stimulus.
         # A stamp far in the past is a restarted clock, and is taken as the new newest.
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        t = stamp_to_seconds(msg.header.stamp)
         if self._step_stamp is None or t >= self._step_stamp or self._step_stamp - t > 10.0:
             self._step_stamp = t
             self.visible = msg.mode != NO_STIMULUS

@@ -3,10 +3,10 @@
 The group is a rigid arrangement of fish around its centroid (paper Fig. 2: a loose school of 4)
 that moves as one unit: the centroid follows the first-order lag
     dx/dt = (x_target - x) / tau_virtual
-integrated exactly (``q_agent.model.lag``) from the instant of the last update to the instant asked
+integrated exactly (``fish_core.lag``) from the instant of the last update to the instant asked
 for, so the result does not depend on the frame rate. An action (absolute cell displacement, + =
 right, as published on /agent/action) sets the target cell with the shared rule
-``clip(cell_of(x, +1) + dw, 0, W-1)`` (``q_agent.model.cells``) where x is the centroid AT the
+``clip(cell_of(x, +1) + dw, 0, W-1)`` (``fish_core.cells``) where x is the centroid AT the
 instant the action arrives; target x is that cell's centre, target y the school's latest y.
 """
 
@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from q_agent.model.cells import cell_centre_x, cell_of, target_cell
-from q_agent.model.lag import lag_factor
-from q_agent.model.params import ParameterError, check_int, check_positive
+from fish_core.cells import cell_centre_x, cell_of, target_cell
+from fish_core.lag import lag_factor
+from fish_core.params import ParameterError, check_int, check_positive
 
 #: Default arrangement of the 4 fish (viewport units: x in widths, y in heights) around the centroid,
 #: facing right: a loose diamond with a leader ahead, two flankers and one trailing fish, as in the

@@ -1,13 +1,20 @@
-"""sensor_msgs/Image <-> numpy without per-pixel Python loops (no rclpy import; works on message objects)."""
+"""sensor_msgs/Image <-> numpy without per-pixel Python loops (no rclpy import; works on message objects,
+as image_geometry does: any object with the Image fields will do)."""
+
+from __future__ import annotations
 
 import array
+from typing import Any
 
 import numpy as np
 
-from .pipeline import FrameError
+
+class FrameError(ValueError):
+    """An image that cannot be used (wrong encoding, shape or type, empty, data that does not match its
+    size, a size that differs from the background); the message says which."""
 
 
-def fill_image(msg, frame, encoding='bgr8'):
+def fill_image(msg: Any, frame: np.ndarray, encoding: str = 'bgr8') -> Any:
     """Fill an Image message's geometry and data from an HxWx3 uint8 array (one copy, ~1 ms per 4 MB)."""
     frame = np.ascontiguousarray(frame)
     msg.height, msg.width = int(frame.shape[0]), int(frame.shape[1])
@@ -20,7 +27,7 @@ def fill_image(msg, frame, encoding='bgr8'):
     return msg
 
 
-def image_to_bgr(msg):
+def image_to_bgr(msg: Any) -> np.ndarray:
     """A bgr8 (or rgb8, converted) Image as an HxWx3 uint8 view; FrameError with the reason otherwise."""
     if msg.width == 0 or msg.height == 0 or len(msg.data) == 0:
         raise FrameError(f'empty image ({msg.width}x{msg.height}, {len(msg.data)} bytes)')

@@ -74,7 +74,7 @@ def make_task(kind, p, N, trial, seed, M=EVAL_STEPS, agent=AgentParams(), school
 
 
 def warm_start_metadata(p, N, seed, R, agent, school, virtual, M, trial=0, switch_every=0):
-    return {'source': 'q_agent.model.study (fast trainer)', 'p': float(p), 'N': int(N), 'seed': int(seed),
+    return {'source': 'fish_core.study (fast trainer)', 'p': float(p), 'N': int(N), 'seed': int(seed),
             'trial': int(trial), 'R': float(R), 'M': int(M), 'state_variant': agent.state_variant,
             'switch_every': int(switch_every),
             'agent': asdict(agent), 'school': asdict(school), 'virtual': asdict(virtual),

@@ -68,5 +68,5 @@ class FishSchoolEnv(gym.Env):
 def register_env(env_id=ENV_ID, **kwargs):
     """Register FishSchoolEnv with gymnasium (idempotent) so ``gymnasium.make(env_id)`` works."""
     if env_id not in gym.registry:
-        gym.register(id=env_id, entry_point='q_agent.model.gym_env:FishSchoolEnv', kwargs=kwargs)
+        gym.register(id=env_id, entry_point='fish_core.gym_env:FishSchoolEnv', kwargs=kwargs)
     return env_id

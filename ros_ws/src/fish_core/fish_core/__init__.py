@@ -1,9 +1,10 @@
-"""Science core of fishrig (no rclpy): the paper's cells, reward, lags, simulated school,
-Q-learner, policies, a readable reference simulation and a fast (numba) trainer.
+"""fishrig's pure-Python core (never imports rclpy): the paper's cells, reward, lags, simulated school,
+Q-learner, policies, a readable reference simulation and a fast (numba) trainer; and the concepts more
+than one package needs: calibration, atomic writes, image conversion, timing, topic names, provenance.
 
-See docs/model-api.md for the contract and ros_ws/src/q_agent/README.md for the choices made
-where the paper is silent. ``q_agent.model.fast`` (numba) and ``q_agent.model.gym_env``
-(gymnasium) are imported on demand, not here.
+See docs/model-api.md for the reference of each module and ros_ws/src/fish_core/README.md for the
+overview. ``fish_core.fast`` (numba) and ``fish_core.gym_env`` (gymnasium) are imported on demand,
+not here.
 """
 
 from .cells import (absolute_action, cell_centre_x, cell_of, heading_of, mirrored_action, reward,
