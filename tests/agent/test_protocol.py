@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.graph, pytest.mark.timeout(240)]
 
 
 def test_protocol_quick_run_leaves_bags_and_analysis(tmp_path):

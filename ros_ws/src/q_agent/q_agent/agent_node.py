@@ -245,6 +245,8 @@ class AgentNode(Node):
             params.append(Parameter('mode', value=request.mode))
         if request.direction != 0:
             params.append(Parameter('direction', value=int(request.direction)))
+        if request.switch_every >= 0:
+            params.append(Parameter('switch_every', value=int(request.switch_every)))
         if params:
             result = self.set_parameters_atomically(params)
             if not result.successful:
@@ -254,7 +256,8 @@ class AgentNode(Node):
         pending_mode = request.mode or self.core.mode
         pending_dir = request.direction or self.core.direction
         response.success = True
-        response.message = f'from the next step: mode={pending_mode} direction={pending_dir:+d}'
+        response.message = (f'from the next step: mode={pending_mode} direction={pending_dir:+d} '
+                            f'switch_every={self.core.switch_every}')
         return response
 
     # -- checkpoints --------------------------------------------------------------------------------

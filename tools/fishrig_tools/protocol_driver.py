@@ -1,0 +1,123 @@
+"""The protocol's thin ROS side: one rclpy node that implements the runner's driver API.
+
+It subscribes (raw) to the loop topics under the run's namespace, feeds them to the runner's
+``PhaseRouting``, calls the agent's ``q_agent/set_mode`` service and publishes ``protocol/status``
+(std_msgs/String, JSON; reliable, transient local, depth 1) for the console. Bag log time is the
+graph's sim time; the runner waits for this node's clock before the first phase, and wall time is
+never mixed in (it would sort ahead of every sim-time stamp of the same bag).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import rclpy
+from fish_core import topics
+from fish_msgs.msg import AgentStep
+from fish_msgs.srv import SetMode
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import String
+
+from . import record as record_mod
+from .cli import namespace_ros_args
+from .protocol_runner import PhaseRouting, ProtocolError
+
+
+class RosDriver(Node):
+    def __init__(self, namespace='', use_sim_time=True):
+        super().__init__('fishrig_protocol', namespace=namespace or '/')
+        if use_sim_time:
+            self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
+        self.use_sim_time = use_sim_time
+        self.routing = PhaseRouting()
+        self.client = self.create_client(SetMode, topics.SET_MODE_SERVICE)
+        self.last_step = -1
+        self.last_step_wall = None
+        self.steps_seen = 0
+        self.last_ns = 0
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, msgtype in topics.LOOP_TOPICS.items():
+            cls = record_mod.message_class(msgtype)
+            if topic == topics.AGENT_STEP:
+                self.create_subscription(cls, topic, self._on_step, qos, raw=True)
+            else:
+                resolved = self.resolve_topic_name(topic)
+                self.create_subscription(cls, topic, lambda d, t=resolved: self.routing.on_other(
+                    t, d, self.stamp_ns()), qos, raw=True)
+        status_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.status_pub = self.create_publisher(String, topics.PROTOCOL_STATUS, status_qos)
+        self.executor_ = SingleThreadedExecutor()
+        self.executor_.add_node(self)
+
+    # -- the driver API ----------------------------------------------------------------------------
+    def clock_running(self):
+        return not self.use_sim_time or self.get_clock().now().nanoseconds > 0
+
+    def stamp_ns(self):
+        ns = self.get_clock().now().nanoseconds
+        if ns > 0:
+            self.last_ns = max(ns, self.last_ns)
+            return ns
+        return self.last_ns or time.time_ns()
+
+    def spin(self, seconds):
+        end = time.monotonic() + seconds
+        while True:
+            self.executor_.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
+            if time.monotonic() >= end:
+                return
+
+    def send_mode(self, mode, direction, switch_every, timeout):
+        """Send SetMode (after waiting for the service) and return its future without waiting."""
+        deadline = time.monotonic() + timeout
+        while not self.client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise ProtocolError(f'{self.resolve_service_name(topics.SET_MODE_SERVICE)} is not '
+                                    'available (is q_agent running?)')
+            self.spin(0.05)
+        return self.client.call_async(SetMode.Request(mode=mode, direction=int(direction),
+                                                      switch_every=int(switch_every)))
+
+    def request_rest(self, timeout=5.0):
+        """Put the agent back into no_stimulus (at the end of a run) and wait a little for the answer."""
+        try:
+            future = self.send_mode('no_stimulus', 0, -1, timeout)
+        except ProtocolError:
+            return
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            self.spin(0.02)
+        if not future.done():
+            self.forget(future)
+
+    def forget(self, future):
+        self.client.remove_pending_request(future)
+
+    def publish_status(self, status):
+        self.status_pub.publish(String(data=json.dumps(status)))
+
+    # -- callbacks ---------------------------------------------------------------------------------
+    def _on_step(self, data):
+        m = deserialize_message(data, AgentStep)
+        self.last_step = int(m.step)
+        self.last_step_wall = time.monotonic()
+        self.steps_seen += 1
+        self.routing.on_step(m, data, self.stamp_ns())
+
+
+def start(namespace=''):
+    """rclpy.init for this process (on the namespace's clock) and the driver node."""
+    rclpy.init(args=['fishrig_protocol', '--ros-args', *namespace_ros_args(namespace)])
+    return RosDriver(namespace)
+
+
+def stop(driver):
+    if driver is not None:
+        driver.destroy_node()
+    rclpy.try_shutdown()

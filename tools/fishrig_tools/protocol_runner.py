@@ -1,0 +1,219 @@
+"""The engine that runs a protocol's plan on a graph (as Stytra's ``ProtocolRunner``), through a small
+blocking task API over ROS (as nav2_simple_commander's ``BasicNavigator``): the runner never touches
+rclpy, so it is tested with a fake driver in milliseconds.
+
+What the runner needs from the graph (``protocol_driver.RosDriver`` implements it)::
+
+    driver.steps_seen, driver.last_step, driver.last_step_wall   # agent/step bookkeeping
+    driver.clock_running() -> bool          # this process follows the graph's (sim) clock
+    driver.routing                          # a PhaseRouting the driver feeds every message to
+    driver.send_mode(mode, direction, switch_every, timeout) -> future | None   (never resent)
+    driver.forget(future)                   # an answer that never came
+    driver.spin(seconds)                    # process messages for that long
+    driver.publish_status(dict)             # protocol/status for the console
+
+A mode switch is sent without waiting for its answer: the phase's first agent/step in the new mode
+(episode_step 0) is the proof it was applied. Under load Fast DDS can deliver a service response
+seconds late or drop it (ros2/ros2#1253), and a mode request is not idempotent (each one restarts the
+phase), so it is never resent; the answer is only checked for a refusal, and one that never comes is
+counted (``mode_answers_missing``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+
+from fish_core.timing import stamp_to_seconds
+
+from .phase_tracker import IGNORED, LAST, PhaseTracker
+
+
+class ProtocolError(Exception):
+    """A failure of the run (a node died, the graph stalled, the agent refused); one line for the user."""
+
+
+class PhaseRouting:
+    """Routes the loop's messages into the running phase's bag: from the phase's first step to its
+    last, every loop topic goes into the bag; agent/step messages are judged by the phase tracker."""
+
+    def __init__(self):
+        self.tracker: PhaseTracker | None = None
+        self.phase_bag = None           # the bag of the running phase (None: not recorded)
+        self.bag = None                 # the bag being written right now (between first and last step)
+        self.on_phase_step: Callable | None = None
+
+    def begin(self, tracker, bag, on_phase_step=None):
+        self.tracker, self.phase_bag, self.bag, self.on_phase_step = tracker, bag, None, on_phase_step
+
+    def end(self):
+        self.tracker = self.phase_bag = self.bag = self.on_phase_step = None
+
+    def on_step(self, msg, data, stamp_ns: int) -> None:
+        """One agent/step (deserialised ``msg`` and its raw CDR ``data``), stamped ``stamp_ns``."""
+        tracker = self.tracker
+        if tracker is None:
+            return
+        verdict = tracker.on_step(int(msg.step), int(msg.episode_step), msg.mode,
+                                  stamp_to_seconds(msg.header.stamp))
+        if verdict == IGNORED:
+            return
+        if tracker.count == 1 and self.phase_bag is not None:
+            self.bag = self.phase_bag
+            self.bag.start(stamp_ns)
+        if self.bag is not None:
+            self.bag.write_step(data, stamp_ns)
+        if self.on_phase_step is not None:
+            self.on_phase_step(msg)
+        if verdict == LAST:
+            self.bag = None             # nothing after the phase's last step goes into its bag
+
+    def on_other(self, topic: str, data, stamp_ns: int) -> None:
+        if self.bag is not None:
+            self.bag.write(topic, stamp_ns, data)
+
+
+
+class ProtocolRunner:
+    """Runs ``plan`` (a list of protocol_plan.PlannedPhase) on ``driver``.
+
+    ``dead()`` lists reports of graph processes that died (a non-empty list ends the run);
+    ``make_bag(phase)`` returns the phase's bag writer (or None when it is not recorded);
+    ``progress(phase)`` returns a progress bar with update()/close() (or None)."""
+
+    def __init__(self, plan, driver, dead, make_bag, *, step_period=1.0, stall_timeout=30.0,
+                 answer_timeout=15.0, startup_timeout=60.0, progress=None, log=print,
+                 clock=time.monotonic, status_period=0.5, context=None):
+        self.plan = list(plan)
+        self.driver = driver
+        self.dead = dead
+        self.make_bag = make_bag
+        self.step_period = step_period
+        self.stall_timeout = stall_timeout
+        self.answer_timeout = answer_timeout
+        self.startup_timeout = startup_timeout
+        self.progress = progress
+        self.log = log
+        self.clock = clock
+        self.status_period = status_period
+        self.context = dict(context or {})
+        self.records: list[dict] = []
+        self.open_bags: list = []
+        self.mode_answers_missing = 0
+        self._t0 = None
+        self._last_status = -1e9
+        self._phase_index = 0
+        self._tracker = None
+
+    # -- helpers -----------------------------------------------------------------------------------
+    def _check_health(self):
+        dead = self.dead()
+        if dead:
+            raise ProtocolError(dead[0])
+
+    def _status(self, state='running', force=False):
+        now = self.clock()
+        if not force and now - self._last_status < self.status_period:
+            return
+        self._last_status = now
+        tr = self._tracker
+        phase = self.plan[self._phase_index] if self._phase_index < len(self.plan) else None
+        done_before = sum(p.steps for p in self.plan[:self._phase_index])
+        total = sum(p.steps for p in self.plan)
+        done = done_before + (tr.count if tr is not None else 0)
+        elapsed = now - self._t0 if self._t0 is not None else 0.0
+        rate = done / elapsed if elapsed > 0 and done else None
+        self.driver.publish_status({
+            **self.context, 'state': state, 'phase': phase.name if phase else None,
+            'mode': phase.mode if phase else None, 'index': self._phase_index, 'phases': len(self.plan),
+            'step': tr.count if tr is not None else 0, 'steps': phase.steps if phase else 0,
+            'steps_done': done, 'steps_total': total, 'elapsed_s': round(elapsed, 1),
+            'eta_s': round((total - done) / rate, 1) if rate else None,
+            'plan': [p.name for p in self.plan]})
+
+    # -- the run -----------------------------------------------------------------------------------
+    def wait_for_graph(self):
+        """Until the agent steps (in no_stimulus before the first phase) and this process follows
+        the graph's clock: bags are stamped in sim time."""
+        d = self.driver
+        deadline = self.clock() + self.startup_timeout
+        while d.steps_seen < 2 or not d.clock_running():
+            self._check_health()
+            if self.clock() > deadline:
+                what = 'agent/step' if d.steps_seen < 2 else "the clock (the protocol's sim clock)"
+                raise ProtocolError(f'no {what} within {self.startup_timeout:g} s of starting the graph')
+            d.spin(0.05)
+
+    def run_phase(self, phase) -> dict:
+        d = self.driver
+        bag = self.make_bag(phase) if phase.recorded else None
+        if bag is not None:
+            self.open_bags.append(bag)
+        tracker = PhaseTracker(phase.name, phase.mode, phase.steps, d.last_step, self.step_period)
+        self._tracker = tracker
+        bar = self.progress(phase) if self.progress else None
+        d.routing.begin(tracker, bag, (lambda m, b=bar: b.update(1)) if bar is not None else None)
+        t0 = self.clock()
+        answer = d.send_mode(phase.mode, phase.direction, phase.switch_every, self.answer_timeout)
+        t_sent = d.last_step_wall = self.clock()
+        try:
+            while not tracker.done:
+                self._check_health()
+                if answer is not None and answer.done():
+                    res, answer = answer.result(), None
+                    if not res.success:
+                        raise ProtocolError(f'q_agent refused mode {phase.mode!r}: {res.message}')
+                if not tracker.started and answer is not None and self.clock() - t_sent > self.answer_timeout:
+                    raise ProtocolError(f'phase {phase.name}: set_mode {phase.mode!r} got no answer and no '
+                                        f'step in that mode within {self.answer_timeout:g} s')
+                if self.clock() - d.last_step_wall > self.stall_timeout:
+                    raise ProtocolError(f'phase {phase.name}: no agent/step for {self.stall_timeout:g} s '
+                                        f'({tracker.count}/{phase.steps} steps done)')
+                self._status()
+                d.spin(0.05)
+        finally:
+            d.routing.end()
+            if bar is not None:
+                bar.close()
+        if answer is not None:          # applied (its steps are in), the answer never came
+            d.forget(answer)
+            self.mode_answers_missing += 1
+        wall = self.clock() - t0
+        rec = tracker.record()
+        rec.update(wall_s=round(wall, 2), steps_per_wall_s=round(tracker.count / wall, 1) if wall else None,
+                   recorded=phase.recorded, switch_every=phase.switch_every)
+        if bag is not None:
+            rec['messages'] = bag.close({'phase_record': rec})
+            rec['bag'] = str(bag.path)
+            self.open_bags.remove(bag)
+        if tracker.foreign:
+            raise ProtocolError(f'phase {phase.name}: {tracker.foreign} steps in another mode (someone '
+                                'else switched the agent?)')
+        return rec
+
+    def run(self, on_phase_done: Callable | None = None) -> list[dict]:
+        self._t0 = self.clock()
+        self.wait_for_graph()
+        self.log(f'protocol: graph running (agent at step {self.driver.last_step})')
+        for i, phase in enumerate(self.plan):
+            self._phase_index = i
+            self._tracker = None
+            self._status(force=True)
+            rec = self.run_phase(phase)
+            self.records.append(rec)
+            if on_phase_done is not None:
+                on_phase_done(rec)
+        self._phase_index = len(self.plan)
+        self._tracker = None
+        self._status('done', force=True)
+        return self.records
+
+    def close_open_bags(self):
+        """After a failure or Ctrl-C: close the running phase's bag (readable, marked interrupted)."""
+        for bag in self.open_bags:
+            try:
+                bag.close({'interrupted': True})
+            except Exception as err:   # a bag that cannot close must not hide the run's own error
+                print(f'protocol: could not close {bag.path}: {err}', file=sys.stderr)
+        self.open_bags = []
