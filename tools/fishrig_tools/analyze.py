@@ -22,15 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
+from fish_core import topics
+from fish_core.paper import TABLE4 as PAPER_TABLE4
+
 from . import bagio, samples as smp, stats
 
 STEP_TYPE = 'fish_msgs/msg/AgentStep'
 ORDER = ('learned', 'stay_at_edge', 'no_stimulus', 'heuristic', 'random')
-PAPER_TABLE4 = {   # paper Table 4 / Table 5 (rig): mean left, mean right, difference, Welch p
-    'learned': (0.358, 0.525, 0.166, 1.46e-51),
-    'stay_at_edge': (0.461, 0.562, 0.101, 8.48e-15),
-    'no_stimulus': (0.501, 0.495, -0.006, 5.80e-1),
-}
 JSON_ENCODING = ('non-finite numbers: NaN (undefined, e.g. a test with too few samples) is null; '
                  '+/-infinity (a Bhattacharyya distance of disjoint histograms) is the string "inf"/"-inf"')
 
@@ -84,15 +82,30 @@ def _order(names):
 
 def load_condition(name, path, step_topic='/agent/step', centroid_topic='/school/centroid',
                    virtual_topic='/virtual/centroid', step_period=1.0, direction=None):
-    """Read one bag -> (Samples, info dict with source, problems, warnings, bag facts)."""
+    """Read one bag -> (Samples, info dict with source, problems, warnings, bag facts).
+
+    A bag recorded under a namespace (``/tank1/agent/step``) is found by its AgentStep topic: when
+    the step topic asked for is absent and exactly one namespace holds one, the centroid, virtual and
+    run-info topics are taken from that namespace too."""
     info = {'bag': str(path), 'source': None, 'problems': [], 'warnings': [], 'truncated': False}
     wanted = {step_topic, centroid_topic, virtual_topic, bagio.RUN_INFO_TOPIC}
     try:
         bag = bagio.read_bag(path, topics=wanted)
         other = [t for t in bag.topic_of_type(STEP_TYPE) if t != step_topic]
         if step_topic not in bag.topics() and other:
+            namespaces = {topics.split_namespace(t, topics.AGENT_STEP) for t in other} - {None}
+            if len(namespaces) > 1:
+                raise AnalyzeError(f'{path}: the bag holds the steps of several namespaces '
+                                   f'({", ".join(sorted(namespaces))}); give --step-topic')
             step_topic = other[0]
-            bag = bagio.read_bag(path, topics=wanted | {step_topic})
+            if namespaces:
+                ns = info['namespace'] = namespaces.pop()
+                if centroid_topic == topics.resolve(topics.SCHOOL_CENTROID):    # the default: follow
+                    centroid_topic = topics.resolve(topics.SCHOOL_CENTROID, ns)
+                if virtual_topic == topics.resolve(topics.VIRTUAL_CENTROID):
+                    virtual_topic = topics.resolve(topics.VIRTUAL_CENTROID, ns)
+            bag = bagio.read_bag(path, topics=wanted | {step_topic, centroid_topic, virtual_topic,
+                                                        topics.resolve(topics.RUN_INFO, info.get('namespace'))})
     except bagio.BagError as err:
         raise AnalyzeError(str(err)) from None
     info.update(truncated=bag.truncated, storage=bag.storage, message_count=bag.message_count,

@@ -23,9 +23,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fish_core import topics
+
 ROOT = Path(__file__).resolve().parents[2]
 PROJECT_INTERFACE_PACKAGES = ('fish_msgs',)
-RUN_INFO_TOPIC = '/fishrig/run_info'
+RUN_INFO_TOPIC = topics.resolve(topics.RUN_INFO)     # /fishrig/run_info (under a namespace: /NS/...)
 RUN_INFO_KEY = 'fishrig.run_info'
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 
@@ -372,10 +374,13 @@ class BagContents:
         return out
 
     def run_info(self):
-        """The recorder's run context: last /fishrig/run_info message, else custom metadata, else {}."""
-        if RUN_INFO_TOPIC in self.messages and self.messages[RUN_INFO_TOPIC]:
+        """The recorder's run context: last fishrig/run_info message (any namespace), else custom
+        metadata, else {}."""
+        for topic in self.messages:
+            if topics.split_namespace(topic, topics.RUN_INFO) is None or not self.messages[topic]:
+                continue
             try:
-                return json.loads(self.deserialize(RUN_INFO_TOPIC)[-1][1].data)
+                return json.loads(self.deserialize(topic)[-1][1].data)
             except (ValueError, IndexError, AttributeError):
                 pass
         try:

@@ -3,6 +3,7 @@
   tools/graph sim                                   # config/graph/sim.yaml, Ctrl-C stops it
   tools/graph sim --set fish_sim.speedup=50 --set q_agent.mode=train
   tools/graph sim --record bags/run1 --duration 120
+  tools/graph sim --namespace tank1 & tools/graph sim --namespace tank2   # two tanks, one ROS domain
   tools/graph path/to/my.yaml --print               # show the commands and parameters, run nothing
   tools/graph --list
 
@@ -33,6 +34,9 @@ from collections import deque
 from pathlib import Path
 
 import yaml
+from fish_core.topics import normalize_namespace
+
+from .cli import UsageError, namespace_ros_args, parse_set
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG_DIR = ROOT / 'config' / 'graph'
@@ -107,25 +111,15 @@ def load_config(name_or_path):
                 record=dict(args=[str(a) for a in (record.get('args') or [])]), env=env)
 
 
-def parse_override(text):
-    """'node.param=value' (or 'use_sim_time=value') -> (key, value); value read as YAML."""
-    if '=' not in text:
-        raise GraphError(f'--set {text!r}: expected NODE.PARAM=VALUE')
-    key, raw = text.split('=', 1)
-    key = key.strip()
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ''
-    except yaml.YAMLError:
-        value = raw
-    return key, value
-
-
 def apply_overrides(config, overrides):
     """Overrides {'node.param': value} or ['node.param=value', ...] (+ 'use_sim_time'). An integer
     given for a parameter the configuration holds as a float becomes a float (ROS is strict)."""
     if not overrides:
         return config
-    items = overrides.items() if isinstance(overrides, dict) else [parse_override(o) for o in overrides]
+    try:
+        items = overrides.items() if isinstance(overrides, dict) else [parse_set(o) for o in overrides]
+    except UsageError as err:
+        raise GraphError(str(err)) from None
     by_name = {n['name']: n for n in config['nodes']}
     for key, value in items:
         if key == 'use_sim_time':
@@ -142,9 +136,10 @@ def apply_overrides(config, overrides):
     return config
 
 
-def node_command(node, params_file):
+def node_command(node, params_file, namespace=''):
+    """`ros2 run PKG EXE ARGS --ros-args --params-file FILE` (+ the namespace and its clock)."""
     return ['ros2', 'run', node['package'], node['executable'], *node['args'],
-            '--ros-args', '--params-file', str(params_file)]
+            '--ros-args', '--params-file', str(params_file), *namespace_ros_args(namespace)]
 
 
 def write_params_file(folder, node, use_sim_time):
@@ -301,12 +296,17 @@ def _default_log(line, _lock=threading.Lock()):
 
 
 def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_default_log, exclude=(),
-                record_args=(), env=None):
+                record_args=(), env=None, namespace=''):
     """Start a configuration; returns a GraphHandle (raises GraphError on a bad configuration).
 
     overrides: {'node.param': value} or ['node.param=value']; record_dir: start tools/record
     --out record_dir first (must not exist); log: called with each prefixed output line (None:
-    keep only the per-process tail); exclude: node names not to start; env: extra environment."""
+    keep only the per-process tail); exclude: node names not to start; env: extra environment;
+    namespace: run every node (and the recorder, and the sim clock) under it."""
+    try:
+        namespace = normalize_namespace(namespace)
+    except ValueError as err:
+        raise GraphError(f'--namespace: {err}') from None
     config = apply_overrides(load_config(config_name_or_path), overrides)
     unknown = set(exclude) - {n['name'] for n in config['nodes']}
     if unknown:
@@ -322,11 +322,13 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
             cmd = [str(RECORD_TOOL), '--out', str(record_dir)]
             if config['use_sim_time']:
                 cmd.append('--use-sim-time')
+            if namespace:
+                cmd += ['--namespace', namespace]
             cmd += config['record']['args'] + list(record_args)
             handle.processes[RECORDER_NAME] = GraphProcess(RECORDER_NAME, cmd, log, width, env)
         for node in nodes:
             params_file = write_params_file(handle._tmp.name, node, config['use_sim_time'])
-            handle.processes[node['name']] = GraphProcess(node['name'], node_command(node, params_file),
+            handle.processes[node['name']] = GraphProcess(node['name'], node_command(node, params_file, namespace),
                                                           log, width, env)
     except BaseException:
         handle.stop(timeout=5.0)
@@ -343,6 +345,9 @@ def main(argv=None):
     parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NODE.PARAM=VALUE',
                         help='override a node parameter (repeatable; VALUE read as YAML); use_sim_time=BOOL')
     parser.add_argument('--record', metavar='DIR', help='also run tools/record --out DIR')
+    parser.add_argument('--namespace', default='', metavar='NS',
+                        help='run the whole graph under NS (topics /NS/agent/step ..., its own /NS/clock), so '
+                             'several tanks share one ROS domain')
     parser.add_argument('--without', action='append', default=[], metavar='NODE', help='do not start NODE')
     parser.add_argument('--duration', type=float, default=0.0, help='stop after this many wall seconds (0 = Ctrl-C)')
     parser.add_argument('--stop-timeout', type=float, default=10.0,
@@ -371,7 +376,7 @@ def main(argv=None):
             for node in config['nodes']:
                 if node['name'] in args.without:
                     continue
-                print(' '.join(node_command(node, f"<{node['name']}.params.yaml>")))
+                print(' '.join(node_command(node, f"<{node['name']}.params.yaml>", args.namespace)))
                 print(yaml.safe_dump({'/**': {'ros__parameters': {**node['parameters'],
                                                                   'use_sim_time': config['use_sim_time']}}},
                                      sort_keys=False).rstrip())
@@ -379,7 +384,8 @@ def main(argv=None):
         stop = threading.Event()
         signal.signal(signal.SIGINT, lambda *_: stop.set())
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
-        handle = start_graph(args.config, args.overrides, args.record, exclude=args.without)
+        handle = start_graph(args.config, args.overrides, args.record, exclude=args.without,
+                             namespace=args.namespace)
     except GraphError as err:
         print(f'tools/graph: {err}', file=sys.stderr)
         return 1
