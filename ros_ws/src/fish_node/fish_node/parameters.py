@@ -105,7 +105,8 @@ def _format_value(v: Any) -> str:
     if isinstance(v, bool):
         return 'true' if v else 'false'
     if isinstance(v, float):
-        return f'{v:g}' if abs(v) < 1e15 else f'{v:.3g}'
+        text = f'{v:g}'
+        return text if any(c in text for c in '.en') else text + '.0'     # 10.0, not 10: a float
     if isinstance(v, str):
         return v if v else "''"
     if isinstance(v, (list, tuple)):
@@ -197,13 +198,24 @@ def _check_set(rows: dict[str, Param], params: Sequence[Any]):
     return SetParametersResult(successful=True)
 
 
-def markdown_rows(table: Iterable[Param]) -> list[str]:
-    """README rows ``| `name` | default | unit | range | description |`` of a parameter table."""
+def markdown_rows(table: Iterable[Param], meanings: dict[str, str] | None = None) -> list[str]:
+    """README rows ``| `name` | `default` | unit | range | meaning |`` of a parameter table. The test
+    suite compares name, default and range with the table; the meaning column is free text (default:
+    the description, ``meanings`` may give a longer one)."""
     rows = []
     for p in table:
-        rows.append(f'| `{p.name}` | `{p.default_text()}` | {p.unit} | {p.range_text()} | '
-                    f'{p.description}{"" if p.read_only else " (settable at run time)"} |')
+        meaning = (meanings or {}).get(p.name) or p.description
+        if not p.read_only and 'run time' not in meaning:
+            meaning += ' (settable at run time)'
+        rows.append(f'| `{p.name}` | `{p.default_text()}` | {p.unit} | {p.range_text()} | {meaning} |')
     return rows
 
 
-MARKDOWN_HEADER = ('| name | default | unit | range | description |', '|---|---|---|---|---|')
+MARKDOWN_HEADER = ('| name | default | unit | range | meaning |', '|---|---|---|---|---|')
+
+
+def readme_rows(module_name: str, attribute: str = 'PARAMETERS') -> list[str]:
+    """The README rows of ``module.PARAMETERS`` (``python -m fish_node MODULE[:ATTRIBUTE]`` prints them)."""
+    import importlib
+    return [*MARKDOWN_HEADER, *markdown_rows(getattr(importlib.import_module(module_name), attribute))]
+
