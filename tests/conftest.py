@@ -7,6 +7,7 @@ and other machines on the network never see each other's topics. Child processes
 
 import os
 import random
+import subprocess
 import sys
 from pathlib import Path
 
@@ -32,6 +33,35 @@ os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
 os.environ.setdefault('SDL_VIDEODRIVER', 'dummy')
 os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+# A test that starts ROS processes or talks DDS is a `graph` test (`scripts/test -m "not graph"` is the
+# quick loop). Tests using the fixtures below are marked automatically; any other test that starts one
+# of these executables without the marker fails, so the marker cannot silently go stale.
+GRAPH_FIXTURES = {'processes', 'rclpy_node'}
+ROS_EXECUTABLES = {'ros2', 'graph', 'protocol', 'record', 'play', 'soak'}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if GRAPH_FIXTURES & set(getattr(item, 'fixturenames', ())):
+            item.add_marker(pytest.mark.graph)
+
+
+@pytest.fixture(autouse=True)
+def _graph_marker_is_honest(request, monkeypatch):
+    if request.node.get_closest_marker('graph') is not None:
+        return
+    real_init = subprocess.Popen.__init__
+
+    def guarded(self, args, *a, **kw):
+        argv = [args] if isinstance(args, (str, bytes, os.PathLike)) else list(args)
+        name = os.path.basename(str(argv[0])) if argv else ''
+        if name in ROS_EXECUTABLES:
+            raise AssertionError(f'{request.node.nodeid} starts {name} (ROS processes): mark it '
+                                 '@pytest.mark.graph')
+        real_init(self, args, *a, **kw)
+    monkeypatch.setattr(subprocess.Popen, '__init__', guarded)
 
 
 @pytest.fixture(scope='session')

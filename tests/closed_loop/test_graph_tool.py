@@ -42,6 +42,7 @@ def test_bad_config_files(tmp_path):
             graph.load_config(bad)
 
 
+@pytest.mark.graph
 def test_api_reports_a_node_that_dies_at_start(tmp_path):
     cfg = tmp_path / 'g.yaml'
     cfg.write_text('use_sim_time: false\nnodes:\n'

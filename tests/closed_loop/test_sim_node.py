@@ -1,4 +1,5 @@
-"""fish_sim as separate processes over real DDS: /clock speed-up, seeded output, (no) reaction."""
+"""fish_sim as separate processes over real DDS: the /clock it publishes, seeded output, (no) reaction,
+lockstep. Rates are benchmarks (bench/closed_loop_rates.py), not assertions here."""
 
 import time
 
@@ -47,17 +48,8 @@ def test_clock_speedup_stamps_range_and_seeded_reproducibility(processes, rclpy_
     assert spin_until(rclpy_node, lambda: min(len(set(a.centroids) & set(b.centroids)),
                                               len(set(a.centroids) & set(c.centroids))) > 150, 40)
 
-    # /clock: never faster than asked; not far slower either (the machine is shared, so loosely).
-    # Receipt times carry delivery delays (a loaded machine delivers in bursts), which inflate a
-    # naive ratio; the least-delayed sample of the first and of the last third of the run (lowest
-    # receipt time minus ideal time) stand in for the publication times.
-    third = len(a.clock) // 3
-
-    def least_delayed(part):
-        return min(part, key=lambda ws: ws[0] - ws[1] / SPEEDUP)
-    (w0, s0), (w1, s1) = least_delayed(a.clock[:third]), least_delayed(a.clock[-third:])
-    ratio = (s1 - s0) / (w1 - w0)
-    assert 0.3 * SPEEDUP < ratio < 1.15 * SPEEDUP, ratio
+    # the speed-up itself is a rate: bench/closed_loop_rates.py measures it; here only what must hold
+    # whatever the machine's load: the clock advances, in order, by whole ticks
     # sim time steps by exactly 1/rate and every centroid is stamped with a /clock time
     times = [s for _, s in a.clock]
     steps = [round((t1 - t0) * 10, 6) for t0, t1 in zip(times, times[1:])]
@@ -99,15 +91,11 @@ def test_school_reacts_to_a_fresh_virtual_group_and_not_to_a_stale_one(processes
     assert dist > 0.05, 'the school kept tracking a virtual group that no longer exists'
 
 
-def _sim_seconds_in(listener, node, wall):
-    spin_until(node, lambda: False, wall)
-    return listener.clock[-1][1] if listener.clock else 0.0
-
-
 def test_lockstep_holds_the_clock_for_a_slow_agent_and_runs_free_without_one(processes, rclpy_node):
-    # A stand-in agent that needs 60 ms wall per step. fish_sim at 100x (10 s of sim per 0.1 s):
-    # without lockstep it runs ~100 sim-s per wall second whatever the agent does; with it, each
-    # 1 s step waits for the answer, so sim time is bounded by the agent, and no boundary is skipped.
+    # A stand-in agent that needs 60 ms wall per step; fish_sim at 100x with lockstep. Causality, not
+    # rates: sim time may run at most lockstep_slack (0.2 s) and one tick past a boundary whose step
+    # has not been published yet, so every /clock this process receives is at most
+    # (last answered boundary + 1) + 0.2 + 0.1; and no boundary is skipped.
     import fish_msgs.msg
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     name = 'sim_lock'
@@ -115,6 +103,7 @@ def test_lockstep_holds_the_clock_for_a_slow_agent_and_runs_free_without_one(pro
     pub = rclpy_node.create_publisher(fish_msgs.msg.AgentStep, f'/{name}/agent/step',
                                       QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     answered = []
+    ahead = []          # (sim time of a /clock receipt, last boundary answered before it)
 
     def on_centroid(m):
         t = stamp_s(m.header.stamp)
@@ -126,6 +115,8 @@ def test_lockstep_holds_the_clock_for_a_slow_agent_and_runs_free_without_one(pro
             pub.publish(step)
             answered.append((k, t))
     rclpy_node.create_subscription(PointStamped, f'/{name}/school/centroid', on_centroid, 100)
+    rclpy_node.create_subscription(Clock, f'/{name}/clock', lambda m: ahead.append(
+        (stamp_s(m.clock), answered[-1][0] if answered else None)), 100)
 
     args = ['--ros-args', '-r', f'__node:={name}']
     for topic in ('clock', 'school/centroid', 'virtual/centroid', 'agent/step'):
@@ -134,24 +125,21 @@ def test_lockstep_holds_the_clock_for_a_slow_agent_and_runs_free_without_one(pro
         args += ['-p', f'{k}:={v}']
     sim = processes.start(['ros2', 'run', 'fish_sim', 'sim_node', *args], name=name)
     sim.wait_for_output('lockstep', timeout=30)
-    assert spin_until(rclpy_node, lambda: len(answered) >= 3, 30), sim.output
-    t0, w0 = lis.clock[-1][1], time.monotonic()
-    t1 = _sim_seconds_in(lis, rclpy_node, 3.0)
-    rate = (t1 - t0) / (time.monotonic() - w0)
-    # >= 60 ms per sim second: at most ~16 sim-s per wall s (free running would be 100)
-    assert 3.0 < rate < 20.0, (rate, sim.output)
+    assert spin_until(rclpy_node, lambda: len(answered) >= 8, 60), sim.output
+    held = [(t, k) for t, k in ahead if k is not None]
+    assert held and all(t <= k + 1 + 0.2 + 0.1 + 1e-6 for t, k in held), \
+        [(t, k) for t, k in held if t > k + 1.3 + 1e-6][:5]
     ks = [k for k, _ in answered]
     assert ks == list(range(ks[0], ks[0] + len(ks))), ks          # every boundary got its step
     assert all(t == pytest.approx(k, abs=1e-6) for k, t in answered[1:])   # on the boundary frame itself
     assert 'Traceback' not in sim.output
 
-    # the agent goes away: after 3 timeouts (2 s each) the clock runs free
+    # the agent goes away: after 3 timeouts (2 s each) the clock runs free, past boundaries nobody answers
     rclpy_node.destroy_publisher(pub)
     answered.append((10 ** 9, 0.0))                     # stop answering
     sim.wait_for_output('the clock runs free', timeout=30)
-    t0, w0 = lis.clock[-1][1], time.monotonic()
-    t1 = _sim_seconds_in(lis, rclpy_node, 1.5)
-    assert (t1 - t0) / (time.monotonic() - w0) > 40.0, sim.output
+    t0 = lis.clock[-1][1]
+    assert spin_until(rclpy_node, lambda: lis.clock[-1][1] > t0 + 10.0, 30), sim.output
 
 
 def test_lockstep_needs_publish_clock(processes):

@@ -152,6 +152,7 @@ def test_sigkill_leaves_a_bag_readable_up_to_the_last_flush(processes, tmp_path,
     assert 'bag truncated' in (tmp_path / 'an' / 'report.md').read_text()
 
 
+@pytest.mark.graph
 def test_bad_options_exit_with_one_line(tmp_path):
     (tmp_path / 'exists').mkdir()
     proc = subprocess.run([str(ROOT / 'tools' / 'record'), '--out', str(tmp_path / 'exists')],
