@@ -1,11 +1,16 @@
 """Atomic file writes for state files (Q tables, study results): a crash never leaves half a file."""
 
+from __future__ import annotations
+
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import IO, Any
 
 
-def atomic_write(path, write, binary=True, check=None):
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[Any]], object], binary: bool = True,
+                 check: Callable[[Path], object] | None = None) -> Path:
     """Call ``write(fh)`` on a temp file in ``path``'s folder, fsync it, optionally ``check(temp_path)``
     (raise to refuse it), then rename it over ``path`` and fsync the folder.
 
@@ -15,7 +20,7 @@ def atomic_write(path, write, binary=True, check=None):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix='.' + path.name + '.', suffix='.tmp', dir=path.parent)
     try:
-        with os.fdopen(fd, 'wb' if binary else 'w', **({} if binary else {'newline': ''})) as fh:
+        with os.fdopen(fd, 'wb' if binary else 'w', newline=None if binary else '') as fh:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())

@@ -6,9 +6,15 @@ The tracker reads the first pair, the display the second; tools/calibrate writes
 YAML, written atomically so a crash mid-write never leaves a half calibration behind.
 """
 
-import math
-from dataclasses import asdict, dataclass, field
+from __future__ import annotations
 
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
 import yaml
 
 from .atomic import atomic_write
@@ -16,6 +22,10 @@ from .atomic import atomic_write
 
 class CalibrationError(ValueError):
     """A calibration file that is missing, unreadable or inconsistent (message names the file)."""
+
+
+#: a coordinate the maps take: a float, or a numpy array of them (mapped element-wise)
+_Coord = TypeVar('_Coord', float, np.ndarray)
 
 
 @dataclass(frozen=True)
@@ -34,7 +44,7 @@ class Calibration:
     display_size: tuple = (1366, 768)     # (width, height) of the display in pixels
     notes: dict = field(default_factory=dict)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in 'abcdefgh':
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -48,21 +58,21 @@ class Calibration:
                 raise CalibrationError(f'{name} must be two positive integers, got {size!r}')
 
     # --- maps -------------------------------------------------------------------------------
-    def camera_to_viewport(self, u, v):
+    def camera_to_viewport(self, u: _Coord, v: _Coord) -> tuple[_Coord, _Coord]:
         return self.a * u + self.b, self.c * v + self.d
 
-    def viewport_to_camera(self, x, y):
+    def viewport_to_camera(self, x: _Coord, y: _Coord) -> tuple[_Coord, _Coord]:
         return (x - self.b) / self.a, (y - self.d) / self.c
 
-    def viewport_to_display(self, x, y):
+    def viewport_to_display(self, x: _Coord, y: _Coord) -> tuple[_Coord, _Coord]:
         return self.e * x + self.f, self.g * y + self.h
 
-    def display_to_viewport(self, px, py):
+    def display_to_viewport(self, px: _Coord, py: _Coord) -> tuple[_Coord, _Coord]:
         return (px - self.f) / self.e, (py - self.h) / self.g
 
     # --- constructors from the paper's calibration procedure --------------------------------
     @staticmethod
-    def camera_from_boundaries(left, right, top, bottom):
+    def camera_from_boundaries(left: float, right: float, top: float, bottom: float) -> dict[str, float]:
         """a..d from the viewport's four boundaries picked in a camera image (pixels)."""
         if right == left or bottom == top:
             raise CalibrationError('viewport boundaries must enclose an area (left != right, top != bottom)')
@@ -71,7 +81,8 @@ class Calibration:
         return dict(a=a, b=-a * left, c=c, d=-c * top)
 
     @staticmethod
-    def display_from_points(display_pts, viewport_pts):
+    def display_from_points(display_pts: Sequence[Sequence[float]],
+                            viewport_pts: Sequence[Sequence[float]]) -> dict[str, float]:
         """e..h from two points shown at known display pixels and their measured viewport positions."""
         (px0, py0), (px1, py1) = display_pts
         (x0, y0), (x1, y1) = viewport_pts
@@ -82,21 +93,22 @@ class Calibration:
         return dict(e=e, f=px0 - e * x0, g=g, h=py0 - g * y0)
 
     @classmethod
-    def for_sizes(cls, camera_size=(1280, 1080), display_size=(1366, 768)):
+    def for_sizes(cls, camera_size: Sequence[int] = (1280, 1080),
+                  display_size: Sequence[int] = (1366, 768)) -> Calibration:
         """Camera and display both exactly covering the viewport (the simulated rig)."""
         cw, ch = camera_size
         dw, dh = display_size
         return cls(a=1.0 / cw, b=0.0, c=1.0 / ch, d=0.0, e=float(dw), f=0.0, g=float(dh), h=0.0,
                    camera_size=(int(cw), int(ch)), display_size=(int(dw), int(dh)))
 
-    def to_dict(self):
+    def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out['camera_size'] = list(self.camera_size)
         out['display_size'] = list(self.display_size)
         return out
 
 
-def load_calibration(path):
+def load_calibration(path: str | os.PathLike[str]) -> Calibration:
     """Read a calibration file; a clear CalibrationError naming the file on any problem."""
     try:
         with open(path) as fh:
@@ -119,7 +131,7 @@ def load_calibration(path):
         raise CalibrationError(f'calibration file {path}: {err}') from None
 
 
-def save_calibration(path, calibration):
+def save_calibration(path: str | os.PathLike[str], calibration: Calibration) -> None:
     """Write atomically: temp file in the same folder, fsync, rename over the old file."""
     def write(fh):
         fh.write('# fishrig calibration (paper section 2.3); written by tools/calibrate\n')

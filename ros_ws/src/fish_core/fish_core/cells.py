@@ -18,7 +18,7 @@ import math
 from .params import check_direction
 
 
-def _abs_cell_right(x, num_cells):
+def _abs_cell_right(x: float, num_cells: int) -> int:
     """k with k/W <= x < (k+1)/W (x in [0, 1], k clipped to [0, W-1])."""
     k = int(math.floor(x * num_cells))
     k = min(max(k, 0), num_cells - 1)
@@ -29,7 +29,7 @@ def _abs_cell_right(x, num_cells):
     return k
 
 
-def _abs_cell_left(x, num_cells):
+def _abs_cell_left(x: float, num_cells: int) -> int:
     """k with k/W < x <= (k+1)/W (x in [0, 1], k clipped to [0, W-1])."""
     k = int(math.ceil(x * num_cells)) - 1
     k = min(max(k, 0), num_cells - 1)
@@ -40,7 +40,7 @@ def _abs_cell_left(x, num_cells):
     return k
 
 
-def cell_of(x, direction, num_cells):
+def cell_of(x: float, direction: int, num_cells: int) -> int:
     """Mirrored cell (0..W-1, W-1 = target end) of viewport x for the given guiding direction."""
     direction = check_direction(direction)
     x = min(max(float(x), 0.0), 1.0)
@@ -49,42 +49,43 @@ def cell_of(x, direction, num_cells):
     return num_cells - 1 - _abs_cell_left(x, num_cells)
 
 
-def cell_centre_x(w, direction, num_cells):
+def cell_centre_x(w: int, direction: int, num_cells: int) -> float:
     """Absolute viewport x of the centre of mirrored cell w."""
     direction = check_direction(direction)
     k = w if direction == 1 else num_cells - 1 - w
     return (k + 0.5) / num_cells
 
 
-def target_cell(w_virtual, dw, num_cells):
+def target_cell(w_virtual: int, dw: int, num_cells: int) -> int:
     """Target cell clip(w_virtual + dw, 0, W-1) (paper section 3.1, Step 1.4)."""
     return min(max(int(w_virtual) + int(dw), 0), num_cells - 1)
 
 
-def target_point(w_virtual, dw, y_real, direction, num_cells):
+def target_point(w_virtual: int, dw: int, y_real: float, direction: int,
+                 num_cells: int) -> tuple[float, float, int]:
     """Virtual-fish target point: (centre x of the target cell, y_real), and the target cell."""
     w_t = target_cell(w_virtual, dw, num_cells)
     return cell_centre_x(w_t, direction, num_cells), float(y_real), w_t
 
 
-def absolute_action(dw, direction):
+def absolute_action(dw: int, direction: int) -> int:
     """Mirrored displacement -> absolute cell displacement (+ = right)."""
     return int(dw) * check_direction(direction)
 
 
-def mirrored_action(dw_abs, direction):
+def mirrored_action(dw_abs: int, direction: int) -> int:
     """Absolute cell displacement (+ = right) -> mirrored displacement (+ = towards the target)."""
     return int(dw_abs) * check_direction(direction)
 
 
-def reward(x_real, direction):
+def reward(x_real: float, direction: int) -> float:
     """r = 2(x - 0.5) guiding right, 2(0.5 - x) guiding left; x clipped to [0, 1] so r in [-1, 1]."""
     direction = check_direction(direction)
     x = min(max(float(x_real), 0.0), 1.0)
     return 2.0 * (x - 0.5) if direction == 1 else 2.0 * (0.5 - x)
 
 
-def heading_of(dx, direction):
+def heading_of(dx: float, direction: int) -> int:
     """Heading index of the 'heading' state variant: 1 if the school moved towards the target end
     over the last step (direction * dx > 0), else 0."""
     return 1 if check_direction(direction) * dx > 0.0 else 0

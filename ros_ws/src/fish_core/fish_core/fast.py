@@ -21,9 +21,12 @@ s = (w_real * W + w_virtual) * H + heading with H = 1 ('paper') or 2 ('heading')
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Literal, overload
 
 import numba as nb
 import numpy as np
+import numpy.typing as npt
 
 from .lag import lag_factor
 from .params import (EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams, VirtualParams,
@@ -328,11 +331,11 @@ def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, bu
 class FastRNG:
     """Array-backed uniform source shared by every compiled loop (see module docstring)."""
 
-    def __init__(self, buf, ctl, state):
+    def __init__(self, buf: np.ndarray, ctl: np.ndarray, state: np.ndarray) -> None:
         self.buf, self.ctl, self.state = buf, ctl, state
 
     @classmethod
-    def from_seed(cls, seed):
+    def from_seed(cls, seed: int | Sequence[int] | np.random.SeedSequence | None) -> FastRNG:
         """xoshiro256+ seeded from ``numpy.random.SeedSequence(seed)`` (int, sequence or SeedSequence)."""
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         state = ss.generate_state(4, np.uint64)
@@ -343,16 +346,16 @@ class FastRNG:
         return cls(buf, ctl, state)
 
     @classmethod
-    def from_stream(cls, values):
+    def from_stream(cls, values: npt.ArrayLike) -> FastRNG:
         buf = np.ascontiguousarray(values, dtype=np.float64)
         return cls(buf, np.array([0, 1], dtype=np.int64), np.zeros(4, dtype=np.uint64))
 
     @property
-    def consumed(self):
+    def consumed(self) -> int:
         """Draws taken so far (stream mode)."""
         return int(self.ctl[0])
 
-    def random(self):
+    def random(self) -> float:
         """One uniform from the same source (Python side; rarely needed)."""
         return float(_uniform_py(self.buf, self.ctl, self.state))
 
@@ -367,8 +370,8 @@ class FastSim:
 
     def __init__(self, agent: AgentParams = AgentParams(), school: SchoolParams = SchoolParams(),
                  virtual: VirtualParams = VirtualParams(), rng: FastRNG | None = None,
-                 step_period=STEP_PERIOD, x_real0=(0.5, 0.5), x_virtual0=(0.5, 0.5),
-                 lead=HEURISTIC_LEAD):
+                 step_period: float = STEP_PERIOD, x_real0: Sequence[float] = (0.5, 0.5),
+                 x_virtual0: Sequence[float] = (0.5, 0.5), lead: int = HEURISTIC_LEAD) -> None:
         self.agent, self.school, self.virtual = agent, school, virtual
         self.rng = rng if rng is not None else FastRNG.from_seed(None)
         h = float(step_period)
@@ -388,7 +391,7 @@ class FastSim:
         self.sim = np.zeros(_SIM_SIZE, dtype=np.float64)
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         """Fresh start (no draw), as ReferenceSim.reset."""
         s = self.sim
         s[_XR], s[_YR] = self.x_real0
@@ -397,10 +400,29 @@ class FastSim:
         s[_REM] = 0.0
         s[_HEAD] = 0.0
 
-    def new_q(self):
+    def new_q(self) -> np.ndarray:
         return np.zeros(self.agent.q_shape, dtype=np.float64)
 
-    def run(self, policy, n_steps, q=None, n_start=0, n_total=None, record=False, switch_every=0):
+    @overload
+    def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
+            n_total: int | None = None, record: Literal[False] = False, switch_every: int = 0) -> float:
+        ...
+
+    @overload
+    def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
+            n_total: int | None = None, *, record: Literal[True],
+            switch_every: int = 0) -> tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        ...
+
+    @overload
+    def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
+            n_total: int | None = None, record: bool = False,
+            switch_every: int = 0) -> float | tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        ...
+
+    def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
+            n_total: int | None = None, record: bool = False,
+            switch_every: int = 0) -> float | tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Run one policy; returns mean reward, or (mean, (states, actions, rewards)) if record.
         ``switch_every`` as in ``reference.run_policy``."""
         check_policy(policy)
@@ -434,13 +456,14 @@ class FastSim:
         return mean
 
     @property
-    def positions(self):
+    def positions(self) -> tuple[tuple[float, float], tuple[float, float]]:
         s = self.sim
         return (s[_XR], s[_YR]), (s[_XV], s[_YV])
 
 
-def train_fast(n_train, agent=AgentParams(), school=SchoolParams(), virtual=VirtualParams(), rng=None,
-               q=None, switch_every=0):
+def train_fast(n_train: int, agent: AgentParams = AgentParams(), school: SchoolParams = SchoolParams(),
+               virtual: VirtualParams = VirtualParams(), rng: FastRNG | None = None,
+               q: npt.ArrayLike | None = None, switch_every: int = 0) -> np.ndarray:
     """Q-learning for N steps from a fresh sim -> Q (as reference.train)."""
     sim = FastSim(agent, school, virtual, rng)
     q = sim.new_q() if q is None else np.array(q, dtype=np.float64)
@@ -448,15 +471,17 @@ def train_fast(n_train, agent=AgentParams(), school=SchoolParams(), virtual=Virt
     return q
 
 
-def evaluate_fast(policy, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
-                  virtual=VirtualParams(), rng=None, q=None):
+def evaluate_fast(policy: str, m_eval: int = EVAL_STEPS, agent: AgentParams = AgentParams(),
+                  school: SchoolParams = SchoolParams(), virtual: VirtualParams = VirtualParams(),
+                  rng: FastRNG | None = None, q: np.ndarray | None = None) -> float:
     """Mean reward R over m_eval steps of ``policy`` from a fresh sim (as reference.evaluate)."""
     sim = FastSim(agent, school, virtual, rng)
     return sim.run(policy, m_eval, q)
 
 
-def train_and_evaluate_fast(n_train, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
-                            virtual=VirtualParams(), rng=None, switch_every=0):
+def train_and_evaluate_fast(n_train: int, m_eval: int = EVAL_STEPS, agent: AgentParams = AgentParams(),
+                            school: SchoolParams = SchoolParams(), virtual: VirtualParams = VirtualParams(),
+                            rng: FastRNG | None = None, switch_every: int = 0) -> tuple[float, np.ndarray]:
     """One study trial (as reference.train_and_evaluate) -> (R, q)."""
     rng = rng if rng is not None else FastRNG.from_seed(None)
     sim = FastSim(agent, school, virtual, rng)
@@ -467,7 +492,7 @@ def train_and_evaluate_fast(n_train, m_eval=EVAL_STEPS, agent=AgentParams(), sch
     return R, q
 
 
-def warm_up():
+def warm_up() -> None:
     """Compile (or load from the numba cache) every loop once, e.g. before forking workers."""
     for variant in ('paper', 'heading'):
         train_and_evaluate_fast(10, 10, AgentParams(state_variant=variant), rng=FastRNG.from_seed(0))

@@ -12,6 +12,8 @@ All randomness comes from ``self.np_random`` (seeded by ``reset(seed=...)``). Th
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -25,9 +27,9 @@ ENV_ID = 'fishrig/FishSchool-v0'
 class FishSchoolEnv(gym.Env):
     metadata = {'render_modes': []}
 
-    def __init__(self, p_ignore=0.6, agent: AgentParams | None = None, school: SchoolParams | None = None,
-                 virtual: VirtualParams | None = None, direction=1, max_episode_steps=EVAL_STEPS,
-                 state_variant='paper'):
+    def __init__(self, p_ignore: float = 0.6, agent: AgentParams | None = None,
+                 school: SchoolParams | None = None, virtual: VirtualParams | None = None, direction: int = 1,
+                 max_episode_steps: int = EVAL_STEPS, state_variant: str = 'paper') -> None:
         super().__init__()
         self.agent = agent if agent is not None else AgentParams(state_variant=state_variant)
         self.school_params = school if school is not None else SchoolParams(p_ignore=p_ignore)
@@ -36,10 +38,10 @@ class FishSchoolEnv(gym.Env):
         self.max_episode_steps = check_int('max_episode_steps', max_episode_steps, 1)
         self.action_space = spaces.Discrete(self.agent.num_actions)
         self.observation_space = spaces.MultiDiscrete(np.array(self.agent.state_shape, dtype=np.int64))
-        self._sim = None
+        self._sim: ReferenceSim | None = None
         self._t = 0
 
-    def _obs(self, state):
+    def _obs(self, state: tuple[int, ...]) -> np.ndarray:
         return np.array(state, dtype=np.int64)
 
     def _info(self):
@@ -47,14 +49,15 @@ class FishSchoolEnv(gym.Env):
         return {'x_real': xr, 'y_real': yr, 'x_virtual': xv, 'y_virtual': yv,
                 'school_reacting': self._sim.school.reacting, 'step': self._t}
 
-    def reset(self, *, seed=None, options=None):
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self._sim = ReferenceSim(self.agent, self.school_params, self.virtual_params, self.np_random,
                                  direction=self.direction)
         self._t = 0
         return self._obs(self._sim.state()), self._info()
 
-    def step(self, action):
+    def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._sim is None:
             raise RuntimeError('call reset() before step()')
         if not self.action_space.contains(action):
@@ -65,7 +68,7 @@ class FishSchoolEnv(gym.Env):
         return self._obs(s2), float(r), False, truncated, self._info()
 
 
-def register_env(env_id=ENV_ID, **kwargs):
+def register_env(env_id: str = ENV_ID, **kwargs: Any) -> str:
     """Register FishSchoolEnv with gymnasium (idempotent) so ``gymnasium.make(env_id)`` works."""
     if env_id not in gym.registry:
         gym.register(id=env_id, entry_point='fish_core.gym_env:FishSchoolEnv', kwargs=kwargs)

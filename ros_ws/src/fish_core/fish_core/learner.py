@@ -11,12 +11,16 @@ Random draws (shared order with the fast trainer), from ``rng.random()`` (u in [
 from __future__ import annotations
 
 import json
+import os
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .atomic import atomic_write
-from .params import AgentParams, ParameterError
+from .params import AgentParams, ParameterError, UniformRNG
 
 
 class QTableError(ValueError):
@@ -24,9 +28,10 @@ class QTableError(ValueError):
 
 
 class QLearner:
-    def __init__(self, params: AgentParams = AgentParams(), rng=None, q=None):
+    def __init__(self, params: AgentParams = AgentParams(), rng: UniformRNG | None = None,
+                 q: npt.ArrayLike | None = None) -> None:
         self.params = params
-        self.rng = rng if rng is not None else np.random.default_rng()
+        self.rng: UniformRNG = rng if rng is not None else np.random.default_rng()
         shape = params.q_shape
         if q is None:
             self.q = np.zeros(shape, dtype=np.float64)
@@ -37,14 +42,14 @@ class QLearner:
             self.q = q
 
     @staticmethod
-    def epsilon(n, n_total):
+    def epsilon(n: int, n_total: int) -> float:
         """eps_n = 1 - n/(N-1), clipped to [0, 1]; N <= 1 -> 0 (pure greedy)."""
         if n_total <= 1:
             return 0.0
         e = 1.0 - n / (n_total - 1)
         return min(max(e, 0.0), 1.0)
 
-    def greedy(self, state) -> int:
+    def greedy(self, state: tuple[int, ...]) -> int:
         """Index of a maximal action in ``state``, ties broken uniformly at random."""
         row = self.q[tuple(state)]
         best = row[0]
@@ -60,13 +65,14 @@ class QLearner:
             return ties[0]
         return ties[int(self.rng.random() * len(ties))]
 
-    def select(self, state, epsilon) -> int:
+    def select(self, state: tuple[int, ...], epsilon: float) -> int:
         """epsilon-greedy action index (paper's pi_n)."""
         if self.rng.random() < epsilon:
             return int(self.rng.random() * self.params.num_actions)
         return self.greedy(state)
 
-    def update(self, state, action_index, reward, next_state):
+    def update(self, state: tuple[int, ...], action_index: int, reward: float,
+               next_state: tuple[int, ...]) -> float:
         """Q(s,a) <- Q(s,a) + alpha [r + gamma max_a' Q(s',a') - Q(s,a)]; returns the new Q(s,a)."""
         p = self.params
         idx = tuple(state) + (int(action_index),)
@@ -89,7 +95,8 @@ def _jsonable(value):
     return value
 
 
-def save_q(path, q, metadata=None, check=None):
+def save_q(path: str | os.PathLike[str], q: npt.ArrayLike, metadata: Mapping[str, Any] | None = None,
+           check: Callable[[Path], object] | None = None) -> Path:
     """Write ``q`` and ``metadata`` (JSON-able dict, stored as the string array ``meta``) to ``path``
     atomically (temp file in the same folder, fsync, os.replace). ``check(temp_path)`` may refuse the
     new file before it replaces the old one (see atomic_write)."""
@@ -98,7 +105,8 @@ def save_q(path, q, metadata=None, check=None):
     return atomic_write(path, lambda f: np.savez(f, q=q, meta=np.array(meta)), check=check)
 
 
-def load_q(path, expected_shape=None):
+def load_q(path: str | os.PathLike[str],
+           expected_shape: Sequence[int] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """Read a Q table written by :func:`save_q` -> (q, metadata). Raises QTableError naming the file."""
     path = Path(path)
     if not path.is_file():

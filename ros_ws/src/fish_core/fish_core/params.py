@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -33,21 +34,30 @@ class ParameterError(ValueError):
     """A parameter is out of its valid range; the message names the parameter."""
 
 
-def _is_int(value):
+class UniformRNG(Protocol):
+    """What the model draws from: anything with ``.random() -> float`` in [0, 1) (a numpy Generator,
+    ``reference.UniformStream``, ``fast.FastRNG``)."""
+
+    def random(self) -> float:
+        ...
+
+
+def _is_int(value: object) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
-def _is_real(value):
+def _is_real(value: object) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
-def check_int(name, value, minimum):
+def check_int(name: str, value: int, minimum: int) -> int:
     if not _is_int(value) or value < minimum:
         raise ParameterError(f'{name} must be an integer >= {minimum}, got {value!r}')
     return int(value)
 
 
-def check_real(name, value, low=None, high=None, low_open=False, high_open=False):
+def check_real(name: str, value: float, low: float | None = None, high: float | None = None,
+               low_open: bool = False, high_open: bool = False) -> float:
     """Check a finite real in [low, high] (``*_open`` makes that end exclusive)."""
     ok = _is_real(value) and math.isfinite(float(value))
     if ok and low is not None:
@@ -63,11 +73,11 @@ def check_real(name, value, low=None, high=None, low_open=False, high_open=False
     return float(value)
 
 
-def check_positive(name, value):
+def check_positive(name: str, value: float) -> float:
     return check_real(name, value, low=0.0, low_open=True)
 
 
-def check_direction(direction):
+def check_direction(direction: int) -> int:
     if direction not in (1, -1) or isinstance(direction, bool):
         raise ParameterError(f'direction must be +1 (guide right) or -1 (guide left), got {direction!r}')
     return int(direction)
@@ -83,7 +93,7 @@ class AgentParams:
     dw_max: int = 2             # max cell displacement per step, >= 1
     state_variant: str = 'paper'
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_real('gamma (discount factor)', self.gamma, 0.0, 1.0)
         check_real('alpha (step size)', self.alpha, 0.0, 1.0, low_open=True)
         check_int('num_cells (W)', self.num_cells, 2)
@@ -102,13 +112,13 @@ class AgentParams:
         return np.arange(-self.dw_max, self.dw_max + 1)
 
     @property
-    def state_shape(self) -> tuple:
+    def state_shape(self) -> tuple[int, ...]:
         if self.state_variant == 'heading':
             return (self.num_cells, self.num_cells, HEADING_VALUES)
         return (self.num_cells, self.num_cells)
 
     @property
-    def q_shape(self) -> tuple:
+    def q_shape(self) -> tuple[int, ...]:
         return self.state_shape + (self.num_actions,)
 
 
@@ -123,7 +133,7 @@ class SchoolParams:
     dy_max: float = 0.2         # viewport heights, max y displacement of a random target
     inv_tau_real: float = 1.0   # 1/s, inverse time constant of the school's first-order lag
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_positive('dt_max (max segment duration, s)', self.dt_max)
         check_positive('theta (max reaction distance)', self.theta)
         check_real('p_ignore (p, ignore probability)', self.p_ignore, 0.0, 1.0)
@@ -138,5 +148,5 @@ class VirtualParams:
 
     inv_tau_virtual: float = 3.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_positive('inv_tau_virtual (1/tau_virtual, 1/s)', self.inv_tau_virtual)

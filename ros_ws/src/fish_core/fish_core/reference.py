@@ -18,14 +18,16 @@ order; ``tests/model`` checks that the two give identical trajectories from one 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from .cells import cell_of, heading_of, reward, target_point
 from .learner import QLearner
-from .params import (EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams, VirtualParams,
-                     check_direction, check_int, check_positive)
+from .params import (EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams, UniformRNG,
+                     VirtualParams, check_direction, check_int, check_positive)
 from .policies import check_policy, choose_action_index
 from .school import SchoolModel
 from .virtual import VirtualFish
@@ -35,11 +37,11 @@ class UniformStream:
     """A prerecorded stream of uniforms in [0, 1) with ``.random()`` (drop-in for a Generator's
     scalar ``random()``): lets the reference and the fast trainer consume the very same numbers."""
 
-    def __init__(self, values):
+    def __init__(self, values: npt.ArrayLike) -> None:
         self.values = np.asarray(values, dtype=np.float64)
         self.pos = 0
 
-    def random(self):
+    def random(self) -> float:
         if self.pos >= self.values.shape[0]:
             raise IndexError(f'uniform stream exhausted after {self.pos} draws')
         u = float(self.values[self.pos])
@@ -51,19 +53,20 @@ class ReferenceSim:
     """The MDP of section 3.1 with the simulated school of section 4.1."""
 
     def __init__(self, agent: AgentParams = AgentParams(), school: SchoolParams = SchoolParams(),
-                 virtual: VirtualParams = VirtualParams(), rng=None, direction=1,
-                 step_period=STEP_PERIOD, x_real0=(0.5, 0.5), x_virtual0=(0.5, 0.5)):
+                 virtual: VirtualParams = VirtualParams(), rng: UniformRNG | None = None, direction: int = 1,
+                 step_period: float = STEP_PERIOD, x_real0: Sequence[float] = (0.5, 0.5),
+                 x_virtual0: Sequence[float] = (0.5, 0.5)) -> None:
         self.agent = agent
         self.school_params = school
         self.virtual_params = virtual
-        self.rng = rng if rng is not None else np.random.default_rng()
+        self.rng: UniformRNG = rng if rng is not None else np.random.default_rng()
         self.direction = check_direction(direction)
         self.step_period = check_positive('step_period (s)', step_period)
         self.x_real0 = tuple(float(v) for v in x_real0)
         self.x_virtual0 = tuple(float(v) for v in x_virtual0)
         self.reset()
 
-    def reset(self):
+    def reset(self) -> tuple[int, ...]:
         """Start positions; no random draw (the school's first segment starts at the first step)."""
         self.school = SchoolModel(self.school_params, self.rng, self.x_real0)
         self.virtual = VirtualFish(self.virtual_params, self.x_virtual0)
@@ -72,7 +75,7 @@ class ReferenceSim:
         self.n = 0
         return self.state()
 
-    def mirror(self):
+    def mirror(self) -> tuple[int, ...]:
         """Switch the target direction. In the mirrored cell frame a switch IS the mirror image of
         the world, x -> 1 - x for the school, its segment target and the virtual group (y, the
         segment's remaining time and the random stream are untouched), so it is done that way:
@@ -85,15 +88,15 @@ class ReferenceSim:
         self.heading = heading_of(self._last_dx, self.direction)
         return self.state()
 
-    def state(self):
+    def state(self) -> tuple[int, ...]:
         W = self.agent.num_cells
-        s = (cell_of(self.school.position[0], self.direction, W),
-             cell_of(self.virtual.position[0], self.direction, W))
+        s: tuple[int, ...] = (cell_of(self.school.position[0], self.direction, W),
+                              cell_of(self.virtual.position[0], self.direction, W))
         if self.agent.state_variant == 'heading':
             s = s + (self.heading,)
         return s
 
-    def step(self, action_idx):
+    def step(self, action_idx: int | None) -> tuple[float, tuple[int, ...]]:
         """Apply an action index (None: no virtual fish shown) for one step -> (reward, next state)."""
         W = self.agent.num_cells
         h = self.step_period
@@ -116,17 +119,18 @@ class ReferenceSim:
 
 @dataclass
 class Trajectory:
-    states: list = field(default_factory=list)
-    actions: list = field(default_factory=list)    # action index, -1 for no_stimulus
-    rewards: list = field(default_factory=list)
+    states: list[tuple[int, ...]] = field(default_factory=list)
+    actions: list[int] = field(default_factory=list)    # action index, -1 for no_stimulus
+    rewards: list[float] = field(default_factory=list)
 
-    def as_arrays(self):
+    def as_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return (np.array(self.states, dtype=np.int64).reshape(len(self.states), -1),
                 np.array(self.actions, dtype=np.int64), np.array(self.rewards, dtype=np.float64))
 
 
-def run_policy(sim: ReferenceSim, policy, n_steps, learner: QLearner | None = None, n_total=None,
-               n_start=0, record: Trajectory | None = None, switch_every=0):
+def run_policy(sim: ReferenceSim, policy: str, n_steps: int, learner: QLearner | None = None,
+               n_total: int | None = None, n_start: int = 0, record: Trajectory | None = None,
+               switch_every: int = 0) -> float:
     """Run ``n_steps`` steps of ``policy`` on ``sim``; returns the mean reward.
 
     ``train``: epsilon-greedy with eps_n = 1 - n/(N-1) (n = n_start + i, N = n_total, default
@@ -151,6 +155,9 @@ def run_policy(sim: ReferenceSim, policy, n_steps, learner: QLearner | None = No
         a = choose_action_index(policy, s, params, rng=rng, learner=learner, epsilon=eps)
         r, s2 = sim.step(a)
         if policy == 'train':
+            if learner is None:                 # (refused above; this narrows the type)
+                raise ParameterError(f'policy {policy!r} needs a learner')
+            assert a is not None                # 'train' always picks an action
             learner.update(s, a, r, s2)
         if record is not None:
             record.states.append(s)
@@ -163,8 +170,10 @@ def run_policy(sim: ReferenceSim, policy, n_steps, learner: QLearner | None = No
     return total / n_steps if n_steps else 0.0
 
 
-def train(n_train, agent=AgentParams(), school=SchoolParams(), virtual=VirtualParams(), rng=None,
-          record=None, q=None, switch_every=0):
+def train(n_train: int, agent: AgentParams = AgentParams(), school: SchoolParams = SchoolParams(),
+          virtual: VirtualParams = VirtualParams(), rng: UniformRNG | None = None,
+          record: Trajectory | None = None, q: npt.ArrayLike | None = None,
+          switch_every: int = 0) -> QLearner:
     """Q-learning for N = n_train steps from a fresh sim (Q = 0 unless given) -> QLearner."""
     rng = rng if rng is not None else np.random.default_rng()
     learner = QLearner(agent, rng, q=q)
@@ -173,8 +182,10 @@ def train(n_train, agent=AgentParams(), school=SchoolParams(), virtual=VirtualPa
     return learner
 
 
-def evaluate(policy, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
-             virtual=VirtualParams(), rng=None, learner=None, record=None):
+def evaluate(policy: str, m_eval: int = EVAL_STEPS, agent: AgentParams = AgentParams(),
+             school: SchoolParams = SchoolParams(), virtual: VirtualParams = VirtualParams(),
+             rng: UniformRNG | None = None, learner: QLearner | None = None,
+             record: Trajectory | None = None) -> float:
     """Mean reward R over ``m_eval`` steps of ``policy`` from a fresh sim."""
     rng = rng if rng is not None else np.random.default_rng()
     if learner is not None:
@@ -183,8 +194,10 @@ def evaluate(policy, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams
     return run_policy(sim, policy, m_eval, learner, record=record)
 
 
-def train_and_evaluate(n_train, m_eval=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
-                       virtual=VirtualParams(), rng=None, record=None, switch_every=0):
+def train_and_evaluate(n_train: int, m_eval: int = EVAL_STEPS, agent: AgentParams = AgentParams(),
+                       school: SchoolParams = SchoolParams(), virtual: VirtualParams = VirtualParams(),
+                       rng: UniformRNG | None = None, record: Trajectory | None = None,
+                       switch_every: int = 0) -> tuple[float, np.ndarray]:
     """One trial of the study: train N steps (switching target every ``switch_every`` steps if > 0),
     then R of the greedy policy over M fresh steps guiding one way (the study's R).
     Returns (R, q). Both phases draw from the same ``rng`` (in this order)."""

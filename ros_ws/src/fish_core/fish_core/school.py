@@ -21,12 +21,14 @@ uniform stream of the identity tests).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 from .lag import lag_factor
-from .params import SchoolParams
+from .params import SchoolParams, UniformRNG
 
 
 class SchoolModel:
-    def __init__(self, params: SchoolParams, rng, x0=(0.5, 0.5)):
+    def __init__(self, params: SchoolParams, rng: UniformRNG, x0: Sequence[float] = (0.5, 0.5)) -> None:
         self.params = params
         self.rng = rng
         self.position = (float(x0[0]), float(x0[1]))
@@ -38,14 +40,14 @@ class SchoolModel:
         self._p_react = 1.0 - params.p_ignore
 
     # -- pieces -----------------------------------------------------------------------------------
-    def _move(self, dt):
+    def _move(self, dt: float) -> None:
         """Exact lag over dt seconds towards the current target."""
         f = lag_factor(self.params.inv_tau_real, dt)
         x, y = self.position
         tx, ty = self.target
         self.position = (tx + (x - tx) * f, ty + (y - ty) * f)
 
-    def _new_segment(self, virtual_xy):
+    def _new_segment(self, virtual_xy: tuple[float, float] | None) -> None:
         p = self.params
         rng = self.rng
         self.segment_remaining = p.dt_max * (1.0 - rng.random())
@@ -67,7 +69,9 @@ class SchoolModel:
         self.boundaries += 1
 
     # -- public -----------------------------------------------------------------------------------
-    def advance(self, dt, virtual_xy):
+    def advance(self, dt: float,
+                virtual_xy: Callable[[float], tuple[float, float]] | tuple[float, float] | None
+                ) -> tuple[float, float]:
         """Move the school forward by dt seconds.
 
         ``virtual_xy``: the virtual group's position as (x, y) (held constant over dt), ``None`` when
@@ -86,6 +90,7 @@ class SchoolModel:
             piece = self.segment_remaining
             self._move(piece)
             t += piece
+            v: tuple[float, float] | None
             if callable(virtual_xy):
                 v = virtual_xy(t)
             else:

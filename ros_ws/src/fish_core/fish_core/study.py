@@ -9,8 +9,12 @@ trials run, in which order, or on how many worker processes (``tools/sim_study -
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 
 from .learner import QTableError, load_q, save_q
@@ -26,22 +30,22 @@ WARM_START_N = 10 ** 6
 KIND_LEARNED, KIND_HEURISTIC = 0, 1
 
 
-def p_key(p):
+def p_key(p: float) -> int:
     return int(round(float(p) * 1000))
 
 
-def trial_key(seed, kind, variant, p, N, trial):
+def trial_key(seed: int, kind: int, variant: str, p: float, N: int, trial: int) -> list[int]:
     """Entropy for numpy.random.SeedSequence of one trial."""
     return [int(seed), int(kind), STATE_VARIANTS.index(variant), p_key(p), int(N), int(trial)]
 
 
-def q_table_name(p, N, variant='paper'):
+def q_table_name(p: float, N: int, variant: str = 'paper') -> str:
     """File name of the trial-0 Q table of (p, N): q_p0.6_N1000000.npz (heading: q_heading_p...)."""
     prefix = 'q' if variant == 'paper' else f'q_{variant}'
     return f'{prefix}_p{float(p):g}_N{int(N)}.npz'
 
 
-def run_trial(task):
+def run_trial(task: dict[str, Any]) -> dict[str, Any]:
     """One task (a dict): kind 'learned' (train N steps then R of the greedy policy over M steps,
     returns Q too) or 'heuristic' (R of pi-hat over M steps). Runs in worker processes."""
     from .fast import FastRNG, evaluate_fast, train_and_evaluate_fast
@@ -62,8 +66,10 @@ def run_trial(task):
     return out
 
 
-def make_task(kind, p, N, trial, seed, M=EVAL_STEPS, agent=AgentParams(), school=SchoolParams(),
-              virtual=VirtualParams(), return_q=True, switch_every=0):
+def make_task(kind: str, p: float, N: int, trial: int, seed: int, M: int = EVAL_STEPS,
+              agent: AgentParams = AgentParams(), school: SchoolParams = SchoolParams(),
+              virtual: VirtualParams = VirtualParams(), return_q: bool = True,
+              switch_every: int = 0) -> dict[str, Any]:
     school_d = asdict(school)
     school_d['p_ignore'] = float(p)
     SchoolParams(**school_d)   # validate
@@ -73,7 +79,9 @@ def make_task(kind, p, N, trial, seed, M=EVAL_STEPS, agent=AgentParams(), school
             'variant': agent.state_variant, 'switch_every': switch_every}
 
 
-def warm_start_metadata(p, N, seed, R, agent, school, virtual, M, trial=0, switch_every=0):
+def warm_start_metadata(p: float, N: int, seed: int, R: float, agent: AgentParams, school: SchoolParams,
+                        virtual: VirtualParams, M: int, trial: int = 0,
+                        switch_every: int = 0) -> dict[str, Any]:
     return {'source': 'fish_core.study (fast trainer)', 'p': float(p), 'N': int(N), 'seed': int(seed),
             'trial': int(trial), 'R': float(R), 'M': int(M), 'state_variant': agent.state_variant,
             'switch_every': int(switch_every),
@@ -82,8 +90,11 @@ def warm_start_metadata(p, N, seed, R, agent, school, virtual, M, trial=0, switc
                        'mirrored frame (cell W-1 = target end)'}
 
 
-def ensure_warm_start_q(path, p=WARM_START_P, N=WARM_START_N, seed=0, agent=AgentParams(),
-                        school=SchoolParams(), virtual=VirtualParams(), M=EVAL_STEPS, switch_every=0):
+def ensure_warm_start_q(path: str | os.PathLike[str], p: float = WARM_START_P, N: int = WARM_START_N,
+                        seed: int = 0, agent: AgentParams = AgentParams(),
+                        school: SchoolParams = SchoolParams(), virtual: VirtualParams = VirtualParams(),
+                        M: int = EVAL_STEPS,
+                        switch_every: int = 0) -> tuple[np.ndarray, dict[str, Any]]:
     """Return (q, metadata) of the rig's warm-start table at ``path``; if the file is absent or
     does not match (shape, p, N, seed, switch_every), train it with the fast trainer and save it
     atomically. ``switch_every`` = 0: trial 0 of the study's (p, N) cell, identical to what
