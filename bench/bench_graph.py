@@ -47,10 +47,11 @@ def pct(values, q):
 
 class Collector:
     def __init__(self, node):
-        from fish_msgs.msg import AgentStep
-        from fish_msgs.srv import SetMode
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Int8
+
+        from fish_msgs.msg import AgentStep
+        from fish_msgs.srv import SetMode
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.node = node
         self.steps = []
@@ -92,6 +93,7 @@ def wait_steps(executor, col, n, timeout):
 def throughput(args, log_dir):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+
     from fishrig_tools.protocol import start_graph
     results = {}
     for speedup in args.speedups:
@@ -128,11 +130,13 @@ def throughput(args, log_dir):
 
 
 def latency(args, log_dir):
+    import signal
+
     import rclpy
     from geometry_msgs.msg import PointStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    import signal
+
     from fishrig_tools.graph import GraphProcess
 
     cmd = ['ros2', 'run', 'q_agent', 'agent_node', '--ros-args', '-p', 'mode:=stay_at_edge',
@@ -194,11 +198,12 @@ def graph_vs_offline(args, log_dir):
     import numpy as np
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from fishrig_tools.protocol import start_graph
+
     from fish_core.fast import FastRNG, train_fast
     from fish_core.learner import QLearner, load_q
     from fish_core.params import AgentParams, SchoolParams, VirtualParams
     from fish_core.reference import evaluate
+    from fishrig_tools.protocol import start_graph
 
     N = args.train_steps
     agent, school, virtual = AgentParams(), SchoolParams(p_ignore=0.6), VirtualParams(inv_tau_virtual=3.0)

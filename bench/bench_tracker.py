@@ -21,8 +21,8 @@ sys.path.insert(0, str(ROOT / 'tests'))
 
 
 def rig(size):
-    from fish_sim.camera_view import CameraView, synthetic_display_frame
     from fish_core.calibration import Calibration
+    from fish_sim.camera_view import CameraView, synthetic_display_frame
     from fish_tracker.pipeline import median_background
 
     w, h = size
@@ -111,6 +111,7 @@ def main():
                      f'identical centroids: {same}{sim_note}')
     if not args.no_footage:
         import footage
+
         from fish_core.calibration import Calibration
         from fish_tracker.pipeline import median_background
         try:

@@ -26,10 +26,11 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randrange(101, 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 import rclpy  # noqa: E402
-from fish_msgs.msg import AgentStep  # noqa: E402
-from fishrig_tools.graph import start_graph  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
+
+from fish_msgs.msg import AgentStep  # noqa: E402
+from fishrig_tools.graph import start_graph  # noqa: E402
 
 
 class Counter:

@@ -12,12 +12,13 @@ FRAME = 0.1     # s of sim time per camera frame (10 fps)
 
 class ScriptedEnv:
     def __init__(self, node):
-        from fish_msgs.msg import AgentStep
-        from fish_msgs.srv import SetMode
         from geometry_msgs.msg import PointStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float32, Int8
+
+        from fish_msgs.msg import AgentStep
+        from fish_msgs.srv import SetMode
 
         self.node = node
         self.PointStamped = PointStamped

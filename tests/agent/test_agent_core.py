@@ -6,10 +6,10 @@ import os
 import numpy as np
 import pytest
 
-from q_agent.agent_core import AgentConfig, AgentCore, resume_count, write_checkpoint
 from fish_core import cells
 from fish_core.learner import QTableError, load_q
 from fish_core.params import ParameterError
+from q_agent.agent_core import AgentConfig, AgentCore, resume_count, write_checkpoint
 
 
 def make(**kw):

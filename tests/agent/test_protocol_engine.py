@@ -4,10 +4,19 @@ by a fake graph that plays the agent's role (milliseconds per test)."""
 from types import SimpleNamespace
 
 import pytest
+
 from fishrig_tools.cli import UsageError, parse_set, parse_sets
 from fishrig_tools.phase_tracker import COUNTED, IGNORED, LAST, PhaseTracker
-from fishrig_tools.protocol_plan import (DEFAULT_PROTOCOL, PlannedPhase, ProtocolFileError, load_protocol,
-                                         make_plan, override, parse_protocol, train_steps)
+from fishrig_tools.protocol_plan import (
+    DEFAULT_PROTOCOL,
+    PlannedPhase,
+    ProtocolFileError,
+    load_protocol,
+    make_plan,
+    override,
+    parse_protocol,
+    train_steps,
+)
 from fishrig_tools.protocol_runner import PhaseRouting, ProtocolError, ProtocolRunner
 
 # --- plan ------------------------------------------------------------------------------------------

@@ -5,11 +5,12 @@ import math
 import cv2
 import numpy as np
 import pytest
+
 from fish_core.calibration import Calibration
 from fish_core.params import ParameterError
 from virtual_fish_display.display_node import default_sprite_path
 from virtual_fish_display.group import DEFAULT_OFFSETS, VirtualGroup, parse_offsets
-from virtual_fish_display.renderer import RenderError, Renderer, blend, load_sprite
+from virtual_fish_display.renderer import Renderer, RenderError, blend, load_sprite
 
 BG = (220, 230, 240)            # RGB
 BG_BGR = np.array(BG[::-1], np.uint8)

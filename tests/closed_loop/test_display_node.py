@@ -6,13 +6,14 @@ import time
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from fish_msgs.msg import AgentStep
 from geometry_msgs.msg import Point, PointStamped
 from graph_helpers import spin_until
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import Int8
+
+from fish_msgs.msg import AgentStep
 
 INV_TAU = 2.0
 

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from fishrig_tools import graph
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -1,8 +1,9 @@
 """fish_sim logic without ROS: seeded stepping, virtual timeout, wall-clock pacing."""
 
 import pytest
-from fish_sim.core import SimCore, StepGate, TickPacer, VirtualInput
+
 from fish_core.params import ParameterError, SchoolParams
+from fish_sim.core import SimCore, StepGate, TickPacer, VirtualInput
 
 
 def run(seed, n=300, virtual=None, params=SchoolParams()):

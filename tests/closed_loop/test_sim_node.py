@@ -96,8 +96,9 @@ def test_lockstep_holds_the_clock_for_a_slow_agent_and_runs_free_without_one(pro
     # rates: sim time may run at most lockstep_slack (0.2 s) and one tick past a boundary whose step
     # has not been published yet, so every /clock this process receives is at most
     # (last answered boundary + 1) + 0.2 + 0.1; and no boundary is skipped.
-    import fish_msgs.msg
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    import fish_msgs.msg
     name = 'sim_lock'
     lis = Listener(rclpy_node, name)
     pub = rclpy_node.create_publisher(fish_msgs.msg.AgentStep, f'/{name}/agent/step',

@@ -146,3 +146,15 @@ def test_readme_parameter_table_matches_the_node(package):
     assert set(rows) == {p.name for p in table}, hint
     for p in table:
         assert rows[p.name] == (p.default_text(), p.range_text()), f'{p.name}: README {rows[p.name]}\n{hint}'
+
+
+def test_architecture_doc_draws_the_dependencies_the_manifests_declare():
+    text = (ROOT / 'docs' / 'architecture.md').read_text()
+    block = text.split('<!-- dependencies:begin -->')[1].split('<!-- dependencies:end -->')[0]
+    drawn = {}
+    for line in block.splitlines():
+        if '->' in line:
+            pkg, _, deps = (s.strip() for s in line.partition('->'))
+            drawn[pkg] = set() if deps.startswith('(') else {d.strip() for d in deps.split(',')}
+    actual = {p: {t for _, t in _exec_depends(p)} & PROJECT for p in PROJECT}
+    assert drawn == actual

@@ -6,9 +6,8 @@ import signal
 import cv2
 import numpy as np
 import pytest
-from rcl_interfaces.srv import GetParameters
-
 from graph_helpers import call_service, spin_until
+from rcl_interfaces.srv import GetParameters
 
 
 def _camera_folder(tmp_path):

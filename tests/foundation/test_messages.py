@@ -6,7 +6,6 @@ import random
 
 import pytest
 
-
 STEP_TYPE = 'fish_msgs/msg/AgentStep'
 
 
@@ -48,9 +47,9 @@ def test_message_arrives_intact_between_two_ros2_run_processes(processes):
 
 
 def test_agent_step_round_trips_through_a_rosbags_bag(tmp_path):
-    from ament_index_python.packages import get_package_share_directory
     from pathlib import Path
 
+    from ament_index_python.packages import get_package_share_directory
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -93,6 +92,7 @@ def test_agent_step_round_trips_through_a_rosbags_bag(tmp_path):
 
     # The same bytes decode with rclpy's generated type (the definitions agree).
     from rclpy.serialization import deserialize_message
+
     from fish_msgs.msg import AgentStep as RclpyStep
     raw = store.serialize_cdr(build(values[0]), STEP_TYPE)
     native = deserialize_message(bytes(raw), RclpyStep)

@@ -4,8 +4,16 @@ import math
 
 import pytest
 
-from fish_core import (ParameterError, absolute_action, cell_centre_x, cell_of, mirrored_action,
-                           reward, target_cell, target_point)
+from fish_core import (
+    ParameterError,
+    absolute_action,
+    cell_centre_x,
+    cell_of,
+    mirrored_action,
+    reward,
+    target_cell,
+    target_point,
+)
 
 
 @pytest.mark.parametrize('W', [2, 3, 7, 10])

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fish_core import AgentParams, ParameterError, QLearner, QTableError, load_q, save_q
-from fish_core import policies
+from fish_core import AgentParams, ParameterError, QLearner, QTableError, load_q, policies, save_q
 from fish_core.reference import UniformStream
 
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from fishrig_tools import sim_study
 from fish_core import AgentParams, load_q
+from fishrig_tools import sim_study
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ['--quick', '--N-max', '1e3', '--trials', '2', '--heuristic-trials', '2', '--M', '500',

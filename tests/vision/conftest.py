@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from fish_sim.camera_view import CameraView, synthetic_display_frame
 from fish_core.calibration import Calibration
+from fish_sim.camera_view import CameraView, synthetic_display_frame
 from fish_tracker.classifier import ColourLut, train_svm
 from fish_tracker.pipeline import median_background
 

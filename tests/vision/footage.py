@@ -54,11 +54,13 @@ def frames(path, every=1):
     k = 0
     try:
         while True:
-            ok, f = cap.read()
-            if not ok:
-                return
             if k % every == 0:
+                ok, f = cap.read()
+                if not ok:
+                    return
                 yield f
+            elif not cap.grab():        # skipped frames are not decoded into images
+                return
             k += 1
     finally:
         cap.release()

@@ -8,8 +8,16 @@ import numpy as np
 import pytest
 from graph_helpers import spin_until
 
-from fish_camera.sources import (EndOfSource, FolderSource, Reopener, SourceError, VideoFileSource,
-                                 next_delay, open_source, resolve_kind)
+from fish_camera.sources import (
+    EndOfSource,
+    FolderSource,
+    Reopener,
+    SourceError,
+    VideoFileSource,
+    next_delay,
+    open_source,
+    resolve_kind,
+)
 
 
 def write_video(path, n=20, size=(64, 48), fps=20.0):

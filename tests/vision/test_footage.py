@@ -3,11 +3,10 @@ median background and no virtual fish, against an independent numpy + scipy.ndim
 
 import time
 
+import footage
 import numpy as np
 import pytest
-from scipy import ndimage
 
-import footage
 from fish_core.calibration import Calibration
 from fish_tracker.pipeline import Tracker, median_background
 
@@ -19,13 +18,24 @@ ITER = 2
 def video():
     try:
         return footage.fetch()
-    except RuntimeError as err:
-        pytest.skip(f'footage unavailable: {err}')
+    except RuntimeError as err:      # a missing real part fails the test, it never skips it
+        pytest.fail(f'footage unavailable: {err}')
+
+
+def _cross(mask, combine):
+    """One erosion (combine=np.logical_and) or dilation (np.logical_or) with the 3x3 cross, outside
+    the array counting as 0 (scipy.ndimage's border_value=0), written with numpy shifts only."""
+    out = mask.copy()
+    pad = np.pad(mask, 1, constant_values=False)
+    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
+        combine(out, pad[dy:dy + mask.shape[0], dx:dx + mask.shape[1]], out=out)
+    return out
 
 
 def independent_centroid(frame, bg):
-    """numpy-only threshold (integer |p - p~|^2 > theta^2) + scipy.ndimage opening (same cross
-    element) on the bounding box of the foreground + mean of coordinates."""
+    """numpy-only threshold (integer |p - p~|^2 > theta^2) + an opening with the same cross element
+    written with array shifts (not OpenCV) on the bounding box of the foreground + mean of
+    coordinates."""
     d = frame.astype(np.int32) - bg.astype(np.int32)
     fg = np.einsum('ijk,ijk->ij', d, d) > THETA ** 2
     ys, xs = np.nonzero(fg)
@@ -33,12 +43,26 @@ def independent_centroid(frame, bg):
         return None, 0
     pad = ITER + 2
     y0, x0 = max(0, ys.min() - pad), max(0, xs.min() - pad)
-    crop = fg[y0:ys.max() + pad + 1, x0:xs.max() + pad + 1]
-    opened = ndimage.binary_opening(crop, structure=ndimage.generate_binary_structure(2, 1), iterations=ITER)
+    opened = fg[y0:ys.max() + pad + 1, x0:xs.max() + pad + 1]
+    for combine in (np.logical_and,) * ITER + (np.logical_or,) * ITER:
+        opened = _cross(opened, combine)
     ys, xs = np.nonzero(opened)
     if len(xs) == 0:
         return None, 0
     return (xs.mean() + x0, ys.mean() + y0), len(xs)
+
+
+def test_independent_opening_equals_scipy_on_random_masks():
+    # the shift-based opening above is checked once against scipy.ndimage's on random masks
+    from scipy import ndimage
+    rng = np.random.default_rng(0)
+    for density in (0.3, 0.6, 0.8):
+        mask = rng.random((60, 80)) < density
+        ours = mask
+        for combine in (np.logical_and,) * ITER + (np.logical_or,) * ITER:
+            ours = _cross(ours, combine)
+        ref = ndimage.binary_opening(mask, structure=ndimage.generate_binary_structure(2, 1), iterations=ITER)
+        assert np.array_equal(ours, ref)
 
 
 def test_tracker_on_real_footage(video, record_property):

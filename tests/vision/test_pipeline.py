@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from fish_core.calibration import Calibration
-from fish_tracker.classifier import N_COLOURS, ColourLut
 from fish_core.image import fill_image, image_to_bgr
+from fish_tracker.classifier import N_COLOURS, ColourLut
 from fish_tracker.pipeline import FrameError, Tracker, median_background
 
 H, W = 60, 80

@@ -4,10 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from fishrig_tools import background, calibrate, train_classifier
 from fish_core.calibration import load_calibration
 from fish_tracker.classifier import ColourLut, PixelSvm
 from fish_tracker.pipeline import Tracker, load_background
+from fishrig_tools import background, calibrate, train_classifier
 
 
 @pytest.fixture

@@ -25,7 +25,8 @@ import numpy as np
 from fish_core import topics
 from fish_core.paper import TABLE4 as PAPER_TABLE4
 
-from . import bagio, samples as smp, stats
+from . import bagio, stats
+from . import samples as smp
 
 STEP_TYPE = 'fish_msgs/msg/AgentStep'
 ORDER = ('learned', 'stay_at_edge', 'no_stimulus', 'heuristic', 'random')

@@ -7,6 +7,7 @@ import os
 import random
 
 import yaml
+
 from fish_core.topics import normalize_namespace
 
 

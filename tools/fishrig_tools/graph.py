@@ -34,6 +34,7 @@ from collections import deque
 from pathlib import Path
 
 import yaml
+
 from fish_core.topics import normalize_namespace
 
 from .cli import UsageError, namespace_ros_args, parse_set

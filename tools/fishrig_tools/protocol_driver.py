@@ -13,15 +13,16 @@ import json
 import time
 
 import rclpy
-from fish_core import topics
-from fish_msgs.msg import AgentStep
-from fish_msgs.srv import SetMode
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
+
+from fish_core import topics
+from fish_msgs.msg import AgentStep
+from fish_msgs.srv import SetMode
 
 from . import record as record_mod
 from .cli import namespace_ros_args

@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import yaml
+
 from fish_core.policies import POLICIES
 
 from .cli import UsageError

@@ -14,11 +14,12 @@ import socket
 import sys
 import time
 
-from fish_core import topics
-from fish_core.provenance import git_revision
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+from fish_core import topics
+from fish_core.provenance import git_revision
 
 from . import bagio
 from .record import _plain, message_class, qos_offers, select_topic

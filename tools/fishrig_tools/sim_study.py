@@ -34,8 +34,17 @@ import numpy as np
 from fish_core import AgentParams, ParameterError, SchoolParams, VirtualParams, save_q
 from fish_core.atomic import atomic_write
 from fish_core.params import STATE_VARIANTS
-from fish_core.study import (GRID_N, GRID_P, HEURISTIC_TRIALS, TRIALS, ensure_warm_start_q,  # noqa: F401
-                                 make_task, q_table_name, run_trial, warm_start_metadata)
+from fish_core.study import (  # noqa: F401
+    GRID_N,
+    GRID_P,
+    HEURISTIC_TRIALS,
+    TRIALS,
+    ensure_warm_start_q,
+    make_task,
+    q_table_name,
+    run_trial,
+    warm_start_metadata,
+)
 
 PROG = 'sim_study'
 ROOT = Path(__file__).resolve().parents[2]
@@ -229,8 +238,8 @@ def git_revision():
 
 
 def software_versions():
-    import numba
     import matplotlib
+    import numba
     import scipy
     return {'python': platform.python_version(), 'numpy': np.__version__, 'numba': numba.__version__,
             'scipy': scipy.__version__, 'matplotlib': matplotlib.__version__, 'platform': platform.platform()}

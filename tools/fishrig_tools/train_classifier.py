@@ -103,6 +103,7 @@ def click_points(frames):
 def sim_training_set(args):
     """Rendered frames of the simulated rig with exact labels (real = drawn fish mask)."""
     import cv2
+
     from virtual_fish_display.display_node import default_sprite_path
     from virtual_fish_display.group import DEFAULT_OFFSETS
     from virtual_fish_display.renderer import load_sprite

@@ -52,9 +52,10 @@ def read_image(path, what='image'):
 
 def frames_from_source(spec, count, every=1, progress=True):
     """Up to `count` bgr8 frames from a video file, an image folder or an image file (every `every`-th)."""
-    from fish_camera.sources import EndOfSource, SourceError, as_bgr, open_source
     import cv2
     from tqdm import tqdm
+
+    from fish_camera.sources import EndOfSource, SourceError, as_bgr, open_source
 
     if os.path.isfile(spec) and spec.lower().endswith(('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff')):
         img = cv2.imread(spec, cv2.IMREAD_UNCHANGED)
@@ -87,13 +88,15 @@ def frames_from_source(spec, count, every=1, progress=True):
 
 def frames_from_topic(topic, count, every=1, timeout=30.0, progress=True):
     """`count` frames from a live sensor_msgs/Image topic (bgr8), through rclpy."""
+    import time
+
     import rclpy
-    from fish_core.image import image_to_bgr
-    from fish_tracker.pipeline import FrameError
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
     from tqdm import tqdm
-    import time
+
+    from fish_core.image import image_to_bgr
+    from fish_tracker.pipeline import FrameError
 
     rclpy.init()
     node = rclpy.create_node('fishrig_capture')
@@ -145,8 +148,8 @@ def have_gui():
 
 def sim_rig(calibration_path, camera_size=None, seed=0, display_params=None):
     """(calibration, CameraView, display Renderer) of the simulated rig, from its calibration file."""
-    from fish_sim.camera_view import CameraView
     from fish_core.calibration import CalibrationError, load_calibration
+    from fish_sim.camera_view import CameraView
     from virtual_fish_display.renderer import Renderer
 
     try:

@@ -3,13 +3,14 @@
 import sys
 import time
 
-from fish_core import topics
-from fish_core.image import fill_image
-from fish_node import Param, StartupError, declare_table, run
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
+
+from fish_core import topics
+from fish_core.image import fill_image
+from fish_node import Param, StartupError, declare_table, run
 
 from .sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, open_source
 

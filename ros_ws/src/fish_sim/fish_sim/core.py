@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from fish_core.params import ParameterError, SchoolParams, check_positive, check_real
 from fish_core.school import SchoolModel
 from fish_core.timing import boundary_index

@@ -9,13 +9,14 @@ sim/school_truth when publish_truth:=true. Until the first display frame arrives
 (a camera looking at a dark display is not a frame the tracker's background matches).
 """
 
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
 from fish_core import topics
 from fish_core.calibration import CalibrationError, load_calibration
 from fish_core.image import fill_image, image_to_bgr
 from fish_core.paths import default_calibration_path
 from fish_node import Param, StartupError, declare_table
-from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image
 
 from .camera_view import CameraView
 

@@ -10,14 +10,15 @@ import sys
 import time
 
 from builtin_interfaces.msg import Time
-from fish_core import topics
-from fish_core.params import ParameterError, SchoolParams
-from fish_core.timing import fill_stamp, stamp_to_seconds
-from fish_node import Param, StartupError, declare_table, run
 from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
+
+from fish_core import topics
+from fish_core.params import ParameterError, SchoolParams
+from fish_core.timing import fill_stamp, stamp_to_seconds
+from fish_node import Param, StartupError, declare_table, run
 
 from .core import SimCore, StepGate, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
@@ -86,8 +87,9 @@ class SimNode(Node):
             self._last_behind_log = 0.0
             self.gate = None
             if d['lockstep']:
-                from fish_msgs.msg import AgentStep
                 from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+                from fish_msgs.msg import AgentStep
                 try:
                     self.gate = StepGate(d['lockstep_step_period'], d['lockstep_timeout'],
                                          d['lockstep_slack'])

@@ -27,7 +27,6 @@ from fish_core.image import FrameError
 from .classifier import ColourLut
 
 
-
 @dataclass
 class TrackResult:
     centroid: tuple = None           # viewport (x, y), or None when no real-fish pixel is left

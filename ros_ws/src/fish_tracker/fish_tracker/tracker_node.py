@@ -3,15 +3,16 @@
 import sys
 import time
 
+from geometry_msgs.msg import PointStamped
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
 from fish_core import topics
 from fish_core.calibration import Calibration, CalibrationError, load_calibration
 from fish_core.image import FrameError, fill_image, image_to_bgr
 from fish_core.paths import resolve_path
 from fish_node import Param, StartupError, declare_table, run
-from geometry_msgs.msg import PointStamped
-from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image
 
 from .classifier import ColourLut, ModelError
 from .pipeline import Tracker, load_background

@@ -51,11 +51,10 @@ from pathlib import Path
 import numpy as np
 
 from fish_core import cells
-from fish_core.timing import boundary_index
 from fish_core.learner import QLearner, QTableError, load_q, save_q
 from fish_core.params import AgentParams, ParameterError
-from fish_core.policies import (POLICIES, action_index, displacement, heuristic_action,
-                                    stay_at_edge_action)
+from fish_core.policies import POLICIES, action_index, displacement, heuristic_action, stay_at_edge_action
+from fish_core.timing import boundary_index
 
 STATE_SOURCES = ('measured', 'commanded')
 NAN = float('nan')

@@ -14,14 +14,6 @@ import sys
 import time
 
 import numpy as np
-from fish_core import topics
-from fish_core.learner import QTableError
-from fish_core.params import ParameterError
-from fish_core.policies import POLICIES
-from fish_core.timing import stamp_to_seconds
-from fish_msgs.msg import AgentStep
-from fish_msgs.srv import SetMode
-from fish_node import Param, StartupError, declare_table, run
 from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -30,8 +22,22 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from std_msgs.msg import Float32, Int8
 
-from q_agent.agent_core import (STATE_SOURCES, AgentConfig, AgentCore, load_table, resume_count,
-                                write_checkpoint)
+from fish_core import topics
+from fish_core.learner import QTableError
+from fish_core.params import ParameterError
+from fish_core.policies import POLICIES
+from fish_core.timing import stamp_to_seconds
+from fish_msgs.msg import AgentStep
+from fish_msgs.srv import SetMode
+from fish_node import Param, StartupError, declare_table, run
+from q_agent.agent_core import (
+    STATE_SOURCES,
+    AgentConfig,
+    AgentCore,
+    load_table,
+    resume_count,
+    write_checkpoint,
+)
 
 SILENCE_WARN_WALL = 2.0     # s of wall time without any school/centroid before the node says so
 BIG = 10 ** 9

@@ -6,20 +6,21 @@ Thin ROS wiring of ``group`` (motion) and ``renderer`` / ``window`` (pixels); se
 import os
 import sys
 
-from fish_core import topics
-from fish_core.calibration import CalibrationError, load_calibration
-from fish_core.paths import default_calibration_path
-from fish_core.timing import stamp_to_seconds
-from fish_msgs.msg import AgentStep
-from fish_node import Param, StartupError, declare_table, run
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import Int8
 
+from fish_core import topics
+from fish_core.calibration import CalibrationError, load_calibration
+from fish_core.paths import default_calibration_path
+from fish_core.timing import stamp_to_seconds
+from fish_msgs.msg import AgentStep
+from fish_node import Param, StartupError, declare_table, run
+
 from .group import DEFAULT_OFFSETS, VirtualGroup
-from .renderer import STIMULI, RenderError, Renderer, load_sprite
+from .renderer import STIMULI, Renderer, RenderError, load_sprite
 
 OUTPUTS = ('window', 'headless', 'none')
 NO_STIMULUS = 'no_stimulus'

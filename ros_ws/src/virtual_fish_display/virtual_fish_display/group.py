@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from fish_core.cells import cell_centre_x, cell_of, target_cell
 from fish_core.lag import lag_factor
 from fish_core.params import ParameterError, check_int, check_positive
