@@ -158,3 +158,9 @@ def test_architecture_doc_draws_the_dependencies_the_manifests_declare():
             drawn[pkg] = set() if deps.startswith('(') else {d.strip() for d in deps.split(',')}
     actual = {p: {t for _, t in _exec_depends(p)} & PROJECT for p in PROJECT}
     assert drawn == actual
+
+
+def test_model_api_reference_is_generated_from_the_current_core():
+    from fishrig_tools import model_api
+    assert model_api.DOC.read_text() == model_api.render(), \
+        'docs/model-api.md is not current: run python -m fishrig_tools.model_api'
