@@ -186,6 +186,7 @@ def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, bu
     total = 0.0
     for i in range(n_steps):
         # --- action -------------------------------------------------------------------------
+        greedy = mode == 1
         if mode == 0:
             if n_total <= 1:
                 eps = 0.0
@@ -202,19 +203,7 @@ def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, bu
                 a = int(buf[j] * A)
                 j += 1
             else:
-                a, best, k = _argmax(q, s, A)
-                if k > 1:
-                    if j >= nbuf:
-                        j = _refill_at(buf, ctl, st)
-                    a = _nth_max(q, s, A, best, int(buf[j] * k))
-                    j += 1
-        elif mode == 1:
-            a, best, k = _argmax(q, s, A)
-            if k > 1:
-                if j >= nbuf:
-                    j = _refill_at(buf, ctl, st)
-                a = _nth_max(q, s, A, best, int(buf[j] * k))
-                j += 1
+                greedy = True
         elif mode == 2:
             d = wr + lead - wv
             a = min(max(d, -dw_max), dw_max) + dw_max
@@ -225,8 +214,15 @@ def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, bu
                 j = _refill_at(buf, ctl, st)
             a = int(buf[j] * A)
             j += 1
-        else:
+        elif mode != 1:
             a = -1
+        if greedy:          # train (not exploring) and learned: the max, ties broken by one draw
+            a, best, k = _argmax(q, s, A)
+            if k > 1:
+                if j >= nbuf:
+                    j = _refill_at(buf, ctl, st)
+                a = _nth_max(q, s, A, best, int(buf[j] * k))
+                j += 1
         # --- virtual target point (cell centre x, y_real now) --------------------------------
         x_before = xr
         if stim:
