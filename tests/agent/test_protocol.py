@@ -66,3 +66,39 @@ def test_protocol_refuses_bad_arguments(tmp_path):
     proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--out', str(tmp_path / 'x'), '--speedup', '0'],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and 'speedup' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def test_a_user_written_protocol_file_under_a_namespace(tmp_path):
+    # a protocol of the user's own: no warm start, a random warm-up that is not recorded, two
+    # recorded conditions with their own K and start direction; the whole graph under /tank7
+    proto = tmp_path / 'mine.yaml'
+    proto.write_text(
+        'name: mine\n'
+        'switch_every: 8\n'
+        'phases:\n'
+        '  - {name: warmup, mode: random, steps: 12, recorded: false}\n'
+        '  - {name: edge_left_first, mode: stay_at_edge, steps: 24, direction: -1}\n'
+        '  - {name: heuristic_k6, mode: heuristic, steps: 24, switch_every: 6, rest: 5}\n')
+    out = tmp_path / 'run'
+    cmd = [str(ROOT / 'tools' / 'protocol'), '--protocol', str(proto), '--out', str(out), '--speedup', '30',
+           '--namespace', 'tank7', '--no-progress', '--seed', '5']
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=220)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+    from fishrig_tools import bagio
+    meta = json.loads((out / 'protocol.json').read_text())
+    assert meta['protocol']['name'] == 'mine' and meta['namespace'] == '/tank7'
+    assert meta['warm_start']['how'] == 'none (Q = 0)'
+    assert [p['phase'] for p in meta['phases']] == ['warmup', 'edge_left_first', 'rest_before_heuristic_k6',
+                                                    'heuristic_k6']
+    assert not (out / 'warmup').exists() and not (out / 'rest_before_heuristic_k6').exists()
+    for phase, mode, k, first_dir in (('edge_left_first', 'stay_at_edge', 8, -1), ('heuristic_k6', 'heuristic', 6, 1)):
+        bag = bagio.read_bag(out / phase)
+        assert all(t.startswith('/tank7/') for t in bag.topics()), bag.topics()
+        msgs = [m for _, m in bag.deserialize('/tank7/agent/step')]
+        assert len(msgs) == 24 and {m.mode for m in msgs} == {mode}
+        dirs = [m.direction for m in msgs]
+        # the phase starts in its own direction and flips every K steps
+        assert dirs == [first_dir * (-1) ** (i // k) for i in range(24)], (phase, dirs)
+    res = json.loads((out / 'analysis' / 'results.json').read_text())
+    assert set(res['conditions']) == {'edge_left_first', 'heuristic_k6'}
