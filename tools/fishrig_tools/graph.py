@@ -137,6 +137,38 @@ def apply_overrides(config, overrides):
     return config
 
 
+STRICT = 'max'
+#: node package -> the parameters that put it into strict lockstep (see fish_sim's README)
+STRICT_PARAMS = {
+    'fish_sim': {'publish_clock': True, 'strict_lockstep': True, 'lockstep': False},
+    'virtual_fish_display': {'strict_lockstep': True},
+    'q_agent': {'strict_lockstep': True},
+    'fish_tracker': {'publish_empty': True},
+}
+
+
+def resolve_strict(config):
+    """A configuration whose fish_sim has ``speedup: max`` (in the file, or `--set fish_sim.speedup=max`)
+    runs in strict lockstep: no wall-clock pacing, the sim clock moves when the loop has answered, the
+    same seed gives the same run. Sets every node's strict parameters (STRICT_PARAMS); fish_sim keeps
+    the `lockstep_participants` it was given (tools/protocol adds itself)."""
+    nodes = {n['package']: n for n in config['nodes']}
+    sim = nodes.get('fish_sim')
+    config['strict'] = sim is not None and sim['parameters'].get('speedup') == STRICT
+    if not config['strict']:
+        if any(n['parameters'].get('speedup') == STRICT for n in config['nodes']):
+            raise GraphError('speedup max (strict lockstep) is a fish_sim parameter')
+        return config
+    del sim['parameters']['speedup']
+    step_period = nodes.get('q_agent', {}).get('parameters', {}).get('step_period', 1.0)
+    for pkg, params in STRICT_PARAMS.items():
+        if pkg in nodes:
+            nodes[pkg]['parameters'].update(params)
+    sim['parameters']['lockstep_step_period'] = float(step_period)
+    sim['parameters'].setdefault('lockstep_participants', '')
+    return config
+
+
 def node_command(node, params_file, namespace=''):
     """`ros2 run PKG EXE ARGS --ros-args --params-file FILE` (+ the namespace and its clock)."""
     return ['ros2', 'run', node['package'], node['executable'], *node['args'],
@@ -308,7 +340,7 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
         namespace = normalize_namespace(namespace)
     except ValueError as err:
         raise GraphError(f'--namespace: {err}') from None
-    config = apply_overrides(load_config(config_name_or_path), overrides)
+    config = resolve_strict(apply_overrides(load_config(config_name_or_path), overrides))
     unknown = set(exclude) - {n['name'] for n in config['nodes']}
     if unknown:
         raise GraphError(f'cannot exclude unknown node(s) {", ".join(sorted(unknown))}')
@@ -372,7 +404,7 @@ def main(argv=None):
         return 2
     try:
         if args.dry_run:
-            config = apply_overrides(load_config(args.config), args.overrides)
+            config = resolve_strict(apply_overrides(load_config(args.config), args.overrides))
             print(f"# {config['path']} (use_sim_time: {str(config['use_sim_time']).lower()})")
             for node in config['nodes']:
                 if node['name'] in args.without:

@@ -116,8 +116,9 @@ def build_parser():
     p.add_argument('--out', default='runs/protocol', help='output folder (default runs/protocol)')
     p.add_argument('--force', action='store_true', help='replace the phase bags/analysis of an existing --out')
     p.add_argument('--seed', type=int, default=0, help='seed of the sim, the agent and the warm start (default 0)')
-    p.add_argument('--speedup', type=float, default=None,
-                   help="sim /clock speed-up over wall time (default: the configuration's, sim 25x, sim-image 5x)")
+    p.add_argument('--speedup', type=_speedup, default=None,
+                   help="sim /clock speed-up over wall time, or 'max': strict lockstep, as fast as the graph "
+                        "can go and the same run for the same seed (default: the configuration's; sim: max)")
     p.add_argument('--steps-scale', type=float, default=1.0, help='scale every phase length (e.g. 0.1 for a quick run)')
     p.add_argument('--p-ignore', type=float, default=0.6, help='p of the simulated school (default 0.6)')
     p.add_argument('--train-steps', type=int, default=None, help="steps of each train phase (default: the file's; paper 1800)")
@@ -154,9 +155,18 @@ def build_parser():
     return p
 
 
+def _speedup(text):
+    if text == 'max':
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'max', got {text!r}") from None
+
+
 def check_args(args):
-    if args.speedup is not None and (args.speedup <= 0 or not math.isfinite(args.speedup)):
-        raise UsageError('--speedup must be > 0')
+    if isinstance(args.speedup, float) and (args.speedup <= 0 or not math.isfinite(args.speedup)):
+        raise UsageError('--speedup must be > 0 (or max)')
     if not 0.0 <= args.p_ignore <= 1.0:
         raise UsageError('--p-ignore must be in [0, 1]')
     if args.warm_start_p is not None and not 0.0 <= args.warm_start_p <= 1.0:
@@ -225,6 +235,9 @@ def run(args, log=print):
     sim_params = config_nodes.get('fish_sim', {}).get('parameters', {})
     # the speed-up in force: --speedup, else the configuration's own (image mode runs slower)
     speedup = args.speedup if args.speedup is not None else sim_params.get('speedup', 1.0)
+    strict = speedup == 'max'
+    if strict and 'fish_sim' not in config_nodes:
+        raise UsageError(f"--speedup max: configuration {args.config} has no simulated school (fish_sim)")
     domain = choose_domain(args.domain_id)
     overrides_extra = parse_sets(args.set)
     out = prepare_out(args.out, args.force, [p.name for p in plan if p.recorded])
@@ -234,8 +247,9 @@ def run(args, log=print):
     log(f'protocol: {protocol.name} ({protocol.path}); warm start: {q_path or "-"} ({warm["how"]})')
 
     overrides = {
-        'fish_sim': {'seed': args.seed, 'p_ignore': args.p_ignore, 'publish_clock': True,
-                     **({} if args.speedup is None else {'speedup': args.speedup})},
+        'fish_sim': {**({} if args.speedup is None else {'speedup': args.speedup}),
+                     'seed': args.seed, 'p_ignore': args.p_ignore, 'publish_clock': True,
+                     **({'lockstep_participants': 'protocol'} if strict else {})},
         'virtual_fish_display': {'use_sim_time': True},
         'q_agent': {'use_sim_time': True, 'mode': 'no_stimulus', 'direction': 1,
                     'train_steps': train_steps(plan), 'switch_every': k_used, 'seed': args.seed,
@@ -244,7 +258,7 @@ def run(args, log=print):
     }
     step_period = float(overrides_extra.get('q_agent', {}).get(
         'step_period', config_nodes.get('q_agent', {}).get('parameters', {}).get('step_period', 1.0)))
-    if sim_params.get('lockstep'):
+    if sim_params.get('lockstep') or strict:
         overrides['fish_sim']['lockstep_step_period'] = step_period
     if q_path:
         overrides['q_agent']['q_table'] = str(Path(q_path).resolve())
@@ -294,10 +308,11 @@ def run(args, log=print):
 
     graph = driver = runner = None
     try:
-        log(f'protocol: starting graph {args.config!r} (speed-up {speedup:g}x, seed {args.seed}, '
+        log(f'protocol: starting graph {args.config!r} (speed-up '
+            f'{"max: strict lockstep" if strict else f"{speedup:g}x"}, seed {args.seed}, '
             f'ROS_DOMAIN_ID={domain}{", namespace " + namespace if namespace else ""})')
         graph = start_graph(args.config, overrides, out / 'logs', namespace)
-        driver = protocol_driver.start(namespace)
+        driver = protocol_driver.start(namespace, strict=strict)
         runner = ProtocolRunner(plan, driver, graph.dead, make_bag, step_period=step_period,
                                 stall_timeout=args.stall_timeout, startup_timeout=args.startup_timeout,
                                 progress=progress, log=log, context={'config': args.config, 'run_dir': str(out),

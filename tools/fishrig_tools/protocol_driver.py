@@ -20,18 +20,22 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
+from builtin_interfaces.msg import Time
 from fish_core import topics
+from fish_core.timing import stamp_to_ns
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
 
 from . import record as record_mod
 from .cli import namespace_ros_args
+from .phase_tracker import LAST
 from .protocol_runner import PhaseRouting, ProtocolError
 
 
 class RosDriver(Node):
-    def __init__(self, namespace='', use_sim_time=True):
+    def __init__(self, namespace='', use_sim_time=True, strict=False):
         super().__init__('fishrig_protocol', namespace=namespace or '/')
+        self.strict = strict
         if use_sim_time:
             self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
         self.use_sim_time = use_sim_time
@@ -53,6 +57,13 @@ class RosDriver(Node):
         status_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.status_pub = self.create_publisher(String, topics.PROTOCOL_STATUS, status_qos)
+        if strict:
+            from fish_msgs.msg import LockstepDone
+            self._Done = LockstepDone
+            handshake = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.done_pub = self.create_publisher(LockstepDone, topics.LOCKSTEP_DONE, handshake)
+            self._held = Time()         # the boundary whose lockstep/done is held back (0: the start)
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
 
@@ -64,7 +75,7 @@ class RosDriver(Node):
         ns = self.get_clock().now().nanoseconds
         if ns > 0:
             self.last_ns = max(ns, self.last_ns)
-            return ns
+            return self.last_ns
         return self.last_ns or time.time_ns()
 
     def spin(self, seconds):
@@ -104,18 +115,33 @@ class RosDriver(Node):
         self.status_pub.publish(String(data=json.dumps(status)))
 
     # -- callbacks ---------------------------------------------------------------------------------
+    def release_boundary(self):
+        """Strict lockstep: answer the held boundary (the next phase's mode is in), so the clock moves."""
+        done = self._Done(participant='protocol')
+        done.header.stamp = self._held
+        self.done_pub.publish(done)
+
     def _on_step(self, data):
         m = deserialize_message(data, AgentStep)
         self.last_step = int(m.step)
         self.last_step_wall = time.monotonic()
         self.steps_seen += 1
-        self.routing.on_step(m, data, self.stamp_ns())
+        # bag time is sim time; in strict lockstep a step can arrive before this node's first /clock
+        self.last_ns = max(self.last_ns, stamp_to_ns(m.header.stamp))
+        verdict = self.routing.on_step(m, data, self.stamp_ns())
+        if self.strict:
+            if verdict == LAST:
+                self._held = m.header.stamp     # released when the next phase's mode is in
+            else:
+                done = self._Done(participant='protocol')
+                done.header.stamp = m.header.stamp
+                self.done_pub.publish(done)
 
 
-def start(namespace=''):
+def start(namespace='', strict=False):
     """rclpy.init for this process (on the namespace's clock) and the driver node."""
     rclpy.init(args=['fishrig_protocol', '--ros-args', *namespace_ros_args(namespace)])
-    return RosDriver(namespace)
+    return RosDriver(namespace, strict=strict)
 
 
 def stop(driver):

@@ -50,15 +50,16 @@ class PhaseRouting:
     def end(self):
         self.tracker = self.phase_bag = self.bag = self.on_phase_step = None
 
-    def on_step(self, msg, data, stamp_ns: int) -> None:
-        """One agent/step (deserialised ``msg`` and its raw CDR ``data``), stamped ``stamp_ns``."""
+    def on_step(self, msg, data, stamp_ns: int) -> str:
+        """One agent/step (deserialised ``msg`` and its raw CDR ``data``), stamped ``stamp_ns``;
+        returns the phase tracker's verdict (IGNORED without a running phase)."""
         tracker = self.tracker
         if tracker is None:
-            return
+            return IGNORED
         verdict = tracker.on_step(int(msg.step), int(msg.episode_step), msg.mode,
                                   stamp_to_seconds(msg.header.stamp))
         if verdict == IGNORED:
-            return
+            return verdict
         if tracker.count == 1 and self.phase_bag is not None:
             self.bag = self.phase_bag
             self.bag.start(stamp_ns)
@@ -68,6 +69,7 @@ class PhaseRouting:
             self.on_phase_step(msg)
         if verdict == LAST:
             self.bag = None             # nothing after the phase's last step goes into its bag
+        return verdict
 
     def on_other(self, topic: str, data, stamp_ns: int) -> None:
         if self.bag is not None:
@@ -137,6 +139,8 @@ class ProtocolRunner:
         """Until the agent steps (in no_stimulus before the first phase) and this process follows
         the graph's clock: bags are stamped in sim time."""
         d = self.driver
+        if getattr(d, 'strict', False):
+            return          # the clock starts only once the first phase's mode is in (run_phase)
         deadline = self.clock() + self.startup_timeout
         while d.steps_seen < 2 or not d.clock_running():
             self._check_health()
@@ -156,6 +160,8 @@ class ProtocolRunner:
         d.routing.begin(tracker, bag, (lambda m, b=bar: b.update(1)) if bar is not None else None)
         t0 = self.clock()
         answer = d.send_mode(phase.mode, phase.direction, phase.switch_every, self.answer_timeout)
+        if getattr(d, 'strict', False):
+            answer = self._strict_switch(phase, answer)
         t_sent = d.last_step_wall = self.clock()
         try:
             while not tracker.done:
@@ -191,6 +197,30 @@ class ProtocolRunner:
             raise ProtocolError(f'phase {phase.name}: {tracker.foreign} steps in another mode (someone '
                                 'else switched the agent?)')
         return rec
+
+    def _strict_switch(self, phase, answer):
+        """Strict lockstep: the clock is held at the previous phase's last boundary (the driver keeps
+        its lockstep/done back), so wait for the agent's answer, resending the request if it was lost:
+        no step can happen in between, so a second request changes nothing. Then release the clock."""
+        d = self.driver
+        sent = self.clock()
+        deadline = sent + self.answer_timeout
+        while not answer.done():
+            self._check_health()
+            if self.clock() > deadline:
+                raise ProtocolError(f'phase {phase.name}: set_mode {phase.mode!r} got no answer within '
+                                    f'{self.answer_timeout:g} s')
+            if self.clock() - sent > 3.0:
+                d.forget(answer)
+                self.mode_answers_missing += 1
+                answer = d.send_mode(phase.mode, phase.direction, phase.switch_every, self.answer_timeout)
+                sent = self.clock()
+            d.spin(0.01)
+        res = answer.result()
+        if not res.success:
+            raise ProtocolError(f'q_agent refused mode {phase.mode!r}: {res.message}')
+        d.release_boundary()
+        return None
 
     def run(self, on_phase_done: Callable | None = None) -> list[dict]:
         self._t0 = self.clock()

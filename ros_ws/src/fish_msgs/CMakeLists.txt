@@ -7,6 +7,8 @@ find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AgentStep.msg"
+  "msg/LockstepDone.msg"
+  "msg/VirtualMotion.msg"
   "srv/SetMode.srv"
   DEPENDENCIES std_msgs
 )

@@ -10,6 +10,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>fish_msgs</exec_depend>
   <exec_depend>fish_core</exec_depend>
   <exec_depend>fish_node</exec_depend>

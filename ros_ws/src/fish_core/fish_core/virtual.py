@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from .lag import lag_step
 from .params import VirtualParams
@@ -29,3 +30,35 @@ class VirtualFish:
     def advance(self, dt: float) -> tuple[float, float]:
         self.position = self.position_at(dt)
         return self.position
+
+
+@dataclass(frozen=True)
+class LagMotion:
+    """The virtual group's motion from time ``t0`` on, as the display publishes it (virtual/motion):
+    a first-order lag from (x0, y0) towards the fixed target (tx, ty) with 1/tau = ``inv_tau``.
+    ``visible`` False: no virtual fish are shown (the school never reacts to them).
+
+    The display, the simulated school and the agent all evaluate this one closed form, so in strict
+    lockstep they agree on the group's position at any instant to the last bit (and with
+    :class:`VirtualFish`, which the reference simulation uses, at the same instants)."""
+
+    t0: float
+    x0: float
+    y0: float
+    tx: float
+    ty: float
+    inv_tau: float
+    visible: bool = True
+
+    def position_at(self, t: float) -> tuple[float, float]:
+        """Centroid at absolute time ``t`` (>= t0): target + (x0 - target) exp(-inv_tau (t - t0))."""
+        dt = t - self.t0
+        return (lag_step(self.x0, self.tx, self.inv_tau, dt), lag_step(self.y0, self.ty, self.inv_tau, dt))
+
+    def rebased(self, t: float, target: tuple[float, float] | None = None, visible: bool | None = None,
+                ) -> LagMotion:
+        """The same motion seen from ``t`` on (start point = the position at t), optionally with a new
+        target or visibility: what the display publishes when a step changes the law."""
+        x, y = self.position_at(t)
+        tx, ty = target if target is not None else (self.tx, self.ty)
+        return LagMotion(t, x, y, float(tx), float(ty), self.inv_tau, self.visible if visible is None else visible)

@@ -169,3 +169,97 @@ class StepGate:
         if self.since is not None:
             self.waited += now - self.since
         self.waiting_for = self.since = None
+
+
+class StrictLockstep:
+    """Strict lockstep: sim time moves only when everything in the loop has answered, never by the
+    wall clock, so the graph runs as fast as its slowest process and the same seed gives the same run.
+
+    The handshake, per step boundary b (t = k * step_period on the sim clock, the first at
+    ``step_period``: the start state is the first step's observation, as in the offline trainer):
+
+    1. the sim publishes /clock = b and its output for b (school/centroid, or the camera frame);
+    2. the agent steps on it (agent/step, or lockstep/done from 'agent' when it cannot step);
+    3. the display answers that step with virtual/motion stamped b: the virtual group's lag law from b;
+    4. every extra participant (``participants``, e.g. 'protocol') answers lockstep/done stamped b;
+    5. only then the sim advances the school tick by tick to the next boundary, each tick seeing the
+       virtual group's exact position from the law of step 3 (or none if it is hidden), and publishes
+       the ticks in between without waiting.
+
+    Before the first boundary it waits for the display's first virtual/motion (any stamp) and for
+    every participant's lockstep/done stamped 0 (ready). ``next_ticks()`` returns the ticks to
+    publish now ([] while an answer is missing); before each tick that advances the school the node
+    asks ``tick_motion()`` for the virtual position the school sees during it.
+    """
+
+    def __init__(self, core: SimCore, step_period: float, participants=()):
+        self.core = core
+        self.period = check_positive('lockstep_step_period (s)', step_period)
+        ticks = core.rate * self.period
+        self.ticks_per_step = int(round(ticks))
+        if self.ticks_per_step < 1 or abs(ticks - self.ticks_per_step) > 1e-9:
+            raise ParameterError(f'strict lockstep needs a whole number of ticks per step: rate '
+                                 f'{core.rate:g} Hz x step period {self.period:g} s = {ticks:g}')
+        self.participants = tuple(participants)
+        self.motions: dict[float, object] = {}       # stamp -> LagMotion (the display's answers)
+        self.done: dict[str, set] = {p: set() for p in self.participants}
+        self.boundary = None        # the boundary (sim s) whose answers are awaited; None: not started
+        self.law = None             # the motion law in force since the boundary
+        self.steps = 0              # boundaries passed
+
+    # -- inputs ------------------------------------------------------------------------------------
+    def on_motion(self, motion) -> None:
+        self.motions[round(motion.t0, 9)] = motion
+
+    def on_done(self, participant: str, stamp: float) -> None:
+        if participant in self.done:
+            self.done[participant].add(round(stamp, 9))
+
+    # -- what is missing -----------------------------------------------------------------------------
+    def waiting_for(self) -> list[str]:
+        """The answers still missing for the current boundary (empty: the clock may move)."""
+        missing = []
+        if self.boundary is None:
+            if not self.motions:
+                missing.append('virtual/motion (is virtual_fish_display running with strict_lockstep?)')
+            missing += [f'lockstep/done from {p} (ready)' for p in self.participants if 0.0 not in self.done[p]]
+            return missing
+        key = round(self.boundary, 9)
+        if key not in self.motions:
+            missing.append(f'virtual/motion stamped {self.boundary:g} s (the agent\'s step and the '
+                           'display\'s answer)')
+        missing += [f'lockstep/done from {p} stamped {self.boundary:g} s' for p in self.participants
+                    if key not in self.done[p]]
+        return missing
+
+    def next_ticks(self) -> list[tuple[float, bool]]:
+        """(tick time, advance the school first?) to publish now: the first boundary at start (the
+        initial state, no advance), then each tick up to the next boundary; [] while waiting."""
+        if self.waiting_for():
+            return []
+        core = self.core
+        if self.boundary is None:
+            core.ticks = self.ticks_per_step           # the start state is observed at the first boundary
+            self.boundary = core.time
+            return [(self.boundary, False)]
+        key = round(self.boundary, 9)
+        self.law = self.motions.pop(key)
+        for p in self.participants:
+            self.done[p].discard(key)
+        for stale in [k for k in self.motions if k < key]:
+            del self.motions[stale]
+        first = core.ticks + 1
+        last = core.ticks + self.ticks_per_step
+        self.boundary = last / core.rate
+        self.steps += 1
+        return [(k / core.rate, True) for k in range(first, last + 1)]
+
+    def tick_motion(self):
+        """What the school sees during the next tick (from the core's current time): a callable
+        s -> (x, y), the virtual group's exact position s seconds into the tick, or None when it is
+        hidden."""
+        law = self.law
+        if law is None or not law.visible:
+            return None
+        t_start = self.core.time
+        return lambda s: law.position_at(t_start + s)

@@ -83,5 +83,9 @@ class ImageOutput:
         self.pub.publish(m)
         self.published += 1
 
+    def republish(self):
+        if self.published:
+            self.pub.publish(self.msg)
+
     def close(self):
         pass

@@ -2,7 +2,8 @@
 
 An output is a class with ``__init__(node)`` (create its publishers/subscriptions; may raise
 StartupError), ``publish(stamp, core)`` (called once per tick with the tick's builtin_interfaces/Time
-and the SimCore; keep it lean: it runs rate x speedup times per wall second) and ``close()``.
+and the SimCore; keep it lean: it runs rate x speedup times per wall second), ``republish()`` (send
+the last message again, unchanged) and ``close()``.
 Register new modes in OUTPUTS as 'module:Class' (imported on demand, so a mode's heavy imports cost
 nothing to the others):
 
@@ -36,6 +37,10 @@ class CentroidOutput:
         m.header.stamp = stamp
         m.point.x, m.point.y = core.model.position
         self.pub.publish(m)
+
+    def republish(self):
+        """Send the last message again, unchanged (strict lockstep's resend of a boundary tick)."""
+        self.pub.publish(self.msg)
 
     def close(self):
         pass

@@ -20,7 +20,7 @@ from fish_core.params import ParameterError, SchoolParams
 from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_node import Param, StartupError, declare_table, run
 
-from .core import SimCore, StepGate, TickPacer, VirtualInput
+from .core import SimCore, StepGate, StrictLockstep, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
 
 PARAMETERS = (
@@ -39,6 +39,12 @@ PARAMETERS = (
           'pauses until a step arrives', 's (wall)', lo=1e-3, hi=60.0),
     Param('lockstep_slack', 0.2, 'sim time the clock may run past a boundary before it holds for the '
           'step (keep below the agent stale_timeout)', 's (sim)', lo=0.0, hi=1e4),
+    Param('strict_lockstep', False, 'with publish_clock: no wall-clock pacing at all; sim time moves to the '
+          'next step boundary only when the display has answered the agent\'s step (virtual/motion) and '
+          'every lockstep_participants has (lockstep/done): as fast as the slowest process, and '
+          'deterministic for a seed'),
+    Param('lockstep_participants', '', 'strict lockstep: comma-separated extra participants whose '
+          "lockstep/done each boundary waits for (e.g. 'protocol')"),
     Param('publish_truth', False, 'also publish sim/school_truth'),
     Param('initial_x', 0.5, 'school start x', 'viewport', lo=0.0, hi=1.0),
     Param('initial_y', 0.5, 'school start y', 'viewport', lo=0.0, hi=1.0),
@@ -75,9 +81,10 @@ class SimNode(Node):
             self._truth_pub = self.create_publisher(PointStamped, topics.SIM_SCHOOL_TRUTH, 10)
             self._truth = PointStamped()
             self._truth.header.frame_id = 'viewport'
-        self.create_subscription(PointStamped, topics.VIRTUAL_CENTROID, self._on_virtual, 10)
-
-        if d['publish_clock']:
+        if d['strict_lockstep']:
+            self._setup_strict(d)
+        elif d['publish_clock']:
+            self.create_subscription(PointStamped, topics.VIRTUAL_CENTROID, self._on_virtual, 10)
             self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, 10)
             self._clock_msg = ClockMsg()
             self.pacer = TickPacer(d['rate'], d['speedup'], time.monotonic())
@@ -102,14 +109,91 @@ class SimNode(Node):
             if d['lockstep']:
                 raise StartupError('bad parameter lockstep: needs publish_clock:=true (only the node '
                                    'that owns the clock can hold it)')
+            self.create_subscription(PointStamped, topics.VIRTUAL_CENTROID, self._on_virtual, 10)
             self._last = None
             self.timer = self.create_timer(1.0 / d['rate'], self._on_ros_tick)
         self.get_logger().info(
             f"fish_sim ready: output={d['output']} rate={d['rate']:g} Hz seed={seed} "
-            + (f"publish_clock speedup={d['speedup']:g}{' lockstep' if d['lockstep'] else ''}"
+            + ('publish_clock strict lockstep' if d['strict_lockstep'] else
+               f"publish_clock speedup={d['speedup']:g}{' lockstep' if d['lockstep'] else ''}"
                if d['publish_clock'] else
                f"clock=node (use_sim_time={self.get_parameter('use_sim_time').value})")
             + f" p_ignore={d['p_ignore']:g} theta={d['theta']:g} dt_max={d['dt_max']:g}")
+
+    # --- strict lockstep ---------------------------------------------------------------------
+    def _setup_strict(self, d):
+        from fish_core.virtual import LagMotion
+        from fish_msgs.msg import LockstepDone, VirtualMotion
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        if not d['publish_clock']:
+            raise StartupError('bad parameter strict_lockstep: needs publish_clock:=true (only the node '
+                               'that owns the clock can hold it)')
+        participants = [p.strip() for p in d['lockstep_participants'].split(',') if p.strip()]
+        try:
+            self.strict = StrictLockstep(self.core, d['lockstep_step_period'], participants)
+        except ParameterError as err:
+            raise StartupError(f'bad parameter {err}') from None
+        self._LagMotion = LagMotion
+        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, 10)
+        self._clock_msg = ClockMsg()
+        handshake = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.create_subscription(VirtualMotion, topics.VIRTUAL_MOTION, self._on_motion, handshake)
+        if participants:
+            self.create_subscription(LockstepDone, topics.LOCKSTEP_DONE, self._on_done, handshake)
+        self._queue = []              # ticks of the current stretch still to publish: (t, advance)
+        self._waiting_since = time.monotonic()
+        self._last_wait_log = 0.0
+        self._last_sent = None        # (clock msg) of the boundary tick last published, for resending
+        self._resent = 0
+        self.create_timer(0.25, self._on_strict_watchdog, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_motion(self, msg):
+        self.strict.on_motion(self._LagMotion(stamp_to_seconds(msg.header.stamp), msg.x0, msg.y0, msg.x_target,
+                                              msg.y_target, msg.inv_tau, msg.visible))
+        self._pump()
+
+    def _on_done(self, msg):
+        self.strict.on_done(msg.participant, stamp_to_seconds(msg.header.stamp))
+        self._pump()
+
+    def _pump(self):
+        """Publish every tick the handshake allows now (a whole step's worth in one go)."""
+        while True:
+            if not self._queue:
+                self._queue = self.strict.next_ticks()
+                if not self._queue:
+                    return
+                self._waiting_since = time.monotonic()
+            t, advance = self._queue[0]
+            if advance:
+                self.core.tick(self.strict.tick_motion())
+            stamp = fill_stamp(Time(), t)
+            self._clock_msg.clock = stamp
+            self._clock_pub.publish(self._clock_msg)
+            self._emit(stamp)
+            self._queue.pop(0)
+            self._last_sent = time.monotonic()
+
+    def _on_strict_watchdog(self):
+        waiting = self.strict.waiting_for()
+        if not waiting:
+            return
+        if self.strict.boundary is not None and self._last_sent is not None \
+                and time.monotonic() - self._last_sent > 0.5:
+            # nobody answered the boundary tick: its messages may have gone out before the agent (or
+            # the tracker) was there to receive them. Send the very same messages again; a second
+            # copy of a boundary changes nothing (the agent takes one step per boundary).
+            self._clock_pub.publish(self._clock_msg)
+            self.output.republish()
+            self._last_sent = time.monotonic()
+            self._resent += 1
+        silent = time.monotonic() - self._waiting_since
+        if silent > 5.0 and time.monotonic() - self._last_wait_log > 10.0:
+            self._last_wait_log = time.monotonic()
+            self.get_logger().warning(f'strict lockstep: sim time {self.core.time:g} s held for {silent:.0f} s '
+                                      f'(wall), waiting for ' + '; '.join(waiting))
 
     # --- callbacks ---------------------------------------------------------------------------
     def _now(self):

@@ -29,6 +29,8 @@ PARAMETERS = (
     Param('kernel_size', 3, 'opening structuring element (ellipse) size', 'px', lo=1, hi=31),
     Param('frame_id', 'viewport', 'frame_id of school/centroid'),
     Param('debug', False, 'publish tracker/debug_image (mask overlay)'),
+    Param('publish_empty', False, 'a frame without real fish gives a school/centroid with NaN x, y (strict '
+          'lockstep: the agent learns at once that the boundary has no observation); else nothing'),
     Param('diagnostics_period', 10.0, 'time between diagnostic summaries and between repeated frame '
           'errors', 's', lo=0.1, hi=3600.0),
 )
@@ -71,6 +73,7 @@ class TrackerNode(Node):
                 f'are {background.shape[1]}x{background.shape[0]}: pixel coordinates are rescaled before mapping')
         self.frame_id = p['frame_id']
         self.debug = bool(p['debug'])
+        self.publish_empty = bool(p['publish_empty'])
         self.period = float(p['diagnostics_period'])
         self.pub = self.create_publisher(PointStamped, topics.SCHOOL_CENTROID, 10)
         self.debug_pub = self.create_publisher(Image, topics.TRACKER_DEBUG_IMAGE, qos_profile_sensor_data) \
@@ -94,17 +97,15 @@ class TrackerNode(Node):
             self.counts['skipped'] += 1
             self.get_logger().error(f'frame skipped: {err}', throttle_duration_sec=self.period)
             return
+        if result.centroid is None and self.publish_empty:
+            self._publish(msg.header.stamp, (float('nan'), float('nan')))
         if result.centroid is None:
             self.counts['no_fish'] += 1
             self.get_logger().warning(
                 f'no real-fish pixels (foreground {result.n_foreground}, real {result.n_real}); no centroid '
                 f'({self.counts["no_fish"]} such frames so far)', throttle_duration_sec=self.period)
         else:
-            out = PointStamped()
-            out.header.stamp = msg.header.stamp
-            out.header.frame_id = self.frame_id
-            out.point.x, out.point.y = result.centroid
-            self.pub.publish(out)
+            self._publish(msg.header.stamp, result.centroid)
             self.counts['published'] += 1
         if self.debug_pub is not None:
             dbg = Image()
@@ -112,6 +113,13 @@ class TrackerNode(Node):
             fill_image(dbg, self.tracker.debug_image(frame, result))
             self.debug_pub.publish(dbg)
         self.busy += time.perf_counter() - t0
+
+    def _publish(self, stamp, xy):
+        out = PointStamped()
+        out.header.stamp = stamp
+        out.header.frame_id = self.frame_id
+        out.point.x, out.point.y = xy
+        self.pub.publish(out)
 
     def report(self):
         c = self.counts

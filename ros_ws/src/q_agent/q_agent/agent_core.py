@@ -78,6 +78,7 @@ class AgentConfig:
     dw_max: int = 2
     heuristic_lead: int = 3
     state_variant: str = 'paper'
+    strict_lockstep: bool = False
 
     def __post_init__(self):
         check_mode(self.mode)
@@ -191,6 +192,8 @@ class AgentCore:
         self._checked_boundary = None     # highest boundary already judged (taken or missed)
         self._prev: _Prev | None = None
         self._virtual = None              # (x, y, t) latest measured virtual centroid
+        self._laws = {}                   # strict lockstep: t0 -> LagMotion of the display
+        self._judged_stamp = None         # strict lockstep: stamp of the last boundary judged
         self._virtual_absent = False      # the display reports no virtual fish
         self._commanded_x = None          # absolute x of the last commanded target
         self.recent_rewards = deque(maxlen=1000)
@@ -215,6 +218,26 @@ class AgentCore:
             self._virtual = None
             return
         self._virtual = (float(x), float(y), float(t))
+
+    def on_motion(self, law):
+        """Strict lockstep: the display's virtual/motion law (it answers each step with one)."""
+        self._laws[round(law.t0, 9)] = law
+
+    def strict_ready(self):
+        """Strict lockstep: whether the display's answer to the last boundary judged (or, before the
+        first step, its start law) has arrived, so the group's position at the next boundary is known."""
+        if self._judged_stamp is None:
+            return bool(self._laws)
+        return round(self._judged_stamp, 9) in self._laws
+
+    def _law_at(self, t):
+        keys = [k for k in self._laws if k <= round(t, 9)]
+        if not keys:
+            return None
+        newest = max(keys)
+        for k in [k for k in self._laws if k < newest]:
+            del self._laws[k]           # older laws are never needed again
+        return self._laws[newest]
 
     def boundary_of(self, t):
         return boundary_index(t, self.config.step_period)
@@ -243,6 +266,8 @@ class AgentCore:
         Returns (StepRecord or None, [Missed, ...]).
         """
         if x is None or not (math.isfinite(x) and math.isfinite(y)):
+            if self.config.strict_lockstep and stamp > 0.0:
+                return None, self._strict_blind(stamp)
             return None, []
         t = stamp if stamp > 0.0 else now
         if now - t > self.config.stale_timeout:
@@ -271,12 +296,30 @@ class AgentCore:
             return None, missed
         return self._step(k, float(x), float(y), t), missed
 
+    def _strict_blind(self, t):
+        """Strict lockstep: a frame without a school (the tracker saw no real fish). On a new
+        boundary that boundary is missed, and said so (the node answers lockstep/done for it, so the
+        display and the clock move on); between boundaries it means nothing."""
+        k = self.boundary_of(t)
+        if self._checked_boundary is not None and k <= self._checked_boundary:
+            return []
+        self._checked_boundary = k
+        self._judged_stamp = t
+        if self._prev is None and self.step_count == 0:
+            return [Missed(k, t, 'no real fish seen before the first step')]
+        self.missed_total += 1
+        return [Missed(k, t, 'no real fish seen at the boundary')]
+
     # -- the step -----------------------------------------------------------------------------------
     def _virtual_state(self, t):
         """(w_virtual, x_virtual, y_virtual, valid) in the current frame; x/y = measured or NaN."""
         W, d = self.params.num_cells, self.direction
         meas = None
-        if self._virtual is not None and t - self._virtual[2] <= self.config.virtual_timeout:
+        if self.config.strict_lockstep:
+            law = self._law_at(t)
+            if law is not None and law.visible:
+                meas = law.position_at(t)       # the display's exact position at the boundary
+        elif self._virtual is not None and t - self._virtual[2] <= self.config.virtual_timeout:
             meas = self._virtual
         xv, yv = (meas[0], meas[1]) if meas is not None else (NAN, NAN)
         if self.config.virtual_state_source == 'measured':
@@ -370,6 +413,7 @@ class AgentCore:
             state_valid=state_valid)
         self._prev = _Prev(k, mode, d, state, ai, state_valid, x)
         self._last_boundary = k
+        self._judged_stamp = t
         self.step_count += 1
         self.episode_step += 1
         self.steps_since_switch += 1

@@ -18,7 +18,7 @@ from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from std_msgs.msg import Float32, Int8
 
@@ -75,6 +75,9 @@ PARAMETERS = (
           lo=-1, hi=2 ** 62),
     Param('log_every', 100, 'log a one-line summary every this many steps (0 = never)', 'steps',
           lo=0, hi=BIG, read_only=False),
+    Param('strict_lockstep', False, "with fish_sim strict_lockstep: w_virtual from the display's "
+          'virtual/motion law at the boundary itself, a step waits for that law, and a boundary without '
+          'a school is answered on lockstep/done'),
 )
 
 
@@ -89,7 +92,8 @@ class AgentNode(Node):
                 stale_timeout=values['stale_timeout'], virtual_timeout=values['virtual_timeout'],
                 virtual_state_source=values['virtual_state_source'], gamma=values['gamma'],
                 alpha=values['alpha'], num_cells=values['num_cells'], dw_max=values['dw_max'],
-                heuristic_lead=values['heuristic_lead'], state_variant=values['state_variant'])
+                heuristic_lead=values['heuristic_lead'], state_variant=values['state_variant'],
+                strict_lockstep=values['strict_lockstep'])
         except ParameterError as exc:
             raise StartupError(f'bad parameter {exc}') from None
         rng = np.random.default_rng(None if values['seed'] < 0 else values['seed'])
@@ -111,9 +115,17 @@ class AgentNode(Node):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_action = self.create_publisher(Int8, topics.AGENT_ACTION, reliable)
         self.pub_reward = self.create_publisher(Float32, topics.AGENT_REWARD, reliable)
-        self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, reliable)
+        # strict lockstep: a step must reach the display even if it subscribed late (its answer holds
+        # the clock), so the last steps are kept for late joiners
+        step_qos = reliable if not values['strict_lockstep'] else QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, step_qos)
         self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)
-        self.create_subscription(PointStamped, topics.VIRTUAL_CENTROID, self._on_virtual, reliable)
+        self._deferred = []         # strict lockstep: centroids waiting for the display's law, in order
+        if self.config.strict_lockstep:
+            self._setup_strict()
+        else:
+            self.create_subscription(PointStamped, topics.VIRTUAL_CENTROID, self._on_virtual, reliable)
         self.create_service(SetMode, '~/set_mode', self._on_set_mode)
         self.create_timer(self.config.step_period / 4.0, self._on_tick)      # ROS clock (sim time aware)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -139,7 +151,29 @@ class AgentNode(Node):
         t = stamp_to_seconds(msg.header.stamp) or self._now()
         self.core.on_virtual(msg.point.x, msg.point.y, t)
 
+    def _setup_strict(self):
+        from fish_core.virtual import LagMotion
+        from fish_msgs.msg import LockstepDone, VirtualMotion
+
+        handshake = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._LagMotion, self._Done = LagMotion, LockstepDone
+        self.create_subscription(VirtualMotion, topics.VIRTUAL_MOTION, self._on_motion, handshake)
+        self.pub_done = self.create_publisher(LockstepDone, topics.LOCKSTEP_DONE, handshake)
+
+    def _on_motion(self, msg):
+        self.core.on_motion(self._LagMotion(stamp_to_seconds(msg.header.stamp), msg.x0, msg.y0, msg.x_target,
+                                            msg.y_target, msg.inv_tau, msg.visible))
+        while self._deferred and self.core.strict_ready():
+            self._take_centroid(self._deferred.pop(0))
+
     def _on_centroid(self, msg):
+        if self.config.strict_lockstep and (self._deferred or not self.core.strict_ready()):
+            self._deferred.append(msg)    # the display's law for the last boundary is still on its way
+            return
+        self._take_centroid(msg)
+
+    def _take_centroid(self, msg):
         self._last_centroid_wall = time.monotonic()
         resets = self.core.clock_resets
         rec, missed = self.core.on_centroid(msg.point.x, msg.point.y, stamp_to_seconds(msg.header.stamp), self._now())
@@ -148,6 +182,11 @@ class AgentNode(Node):
                                       'no learning across the jump')
         if missed:
             self._report_missed(missed)
+            if self.config.strict_lockstep:
+                for m in missed:
+                    done = self._Done(participant='agent')
+                    done.header.stamp = msg.header.stamp
+                    self.pub_done.publish(done)
         if rec is None:
             return
         if rec.publish_action:

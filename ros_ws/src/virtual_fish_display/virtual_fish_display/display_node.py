@@ -15,11 +15,11 @@ from std_msgs.msg import Int8
 from fish_core import topics
 from fish_core.calibration import CalibrationError, load_calibration
 from fish_core.paths import default_calibration_path
-from fish_core.timing import stamp_to_seconds
+from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_msgs.msg import AgentStep
 from fish_node import Param, StartupError, declare_table, run
 
-from .group import DEFAULT_OFFSETS, VirtualGroup
+from .group import DEFAULT_OFFSETS, LockstepMotion, VirtualGroup
 from .renderer import STIMULI, Renderer, RenderError, load_sprite
 
 OUTPUTS = ('window', 'headless', 'none')
@@ -48,6 +48,8 @@ PARAMETERS = (
     Param('background_color', [220, 230, 240], 'uniform background, R G B', '0..255', lo=0, hi=255),
     Param('stimulus_color', [40, 40, 40], 'colour of silhouette/dots/stripes, R G B', '0..255', lo=0, hi=255),
     Param('calibration', '', "calibration file with e, f, g, h ('' = $FISHRIG_ROOT/config/calibration.yaml)"),
+    Param('strict_lockstep', False, "with fish_sim strict_lockstep: one frame per /clock tick, each agent/step "
+          "applied at its own stamp (the commanded target point) and answered on virtual/motion"),
 )
 
 
@@ -92,11 +94,15 @@ class DisplayNode(Node):
         self._msg = PointStamped()
         self._msg.header.frame_id = 'viewport'
         self.pub = self.create_publisher(PointStamped, topics.VIRTUAL_CENTROID, 10)
-        self.create_subscription(Int8, topics.AGENT_ACTION, self._on_action, 10)
-        self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_school, 10)
-        self.create_subscription(AgentStep, topics.AGENT_STEP, self._on_step, 10)
         self.frames = 0
-        self.timer = self.create_timer(1.0 / p['frame_rate'], self._on_frame)
+        self.lockstep = None
+        if p['strict_lockstep']:
+            self._setup_strict()
+        else:
+            self.create_subscription(Int8, topics.AGENT_ACTION, self._on_action, 10)
+            self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_school, 10)
+            self.create_subscription(AgentStep, topics.AGENT_STEP, self._on_step, 10)
+            self.timer = self.create_timer(1.0 / p['frame_rate'], self._on_frame)
         self.get_logger().info(
             f"virtual_fish_display ready: output={self.output} frame_rate={p['frame_rate']:g} Hz "
             f"inv_tau_virtual={p['inv_tau_virtual']:g} 1/s W={p['num_cells']} fish={len(self.group.offsets)} "
@@ -162,10 +168,57 @@ class DisplayNode(Node):
             self._step_stamp = t
             self.visible = msg.mode != NO_STIMULUS
 
+    # --- strict lockstep -----------------------------------------------------------------------
+    def _setup_strict(self):
+        from fish_msgs.msg import LockstepDone, VirtualMotion
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        self.lockstep = LockstepMotion(self.group)
+        self._motion_msg = VirtualMotion()
+        self._motion_msg.header.frame_id = 'viewport'
+        handshake = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.motion_pub = self.create_publisher(VirtualMotion, topics.VIRTUAL_MOTION, handshake)
+        self.create_subscription(AgentStep, topics.AGENT_STEP, self._on_strict_step, handshake)
+        self.create_subscription(LockstepDone, topics.LOCKSTEP_DONE, self._on_strict_done, handshake)
+        self.create_subscription(Clock, topics.CLOCK, self._on_clock, 100)
+        self._publish_motion(self.lockstep.law)          # the start: where the group is, shown
+
+    def _publish_motion(self, law):
+        m = self._motion_msg
+        fill_stamp(m.header.stamp, law.t0)
+        m.visible = law.visible
+        m.x0, m.y0, m.x_target, m.y_target, m.inv_tau = law.x0, law.y0, law.tx, law.ty, law.inv_tau
+        self.motion_pub.publish(m)
+
+    def _on_strict_step(self, msg):
+        t = stamp_to_seconds(msg.header.stamp)
+        if 0.0 < t <= self.lockstep.law.t0:
+            # a step answered already (kept for late joiners, or sent again): answer it again, unchanged
+            self._publish_motion(self.lockstep.law)
+            return
+        shown = msg.mode != NO_STIMULUS
+        law = self.lockstep.on_step(t, shown, msg.x_target, msg.y_target)
+        self.visible = law.visible
+        self._publish_motion(law)
+
+    def _on_strict_done(self, msg):
+        t = stamp_to_seconds(msg.header.stamp)
+        if msg.participant == 'agent' and t > self.lockstep.law.t0:   # a boundary the agent could not step on
+            self._publish_motion(self.lockstep.on_missed(t))
+
+    def _on_clock(self, msg):
+        t = stamp_to_seconds(msg.clock)
+        self._draw(self.lockstep.position(t), msg.clock)
+
+    # --- frames -----------------------------------------------------------------------------
     def _on_frame(self):
         now = self.get_clock().now()
-        x, y = self.group.advance_to(now.nanoseconds * 1e-9)
-        stamp = now.to_msg()
+        self._draw(self.group.advance_to(now.nanoseconds * 1e-9), now.to_msg())
+
+    def _draw(self, xy, stamp):
+        x, y = xy
         if self.visible:
             m = self._msg
             m.header.stamp = stamp

@@ -19,6 +19,7 @@ import numpy as np
 from fish_core.cells import cell_centre_x, cell_of, target_cell
 from fish_core.lag import lag_factor
 from fish_core.params import ParameterError, check_int, check_positive
+from fish_core.virtual import LagMotion
 
 #: Default arrangement of the 4 fish (viewport units: x in widths, y in heights) around the centroid,
 #: facing right: a loose diamond with a leader ahead, two flankers and one trailing fish, as in the
@@ -112,3 +113,42 @@ class VirtualGroup:
         out[:, 0] += self.x
         out[:, 1] += self.y
         return out
+
+
+class LockstepMotion:
+    """The display's side of strict lockstep (no rclpy): the virtual group's motion as a
+    :class:`fish_core.virtual.LagMotion` law that changes only at the agent's steps.
+
+    Each step (stamp t, mode, and the target point the agent commanded) re-bases the law at t: the
+    group continues from its exact closed-form position at t towards the new target (no_stimulus:
+    hidden, the target unchanged); a boundary without a step re-bases it unchanged. The returned law
+    is what the display publishes on virtual/motion, and ``position(t)`` is where the group is drawn
+    at any tick: the sim, the agent and the display evaluate the same closed form."""
+
+    def __init__(self, group: VirtualGroup):
+        self.group = group
+        self.law = LagMotion(0.0, group.x, group.y, group.x, group.y, group.inv_tau, True)
+
+    def on_step(self, t, shown, x_target=float('nan'), y_target=float('nan')):
+        target = (x_target, y_target) if shown and math.isfinite(x_target) and math.isfinite(y_target) else None
+        self.position(t)
+        self.law = self.law.rebased(t, target, shown)
+        if target is not None:
+            self.group.set_target(*target)           # heading of the drawn fish
+            self.group.w_target = cell_of(target[0], 1, self.group.num_cells)
+        return self.law
+
+    def on_missed(self, t):
+        self.law = self.law.rebased(t)
+        return self.law
+
+    def position(self, t):
+        """(x, y) at sim time t (the group object is kept in step, for drawing)."""
+        g = self.group
+        g.x, g.y = self.law.position_at(t)
+        g.t = t
+        return g.x, g.y
+
+    @property
+    def visible(self):
+        return self.law.visible
