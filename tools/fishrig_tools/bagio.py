@@ -629,3 +629,106 @@ def _scan_sqlite(file, wanted):
             conn.close()
     out.truncated = False
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Streaming (tools/play)
+# --------------------------------------------------------------------------------------------
+
+def qos_dicts(offered) -> list[dict]:
+    """The offered QoS profiles stored with a topic (rosbags Qos list, or the YAML string of a
+    salvaged MCAP channel / sqlite3 row) as plain dicts (keys as adapt_qos)."""
+    if not offered:
+        return []
+    if isinstance(offered, str):
+        from rosbags.rosbag2.metadata import parse_qos
+        try:
+            offered = parse_qos(offered)
+        except Exception:   # noqa: BLE001 - unreadable profile: treated as unknown
+            return []
+
+    def name(value):
+        return getattr(value, 'name', str(value)).lower()
+
+    def dur(value):
+        return (int(getattr(value, 'sec', 0)), int(getattr(value, 'nsec', 0)))
+
+    return [{'history': name(q.history), 'depth': int(q.depth), 'reliability': name(q.reliability),
+             'durability': name(q.durability), 'deadline': dur(q.deadline), 'lifespan': dur(q.lifespan),
+             'liveliness': name(q.liveliness), 'liveliness_lease_duration': dur(q.liveliness_lease_duration),
+             'avoid_ros_namespace_conventions': bool(q.avoid_ros_namespace_conventions)} for q in offered]
+
+
+class BagStream:
+    """A bag's connections and its messages in stamp order, streamed (for playback).
+
+    A complete bag (metadata.yaml readable by rosbags) is streamed from the file each pass, so an
+    image bag needs no more memory than a chunk. A bag cut short (no metadata.yaml, or a storage
+    file rosbags cannot read) is salvaged by read_bag's scan into memory once (note says so) and
+    served from there on every pass.
+    """
+
+    def __init__(self, path, topics=None):
+        self.path = Path(path)
+        self.wanted = None if topics is None else set(topics)
+        self._salvaged = None
+        self.info = None
+        if self.path.is_dir() and (self.path / 'metadata.yaml').is_file():
+            try:
+                self.info = self._complete_info()
+            except BagError:
+                raise
+            except Exception:   # noqa: BLE001 - cut or damaged: salvage below
+                self.info = None
+        if self.info is None:
+            self._salvage()
+
+    @property
+    def truncated(self):
+        return self.info.truncated
+
+    @property
+    def note(self):
+        return self.info.note
+
+    def _complete_info(self):
+        from rosbags.rosbag2 import Reader
+        with Reader(self.path) as reader:
+            conns = [ConnInfo(c.topic, c.msgtype, c.msgdef.data, c.msgdef.format, c.digest, c.msgcount,
+                              getattr(c.ext, 'offered_qos_profiles', '')) for c in reader.connections]
+            meta = getattr(getattr(reader, 'storage', None), 'metadata', None)
+            out = BagContents(path=self.path, storage=_storage_name(self.path), connections=conns,
+                              custom_data=dict(getattr(meta, 'custom', None) or {}))
+            out.message_count = reader.message_count
+            if reader.message_count:
+                out.start_ns, out.end_ns = reader.start_time, reader.end_time - 1
+        return out
+
+    def _salvage(self):
+        bag = read_bag(self.path, self.wanted)
+        import heapq
+        per_topic = [[(s, t, raw) for s, raw in sorted(msgs, key=lambda m: m[0])]
+                     for t, msgs in bag.messages.items()]
+        self._salvaged = list(heapq.merge(*per_topic, key=lambda m: m[0]))
+        bag.messages = {}
+        self.info = bag
+
+    def stamps(self, topics=None):
+        """(first, last) stamp over the given topics (None: all messages of the bag)."""
+        return self.info.start_ns, self.info.end_ns
+
+    def messages(self, topics=None, start_ns=None):
+        """Yield (topic, stamp_ns, raw bytes) in stamp order, from start_ns on."""
+        keep = set(topics) if topics is not None else self.wanted
+        if self._salvaged is not None:
+            for stamp, topic, raw in self._salvaged:
+                if (keep is None or topic in keep) and (start_ns is None or stamp >= start_ns):
+                    yield topic, stamp, raw
+            return
+        from rosbags.rosbag2 import Reader
+        with Reader(self.path) as reader:
+            select = [c for c in reader.connections if keep is None or c.topic in keep]
+            if not select:
+                return
+            for conn, stamp, raw in reader.messages(connections=select, start=start_ns):
+                yield conn.topic, stamp, bytes(raw)

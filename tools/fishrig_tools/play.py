@@ -1,0 +1,342 @@
+"""Republish a rosbag2 bag's topics into the ROS graph (as `ros2 bag play`), from MCAP or sqlite3.
+
+  tools/play runs/protocol/learned                             # at recorded speed, recorded QoS
+  tools/play bags/run1 --rate 10 --clock                       # 10x, with /clock from the bag's stamps
+  tools/play bags/cam --topics /camera/image_raw --loop        # one topic, over and over
+  tools/play bags/run1 --namespace tank2 --remap /school/centroid:=old/centroid --start-offset 60
+
+Each topic is published with the QoS its publishers offered when it was recorded (offered_qos_profiles
+in the bag), at the recorded spacing divided by --rate, in stamp (log time) order. --clock publishes
+rosgraph_msgs/Clock on /clock at HZ (default 100) with the bag time being played, so nodes started with
+use_sim_time (and `tools/record --use-sim-time`) follow the bag's clock. A bag cut short by a kill
+(no metadata.yaml, truncated MCAP, uncommitted sqlite3 journal) is played up to its last readable
+message, with a note. Ctrl-C stops at once (exit 0) and prints what was played.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+
+from . import bagio, playsched
+
+# topics no graph node subscribes to by itself: --wait-for-subscribers does not wait for them
+BOOKKEEPING_TOPICS = (bagio.RUN_INFO_TOPIC, '/rosout', '/parameter_events')
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog='tools/play', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('bag', metavar='BAG_DIR', help='bag folder (or a lone .mcap / .db3 file)')
+    p.add_argument('--rate', type=float, default=1.0, help='playback speed factor (default 1 = recorded speed)')
+    p.add_argument('--loop', action='store_true', help='start again from the beginning at the end (until Ctrl-C)')
+    p.add_argument('--clock', type=float, nargs='?', const=100.0, default=None, metavar='HZ',
+                   help='publish /clock from the bag stamps at HZ (default 100 when given); a /clock '
+                        'recorded in the bag is then not played')
+    p.add_argument('--topics', nargs='+', default=None, metavar='TOPIC', help='play only these bag topics')
+    p.add_argument('--exclude', default=None, metavar='REGEX', help='do not play bag topics matching REGEX')
+    p.add_argument('--remap', action='append', default=[], metavar='FROM:=TO',
+                   help='publish bag topic FROM as TO (repeatable; TO relative = under --namespace)')
+    p.add_argument('--namespace', default='/', metavar='NS',
+                   help='publish every bag topic under NS (/agent/step -> /NS/agent/step; /clock stays)')
+    p.add_argument('--start-offset', type=float, default=0.0, metavar='S',
+                   help='start S bag seconds after the first message (default 0)')
+    p.add_argument('--delay', type=float, default=0.0, metavar='S',
+                   help='wall seconds between creating the publishers and the first message (default 0)')
+    p.add_argument('--wait-for-subscribers', type=float, default=None, nargs='?', const=30.0, metavar='TIMEOUT',
+                   help='before playing, wait (up to TIMEOUT s, default 30) until every played topic has a '
+                        'subscriber (e.g. a recorder or the node under test); /fishrig/run_info, /rosout '
+                        'and /parameter_events are not waited for')
+    p.add_argument('--summary-json', default=None, metavar='FILE', help='also write the summary as JSON')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    return p
+
+
+def check_args(args):
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        raise playsched.PlayUsageError(f'--rate must be a finite number > 0, got {args.rate:g}')
+    if args.clock is not None and not (0 < args.clock <= 10_000):
+        raise playsched.PlayUsageError(f'--clock HZ must be in (0, 10000], got {args.clock:g}')
+    if args.delay < 0 or not math.isfinite(args.delay):
+        raise playsched.PlayUsageError('--delay must be >= 0')
+    if args.wait_for_subscribers is not None and args.wait_for_subscribers <= 0:
+        raise playsched.PlayUsageError('--wait-for-subscribers TIMEOUT must be > 0')
+
+
+def message_class(msgtype):
+    from .record import message_class as load
+    return load(msgtype)
+
+
+def qos_profile(q):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(q['depth']),
+                      reliability=ReliabilityPolicy.RELIABLE if q['reliability'] == 'reliable'
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if q['durability'] == 'transient_local'
+                      else DurabilityPolicy.VOLATILE)
+
+
+class Player:
+    """Publishes a BagStream on a Schedule from the calling thread (ROS spun in a helper thread)."""
+
+    def __init__(self, node, stream, plan, schedule, clock_hz=None, log=print):
+        self.node = node
+        self.stream = stream
+        self.plan = plan                  # bag topic -> {'out', 'type', 'qos', 'count'}
+        self.sched = schedule
+        self.clock_hz = clock_hz
+        self.log = log
+        self.pubs = {}
+        self.clock_pub = None
+        self.counts = {t: 0 for t in plan}
+        self.errors = []                  # lateness of each publish, s
+        self.t0 = None
+        self.last_due = 0.0
+        self.last_pub_wall = 0.0
+        self.played_ns = 0                # bag time covered so far, over all passes
+        self.passes = 0
+        self.stopped = False
+
+    def create_publishers(self):
+        for topic, p in self.plan.items():
+            self.pubs[topic] = self.node.create_publisher(message_class(p['type']), p['out'], qos_profile(p['qos']))
+        if self.clock_hz:
+            from rosgraph_msgs.msg import Clock
+            self._Clock = Clock
+            self.clock_pub = self.node.create_publisher(Clock, playsched.CLOCK_TOPIC, 10)
+
+    def publish_clock(self, ns):
+        from builtin_interfaces.msg import Time
+        self.clock_pub.publish(self._Clock(clock=Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))))
+
+    def wait_for_subscribers(self, timeout, ok):
+        deadline = time.monotonic() + timeout
+        next_clock = 0.0
+        while ok():
+            missing = [t for t, pub in self.pubs.items()
+                       if t not in BOOKKEEPING_TOPICS and pub.get_subscription_count() < 1]
+            if not missing:
+                time.sleep(0.3)            # let the readers' side of the match settle (as testpub)
+                return []
+            if time.monotonic() > deadline:
+                return missing
+            if self.clock_pub is not None and time.monotonic() >= next_clock:
+                self.publish_clock(self.sched.start_ns)
+                next_clock = time.monotonic() + 1.0 / self.clock_hz
+            time.sleep(0.02)
+        return []
+
+    def hold(self, seconds, ok):
+        end = time.monotonic() + seconds
+        while ok() and time.monotonic() < end:
+            if self.clock_pub is not None:
+                self.publish_clock(self.sched.start_ns)
+            time.sleep(min(0.01, max(0.0, end - time.monotonic())) if self.clock_pub else
+                       max(0.0, min(0.1, end - time.monotonic())))
+
+    def _sleep_until(self, due, ok):
+        """Sleep until wall offset `due` (s since t0), publishing /clock on the way."""
+        period = 1.0 / self.clock_hz if self.clock_hz else None
+        while ok():
+            now = time.monotonic() - self.t0
+            if period is not None and now >= self._next_clock:
+                self.publish_clock(self.sched.bag_time(now))
+                self._next_clock += period
+                if self._next_clock < now:          # fell behind (a slow publish): do not burst
+                    self._next_clock = now + period
+            if now >= due:
+                return
+            wake = due if period is None else min(due, self._next_clock)
+            time.sleep(max(0.0, wake - now))
+
+    def run(self, ok, progress=None):
+        self.t0 = time.monotonic()
+        self._next_clock = 0.0
+        topics = list(self.plan)
+        while ok():
+            for topic, stamp, raw in self.stream.messages(topics, self.sched.start_ns):
+                if not ok():
+                    break
+                due = self.sched.due(stamp, self.passes)
+                self._sleep_until(due, ok)
+                if not ok():
+                    break
+                self.pubs[topic].publish(raw)
+                now = time.monotonic() - self.t0
+                self.errors.append(now - due)
+                self.counts[topic] += 1
+                self.last_due, self.last_pub_wall = due, now
+                self.played_ns = self.passes * self.sched.span_ns + (stamp - self.sched.start_ns)
+                if progress is not None:
+                    progress.update(1)
+            else:
+                self.passes += 1
+                if not self.sched.loop:
+                    # the last /clock is the bag's end (a clock-driven node sees the full span)
+                    if self.clock_pub is not None and ok():
+                        self._sleep_until(self.sched.period_s, ok)
+                        self.publish_clock(self.sched.end_ns)
+                    return
+                if progress is not None:
+                    progress.reset()
+                continue
+            return
+
+    def summary(self):
+        s = playsched.timing_summary(self.errors, self.played_ns, self.last_pub_wall)
+        s.update({'passes': self.passes, 'rate': self.sched.rate, 'counts': dict(self.counts),
+                  'bag_seconds_played': self.played_ns * 1e-9})
+        return s
+
+
+def make_plan(stream, args, remaps, namespace, log):
+    info = stream.info
+    types = info.topics()
+    selected = playsched.select_topics(types, args.topics, args.exclude)
+    plan = {}
+    for topic in selected:
+        if topic == playsched.CLOCK_TOPIC and args.clock is not None:
+            log(f'play: not playing the bag\'s own {topic}: --clock publishes it from the bag stamps')
+            continue
+        msgtype = types[topic]
+        try:
+            message_class(msgtype)
+        except (ImportError, AttributeError, ValueError):
+            log(f'play: skipping {topic}: type {msgtype} has no Python type support installed')
+            continue
+        conn = next(c for c in info.connections if c.topic == topic)
+        plan[topic] = {'out': playsched.output_name(topic, remaps, namespace), 'type': msgtype,
+                       'qos': playsched.replay_qos(bagio.qos_dicts(conn.offered_qos)), 'count': conn.count}
+    outs = [p['out'] for p in plan.values()]
+    dup = sorted({o for o in outs if outs.count(o) > 1})
+    if dup:
+        raise playsched.PlayUsageError(f'--remap/--namespace map several bag topics onto {", ".join(dup)}')
+    if args.clock is not None and playsched.CLOCK_TOPIC in outs:
+        raise playsched.PlayUsageError('--clock: a bag topic is remapped onto /clock')
+    return plan
+
+
+def print_summary(bag, plan, summary, interrupted, out=print):
+    how = 'stopped (Ctrl-C)' if interrupted else 'done'
+    out(f'play: {how}: {summary["messages"]} messages from {bag} in {summary["wall_s"]:.1f} s wall '
+        f'({summary["bag_seconds_played"]:.1f} bag s, {summary["passes"]} pass(es)); '
+        f'achieved rate {summary["achieved_rate"]:.3f}x of {summary["rate"]:g}x requested; '
+        f'lateness p50 {summary["error_p50_ms"]:.2f} ms, p99 {summary["error_p99_ms"]:.2f} ms, '
+        f'max {summary["error_max_ms"]:.2f} ms')
+    width = max([len(t) for t in plan] + [5])
+    for topic in sorted(plan):
+        arrow = f' -> {plan[topic]["out"]}' if plan[topic]['out'] != topic else ''
+        q = plan[topic]['qos']
+        out(f'  {topic:<{width}}  {summary["counts"].get(topic, 0):>8}  {plan[topic]["type"]}  '
+            f'[{q["reliability"]}/{q["durability"]}/{q["depth"]}]{arrow}')
+
+
+def main(argv=None) -> int:
+    raw_argv = list(sys.argv[1:] if argv is None else argv)
+    # only what follows --ros-args goes to ROS (a FROM:=TO of --remap is ours, not a legacy ROS remap)
+    cut = raw_argv.index('--ros-args') if '--ros-args' in raw_argv else len(raw_argv)
+    ros_argv = raw_argv[cut:]
+    args = build_parser().parse_args(raw_argv[:cut])
+
+    def err(msg):
+        print(f'play: {msg}', file=sys.stderr, flush=True)
+
+    try:
+        check_args(args)
+        remaps = playsched.parse_remaps(args.remap)
+        namespace = playsched.check_namespace(args.namespace)
+        stream = bagio.BagStream(args.bag)
+        if stream.truncated:
+            err(stream.note)
+        if not stream.info.message_count or stream.info.start_ns is None:
+            err(f'{args.bag}: the bag holds no messages')
+            return 2
+        plan = make_plan(stream, args, remaps, namespace, err)
+        if not plan and args.clock is None:
+            err('nothing to play (no topic left after --topics / --exclude)')
+            return 2
+        sched = playsched.Schedule.for_bag(stream.info.start_ns, stream.info.end_ns, args.rate,
+                                           args.start_offset, args.loop)
+    except (playsched.PlayUsageError, bagio.BagError) as e:
+        err(str(e))
+        return 2
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=['play'] + ros_argv)
+    node = None
+    player = None
+    interrupted = False
+    rc = 0
+    spinner = None
+    progress = None
+    try:
+        node = rclpy.create_node('fishrig_play', namespace=namespace)
+        player = Player(node, stream, plan, sched, args.clock)
+        player.create_publishers()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+
+        def spin():
+            try:
+                executor.spin()
+            except (ExternalShutdownException, KeyboardInterrupt):
+                pass
+            except Exception:   # noqa: BLE001 - the context went away under it at shutdown
+                if rclpy.ok():
+                    raise
+        spinner = threading.Thread(target=spin, name='play-spin', daemon=True)
+        spinner.start()
+        ok = rclpy.ok
+        print(f'play: playing {args.bag} ({stream.info.storage}, {len(plan)} topics, '
+              f'{(sched.end_ns - sched.start_ns) * 1e-9:.1f} bag s at {args.rate:g}x'
+              f'{", looping" if args.loop else ""}{", publishing /clock" if args.clock else ""})', flush=True)
+        if args.wait_for_subscribers:
+            missing = player.wait_for_subscribers(args.wait_for_subscribers, ok)
+            if missing:
+                err(f'no subscriber within {args.wait_for_subscribers:g} s on: {", ".join(missing)}; playing anyway')
+        if args.delay:
+            player.hold(args.delay, ok)
+        if not args.no_progress:
+            from tqdm import tqdm
+            total = sum(p['count'] for p in plan.values()) if not args.start_offset else None
+            progress = tqdm(total=total, desc='play', unit='msg', file=sys.stderr, dynamic_ncols=True,
+                            mininterval=0.2 if sys.stderr.isatty() else 15.0)
+        player.run(ok, progress)
+        interrupted = not rclpy.ok()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        interrupted = True
+    except Exception as e:   # noqa: BLE001 - a publish racing Ctrl-C is a stop, anything else a failure
+        if rclpy.ok():
+            err(f'failed: {type(e).__name__}: {e}')
+            rc = 1
+        else:
+            interrupted = True
+    finally:
+        if progress is not None:
+            progress.close()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        if spinner is not None:
+            spinner.join(2.0)
+    if player is not None:
+        summary = player.summary()
+        print_summary(args.bag, plan, summary, interrupted)
+        if args.summary_json:
+            summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in summary.items()}
+            summary.update({'bag': str(args.bag), 'interrupted': interrupted, 'truncated': stream.truncated,
+                            'topics': {t: {k: v for k, v in p.items()} for t, p in plan.items()}})
+            Path(args.summary_json).write_text(json.dumps(summary, indent=2))
+    return rc
+
+
+if __name__ == '__main__':
+    sys.exit(main())
