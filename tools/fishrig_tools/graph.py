@@ -343,6 +343,8 @@ def main(argv=None):
     parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NODE.PARAM=VALUE',
                         help='override a node parameter (repeatable; VALUE read as YAML); use_sim_time=BOOL')
     parser.add_argument('--record', metavar='DIR', help='also run tools/record --out DIR')
+    parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None, metavar='PORT',
+                        help='also run fish_foxglove foxglove_node on ws://127.0.0.1:PORT (default 8765)')
     parser.add_argument('--without', action='append', default=[], metavar='NODE', help='do not start NODE')
     parser.add_argument('--duration', type=float, default=0.0, help='stop after this many wall seconds (0 = Ctrl-C)')
     parser.add_argument('--stop-timeout', type=float, default=10.0,
@@ -380,6 +382,11 @@ def main(argv=None):
         signal.signal(signal.SIGINT, lambda *_: stop.set())
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         handle = start_graph(args.config, args.overrides, args.record, exclude=args.without)
+        if args.foxglove is not None:   # Foxglove live next to the graph (fish_foxglove README)
+            fox = {'name': 'foxglove', 'package': 'fish_foxglove', 'executable': 'foxglove_node', 'args': [],
+                   'parameters': {'port': args.foxglove}}
+            cmd = node_command(fox, write_params_file(handle._tmp.name, fox, handle.config['use_sim_time']))
+            handle.processes['foxglove'] = GraphProcess('foxglove', cmd, _default_log, 20, handle.config['env'])
     except GraphError as err:
         print(f'tools/graph: {err}', file=sys.stderr)
         return 1
