@@ -210,7 +210,7 @@ class BagWriter:
     (McapWriter.close_chunk/bio, Sqlite3Writer.conn), pinned in requirements/constraints.txt.
     """
 
-    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None):
+    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None, compression='none'):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.path = Path(path)
@@ -223,7 +223,14 @@ class BagWriter:
         self.store = store or project_typestore()
         self.flush_period = float(flush_period)
         self.lock = threading.Lock()
+        if compression not in ('none', 'zstd') or (compression == 'zstd' and storage != 'mcap'):
+            raise BagError(f'compression {compression!r}: only none, or zstd with mcap (chunk compression)')
         self.writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        if compression == 'zstd':
+            # MCAP chunks compressed with zstd (rosbag2's storage-level compression, as its zstd presets);
+            # each flush still closes a whole chunk, so a hard kill keeps every flushed one readable
+            from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+            self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.writer.open()
         self.connections = {}           # topic -> rosbags Connection
         self.counts = {}                # topic -> messages written

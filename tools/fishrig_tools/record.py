@@ -162,6 +162,8 @@ def build_parser():
     p.add_argument('--images', action='store_true', help='also record sensor_msgs/Image topics (default: not)')
     p.add_argument('--exclude', default=None, metavar='REGEX', help='do not record topics matching REGEX')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap', help='storage plugin (default mcap)')
+    p.add_argument('--compression', choices=('none', 'zstd'), default='none',
+                   help='MCAP chunk compression (default none; zstd: smaller files, every MCAP reader opens them)')
     p.add_argument('--duration', type=float, default=0.0, help='stop after this many seconds (wall clock; 0 = until Ctrl-C)')
     p.add_argument('--label', default='', help='free text stored with the run (e.g. tank, fish, operator)')
     p.add_argument('--use-sim-time', action='store_true', help='stamp messages with /clock time')
@@ -192,7 +194,11 @@ def main(argv=None) -> int:
     if out.exists():
         print(f'record: {out} exists already, not overwriting', file=sys.stderr)
         return 2
-    thread = WriterThread(lambda: bagio.BagWriter(out, storage=args.storage, flush_period=args.flush_period))
+    if args.compression != 'none' and args.storage != 'mcap':
+        print('record: --compression zstd needs --storage mcap', file=sys.stderr)
+        return 2
+    thread = WriterThread(lambda: bagio.BagWriter(out, storage=args.storage, flush_period=args.flush_period,
+                                                  compression=args.compression))
     thread.start()
     thread.ready.wait()
     if thread.error is not None:
