@@ -160,7 +160,7 @@ class Player:
         self._next_clock = 0.0
         topics = list(self.plan)
         while ok():
-            for topic, stamp, raw in self.stream.messages(topics, self.sched.start_ns):
+            for topic, stamp, raw in prefetch(self.stream.messages(topics, self.sched.start_ns), ok):
                 if not ok():
                     break
                 due = self.sched.due(stamp, self.passes)
@@ -193,6 +193,57 @@ class Player:
         s.update({'passes': self.passes, 'rate': self.sched.rate, 'counts': dict(self.counts),
                   'bag_seconds_played': self.played_ns * 1e-9})
         return s
+
+
+def prefetch(messages, ok, depth=64, max_bytes=256 << 20):
+    """Read the bag in a helper thread, up to `depth` messages (and `max_bytes`) ahead, so disk reads
+    and chunk decompression never delay a publish."""
+    import queue
+    q = queue.Queue(maxsize=depth)
+    done = object()
+    budget = threading.Semaphore(max(1, max_bytes >> 20))     # in MiB
+    error = []
+
+    def reader():
+        try:
+            for item in messages:
+                mib = max(1, len(item[2]) >> 20)
+                for _ in range(mib):
+                    budget.acquire()
+                while ok():
+                    try:
+                        q.put((item, mib), timeout=0.2)
+                        break
+                    except queue.Full:
+                        continue
+                else:
+                    return
+        except Exception as err:   # noqa: BLE001 - handed to the caller
+            error.append(err)
+        finally:
+            while True:
+                try:
+                    q.put((done, 0), timeout=0.2)
+                    return
+                except queue.Full:
+                    if not ok():
+                        return
+    thread = threading.Thread(target=reader, name='play-read', daemon=True)
+    thread.start()
+    while True:
+        try:
+            item, mib = q.get(timeout=0.2)
+        except queue.Empty:
+            if not ok():
+                return
+            continue
+        if item is done:
+            if error:
+                raise error[0]
+            return
+        for _ in range(mib):
+            budget.release()
+        yield item
 
 
 def make_plan(stream, args, remaps, namespace, log):
