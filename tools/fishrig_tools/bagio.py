@@ -6,6 +6,8 @@
 - BagWriter: a thread-safe rosbags Writer wrapper with periodic flushing, so a bag cut by SIGKILL is
   readable up to its last flushed chunk (MCAP: the pending chunk is closed and written out every
   flush period; sqlite3: the open transaction is committed every flush period).
+- BagStream: a bag's messages in stamp order, streamed from a complete bag (tools/play), salvaged
+  into memory from a cut one.
 - read_bag: reads a complete bag with rosbags' Reader, and a bag without metadata.yaml or with a cut
   storage file by scanning the storage file itself (MCAP records in order / sqlite tables), reporting
   it as truncated ("bag truncated: read N messages up to t=...").
@@ -719,10 +721,6 @@ class BagStream:
         self._salvaged = list(heapq.merge(*per_topic, key=lambda m: m[0]))
         bag.messages = {}
         self.info = bag
-
-    def stamps(self, topics=None):
-        """(first, last) stamp over the given topics (None: all messages of the bag)."""
-        return self.info.start_ns, self.info.end_ns
 
     def messages(self, topics=None, start_ns=None):
         """Yield (topic, stamp_ns, raw bytes) in stamp order, from start_ns on."""
