@@ -48,6 +48,11 @@ def test_output_names_namespace_remap_and_clock():
     assert ps.output_name('/school/centroid', remaps, '/') == '/old/centroid'
     assert ps.output_name('/agent/step', remaps, '/tank1') == '/elsewhere/step'           # absolute target
     assert ps.output_name('/clock', {}, '/tank1') == '/clock'
+    # what create_publisher gets: relative names, resolved in the player node's namespace
+    assert ps.publish_name('/agent/action', remaps) == 'agent/action'
+    assert ps.publish_name('/school/centroid', remaps) == 'old/centroid'
+    assert ps.publish_name('/agent/step', remaps) == '/elsewhere/step'
+    assert ps.publish_name('/clock', remaps) == '/clock'
     assert ps.check_namespace('tank1/') == '/tank1' and ps.check_namespace('') == '/'
     for bad in ('no_separator', '/a:=', ':=b', '/a:=b c'):
         with pytest.raises(ps.PlayUsageError, match='--remap'):
@@ -76,6 +81,10 @@ def test_replay_qos_from_recorded_offers():
     mixed = ps.replay_qos([rel_tl, be_vol])
     assert mixed == {'history': 'keep_last', 'depth': 5, 'reliability': 'reliable', 'durability': 'volatile'}
     assert ps.replay_qos([])['depth'] == 10
+    # a depth floor for reliable volatile topics only (transient local: what late joiners get)
+    assert ps.replay_qos([{'reliability': 'reliable', 'durability': 'volatile', 'depth': 10}], min_depth=100)['depth'] == 100
+    assert ps.replay_qos([rel_tl], min_depth=100)['depth'] == 1
+    assert ps.replay_qos([be_vol], min_depth=100)['depth'] == 5
 
 
 def test_timing_summary():

@@ -105,7 +105,10 @@ def test_protocol_bags_played_with_clock_and_recorded_again_analyse_the_same(pro
         a, b = bagio.read_bag(run / phase), bagio.read_bag(again / phase)
         for topic in PHASE_TOPICS:                           # every message again, byte for byte
             if topic in a.topics():
-                assert [raw for _, raw in b.messages.get(topic, [])] == [raw for _, raw in a.messages[topic]], topic
+                # (as a multiset: the recorder stamps on a 100 Hz /clock, so messages of one tick share
+                # a stamp, and a stamp-ordered read does not keep their order; analyze orders by header)
+                assert sorted(raw for _, raw in b.messages.get(topic, [])) == \
+                    sorted(raw for _, raw in a.messages[topic]), topic
         # the new bag is stamped in the played bag time (sim time, from /clock), not wall time
         stamps = [ns for ns, _ in b.messages['/agent/step']]
         first, last = a.messages['/agent/step'][0][0], a.messages['/agent/step'][-1][0]

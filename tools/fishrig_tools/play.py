@@ -52,6 +52,9 @@ def build_parser():
                    help='before playing, wait (up to TIMEOUT s, default 30) until every played topic has a '
                         'subscriber (e.g. a recorder or the node under test); /fishrig/run_info, /rosout '
                         'and /parameter_events are not waited for')
+    p.add_argument('--min-depth', type=int, default=100, metavar='N',
+                   help='history depth of at least N for reliable volatile topics (default 100; depth is not '
+                        'matched in DDS, a deeper history lets a stalled reader catch up; 0 = recorded depth)')
     p.add_argument('--summary-json', default=None, metavar='FILE', help='also write the summary as JSON')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
@@ -64,6 +67,8 @@ def check_args(args):
         raise playsched.PlayUsageError(f'--clock HZ must be in (0, 10000], got {args.clock:g}')
     if args.delay < 0 or not math.isfinite(args.delay):
         raise playsched.PlayUsageError('--delay must be >= 0')
+    if args.min_depth < 0:
+        raise playsched.PlayUsageError('--min-depth must be >= 0')
     if args.wait_for_subscribers is not None and args.wait_for_subscribers <= 0:
         raise playsched.PlayUsageError('--wait-for-subscribers TIMEOUT must be > 0')
 
@@ -105,7 +110,8 @@ class Player:
 
     def create_publishers(self):
         for topic, p in self.plan.items():
-            self.pubs[topic] = self.node.create_publisher(message_class(p['type']), p['out'], qos_profile(p['qos']))
+            # relative names (resolved in the node's namespace: --namespace, or --ros-args -r __ns:=...)
+            self.pubs[topic] = self.node.create_publisher(message_class(p['type']), p['name'], qos_profile(p['qos']))
         if self.clock_hz:
             from rosgraph_msgs.msg import Clock
             self._Clock = Clock
@@ -263,7 +269,8 @@ def make_plan(stream, args, remaps, namespace, log):
             continue
         conn = next(c for c in info.connections if c.topic == topic)
         plan[topic] = {'out': playsched.output_name(topic, remaps, namespace), 'type': msgtype,
-                       'qos': playsched.replay_qos(bagio.qos_dicts(conn.offered_qos)), 'count': conn.count}
+                       'name': playsched.publish_name(topic, remaps),
+                       'qos': playsched.replay_qos(bagio.qos_dicts(conn.offered_qos), min_depth=args.min_depth), 'count': conn.count}
     outs = [p['out'] for p in plan.values()]
     dup = sorted({o for o in outs if outs.count(o) > 1})
     if dup:

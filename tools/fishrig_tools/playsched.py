@@ -103,17 +103,23 @@ def _valid_name(name: str) -> bool:
     return bool(re.fullmatch(r'/?[A-Za-z_~][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*', name.rstrip('/')))
 
 
+def publish_name(topic: str, remaps: dict) -> str:
+    """The name given to create_publisher for a bag topic: relative (resolved in the player node's
+    namespace) for a bag topic and for a relative remap target; absolute for /clock and for a remap
+    target starting with '/'."""
+    name = remaps.get(topic)
+    if name is None:
+        return CLOCK_TOPIC if topic == CLOCK_TOPIC else topic.lstrip('/')
+    return name
+
+
 def output_name(topic: str, remaps: dict, namespace: str = '/') -> str:
     """The fully qualified name a bag topic is published under.
 
     A bag topic (absolute, e.g. /agent/step) is played relative to the namespace
     (/tank1/agent/step); /clock stays absolute; a remap target starting with '/' is absolute, any
     other target is relative to the namespace."""
-    name = remaps.get(topic)
-    if name is None:
-        if topic == CLOCK_TOPIC:
-            return CLOCK_TOPIC
-        name = topic.lstrip('/')
+    name = publish_name(topic, remaps)
     if name.startswith('/'):
         return name
     return (namespace.rstrip('/') + '/' + name) if namespace != '/' else '/' + name
@@ -136,22 +142,28 @@ def select_topics(topics, only=None, exclude=None) -> list:
             if (wanted is None or t in wanted) and not (exclude and rx.search(t))]
 
 
-def replay_qos(offers: list, default_depth: int = 10) -> dict:
+def replay_qos(offers: list, default_depth: int = 10, min_depth: int = 0) -> dict:
     """Publisher QoS for a topic from the offers recorded in the bag (plain dicts).
 
     All offers equal in reliability and durability: that profile (as rosbag2's player). Mixed
     offers: reliable if any was (a reliable writer also serves best-effort readers), transient local
     only if all were. Keep-last with the largest recorded depth (at least default_depth when none is
-    known). No offers recorded: reliable, volatile, keep-last default_depth."""
+    known). No offers recorded: reliable, volatile, keep-last default_depth. A reliable volatile
+    topic keeps at least min_depth samples: history depth is not part of QoS matching, and a deeper
+    writer history lets a briefly stalled reader (a recorder on a busy machine) catch up instead of
+    losing samples; transient local topics keep their recorded depth (it is what late joiners get)."""
     if not offers:
-        return {'history': 'keep_last', 'depth': default_depth, 'reliability': 'reliable',
+        return {'history': 'keep_last', 'depth': max(default_depth, int(min_depth)), 'reliability': 'reliable',
                 'durability': 'volatile'}
     rel = {o.get('reliability') for o in offers}
     dur = {o.get('durability') for o in offers}
     depths = [int(o.get('depth') or 0) for o in offers]
-    return {'history': 'keep_last', 'depth': max(depths + [0]) or default_depth,
-            'reliability': 'reliable' if 'reliable' in rel else 'best_effort',
-            'durability': 'transient_local' if dur == {'transient_local'} else 'volatile'}
+    out = {'history': 'keep_last', 'depth': max(depths + [0]) or default_depth,
+           'reliability': 'reliable' if 'reliable' in rel else 'best_effort',
+           'durability': 'transient_local' if dur == {'transient_local'} else 'volatile'}
+    if out['reliability'] == 'reliable' and out['durability'] == 'volatile':
+        out['depth'] = max(out['depth'], int(min_depth))
+    return out
 
 
 def percentile(values, q: float) -> float:
