@@ -1,6 +1,7 @@
 """Helpers for graph tests: real `ros2 run` processes and an rclpy node that waits for messages."""
 
 import os
+import re
 import signal
 import subprocess
 import threading
@@ -116,3 +117,15 @@ def call_service(node, client, request, timeout=15.0, resend_after=3.0):
             return future.result()
         client.remove_pending_request(future)
     return None
+
+
+def wait_recorded(rec, at_least, timeout=30.0):
+    """Until tools/record (started with a --status-period) says it holds at least this many messages:
+    a loaded machine can take longer than any fixed sleep to deliver the last ones."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        counts = [int(c) for c in re.findall(r'record: (\d+) messages on', rec.output)]
+        if counts and max(counts) >= at_least:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f'the recorder never held {at_least} messages:\n{rec.output[-2000:]}')

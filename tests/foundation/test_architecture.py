@@ -17,16 +17,19 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 SRC = ROOT / 'ros_ws' / 'src'
 PYTHON_PACKAGES = ('fish_core', 'fish_node', 'fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display',
-                   'fish_sim')
-NODE_PACKAGES = ('fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display', 'fish_sim')
+                   'fish_sim', 'fish_foxglove')
+NODE_PACKAGES = ('fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display', 'fish_sim', 'fish_foxglove')
 PROJECT = {p.name for p in SRC.iterdir() if (p / 'package.xml').is_file()}
 # ROS packages a node may import, declared under their own name
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'builtin_interfaces',
                 'rosgraph_msgs', 'ament_index_python'}
-# third-party modules -> their rosdep keys (checked against ros/rosdistro rosdep/python.yaml)
+# third-party modules -> their rosdep keys (checked against ros/rosdistro rosdep/python.yaml; the one
+# key rosdistro lacks is defined in requirements/rosdep.yaml)
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'cv2': 'python3-opencv', 'yaml': 'python3-yaml',
                'sklearn': 'python3-sklearn', 'scipy': 'python3-scipy', 'numba': 'python3-numba',
-               'gymnasium': 'python3-gymnasium-pip', 'pygame': 'python3-pygame'}
+               'gymnasium': 'python3-gymnasium-pip', 'pygame': 'python3-pygame', 'rosbags': 'python3-rosbags-pip',
+               'foxglove': 'python3-foxglove-sdk-pip', 'websockets': 'python3-websockets'}
+LOCAL_ROSDEP = ROOT / 'requirements' / 'rosdep.yaml'
 
 
 def _modules(package):
@@ -112,6 +115,12 @@ def test_manifest_declares_every_import(package):
     assert not stale, f'{package}/package.xml declares project packages it never imports: {sorted(stale)}'
 
 
+def test_keys_missing_upstream_are_defined_locally():
+    import yaml
+    local = set(yaml.safe_load(LOCAL_ROSDEP.read_text()))
+    assert 'python3-foxglove-sdk-pip' in local
+
+
 def test_dependencies_point_one_way():
     deps = {p: {t for _, t in _exec_depends(p)} & PROJECT for p in PYTHON_PACKAGES}
     assert deps['fish_core'] == set(), 'the core depends on no other project package'
@@ -128,6 +137,7 @@ README_TABLES = {
     'virtual_fish_display': ['virtual_fish_display.display_node'],
     'fish_tracker': ['fish_tracker.tracker_node'],
     'fish_camera': ['fish_camera.camera_node'],
+    'fish_foxglove': ['fish_foxglove.foxglove_node'],
 }
 
 

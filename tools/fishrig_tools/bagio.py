@@ -6,6 +6,8 @@
 - BagWriter: a thread-safe rosbags Writer wrapper with periodic flushing, so a bag cut by SIGKILL is
   readable up to its last flushed chunk (MCAP: the pending chunk is closed and written out every
   flush period; sqlite3: the open transaction is committed every flush period).
+- BagStream: a bag's messages in stamp order, streamed from a complete bag (tools/play), salvaged
+  into memory from a cut one.
 - read_bag: reads a complete bag with rosbags' Reader, and a bag without metadata.yaml or with a cut
   storage file by scanning the storage file itself (MCAP records in order / sqlite tables), reporting
   it as truncated ("bag truncated: read N messages up to t=...").
@@ -24,9 +26,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fish_core import topics
+from fish_core.interfaces import (  # noqa: F401 - the type store and QoS helpers, re-exported for the tools
+    ensure_type, interface_dir, msgdef_and_hash, project_typestore, types_from_package, typestore_for_connections)
+from fish_core.qos import adapt_qos, qos_dicts, rosbags_qos  # noqa: F401
 
 ROOT = Path(__file__).resolve().parents[2]
-PROJECT_INTERFACE_PACKAGES = ('fish_msgs',)
 RUN_INFO_TOPIC = topics.resolve(topics.RUN_INFO)     # /fishrig/run_info (under a namespace: /NS/...)
 RUN_INFO_KEY = 'fishrig.run_info'
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -34,169 +38,6 @@ MCAP_MAGIC = b'\x89MCAP0\r\n'
 
 class BagError(Exception):
     """A bag (or a path given as one) cannot be read; the message is meant for the user."""
-
-
-# --------------------------------------------------------------------------------------------
-# Type store
-# --------------------------------------------------------------------------------------------
-
-def interface_dir(package: str) -> Path | None:
-    """share/<package> from the ament index, else the source tree's package folder, else None."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-        try:
-            share = Path(get_package_share_directory(package))
-            if any(share.glob('msg/*.msg')):
-                return share
-        except PackageNotFoundError:
-            pass
-    except ImportError:
-        pass
-    src = ROOT / 'ros_ws' / 'src' / package
-    return src if src.is_dir() else None
-
-
-def types_from_package(package: str) -> dict:
-    """Typesdict of every msg/*.msg of a package (types named <package>/msg/<Name>)."""
-    from rosbags.typesys import get_types_from_msg
-
-    base = interface_dir(package)
-    if base is None:
-        return {}
-    typs = {}
-    for path in sorted(base.glob('msg/*.msg')):
-        typs.update(get_types_from_msg(path.read_text(), f'{package}/msg/{path.stem}'))
-    # srv/*.srv are not registered: bags hold topics only, and rosbags' store names only msg types.
-    return typs
-
-
-_STORE = None
-_STORE_LOCK = threading.Lock()
-
-
-def project_typestore():
-    """rosbags Typestore: ROS 2 Jazzy + the project's interfaces (cached; extended on demand)."""
-    global _STORE
-    with _STORE_LOCK:
-        if _STORE is None:
-            from rosbags.typesys import Stores, get_typestore
-            store = get_typestore(Stores.ROS2_JAZZY)
-            for package in PROJECT_INTERFACE_PACKAGES:
-                store.register(types_from_package(package))
-            _STORE = store
-        return _STORE
-
-
-def ensure_type(store, msgtype: str) -> bool:
-    """Make msgtype (and what it references) known to store, from the ament index; False if impossible."""
-    from rosbags.typesys import get_types_from_msg
-
-    for _ in range(32):
-        try:
-            store.generate_msgdef(msgtype, ros_version=2)
-            return True
-        except Exception as err:   # noqa: BLE001 - rosbags raises KeyError/TypesysError for unknown types
-            missing = _missing_type_name(err, store, msgtype)
-            if missing is None:
-                return False
-            pkg, kind, name = (missing.split('/') + ['', '', ''])[:3]
-            base = interface_dir(pkg)
-            path = base / kind / f'{name}.{kind}' if base else None
-            if path is None or not path.is_file() or kind != 'msg':
-                return False
-            try:
-                store.register(get_types_from_msg(path.read_text(), missing))
-            except Exception:   # noqa: BLE001
-                return False
-    return False
-
-
-def _missing_type_name(err, store, msgtype):
-    text = str(err.args[0]) if err.args else str(err)
-    if msgtype not in store.fielddefs:
-        return msgtype
-    text = text.strip("'\"")
-    return text if text.count('/') == 2 else None
-
-
-def msgdef_and_hash(store, msgtype: str) -> tuple[str, str]:
-    """(concatenated .msg definition, RIHS01 type hash) as rosbag2 stores them."""
-    msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
-    return msgdef, store.hash_rihs01(msgtype)
-
-
-def typestore_for_connections(connections) -> object:
-    """A store that decodes a bag with the definitions the bag itself carries (falls back to the project's)."""
-    from rosbags.interfaces import MessageDefinitionFormat
-    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
-
-    typs = {}
-    for conn in connections:
-        fmt, data = conn.msgdef_format, conn.msgdef
-        if not data:
-            continue
-        try:
-            if fmt == MessageDefinitionFormat.MSG or fmt == 'ros2msg':
-                typs.update(get_types_from_msg(data, conn.msgtype))
-            else:
-                sep = '=' * 80 + '\n'
-                if data.startswith(f'{sep}IDL: '):
-                    for part in data.split(sep)[1:]:
-                        typs.update(get_types_from_idl(part.split('\n', 1)[1]))
-                else:
-                    typs.update(get_types_from_idl(data))
-        except Exception:   # noqa: BLE001 - a broken definition: use the project's one instead
-            continue
-    store = get_typestore(Stores.EMPTY)
-    try:
-        store.register(typs)
-    except Exception:   # noqa: BLE001
-        store = get_typestore(Stores.EMPTY)
-    base = project_typestore()
-    store.register({k: v for k, v in base.fielddefs.items() if k not in store.fielddefs})
-    return store
-
-
-# --------------------------------------------------------------------------------------------
-# QoS (plain values; record.py converts from rclpy)
-# --------------------------------------------------------------------------------------------
-
-def adapt_qos(offers: list[dict], depth: int = 1000) -> dict:
-    """The subscription QoS that matches every publisher's offer, as rosbag2's recorder chooses it.
-
-    offers: [{'reliability': 'reliable'|'best_effort', 'durability': 'transient_local'|'volatile', ...}]
-    Reliable only if every publisher is reliable (a reliable reader never matches a best-effort
-    writer); transient local only if every publisher offers it (else volatile, which matches all).
-    """
-    reliable = bool(offers) and all(o.get('reliability') == 'reliable' for o in offers)
-    transient = bool(offers) and all(o.get('durability') == 'transient_local' for o in offers)
-    return {'history': 'keep_last', 'depth': int(depth),
-            'reliability': 'reliable' if reliable else 'best_effort',
-            'durability': 'transient_local' if transient else 'volatile'}
-
-
-def rosbags_qos(offer: dict):
-    """A rosbags Qos from a plain dict (names as in adapt_qos; times as (sec, nsec))."""
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-
-    def enum(cls, name, default):
-        try:
-            return cls[str(name).upper()]
-        except KeyError:
-            return default
-
-    def qtime(value):
-        sec, nsec = value if value else (0, 0)
-        return QosTime(int(sec), int(nsec))
-
-    return Qos(history=enum(QosHistory, offer.get('history', 'keep_last'), QosHistory.UNKNOWN),
-               depth=int(offer.get('depth', 0)),
-               reliability=enum(QosReliability, offer.get('reliability'), QosReliability.UNKNOWN),
-               durability=enum(QosDurability, offer.get('durability'), QosDurability.UNKNOWN),
-               deadline=qtime(offer.get('deadline')), lifespan=qtime(offer.get('lifespan')),
-               liveliness=enum(QosLiveliness, offer.get('liveliness', 'automatic'), QosLiveliness.UNKNOWN),
-               liveliness_lease_duration=qtime(offer.get('liveliness_lease_duration')),
-               avoid_ros_namespace_conventions=bool(offer.get('avoid_ros_namespace_conventions', False)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -212,7 +53,7 @@ class BagWriter:
     (McapWriter.close_chunk/bio, Sqlite3Writer.conn), pinned in requirements/constraints.txt.
     """
 
-    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None):
+    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None, compression='none'):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.path = Path(path)
@@ -225,7 +66,14 @@ class BagWriter:
         self.store = store or project_typestore()
         self.flush_period = float(flush_period)
         self.lock = threading.Lock()
+        if compression not in ('none', 'zstd') or (compression == 'zstd' and storage != 'mcap'):
+            raise BagError(f'compression {compression!r}: only none, or zstd with mcap (chunk compression)')
         self.writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        if compression == 'zstd':
+            # MCAP chunks compressed with zstd (rosbag2's storage-level compression, as its zstd presets);
+            # each flush still closes a whole chunk, so a hard kill keeps every flushed one readable
+            from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+            self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.writer.open()
         self.connections = {}           # topic -> rosbags Connection
         self.counts = {}                # topic -> messages written
@@ -634,3 +482,78 @@ def _scan_sqlite(file, wanted):
             conn.close()
     out.truncated = False
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Streaming (tools/play)
+# --------------------------------------------------------------------------------------------
+
+class BagStream:
+    """A bag's connections and its messages in stamp order, streamed (for playback).
+
+    A complete bag (metadata.yaml readable by rosbags) is streamed from the file each pass, so an
+    image bag needs no more memory than a chunk. A bag cut short (no metadata.yaml, or a storage
+    file rosbags cannot read) is salvaged by read_bag's scan into memory once (note says so) and
+    served from there on every pass.
+    """
+
+    def __init__(self, path, topics=None):
+        self.path = Path(path)
+        self.wanted = None if topics is None else set(topics)
+        self._salvaged = None
+        self.info = None
+        if self.path.is_dir() and (self.path / 'metadata.yaml').is_file():
+            try:
+                self.info = self._complete_info()
+            except BagError:
+                raise
+            except Exception:   # noqa: BLE001 - cut or damaged: salvage below
+                self.info = None
+        if self.info is None:
+            self._salvage()
+
+    @property
+    def truncated(self):
+        return self.info.truncated
+
+    @property
+    def note(self):
+        return self.info.note
+
+    def _complete_info(self):
+        from rosbags.rosbag2 import Reader
+        with Reader(self.path) as reader:
+            conns = [ConnInfo(c.topic, c.msgtype, c.msgdef.data, c.msgdef.format, c.digest, c.msgcount,
+                              getattr(c.ext, 'offered_qos_profiles', '')) for c in reader.connections]
+            meta = getattr(getattr(reader, 'storage', None), 'metadata', None)
+            out = BagContents(path=self.path, storage=_storage_name(self.path), connections=conns,
+                              custom_data=dict(getattr(meta, 'custom', None) or {}))
+            out.message_count = reader.message_count
+            if reader.message_count:
+                out.start_ns, out.end_ns = reader.start_time, reader.end_time - 1
+        return out
+
+    def _salvage(self):
+        bag = read_bag(self.path, self.wanted)
+        import heapq
+        per_topic = [[(s, t, raw) for s, raw in sorted(msgs, key=lambda m: m[0])]
+                     for t, msgs in bag.messages.items()]
+        self._salvaged = list(heapq.merge(*per_topic, key=lambda m: m[0]))
+        bag.messages = {}
+        self.info = bag
+
+    def messages(self, topics=None, start_ns=None):
+        """Yield (topic, stamp_ns, raw bytes) in stamp order, from start_ns on."""
+        keep = set(topics) if topics is not None else self.wanted
+        if self._salvaged is not None:
+            for stamp, topic, raw in self._salvaged:
+                if (keep is None or topic in keep) and (start_ns is None or stamp >= start_ns):
+                    yield topic, stamp, raw
+            return
+        from rosbags.rosbag2 import Reader
+        with Reader(self.path) as reader:
+            select = [c for c in reader.connections if keep is None or c.topic in keep]
+            if not select:
+                return
+            for conn, stamp, raw in reader.messages(connections=select, start=start_ns):
+                yield conn.topic, stamp, bytes(raw)

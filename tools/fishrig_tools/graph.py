@@ -349,6 +349,7 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
         raise GraphError(f'record folder {record_dir} already exists (the recorder never overwrites a bag)')
     env = {**config['env'], **(env or {})}
     handle = GraphHandle(config, log)
+    handle.namespace = namespace
     width = max([len(n['name']) for n in nodes] + [len(RECORDER_NAME)])
     try:
         if record_dir is not None:
@@ -381,6 +382,8 @@ def main(argv=None):
     parser.add_argument('--namespace', default='', metavar='NS',
                         help='run the whole graph under NS (topics /NS/agent/step ..., its own /NS/clock), so '
                              'several tanks share one ROS domain')
+    parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None, metavar='PORT',
+                        help='also run fish_foxglove foxglove_node on ws://127.0.0.1:PORT (default 8765)')
     parser.add_argument('--without', action='append', default=[], metavar='NODE', help='do not start NODE')
     parser.add_argument('--duration', type=float, default=0.0, help='stop after this many wall seconds (0 = Ctrl-C)')
     parser.add_argument('--stop-timeout', type=float, default=10.0,
@@ -419,6 +422,12 @@ def main(argv=None):
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         handle = start_graph(args.config, args.overrides, args.record, exclude=args.without,
                              namespace=args.namespace)
+        if args.foxglove is not None:   # Foxglove live next to the graph (fish_foxglove README)
+            fox = {'name': 'foxglove', 'package': 'fish_foxglove', 'executable': 'foxglove_node', 'args': [],
+                   'parameters': {'port': args.foxglove}}
+            cmd = node_command(fox, write_params_file(handle._tmp.name, fox, handle.config['use_sim_time']),
+                               handle.namespace)
+            handle.processes['foxglove'] = GraphProcess('foxglove', cmd, _default_log, 20, handle.config['env'])
     except GraphError as err:
         print(f'tools/graph: {err}', file=sys.stderr)
         return 1

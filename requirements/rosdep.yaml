@@ -1,0 +1,12 @@
+# rosdep rules for the keys fishrig's package.xml files use that ros/rosdistro does not define (yet).
+# On a machine with rosdep (the apt route), add them once:
+#   echo "yaml file://$PWD/requirements/rosdep.yaml" | sudo tee /etc/ros/rosdep/sources.list.d/50-fishrig.list
+#   rosdep update && rosdep install --from-paths ros_ws/src --ignore-src -y
+# Every other key (python3-numpy, python3-rosbags-pip, python3-gymnasium-pip, ...) is upstream.
+python3-foxglove-sdk-pip:
+  debian:
+    pip:
+      packages: [foxglove-sdk]
+  ubuntu:
+    pip:
+      packages: [foxglove-sdk]
