@@ -1,6 +1,7 @@
 description: >-
   Simulated school in the loop, centroid only (no camera, no tracker, no pixels): fish_sim is the
-  clock (25x real time), the display moves the virtual group without drawing it, the agent acts.
+  clock (strict lockstep: as fast as the loop answers, the same run for the same seed), the display
+  moves the virtual group without drawing it, the agent acts.
 # Every node runs on the sim's /clock.
 use_sim_time: true
 
@@ -15,7 +16,12 @@ nodes:
     parameters:
       output: centroid
       publish_clock: true
-      speedup: 25.0            # sim seconds per wall second (the bench reaches >= 50 on 2 cores)
+      # max: strict lockstep. No wall-clock pacing: the clock moves to the next step boundary when the
+      # display has answered the agent's step, so the graph runs as fast as its slowest process and
+      # a seed gives the same run on any machine and load. A number (25.0) paces the clock at that
+      # many sim seconds per wall second instead (models delays and jitter; see fish_sim's README),
+      # with the lockstep back-pressure below.
+      speedup: max
       rate: 10.0               # Hz: the camera's frame rate (paper 2.4)
       seed: 0
       # s (sim): an older /virtual/centroid = no virtual fish. 2 s, not the node default 0.5: at 25x

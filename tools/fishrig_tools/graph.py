@@ -131,8 +131,8 @@ def apply_overrides(config, overrides):
             raise GraphError(f'--set {key}: expected NODE.PARAM with NODE one of {", ".join(by_name)}')
         params = by_name[node_name]['parameters']
         old = params.get(param)
-        if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+        if (isinstance(old, float) or old == STRICT) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)        # (a speed-up given as 50 over the configuration's max: 50.0)
         params[param] = value
     return config
 

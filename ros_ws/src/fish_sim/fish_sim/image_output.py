@@ -16,9 +16,12 @@ from fish_core import topics
 from fish_core.calibration import CalibrationError, load_calibration
 from fish_core.image import fill_image, image_to_bgr
 from fish_core.paths import default_calibration_path
+from fish_core.timing import stamp_to_seconds
 from fish_node import Param, StartupError, declare_table
 
 from .camera_view import CameraView
+
+FRAME_WAIT = 2.0      # s (wall): strict lockstep's longest wait for the display's frame of a tick
 
 PARAMETERS = (
     Param('calibration', '', "calibration file (a..h, camera and display size; '' = "
@@ -55,6 +58,9 @@ class ImageOutput:
         self.pub = node.create_publisher(Image, topics.CAMERA_IMAGE, qos_profile_sensor_data)
         node.create_subscription(Image, topics.DISPLAY_IMAGE, self._on_display, qos_profile_sensor_data)
         self.display = None
+        self.display_stamp = -1.0
+        self.on_ready = None
+        self.late_frames = 0
         self.truth = None
         self.published = 0
         self._warned = False
@@ -68,6 +74,24 @@ class ImageOutput:
             self.display = image_to_bgr(msg)
         except ValueError as err:
             self.node.get_logger().error(f'display/image unusable: {err}', throttle_duration_sec=10.0)
+            return
+        self.display_stamp = stamp_to_seconds(msg.header.stamp)
+        if self.on_ready is not None:
+            self.on_ready()
+
+    def ready(self, t, waited):
+        """Strict lockstep: the camera frame of tick t shows the display's frame of tick t, so it waits
+        for that one; after FRAME_WAIT wall seconds (a best-effort frame lost) it goes on with the
+        latest, counted in ``late_frames``."""
+        if self.display is not None and abs(self.display_stamp - t) < 1e-6:
+            return True
+        if waited > FRAME_WAIT and self.display is not None:
+            self.late_frames += 1
+            self.node.get_logger().warning(f'strict lockstep: no display/image for t={t:g} s after {waited:.1f} s; '
+                                           f'the camera frame shows the latest ({self.late_frames} so far)',
+                                           throttle_duration_sec=10.0)
+            return True
+        return False
 
     def publish(self, stamp, core):
         if self.display is None:

@@ -3,7 +3,8 @@
 An output is a class with ``__init__(node)`` (create its publishers/subscriptions; may raise
 StartupError), ``publish(stamp, core)`` (called once per tick with the tick's builtin_interfaces/Time
 and the SimCore; keep it lean: it runs rate x speedup times per wall second), ``republish()`` (send
-the last message again, unchanged) and ``close()``.
+the last message again, unchanged), ``ready(t, waited)`` (strict lockstep: whether tick t can be
+published now; ``on_ready`` is set to a callable to call when that changes) and ``close()``.
 Register new modes in OUTPUTS as 'module:Class' (imported on demand, so a mode's heavy imports cost
 nothing to the others):
 
@@ -41,6 +42,10 @@ class CentroidOutput:
     def republish(self):
         """Send the last message again, unchanged (strict lockstep's resend of a boundary tick)."""
         self.pub.publish(self.msg)
+
+    def ready(self, t, waited):
+        """Strict lockstep: whether the tick at sim time t can be published now (always, here)."""
+        return True
 
     def close(self):
         pass

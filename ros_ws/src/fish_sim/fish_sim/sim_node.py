@@ -143,6 +143,9 @@ class SimNode(Node):
         if participants:
             self.create_subscription(LockstepDone, topics.LOCKSTEP_DONE, self._on_done, handshake)
         self._queue = []              # ticks of the current stretch still to publish: (t, advance)
+        self._head_stamp = None       # the first queued tick once its /clock is out
+        self._head_since = 0.0
+        self.output.on_ready = self._pump
         self._waiting_since = time.monotonic()
         self._last_wait_log = 0.0
         self._last_sent = None        # (clock msg) of the boundary tick last published, for resending
@@ -159,7 +162,8 @@ class SimNode(Node):
         self._pump()
 
     def _pump(self):
-        """Publish every tick the handshake allows now (a whole step's worth in one go)."""
+        """Publish every tick the handshake allows now (a whole step's worth in one go; in image mode
+        each camera frame waits for the display's frame of the same tick)."""
         while True:
             if not self._queue:
                 self._queue = self.strict.next_ticks()
@@ -167,16 +171,23 @@ class SimNode(Node):
                     return
                 self._waiting_since = time.monotonic()
             t, advance = self._queue[0]
-            if advance:
-                self.core.tick(self.strict.tick_motion())
-            stamp = fill_stamp(Time(), t)
-            self._clock_msg.clock = stamp
-            self._clock_pub.publish(self._clock_msg)
-            self._emit(stamp)
+            if self._head_stamp is None:
+                if advance:
+                    self.core.tick(self.strict.tick_motion())
+                self._head_stamp = fill_stamp(Time(), t)
+                self._clock_msg.clock = self._head_stamp
+                self._clock_pub.publish(self._clock_msg)
+                self._head_since = time.monotonic()
+            if not self.output.ready(t, time.monotonic() - self._head_since):
+                return                  # woken again by the display's frame (or the watchdog)
+            self._emit(self._head_stamp)
             self._queue.pop(0)
+            self._head_stamp = None
             self._last_sent = time.monotonic()
 
     def _on_strict_watchdog(self):
+        if self._head_stamp is not None:
+            self._pump()                # an output frame waited too long: publish with what there is
         waiting = self.strict.waiting_for()
         if not waiting:
             return
