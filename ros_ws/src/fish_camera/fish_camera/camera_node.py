@@ -1,7 +1,9 @@
-"""Thin ROS wrapper of fish_camera.sources: a device, video file or image folder -> /camera/image_raw."""
+"""Thin ROS wrapper of fish_camera.sources: a device, video file or image folder -> /camera/image_raw;
+machine-vision cameras (aravis://, pylon://; fish_camera.genicam) -> camera/image_raw from a grab thread."""
 
 import array
 import sys
+import threading
 import time
 
 import rclpy
@@ -10,9 +12,11 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.time import Time
 from sensor_msgs.msg import Image
 
-from .sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, open_source
+from . import genicam
+from .sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, next_delay, open_source
 
 
 class Finished(Exception):
@@ -32,7 +36,8 @@ class CameraNode(Node):
     def __init__(self):
         super().__init__('fish_camera')
         self.declare_parameter('source', '/dev/video0', ParameterDescriptor(
-            description='/dev/videoN or a camera index (V4L2/UVC), a video file, or a folder of images'))
+            description='/dev/videoN or a camera index (V4L2/UVC), a video file, a folder of images, '
+                        'aravis://[ID] (GenICam camera through Aravis) or pylon://[SERIAL] (Basler)'))
         self.declare_parameter('source_type', 'auto', ParameterDescriptor(
             description=f'one of {", ".join(KINDS)}; device = live camera (reopened when it vanishes)'))
         self.declare_parameter('loop', False, ParameterDescriptor(
@@ -51,7 +56,12 @@ class CameraNode(Node):
                                                             'log lines (wall clock)'))
         self.declare_parameter('reopen_max_delay', 8.0, _float(0.1, 3600.0, 'device: longest wait between '
                                                                 'reopen attempts (s, capped exponential)'))
+        self._declare_camera_parameters()
         g = lambda name: self.get_parameter(name).value  # noqa: E731
+        self.grab = None
+        if genicam.parse_camera_uri(g('source')) is not None:
+            self._start_camera(g)
+            return
         settings = {'width': g('width') or None, 'height': g('height') or None,
                     'fps': g('fps') or None, 'buffersize': 1,
                     'auto_exposure': None if g('auto_exposure') < 0 else g('auto_exposure'),
@@ -115,13 +125,134 @@ class CameraNode(Node):
         t0, n0 = self._stats
         now = time.monotonic()
         self._stats = (now, self.count)
+        camera = ''
+        if self.grab is not None:
+            camera = '; ' + self.grab.summary()
+            self._publish_diagnostics(self.grab.status())
         self.get_logger().info(f'published {self.count - n0} frames in {now - t0:.1f} s '
                                f'({(self.count - n0) / max(now - t0, 1e-9):.1f} fps; publish '
-                               f'{1e3 * self.busy / max(1, self.count):.1f} ms per frame)')
+                               f'{1e3 * self.busy / max(1, self.count):.1f} ms per frame){camera}')
 
     def destroy_node(self):
+        if self.grab is not None:
+            self.grab.stop()
+            self._grab_thread.join(5.0)
         self.source.close()
         return super().destroy_node()
+
+    # --- machine-vision cameras (aravis://, pylon://): logic in fish_camera.genicam ----------------
+    def _declare_camera_parameters(self):
+        d = lambda text: ParameterDescriptor(description=text)  # noqa: E731
+        self.declare_parameter('pixel_format', '', d('aravis/pylon: GenICam PixelFormat (Mono8, BayerRG8, '
+                                                    '...; converted to bgr8); empty = leave'))
+        self.declare_parameter('offset_x', -1, _int(-1, 16384, 'aravis/pylon: region of interest OffsetX '
+                                                     '(px); -1 = 0 when width/height are set, else leave'))
+        self.declare_parameter('offset_y', -1, _int(-1, 16384, 'aravis/pylon: region of interest OffsetY '
+                                                     '(px); -1 = as offset_x'))
+        self.declare_parameter('trigger_mode', 'free', d('aravis/pylon: free (camera runs at fps), software '
+                                                        '(node triggers at fps), hardware (trigger_source)'))
+        self.declare_parameter('trigger_source', 'Line1', d('aravis/pylon: hardware trigger input'))
+        self.declare_parameter('packet_size', 0, _int(0, 65535, 'aravis/pylon GigE: GevSCPSPacketSize '
+                                                       '(bytes, <= NIC MTU - 28); 0 = negotiate / leave'))
+        self.declare_parameter('buffers', 8, _int(2, 256, 'aravis/pylon: stream buffers queued'))
+        self.declare_parameter('stamp_source', 'camera', d('aravis/pylon: camera = exposure timestamps '
+                                                          'mapped onto the ROS clock; receive = arrival'))
+        self.declare_parameter('clock_window', 30.0, _float(2.0, 3600.0, 'aravis/pylon: seconds of '
+                                                             'frames in the camera->ROS clock fit'))
+
+    def _start_camera(self, g):
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        scheme, ident = genicam.parse_camera_uri(g('source'))
+        names = ('width', 'height', 'offset_x', 'offset_y', 'fps', 'exposure', 'auto_exposure', 'gain',
+                 'pixel_format', 'trigger_mode', 'trigger_source', 'packet_size', 'buffers')
+        settings = genicam.camera_settings({n: g(n) for n in names})   # ParameterError -> exit 2
+        stamp_source = g('stamp_source')
+        if stamp_source not in genicam.STAMP_SOURCES:
+            raise genicam.ParameterError('stamp_source', f'{stamp_source!r} is not one of '
+                                         f'{", ".join(genicam.STAMP_SOURCES)}')
+        genicam.check_bindings(scheme)                                   # SourceError -> exit 2
+        self.live = True
+        self.frame_id = g('frame_id')
+        self.pub = self.create_publisher(Image, 'camera/image_raw', qos_profile_sensor_data)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.count = 0
+        self.busy = 0.0
+        clock_ns = lambda: self.get_clock().now().nanoseconds  # noqa: E731 - receive time on the ROS clock
+        opener = lambda: genicam.open_camera(scheme, ident, settings, clock_ns)  # noqa: E731
+        reopener = Reopener(None, opener, maximum=g('reopen_max_delay'))
+        try:
+            reopener.source = opener()
+        except genicam.ParameterError:
+            raise
+        except SourceError as err:          # no camera, wrong id: say which are there, then keep trying
+            reopener.delay = next_delay(0.0, reopener.initial, 2.0, reopener.maximum)
+            reopener.retry_at = time.monotonic() + reopener.delay
+            self.get_logger().error(f'{err}; retrying in {reopener.delay:g} s, then with back-off')
+        self.source = reopener
+        log = self.get_logger()
+        levels = {'info': log.info, 'warn': log.warn, 'error': log.error}
+        self.grab = genicam.GrabLoop(reopener, self._publish_grab, lambda level, text: levels[level](text),
+                                     stamp_source=stamp_source, clock_window=g('clock_window'))
+        self.add_on_set_parameters_callback(self._on_camera_parameters)
+        from rclpy.clock import Clock, ClockType
+        self._stats = (time.monotonic(), 0)
+        self.create_timer(g('stats_period'), self.on_stats, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._grab_thread = threading.Thread(target=self.grab.run, name='fish_camera-grab', daemon=True)
+        self._grab_thread.start()
+        self.get_logger().info(f'camera ready: source {g("source")} ({scheme}, trigger {settings.trigger}'
+                               f'{f" at {settings.fps:g} fps" if settings.fps else ""}), publishing '
+                               f'{self.pub.topic_name}, frame_id {self.frame_id}')
+
+    def _publish_grab(self, grab, stamp_ns):
+        if not rclpy.ok():                  # shutting down (Ctrl-C): the grab thread stops here
+            self.grab.stop()
+            return
+        frame = grab.image
+        msg = Image()
+        msg.header.stamp = Time(nanoseconds=stamp_ns).to_msg()
+        msg.header.frame_id = self.frame_id
+        msg.height, msg.width = int(frame.shape[0]), int(frame.shape[1])
+        msg.encoding = 'bgr8'
+        msg.is_bigendian = 0
+        msg.step = int(frame.strides[0])
+        data = array.array('B')
+        data.frombytes(frame.data)
+        msg.data = data
+        t0 = time.perf_counter()
+        self.pub.publish(msg)
+        self.busy += time.perf_counter() - t0
+        self.count += 1
+
+    def _on_camera_parameters(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+
+        reasons = []
+        cam = self.source.source
+        for p in params:
+            if p.name not in ('exposure', 'gain') or p.value is None or p.value < 0:
+                continue
+            if cam is None:
+                return SetParametersResult(successful=False, reason='camera not connected')
+            got = cam.set_exposure(p.value) if p.name == 'exposure' else cam.set_gain(p.value)
+            unit = 'us' if p.name == 'exposure' else 'dB'
+            reasons.append(f'{p.name}: camera reads back {got:g} {unit}')
+            self.get_logger().info(f'{p.name} set to {p.value:g} {unit} (camera reads back {got:g} {unit})')
+        return SetParametersResult(successful=True, reason='; '.join(reasons))
+
+    def _publish_diagnostics(self, status):
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        st = DiagnosticStatus(name=f'{self.get_name()}: camera', hardware_id=str(self.get_parameter('source').value))
+        bad = status.get('incomplete', 0) + status.get('missing', 0)
+        st.level = DiagnosticStatus.ERROR if not status['connected'] else \
+            DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
+        st.message = 'camera not connected' if not status['connected'] else \
+            f'{bad} frames incomplete or dropped' if bad else 'streaming'
+        st.values = [KeyValue(key=k, value=f'{v:.9g}' if isinstance(v, float) else str(v)) for k, v in status.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
 
 
 def describe_parameter_error(err):

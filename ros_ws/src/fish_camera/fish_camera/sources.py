@@ -247,7 +247,7 @@ class Reopener:
     def read(self):
         if self.source is None:
             now = self.clock()
-            if now < self.retry_at:
+            if self.retry_at is not None and now < self.retry_at:   # None: try at once
                 return None
             try:
                 self.source = self.opener()

@@ -1,0 +1,282 @@
+"""GenICam cameras (GigE Vision, USB3 Vision: FLIR, Basler, Allied Vision, ...) through Aravis 0.8
+and its GObject bindings (PyGObject + the gir1.2-aravis-0.8 typelib; `scripts/setup --cameras`).
+No rclpy.
+
+``AravisSource(ident, settings, clock_ns)`` opens the camera ``ident`` (an Aravis device id such as
+``Basler-21234567``, a serial number, a user-defined name, a MAC or an IP address; None = the first
+camera), applies the settings and reads them back (every difference is a line in ``notes``), and
+streams: ``read(timeout)`` -> ``Grab`` | ``NO_FRAME`` (nothing yet, not a fault: incomplete frame or
+hardware trigger not fired) | None (a failed read: no frame in time, or the camera is gone).
+A camera that cannot be found raises SourceError naming the cameras that are there.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from .genicam import NO_FRAME, Grab, close_enough, raw_array, to_bgr
+from .sources import SourceError
+
+_ARV = None
+
+
+def load_aravis():
+    """The Aravis module (gi.repository.Aravis 0.8), or SourceError saying how to install it."""
+    global _ARV
+    if _ARV is None:
+        try:
+            import gi
+            gi.require_version('Aravis', '0.8')
+            from gi.repository import Aravis
+        except (ImportError, ValueError) as err:
+            raise SourceError(f'parameter source: aravis:// needs the Aravis GObject bindings ({err}); '
+                              'install them with `scripts/setup --cameras`') from None
+        _ARV = Aravis
+    return _ARV
+
+
+def _glib_error():
+    from gi.repository import GLib
+    return GLib.Error
+
+
+def list_cameras():
+    """One line per camera Aravis finds (GigE Vision discovery + USB3 Vision enumeration)."""
+    arv = load_aravis()
+    arv.update_device_list()
+    out = []
+    for i in range(arv.get_n_devices()):
+        out.append(f'{arv.get_device_id(i)} ({arv.get_device_vendor(i)} {arv.get_device_model(i)}, serial '
+                   f'{arv.get_device_serial_nbr(i)}, {arv.get_device_protocol(i)} {arv.get_device_address(i)})')
+    return out
+
+
+def missing_message(ident, why):
+    try:
+        found = list_cameras()
+    except Exception as err:  # noqa: BLE001 - the listing is a hint; never hide the real error
+        found = [f'(listing failed: {err})']
+    there = ('cameras found: ' + '; '.join(found)) if found else \
+        'no GenICam camera found (GigE: camera and host NIC on one subnet, MTU; USB3: udev rules, cable)'
+    return f'parameter source: cannot open Aravis camera {ident or "(first found)"} ({why}); {there}'
+
+
+class AravisSource:
+    live = True
+    streaming = True           # frames arrive at the camera's pace: the node runs a grab thread
+    kind = 'aravis'
+    rate = None
+
+    def __init__(self, ident, settings, clock_ns=time.time_ns):
+        arv = load_aravis()
+        self.arv, self.ident, self.settings, self.clock_ns = arv, ident, settings, clock_ns
+        self.notes, self.refused = [], {}
+        # a free-running / software-triggered camera that sends nothing for this long has failed
+        self.timeout = max(1.0, 3.0 / settings.fps) if settings.fps else 2.0
+        self.lost = False
+        self.incomplete = self.timeouts = self.missing = self.received = 0
+        self._last_id = None
+        self._lock = threading.Lock()
+        GLibError = _glib_error()
+        try:
+            self.cam = arv.Camera.new(ident)
+        except GLibError as err:
+            raise SourceError(missing_message(ident, err.message)) from None
+        if self.cam is None:
+            raise SourceError(missing_message(ident, 'not found'))
+        try:
+            self.name = (f'{self.cam.get_vendor_name()} {self.cam.get_model_name()} '
+                         f'(id {self.cam.get_device_id()})')
+            self._configure(settings)
+            self._start()
+        except GLibError as err:
+            self.close()
+            raise SourceError(f'parameter source: Aravis camera {self.name}: {err.message}') from None
+
+    # --- settings --------------------------------------------------------------------------------
+    def _note(self, text):
+        self.notes.append(text)
+
+    def _try(self, what, fn, *args):
+        try:
+            fn(*args)
+            return True
+        except _glib_error() as err:
+            self._note(f'camera refused {what}: {err.message}')
+            return False
+
+    def _configure(self, s):
+        cam, arv = self.cam, self.arv
+        if s.pixel_format:
+            offered = list(cam.dup_available_pixel_formats_as_strings() or [])
+            if s.pixel_format in offered:
+                self._try(f'pixel_format={s.pixel_format}', cam.set_pixel_format_from_string, s.pixel_format)
+            got = cam.get_pixel_format_as_string()
+            if got != s.pixel_format:
+                self._note(f'camera refused pixel_format={s.pixel_format} (runs {got}; offers '
+                           f'{", ".join(offered)})')
+        if any(v is not None for v in (s.width, s.height, s.offset_x, s.offset_y)):
+            x, y, w, h = cam.get_region()
+            want = (s.offset_x if s.offset_x is not None else 0, s.offset_y if s.offset_y is not None else 0,
+                    s.width or w, s.height or h)
+            self._try(f'region {want[2]}x{want[3]}+{want[0]}+{want[1]}', cam.set_region, *want)
+            got = tuple(cam.get_region())
+            if got != want:
+                wb, hb = cam.get_width_bounds(), cam.get_height_bounds()
+                self._note(f'camera refused region {want[2]}x{want[3]}+{want[0]}+{want[1]} (runs '
+                           f'{got[2]}x{got[3]}+{got[0]}+{got[1]}; width {wb.min}..{wb.max} step '
+                           f'{cam.get_width_increment()}, height {hb.min}..{hb.max} step '
+                           f'{cam.get_height_increment()})')
+        if s.trigger == 'free':
+            self._try('trigger_mode=free', cam.clear_triggers)
+        else:
+            source = 'Software' if s.trigger == 'software' else s.trigger_source
+            offered = list(cam.dup_available_trigger_sources() or [])
+            if source not in offered:
+                self._note(f'camera refused trigger_source={source} (offers {", ".join(offered)}); '
+                           'running free')
+                self._try('trigger_mode=free', cam.clear_triggers)
+                s.trigger = 'free'
+            else:
+                self._try(f'trigger {source}', cam.set_trigger, source)
+        if s.fps and s.trigger == 'free' and cam.is_frame_rate_available():
+            if self._try(f'fps={s.fps:g}', cam.set_frame_rate, float(s.fps)):
+                got = cam.get_frame_rate()
+                if not close_enough(s.fps, got, rel=1e-2):
+                    b = cam.get_frame_rate_bounds()
+                    self._note(f'camera refused fps={s.fps:g} (runs {got:g}; {b.min:g}..{b.max:g})')
+        if s.auto_exposure is not None and cam.is_exposure_auto_available():
+            mode = arv.Auto.OFF if s.auto_exposure == 1 else arv.Auto.CONTINUOUS
+            self._try(f'auto_exposure={s.auto_exposure}', cam.set_exposure_time_auto, mode)
+        if s.exposure is not None:
+            self.set_exposure(s.exposure)
+        if s.gain is not None:
+            self.set_gain(s.gain)
+        if cam.is_gv_device():
+            if s.packet_size:
+                self._try(f'packet_size={s.packet_size}', cam.gv_set_packet_size, int(s.packet_size))
+                got = cam.gv_get_packet_size()
+                if got != s.packet_size:
+                    self._note(f'camera refused packet_size={s.packet_size} (runs {got})')
+            else:
+                self._try('automatic packet size', cam.gv_auto_packet_size)
+        self.pixel_format = cam.get_pixel_format_as_string()
+        x, y, w, h = cam.get_region()
+        self.size = (w, h)
+        self.describe = (f'{self.name}: {w}x{h}+{x}+{y} {self.pixel_format}, trigger {s.trigger}'
+                         + (f' ({s.trigger_source})' if s.trigger == 'hardware' else '')
+                         + (f', {cam.get_frame_rate():.3g} fps' if cam.is_frame_rate_available() else '')
+                         + (f', exposure {cam.get_exposure_time():g} us'
+                            if cam.is_exposure_time_available() else '')
+                         + (f', gain {cam.get_gain():g} dB' if cam.is_gain_available() else '')
+                         + (f', packet size {cam.gv_get_packet_size()} B' if cam.is_gv_device() else ''))
+
+    def set_exposure(self, us):
+        """Set ExposureTime (us; auto exposure off) and return what the camera reads back."""
+        cam = self.cam
+        with self._lock:
+            if cam.is_exposure_auto_available() and self.settings.auto_exposure in (None, 1):
+                self._try('exposure auto off', cam.set_exposure_time_auto, self.arv.Auto.OFF)
+            self._try(f'exposure={us:g}', cam.set_exposure_time, float(us))
+            got = cam.get_exposure_time()
+        if not close_enough(us, got, rel=1e-2, absolute=1.0):
+            b = cam.get_exposure_time_bounds()
+            self._note(f'camera refused exposure={us:g} us (reads back {got:g}; {b.min:g}..{b.max:g})')
+        return got
+
+    def set_gain(self, db):
+        """Set Gain (dB; auto gain off) and return what the camera reads back."""
+        cam = self.cam
+        with self._lock:
+            if cam.is_gain_auto_available():
+                self._try('gain auto off', cam.set_gain_auto, self.arv.Auto.OFF)
+            self._try(f'gain={db:g}', cam.set_gain, float(db))
+            got = cam.get_gain()
+        if not close_enough(db, got, rel=1e-2, absolute=0.05):
+            b = cam.get_gain_bounds()
+            self._note(f'camera refused gain={db:g} dB (reads back {got:g}; {b.min:g}..{b.max:g})')
+        return got
+
+    # --- streaming ---------------------------------------------------------------------------------
+    def _start(self):
+        cam, arv = self.cam, self.arv
+        device = cam.get_device()
+        if cam.is_gv_device():
+            self._lost_handler = (device, device.connect('control-lost', self._on_lost))
+        self.stream = cam.create_stream(None, None)
+        payload = cam.get_payload()
+        for _ in range(max(2, self.settings.buffers)):
+            self.stream.push_buffer(arv.Buffer.new_allocate(payload))
+        cam.set_acquisition_mode(arv.AcquisitionMode.CONTINUOUS)
+        cam.start_acquisition()
+        self._next_trigger = time.monotonic()
+
+    def _on_lost(self, *_):
+        self.lost = True
+
+    def _trigger(self):
+        period = 1.0 / self.settings.fps
+        now = time.monotonic()
+        if now < self._next_trigger:
+            time.sleep(self._next_trigger - now)
+        self._next_trigger = max(self._next_trigger + period, time.monotonic())
+        with self._lock:
+            self.cam.software_trigger()
+
+    def read(self, timeout=None):
+        timeout = self.timeout if timeout is None else timeout
+        if self.lost or self.stream is None:
+            return None
+        try:
+            if self.settings.trigger == 'software':
+                self._trigger()
+            buf = self.stream.timeout_pop_buffer(int(timeout * 1e6))
+        except _glib_error():
+            self.lost = True
+            return None
+        host = self.clock_ns()
+        if buf is None:
+            self.timeouts += 1
+            return NO_FRAME if self.settings.trigger == 'hardware' and not self.lost else None
+        try:
+            if buf.get_status() != self.arv.BufferStatus.SUCCESS:
+                self.incomplete += 1
+                return NO_FRAME
+            w, h = buf.get_image_width(), buf.get_image_height()
+            data = buf.get_data()                    # a copy: the buffer goes back to the stream below
+            camera_ns, frame_id = buf.get_timestamp(), buf.get_frame_id()
+        finally:
+            self.stream.push_buffer(buf)
+        image = to_bgr(raw_array(data, w, h, self.pixel_format), self.pixel_format)
+        self.received += 1
+        if self._last_id is not None and frame_id > self._last_id + 1:
+            self.missing += frame_id - self._last_id - 1
+        self._last_id = frame_id
+        return Grab(image, int(camera_ns), host, int(frame_id))
+
+    def counters(self):
+        """This source's and the stream's own counters (Aravis stream infos, e.g. n_missing_packets)."""
+        out = {'received': self.received, 'incomplete': self.incomplete, 'missing': self.missing,
+               'timeouts': self.timeouts}
+        stream = getattr(self, 'stream', None)
+        if stream is not None:
+            from gi.repository import GObject
+            for i in range(stream.get_n_infos()):
+                if stream.get_info_type(i) == GObject.TYPE_UINT64:
+                    out[f'stream.{stream.get_info_name(i)}'] = int(stream.get_info_uint64(i))
+        return out
+
+    def close(self):
+        cam = getattr(self, 'cam', None)
+        if cam is not None and not self.lost:
+            try:
+                cam.stop_acquisition()
+            except _glib_error():
+                pass
+        handler = getattr(self, '_lost_handler', None)
+        if handler is not None:
+            handler[0].disconnect(handler[1])
+            self._lost_handler = None
+        self.stream = None
+        self.cam = None
