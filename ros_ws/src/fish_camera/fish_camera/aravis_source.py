@@ -12,6 +12,7 @@ A camera that cannot be found raises SourceError naming the cameras that are the
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 
@@ -52,6 +53,19 @@ def list_cameras():
     return out
 
 
+def resolve(ident):
+    """An Aravis device id for ``ident`` when it names a listed camera by serial number or address
+    (Aravis itself knows ids, vendor-serial, user names, MACs and addresses); else ``ident``."""
+    if ident is None or re.fullmatch(r'[0-9.]+', ident):        # first camera / an IP: no discovery
+        return ident
+    arv = load_aravis()
+    arv.update_device_list()
+    for i in range(arv.get_n_devices()):
+        if ident in (arv.get_device_serial_nbr(i), arv.get_device_address(i), arv.get_device_id(i)):
+            return arv.get_device_id(i)
+    return ident
+
+
 def missing_message(ident, why):
     try:
         found = list_cameras()
@@ -71,7 +85,7 @@ class AravisSource:
     def __init__(self, ident, settings, clock_ns=time.time_ns):
         arv = load_aravis()
         self.arv, self.ident, self.settings, self.clock_ns = arv, ident, settings, clock_ns
-        self.notes, self.refused = [], {}
+        self.notes, self.refused, self.values = [], {}, {}
         # a free-running / software-triggered camera that sends nothing for this long has failed
         self.timeout = max(1.0, 3.0 / settings.fps) if settings.fps else 2.0
         self.lost = False
@@ -80,7 +94,7 @@ class AravisSource:
         self._lock = threading.Lock()
         GLibError = _glib_error()
         try:
-            self.cam = arv.Camera.new(ident)
+            self.cam = arv.Camera.new(resolve(ident))
         except GLibError as err:
             raise SourceError(missing_message(ident, err.message)) from None
         if self.cam is None:
@@ -161,7 +175,15 @@ class AravisSource:
                     self._note(f'camera refused packet_size={s.packet_size} (runs {got})')
             else:
                 self._try('automatic packet size', cam.gv_auto_packet_size)
+        self._features(s.features)
         self.pixel_format = cam.get_pixel_format_as_string()
+
+        if cam.is_exposure_time_available():
+            self.values['exposure_us'] = cam.get_exposure_time()
+        if cam.is_gain_available():
+            self.values['gain_db'] = cam.get_gain()
+        if cam.is_frame_rate_available():
+            self.values['camera_fps'] = cam.get_frame_rate()
         x, y, w, h = cam.get_region()
         self.size = (w, h)
         self.describe = (f'{self.name}: {w}x{h}+{x}+{y} {self.pixel_format}, trigger {s.trigger}'
@@ -172,6 +194,18 @@ class AravisSource:
                          + (f', gain {cam.get_gain():g} dB' if cam.is_gain_available() else '')
                          + (f', packet size {cam.gv_get_packet_size()} B' if cam.is_gv_device() else ''))
 
+    def _features(self, features):
+        device = self.cam.get_device()
+        for name, value in features:
+            node = device.get_feature(name)
+            if node is None or not hasattr(node, 'set_value_from_string'):
+                self._note(f'camera refused feature {name}={value}: no such feature with a value')
+                continue
+            if self._try(f'feature {name}={value}', node.set_value_from_string, value):
+                got = node.get_value_as_string()
+                if got != value:
+                    self._note(f'camera changed feature {name}={value} (reads back {got})')
+
     def set_exposure(self, us):
         """Set ExposureTime (us; auto exposure off) and return what the camera reads back."""
         cam = self.cam
@@ -180,6 +214,7 @@ class AravisSource:
                 self._try('exposure auto off', cam.set_exposure_time_auto, self.arv.Auto.OFF)
             self._try(f'exposure={us:g}', cam.set_exposure_time, float(us))
             got = cam.get_exposure_time()
+        self.values['exposure_us'] = got
         if not close_enough(us, got, rel=1e-2, absolute=1.0):
             b = cam.get_exposure_time_bounds()
             self._note(f'camera refused exposure={us:g} us (reads back {got:g}; {b.min:g}..{b.max:g})')
@@ -193,6 +228,7 @@ class AravisSource:
                 self._try('gain auto off', cam.set_gain_auto, self.arv.Auto.OFF)
             self._try(f'gain={db:g}', cam.set_gain, float(db))
             got = cam.get_gain()
+        self.values['gain_db'] = got
         if not close_enough(db, got, rel=1e-2, absolute=0.05):
             b = cam.get_gain_bounds()
             self._note(f'camera refused gain={db:g} dB (reads back {got:g}; {b.min:g}..{b.max:g})')
@@ -210,6 +246,7 @@ class AravisSource:
             self.stream.push_buffer(arv.Buffer.new_allocate(payload))
         cam.set_acquisition_mode(arv.AcquisitionMode.CONTINUOUS)
         cam.start_acquisition()
+        self._acquiring = True
         self._next_trigger = time.monotonic()
 
     def _on_lost(self, *_):
@@ -255,6 +292,11 @@ class AravisSource:
         self._last_id = frame_id
         return Grab(image, int(camera_ns), host, int(frame_id))
 
+    def readback(self):
+        """What the camera read back at open and after each change: exposure (us), gain (dB), fps.
+        Cached: never a register read from the executor (an unresponsive camera would block it)."""
+        return dict(self.values)
+
     def counters(self):
         """This source's and the stream's own counters (Aravis stream infos, e.g. n_missing_packets)."""
         out = {'received': self.received, 'incomplete': self.incomplete, 'missing': self.missing,
@@ -269,7 +311,7 @@ class AravisSource:
 
     def close(self):
         cam = getattr(self, 'cam', None)
-        if cam is not None and not self.lost:
+        if cam is not None and not self.lost and getattr(self, '_acquiring', False):
             try:
                 cam.stop_acquisition()
             except _glib_error():

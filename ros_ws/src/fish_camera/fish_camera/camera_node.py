@@ -154,6 +154,8 @@ class CameraNode(Node):
         self.declare_parameter('trigger_source', 'Line1', d('aravis/pylon: hardware trigger input'))
         self.declare_parameter('packet_size', 0, _int(0, 65535, 'aravis/pylon GigE: GevSCPSPacketSize '
                                                        '(bytes, <= NIC MTU - 28); 0 = negotiate / leave'))
+        self.declare_parameter('features', '', d('aravis/pylon: more GenICam features written at open, '
+                                                 '"Name=Value; Name2=Value2" (read back; refusals logged)'))
         self.declare_parameter('buffers', 8, _int(2, 256, 'aravis/pylon: stream buffers queued'))
         self.declare_parameter('stamp_source', 'camera', d('aravis/pylon: camera = exposure timestamps '
                                                           'mapped onto the ROS clock; receive = arrival'))
@@ -165,7 +167,7 @@ class CameraNode(Node):
 
         scheme, ident = genicam.parse_camera_uri(g('source'))
         names = ('width', 'height', 'offset_x', 'offset_y', 'fps', 'exposure', 'auto_exposure', 'gain',
-                 'pixel_format', 'trigger_mode', 'trigger_source', 'packet_size', 'buffers')
+                 'pixel_format', 'trigger_mode', 'trigger_source', 'packet_size', 'buffers', 'features')
         settings = genicam.camera_settings({n: g(n) for n in names})   # ParameterError -> exit 2
         stamp_source = g('stamp_source')
         if stamp_source not in genicam.STAMP_SOURCES:
@@ -190,9 +192,7 @@ class CameraNode(Node):
             reopener.retry_at = time.monotonic() + reopener.delay
             self.get_logger().error(f'{err}; retrying in {reopener.delay:g} s, then with back-off')
         self.source = reopener
-        log = self.get_logger()
-        levels = {'info': log.info, 'warn': log.warn, 'error': log.error}
-        self.grab = genicam.GrabLoop(reopener, self._publish_grab, lambda level, text: levels[level](text),
+        self.grab = genicam.GrabLoop(reopener, self._publish_grab, self._log,
                                      stamp_source=stamp_source, clock_window=g('clock_window'))
         self.add_on_set_parameters_callback(self._on_camera_parameters)
         from rclpy.clock import Clock, ClockType
@@ -203,6 +203,15 @@ class CameraNode(Node):
         self.get_logger().info(f'camera ready: source {g("source")} ({scheme}, trigger {settings.trigger}'
                                f'{f" at {settings.fps:g} fps" if settings.fps else ""}), publishing '
                                f'{self.pub.topic_name}, frame_id {self.frame_id}')
+
+    def _log(self, level, text):
+        # one call site per severity: rclpy refuses a severity change at the same caller
+        if level == 'error':
+            self.get_logger().error(text)
+        elif level == 'warn':
+            self.get_logger().warn(text)
+        else:
+            self.get_logger().info(text)
 
     def _publish_grab(self, grab, stamp_ns):
         if not rclpy.ok():                  # shutting down (Ctrl-C): the grab thread stops here

@@ -84,6 +84,7 @@ class CameraSettings:
     trigger_source: str = 'Line1'         # hardware trigger input
     packet_size: int | None = None        # GigE Vision GevSCPSPacketSize, bytes
     buffers: int = 8                      # stream buffers queued
+    features: tuple = ()                  # ((GenICam feature name, value as text), ...) written last
 
     def asked(self):
         """{name: value} of the settings that were asked for (for logs)."""
@@ -114,11 +115,28 @@ def camera_settings(p):
     packet = opt('packet_size', 0)
     if packet is not None and not 576 <= packet <= 65535:
         raise ParameterError('packet_size', f'{packet} is outside 576..65535 bytes (0 = leave / negotiate)')
-    return CameraSettings(width=opt('width', 0), height=opt('height', 0), offset_x=opt('offset_x', -1),
+    features = parse_features(p.get('features', '') or '')
+    return CameraSettings(features=features, width=opt('width', 0), height=opt('height', 0), offset_x=opt('offset_x', -1),
                           offset_y=opt('offset_y', -1), fps=fps, exposure=opt('exposure', -1.0),
                           auto_exposure=opt('auto_exposure', -1), gain=opt('gain', -1.0), pixel_format=fmt,
                           trigger=trigger, trigger_source=source, packet_size=packet,
                           buffers=int(p.get('buffers', 8) or 8))
+
+
+def parse_features(text):
+    """'Name=Value; Name2=Value2' -> (('Name', 'Value'), ...): GenICam features written as given."""
+    out = []
+    for item in str(text).split(';'):
+        item = item.strip()
+        if not item:
+            continue
+        name, eq, value = item.partition('=')
+        name, value = name.strip(), value.strip()
+        if not eq or not re.fullmatch(r'[A-Za-z_][A-Za-z0-9_]*', name) or not value:
+            raise ParameterError('features', f'{item!r} is not Name=Value (GenICam feature name, its value; '
+                                 'items separated by ;)')
+        out.append((name, value))
+    return tuple(out)
 
 
 def close_enough(asked, got, rel=1e-3, absolute=1e-6):
@@ -365,7 +383,10 @@ class GrabLoop:
             except Exception as err:  # noqa: BLE001 - one bad frame must not end the thread
                 if self._stop.is_set():
                     return
-                self.log('error', f'grab failed: {type(err).__name__}: {err}')
+                try:
+                    self.log('error', f'grab failed: {type(err).__name__}: {err}')
+                except Exception:  # noqa: BLE001 - logging gone (shutdown): stop quietly
+                    return
                 self._stop.wait(self.idle)
 
     def stop(self):
@@ -375,6 +396,11 @@ class GrabLoop:
         """{counters...} of the open camera plus the clock fit, for the rate log and diagnostics."""
         cam = self.reopener.source
         out = dict(cam.counters()) if cam is not None else {}
+        if cam is not None and hasattr(cam, 'readback'):
+            try:
+                out.update(cam.readback())
+            except Exception:  # noqa: BLE001 - a camera going away mid-read: counters only
+                pass
         out.update(published=self.published, reopened=self.reopener.reopened,
                    connected=cam is not None)
         if self.camera_stamps:

@@ -63,7 +63,7 @@ class PylonSource:
         pylon, genicam = load_pylon()
         self.pylon, self.genicam = pylon, genicam
         self.ident, self.settings, self.clock_ns = ident, settings, clock_ns
-        self.notes, self.refused = [], {}
+        self.notes, self.refused, self.values = [], {}, {}
         # a free-running / software-triggered camera that sends nothing for this long has failed
         self.timeout = max(1.0, 3.0 / settings.fps) if settings.fps else 2.0
         self.lost = False
@@ -196,6 +196,19 @@ class PylonSource:
                 got = self._get('GevSCPSPacketSize')
                 if got != s.packet_size:
                     self._note(f'camera refused packet_size={s.packet_size} (runs {got})')
+        for name, value in s.features:
+            node = self._node(name)
+            if node is None or not hasattr(node, 'FromString'):
+                self._note(f'camera refused feature {name}={value}: no such feature with a value')
+                continue
+            try:
+                node.FromString(value)
+            except self.genicam.GenericException as err:
+                self._note(f'camera refused feature {name}={value}: {str(err).splitlines()[0]}')
+            else:
+                got = node.ToString()
+                if got != value:
+                    self._note(f'camera changed feature {name}={value} (reads back {got})')
         self.pixel_format = self._get('PixelFormat')
         freq = self._get('GevTimestampTickFrequency')
         self.tick_ns = 1e9 / freq if freq else 1.0
@@ -204,6 +217,8 @@ class PylonSource:
         fps = self._get('ResultingFrameRate', 'ResultingFrameRateAbs')
         exposure = self._get('ExposureTime', 'ExposureTimeAbs')
         gain = self._get('Gain', 'GainAbs')
+        self.values = {k: v for k, v in (('exposure_us', exposure), ('gain_db', gain), ('camera_fps', fps))
+                       if v is not None}
         packet = self._get('GevSCPSPacketSize')
         self.describe = (f'{self.name}: {w}x{h}+{self._get("OffsetX")}+{self._get("OffsetY")} '
                          f'{self.pixel_format}, trigger {s.trigger}'
@@ -220,6 +235,7 @@ class PylonSource:
             names = ('ExposureTime', 'ExposureTimeAbs')
             self._set(f'exposure={us:g}', names, float(us))
             got = self._get(*names)
+        self.values['exposure_us'] = got
         if got is None or not close_enough(us, got, rel=1e-2, absolute=1.0):
             self._note(f'camera refused exposure={us:g} us (reads back {got})')
         return got
@@ -231,6 +247,7 @@ class PylonSource:
             names = ('Gain', 'GainAbs')
             self._set(f'gain={db:g}', names, float(db))
             got = self._get(*names)
+        self.values['gain_db'] = got
         if got is None or not close_enough(db, got, rel=1e-2, absolute=0.05):
             self._note(f'camera refused gain={db:g} dB (reads back {got})')
         return got
@@ -283,6 +300,10 @@ class PylonSource:
             self.missing += frame_id - self._last_id - 1
         self._last_id = frame_id
         return Grab(image, camera_ns, host, frame_id)
+
+    def readback(self):
+        """What the camera read back at open and after each change (cached, as in aravis_source)."""
+        return dict(self.values)
 
     def counters(self):
         out = {'received': self.received, 'incomplete': self.incomplete, 'missing': self.missing,
