@@ -177,7 +177,6 @@ class AravisSource:
                 self._try('automatic packet size', cam.gv_auto_packet_size)
         self._features(s.features)
         self.pixel_format = cam.get_pixel_format_as_string()
-
         if cam.is_exposure_time_available():
             self.values['exposure_us'] = cam.get_exposure_time()
         if cam.is_gain_available():
