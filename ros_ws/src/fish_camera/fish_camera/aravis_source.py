@@ -89,7 +89,7 @@ class AravisSource:
         # a free-running / software-triggered camera that sends nothing for this long has failed
         self.timeout = max(1.0, 3.0 / settings.fps) if settings.fps else 2.0
         self.lost = False
-        self.incomplete = self.timeouts = self.missing = self.received = 0
+        self.incomplete = self.timeouts = self.missing = self.received = self.skipped = 0
         self._last_id = None
         self._lock = threading.Lock()
         GLibError = _glib_error()
@@ -275,6 +275,14 @@ class AravisSource:
         if buf is None:
             self.timeouts += 1
             return NO_FRAME if self.settings.trigger == 'hardware' and not self.lost else None
+        while True:                        # fallen behind: keep the newest frame, count the older
+            newer = self.stream.try_pop_buffer()
+            if newer is None:
+                break
+            self.stream.push_buffer(buf)
+            self.skipped += 1
+            buf = newer
+            host = self.clock_ns()
         try:
             if buf.get_status() != self.arv.BufferStatus.SUCCESS:
                 self.incomplete += 1
@@ -299,7 +307,7 @@ class AravisSource:
     def counters(self):
         """This source's and the stream's own counters (Aravis stream infos, e.g. n_missing_packets)."""
         out = {'received': self.received, 'incomplete': self.incomplete, 'missing': self.missing,
-               'timeouts': self.timeouts}
+               'skipped': self.skipped, 'timeouts': self.timeouts}
         stream = getattr(self, 'stream', None)
         if stream is not None:
             from gi.repository import GObject

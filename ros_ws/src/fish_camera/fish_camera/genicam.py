@@ -417,7 +417,8 @@ class GrabLoop:
                            if k.startswith('stream.') and k[7:] in LOGGED_STREAM_COUNTERS)
         clock = self.mapper.describe() if self.camera_stamps else 'stamps = receive time'
         return (f'camera: received {s["received"]}, incomplete {s["incomplete"]}, dropped (frame id gaps) '
-                f'{s["missing"]}, timeouts {s["timeouts"]}; stream: {stream or "-"}; {clock}')
+                f'{s["missing"]}, skipped (node behind) {s.get("skipped", 0)}, timeouts {s["timeouts"]}; '
+                f'stream: {stream or "-"}; {clock}')
 
 
 def check_bindings(scheme):

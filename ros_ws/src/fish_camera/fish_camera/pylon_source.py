@@ -4,7 +4,8 @@
 friendly/full name or IP address is ``ident`` (None = the first camera pylon finds), applies the
 settings through the GenICam node map with the SFNC names and the older Basler ones (``...Abs``),
 reads every one back (a difference is a line in ``notes``) and grabs one frame after the other
-(``GrabStrategy_OneByOne``). ``read(timeout)`` -> ``Grab`` | ``NO_FRAME`` | None as in
+(``GrabStrategy_LatestImageOnly``: when the node falls behind it gets the newest frame and counts the
+skipped ones). ``read(timeout)`` -> ``Grab`` | ``NO_FRAME`` | None as in
 aravis_source. Camera timestamps are the grab result's ``TimeStamp`` in ticks of
 ``GevTimestampTickFrequency`` (GigE) or ns (USB3 / SFNC cameras); the emulation gives 0 (none).
 """
@@ -67,7 +68,7 @@ class PylonSource:
         # a free-running / software-triggered camera that sends nothing for this long has failed
         self.timeout = max(1.0, 3.0 / settings.fps) if settings.fps else 2.0
         self.lost = False
-        self.incomplete = self.timeouts = self.missing = self.received = 0
+        self.incomplete = self.timeouts = self.missing = self.received = self.skipped = 0
         self._last_id = None
         self._lock = threading.Lock()
         self.cam = None
@@ -255,7 +256,8 @@ class PylonSource:
     # --- streaming ---------------------------------------------------------------------------------
     def _start(self):
         self.cam.MaxNumBuffer.Value = max(2, self.settings.buffers)
-        self.cam.StartGrabbing(self.pylon.GrabStrategy_OneByOne)
+        # fallen behind: the newest frame is handed out, the older ones are counted as skipped
+        self.cam.StartGrabbing(self.pylon.GrabStrategy_LatestImageOnly)
         self._next_trigger = time.monotonic()
 
     def _trigger(self):
@@ -290,6 +292,7 @@ class PylonSource:
             if not result.GrabSucceeded():
                 self.incomplete += 1
                 return NO_FRAME
+            self.skipped += result.GetNumberOfSkippedImages()
             raw = result.GetArray()                        # a copy
             camera_ns, frame_id = int(result.TimeStamp * self.tick_ns), int(result.BlockID)
         finally:
@@ -307,7 +310,7 @@ class PylonSource:
 
     def counters(self):
         out = {'received': self.received, 'incomplete': self.incomplete, 'missing': self.missing,
-               'timeouts': self.timeouts}
+               'skipped': self.skipped, 'timeouts': self.timeouts}
         if self.cam is not None:
             nodes = self.cam.GetStreamGrabberNodeMap()
             for name in ('Statistic_Total_Buffer_Count', 'Statistic_Failed_Buffer_Count',
