@@ -8,9 +8,9 @@ config/dds/fastdds_large_images.xml (32 MB shared-memory segment: 4 MB frames st
 which lose best-effort samples). The node's own log shows what it published.
 
 The whole run is in a loopback-only network namespace (tests/netns.py; needs root), so camera
-discovery stays on this machine. Backends (large-image transport): `file` = the 1280x1080 MJPG file at --file-fps; `aravis` =
-arv-fake-gv-camera-0.8 at its full sensor, 2048x2048 Mono8, --aravis-fps, GigE packets of 8 KB
-(loopback MTU 64 KB); `pylon` = Basler's emulation at its 1024x1040 Mono8, --pylon-fps. Latency =
+discovery stays on this machine. Backends (large-image transport): `file` = the 1280x1080 MJPG file
+at --file-fps; `aravis` = arv-fake-gv-camera-0.8 at its full sensor, 2048x2048 Mono8, --aravis-fps,
+GigE packets of 8 KB (loopback MTU 64 KB); `pylon` = Basler's emulation at its 1024x1040 Mono8, --pylon-fps. Latency =
 this subscriber's receive time - header.stamp: for aravis the camera's exposure timestamp mapped onto
 the ROS clock (exposure -> publish -> received), for the file the read time, for the pylon emulation
 (no camera timestamps) the node's receive time. Last lines: the figures and the ratios to the file.

@@ -2,18 +2,21 @@
 camera simulator (arv-fake-gv-camera-0.8, Debian aravis-tools, installed when missing), pylon's camera
 emulation (PYLON_CAMEMU) and a subscriber that records what the camera node publishes.
 
-The emulators and every node of a test run inside the namespace (``netns`` fixture, first in the
-test's arguments, before ``rclpy_node``), so camera discovery broadcasts never leave the machine."""
+The emulators, every node of a test and a subscriber process (``Probe``) run inside the namespace
+(``netns`` fixture), so camera discovery broadcasts never leave the machine. The pytest process itself
+does not join that graph (Fast DDS keeps process-wide state from the first namespace it used)."""
 
 import errno
+import json
 import os
 import shutil
 import signal
 import socket
+import sys
 import time
+from pathlib import Path
 
 import pytest
-from graph_helpers import call_service, spin_until
 from netns import interfaces, loopback_netns
 from sysdeps import ensure_debian
 
@@ -98,68 +101,50 @@ def pylon_emulation(netns, monkeypatch):
     monkeypatch.setitem(os.environ, 'PYLON_CAMEMU', '1')
 
 
-class Frames:
-    """Everything published on camera/image_raw: (header stamp ns, receive ns, width, height, encoding)."""
+class Probe:
+    """tests/vision/camera_probe.py inside the namespace: what it received, parsed from its JSON lines.
 
-    def __init__(self, node, topic='/camera/image_raw'):
-        from rclpy.qos import qos_profile_sensor_data
-        from sensor_msgs.msg import Image
+    ``frames``: [(header stamp ns, receive ns, width, height, encoding)]; ``records(kind)`` the raw
+    dicts ('frame', 'diag', 'centroid', 'set'). ``set_after=(N, NODE, 'NAME=VALUE', ...)`` makes it
+    call NODE's set_parameters once N frames arrived."""
 
-        self.node = node
-        self.got = []
-        self.last = None
-        node.create_subscription(Image, topic, self._on, qos_profile_sensor_data)
+    def __init__(self, processes, set_after=None):
+        cmd = [sys.executable, str(Path(__file__).with_name('camera_probe.py'))]
+        if set_after:
+            cmd += ['--set-after', *map(str, set_after)]
+        self.proc = processes.start(cmd, name='camera probe')
+        self.proc.wait_for_output('PROBE {"t": "ready"}', timeout=30)
 
-    def _on(self, msg):
-        self.got.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, time.time_ns(),
-                         msg.width, msg.height, msg.encoding))
-        self.last = msg
+    def records(self, kind):
+        with self.proc._lock:
+            lines = list(self.proc.lines)
+        out = []
+        for line in lines:
+            if line.startswith('PROBE '):
+                rec = json.loads(line[6:])
+                if rec['t'] == kind:
+                    out.append(rec)
+        return out
 
-    def wait(self, n, timeout, proc=None):
-        ok = spin_until(self.node, lambda: len(self.got) >= n, timeout=timeout)
-        assert ok, f'{len(self.got)} of {n} frames within {timeout} s' + (f':\n{proc.output[-4000:]}' if proc else '')
+    @property
+    def frames(self):
+        return [(r['stamp'], r['recv'], r['w'], r['h'], r['enc']) for r in self.records('frame')]
+
+    def wait(self, n, timeout, proc=None, kind='frame'):
+        wait_for(lambda: len(self.records(kind)) >= n, timeout,
+                 f'fewer than {n} {kind} records' + (f':\n{proc.output[-4000:]}' if proc else ''))
+
+    def wait_for(self, kind, predicate, timeout, proc=None):
+        wait_for(lambda: any(predicate(r) for r in self.records(kind)), timeout,
+                 f'no such {kind} record; last: {self.records(kind)[-1:]}' +
+                 (f'\n{proc.output[-3000:]}' if proc else ''))
+        return next(r for r in self.records(kind) if predicate(r))
 
     def collect(self, seconds):
-        """Frames received during the next ``seconds`` (spinning)."""
-        start = len(self.got)
-        spin_until(self.node, lambda: False, timeout=seconds)
-        return self.got[start:]
-
-
-class Diagnostics:
-    """The camera node's /diagnostics status values, as {key: value} dicts."""
-
-    def __init__(self, node):
-        from diagnostic_msgs.msg import DiagnosticArray
-
-        self.node = node
-        self.got = []
-        node.create_subscription(DiagnosticArray, '/diagnostics', self._on, 10)
-
-    def _on(self, msg):
-        for st in msg.status:
-            if st.name.endswith(': camera'):
-                self.got.append({kv.key: kv.value for kv in st.values})
-
-    def wait_for(self, predicate, timeout):
-        assert spin_until(self.node, lambda: any(predicate(v) for v in self.got), timeout=timeout), \
-            f'no such diagnostics within {timeout} s; last: {self.got[-1:]}'
-        return next(v for v in self.got if predicate(v))
-
-
-def set_parameters(node, target, **values):
-    """SetParameters on node ``target`` -> [SetParametersResult, ...] (fails the test on no answer)."""
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-
-    client = node.create_client(SetParameters, f'/{target}/set_parameters')
-    assert spin_until(node, lambda: client.service_is_ready(), timeout=20), 'no set_parameters service'
-    req = SetParameters.Request(parameters=[
-        Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(v)))
-        for k, v in values.items()])
-    answer = call_service(node, client, req, timeout=20)
-    assert answer is not None, 'set_parameters did not answer'
-    return answer.results
+        """Frames received during the next ``seconds``."""
+        start = len(self.frames)
+        time.sleep(seconds)
+        return self.frames[start:]
 
 
 def check_stamps(frames, bound_s=1.0):

@@ -4,6 +4,7 @@ trained classifier) built once per session."""
 import cv2
 import numpy as np
 import pytest
+from camera_helpers import fake_camera, netns, pylon_emulation  # noqa: F401 - machine-vision fixtures
 
 from fish_sim.camera_view import CameraView, synthetic_display_frame
 from fish_tracker.calibration import Calibration

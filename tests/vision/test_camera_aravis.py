@@ -3,14 +3,13 @@ loopback-only network namespace): the source in this process, and the camera nod
 `ros2 run` process."""
 
 import pytest
-from camera_helpers import (Diagnostics, Frames, check_stamps, fake_camera, median_interval, netns,  # noqa: F401
-                            set_parameters)
+from camera_helpers import Probe, check_stamps, median_interval
 
 from fish_camera.genicam import NO_FRAME, Grab, camera_settings
 
 
 @pytest.mark.graph
-def test_aravis_source_counts_the_incomplete_frames_of_a_lossy_link(fake_camera):  # noqa: F811
+def test_aravis_source_counts_the_incomplete_frames_of_a_lossy_link(fake_camera):
     from fish_camera.aravis_source import AravisSource
 
     fake_camera.start('LOSSY1', loss_per_thousand=3)   # 0.3 % of GVSP packets lost: ~half the frames
@@ -29,10 +28,9 @@ def test_aravis_source_counts_the_incomplete_frames_of_a_lossy_link(fake_camera)
 
 
 @pytest.mark.graph
-def test_aravis_node_streams_at_rate_and_size_with_camera_stamps(fake_camera, processes,  # noqa: F811
-                                                                 rclpy_node):
+def test_aravis_node_streams_at_rate_and_size_with_camera_stamps(fake_camera, processes):
     fake_camera.start('FISH01')
-    frames = Frames(rclpy_node)
+    frames = Probe(processes, set_after=(60, 'fish_camera', 'exposure=2500.0'))
     node = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': 'aravis://FISH01', 'fps': 15.0, 'width': 320, 'height': 240, 'offset_x': 16, 'offset_y': 8,
         'exposure': 4000.0, 'gain': 3.0, 'pixel_format': 'BayerRG16', 'stats_period': 2.0})
@@ -47,28 +45,25 @@ def test_aravis_node_streams_at_rate_and_size_with_camera_stamps(fake_camera, pr
     assert len(window) >= 10, f'{len(window)} frames in 3 s at 15 fps'
     assert {(w, h, enc) for _, _, w, h, enc in window} == {(320, 240, 'bgr8')}
     assert abs(median_interval(window) - 1 / 15) < 0.2 / 15        # stamps from the camera's clock
-    check_stamps(frames.got, bound_s=0.5)
+    check_stamps(frames.frames, bound_s=0.5)
     assert 'camera exposure timestamps mapped onto the ROS clock' in node.output
     node.wait_for_output('clock offset', timeout=20)
     assert 'incomplete 0' in node.output and 'n_missing_packets' in node.output
-    # an exposure change while streaming, read back by the camera
-    diagnostics = Diagnostics(rclpy_node)
-    results = set_parameters(rclpy_node, 'fish_camera', exposure=2500.0)
-    assert results[0].successful
+    # an exposure change while streaming (the probe sets it after 60 frames), read back by the camera
+    assert frames.wait_for('set', lambda r: True, timeout=30, proc=node)['results'][0]['successful']
     node.wait_for_output('exposure set to 2500 us (camera reads back 2500 us)', timeout=10)
-    values = diagnostics.wait_for(lambda v: v.get('exposure_us') == '2500', timeout=20)
+    values = frames.wait_for('diag', lambda r: r['values'].get('exposure_us') == '2500', timeout=20)['values']
     assert values['connected'] == 'True' and int(values['received']) > 10 and values['incomplete'] == '0'
     assert 'clock_offset_s' in values and 'stream.n_underruns' in values
-    n = len(frames.got)
+    n = len(frames.frames)
     frames.wait(n + 5, timeout=20, proc=node)                        # still streaming
     assert node.proc.poll() is None
 
 
 @pytest.mark.graph
-def test_aravis_node_software_trigger_bayer_and_hardware_trigger_waits(fake_camera, processes,  # noqa: F811
-                                                                       rclpy_node):
+def test_aravis_node_software_trigger_bayer_and_hardware_trigger_waits(fake_camera, processes):
     fake_camera.start('FISH01')
-    frames = Frames(rclpy_node)
+    frames = Probe(processes)
     node = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': 'aravis://127.0.0.1', 'trigger_mode': 'software', 'fps': 8.0, 'width': 256, 'height': 192,
         'pixel_format': 'BayerGR8'})
@@ -78,29 +73,30 @@ def test_aravis_node_software_trigger_bayer_and_hardware_trigger_waits(fake_came
     window = frames.collect(2.0)
     assert window and {(w, h, enc) for _, _, w, h, enc in window} == {(256, 192, 'bgr8')}
     assert abs(median_interval(window) - 1 / 8) < 0.3 / 8            # one frame per software trigger
-    check_stamps(frames.got, bound_s=0.5)
+    check_stamps(frames.frames, bound_s=0.5)
     node.stop()
     # hardware trigger on Line0: nothing arrives without a pulse, and that is not a failure
-    before = len(frames.got)
+    before = len(frames.frames)
     hw = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': 'aravis://', 'trigger_mode': 'hardware', 'trigger_source': 'Line0', 'fps': 8.0,
         'stats_period': 1.0})
     hw.wait_for_output('trigger hardware (Line0)', timeout=30)
     hw.wait_for_output('published 0 frames', timeout=20)
-    assert len(frames.collect(2.0)) == 0 and len(frames.got) == before
+    assert len(frames.collect(2.0)) == 0 and len(frames.frames) == before
     assert 'camera lost' not in hw.output and hw.proc.poll() is None
     hw.stop()
     # a trigger input the camera does not have: refused with what it offers
     bad = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': 'aravis://', 'trigger_mode': 'hardware', 'trigger_source': 'Line7'})
-    bad.wait_for_output('camera refused trigger_source=Line7 (offers Line0, Software); running free', timeout=30)
+    bad.wait_for_output('camera refused trigger_source=Line7 (offers Line0, Software); running free',
+                        timeout=30)
 
 
 @pytest.mark.graph
-def test_aravis_node_names_the_cameras_there_and_reopens_a_camera_that_comes_back(  # noqa: F811
-        fake_camera, processes, rclpy_node):
+def test_aravis_node_names_the_cameras_there_and_reopens_a_camera_that_comes_back(
+        fake_camera, processes):
     fake_camera.start('OTHER9')                     # the wrong camera is there
-    frames = Frames(rclpy_node)
+    frames = Probe(processes)
     node = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': 'aravis://FISH01', 'fps': 20.0, 'width': 160, 'height': 120, 'reopen_max_delay': 1.0})
     node.wait_for_output('cannot open Aravis camera FISH01', timeout=30)
@@ -113,10 +109,10 @@ def test_aravis_node_names_the_cameras_there_and_reopens_a_camera_that_comes_bac
     fake_camera.kill()                              # ... and vanishes mid-run
     node.wait_for_output('camera lost', timeout=30)
     node.wait_for_output('no GenICam camera found', timeout=30)
-    n_gone = len(frames.got)
+    n_gone = len(frames.frames)
     fake_camera.start('FISH01')                     # ... and comes back
     assert node.output.count('camera reopened') == 1
     node.wait_for_output('camera reopened (reopen #2)', timeout=30)
     frames.wait(n_gone + 5, timeout=30, proc=node)
-    check_stamps(frames.got[n_gone:], bound_s=0.5)
+    check_stamps(frames.frames[n_gone:], bound_s=0.5)
     assert node.proc.poll() is None

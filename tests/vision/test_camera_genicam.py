@@ -150,8 +150,8 @@ class ScriptedCamera:
         if item == 'frame':
             self.k += 1
             delay = 2_000_000 + (5_000_000 if self.k % 2 == 0 else 0)    # even frames wait 5 ms more
-            return Grab(np.zeros((2, 2, 3), np.uint8), self.k * self.step, 10**12 + self.k * self.step + delay,
-                        self.k)
+            c = self.k * self.step
+            return Grab(np.zeros((2, 2, 3), np.uint8), c, 10**12 + c + delay, self.k)
         if item == 'zero':
             self.k += 1
             return Grab(np.zeros((2, 2, 3), np.uint8), 0, 10**12 + self.k, self.k)

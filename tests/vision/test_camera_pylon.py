@@ -5,9 +5,7 @@ camera node as its own `ros2 run` process, and the tracker in the loop on the em
 import cv2
 import numpy as np
 import pytest
-from camera_helpers import (Diagnostics, Frames, check_stamps, median_interval, netns,  # noqa: F401
-                            pylon_emulation, set_parameters)
-from graph_helpers import spin_until
+from camera_helpers import Probe, check_stamps, median_interval
 
 from fish_camera.genicam import NO_FRAME, Grab, GrabLoop, camera_settings
 from fish_camera.sources import Reopener
@@ -16,7 +14,7 @@ SERIAL = '0815-0000'          # the emulated camera's serial number
 
 
 @pytest.mark.graph
-def test_pylon_source_survives_removal_and_counts_failed_buffers(pylon_emulation):  # noqa: F811
+def test_pylon_source_survives_removal_and_counts_failed_buffers(pylon_emulation):
     """The emulation can fake a device removal (FirePnPCallback) and failed buffers (ForceFailedBuffer):
     the node's own Reopener and grab loop close the removed camera, reopen it and publish again."""
     from fish_camera.pylon_source import PylonSource, list_cameras
@@ -60,10 +58,8 @@ def test_pylon_source_survives_removal_and_counts_failed_buffers(pylon_emulation
 
 
 @pytest.mark.graph
-def test_pylon_node_streams_bayer_at_rate_and_size_and_reads_back_exposure(pylon_emulation,  # noqa: F811
-                                                                           processes, rclpy_node):
-    frames = Frames(rclpy_node)
-    diagnostics = Diagnostics(rclpy_node)
+def test_pylon_node_streams_bayer_at_rate_and_size_and_reads_back_exposure(pylon_emulation, processes):
+    frames = Probe(processes, set_after=(100, 'fish_camera', 'exposure=2500.4'))
     node = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': f'pylon://{SERIAL}', 'fps': 25.0, 'width': 320, 'height': 256, 'offset_x': 64,
         'offset_y': 32, 'exposure': 3000.0, 'gain': 2.0, 'pixel_format': 'BayerRG8', 'stats_period': 1.0})
@@ -74,24 +70,21 @@ def test_pylon_node_streams_bayer_at_rate_and_size_and_reads_back_exposure(pylon
     window = frames.collect(3.0)
     assert len(window) >= 25, f'{len(window)} frames in 3 s at 25 fps'
     assert {(w, h, enc) for _, _, w, h, enc in window} == {(320, 256, 'bgr8')}
-    img = np.frombuffer(bytes(frames.last.data), np.uint8).reshape(256, 320, 3)
-    assert img.std() > 1.0                                  # the emulator's test pattern, demosaiced
+    assert frames.records('frame')[-1]['std'] > 1.0         # the emulator's test pattern, demosaiced
     # the emulation stamps every frame 0: the node says so and stamps the arrival instead
     assert 'the camera gives no timestamps' in node.output
-    check_stamps(frames.got, bound_s=0.5)
+    check_stamps(frames.frames, bound_s=0.5)
     assert abs(median_interval(window) - 1 / 25) < 0.5 / 25
-    results = set_parameters(rclpy_node, 'fish_camera', exposure=2500.4)
-    assert results[0].successful
+    assert frames.wait_for('set', lambda r: True, timeout=30, proc=node)['results'][0]['successful']
     node.wait_for_output('exposure set to 2500.4 us (camera reads back 2500 us)', timeout=10)
-    values = diagnostics.wait_for(lambda v: v.get('exposure_us') == '2500', timeout=20)
+    values = frames.wait_for('diag', lambda r: r['values'].get('exposure_us') == '2500', timeout=20)['values']
     assert values['stream.Failed_Buffer_Count'] == '0' and int(values['received']) > 25
     assert node.proc.poll() is None
 
 
 @pytest.mark.graph
-def test_pylon_node_software_and_hardware_trigger_and_a_wrong_serial(pylon_emulation,  # noqa: F811
-                                                                    processes, rclpy_node):
-    frames = Frames(rclpy_node)
+def test_pylon_node_software_and_hardware_trigger_and_a_wrong_serial(pylon_emulation, processes):
+    frames = Probe(processes)
     node = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': 'pylon://', 'trigger_mode': 'software', 'fps': 8.0, 'width': 200, 'height': 100,
         'pixel_format': 'Mono14'})
@@ -102,13 +95,13 @@ def test_pylon_node_software_and_hardware_trigger_and_a_wrong_serial(pylon_emula
     assert window and {(w, h, enc) for _, _, w, h, enc in window} == {(200, 100, 'bgr8')}
     assert abs(median_interval(window) - 1 / 8) < 0.3 / 8
     node.stop()
-    before = len(frames.got)
+    before = len(frames.frames)
     hw = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': f'pylon://{SERIAL}', 'trigger_mode': 'hardware', 'trigger_source': 'Line1', 'fps': 8.0,
         'stats_period': 1.0})
     hw.wait_for_output('trigger hardware (Line1)', timeout=30)
     hw.wait_for_output('published 0 frames', timeout=20)
-    assert len(frames.collect(1.5)) == 0 and len(frames.got) == before
+    assert len(frames.collect(1.5)) == 0 and len(frames.frames) == before
     assert 'camera lost' not in hw.output and hw.proc.poll() is None
     hw.stop()
     wrong = processes.ros2_run('fish_camera', 'camera_node', params={
@@ -119,12 +112,10 @@ def test_pylon_node_software_and_hardware_trigger_and_a_wrong_serial(pylon_emula
 
 
 @pytest.mark.graph
-def test_tracker_in_the_loop_on_emulated_camera_frames(pylon_emulation, processes, rclpy_node,  # noqa: F811
-                                                       small_rig, trained, tmp_path):
+def test_tracker_in_the_loop_on_emulated_camera_frames(pylon_emulation, processes, small_rig, trained,
+                                                       tmp_path):
     """The emulated camera serves rendered tank frames (ImageFileMode) through the camera node to the
     real tracker node, which finds the school in them."""
-    from geometry_msgs.msg import PointStamped
-
     from fish_tracker.calibration import save_calibration
     from fish_tracker.pipeline import save_background
 
@@ -139,9 +130,7 @@ def test_tracker_in_the_loop_on_emulated_camera_frames(pylon_emulation, processe
     save_background(tmp_path / 'bg.png', small_rig.background)
     trained[1].save(tmp_path / 'lut.npz')
     save_calibration(tmp_path / 'cal.yaml', small_rig.cal)
-    centroids = []
-    rclpy_node.create_subscription(PointStamped, '/school/centroid', centroids.append, 10)
-    frames = Frames(rclpy_node)
+    frames = Probe(processes)
     tracker = processes.ros2_run('fish_tracker', 'tracker_node', params={
         'background_file': str(tmp_path / 'bg.png'), 'lut_file': str(tmp_path / 'lut.npz'),
         'calibration_file': str(tmp_path / 'cal.yaml'), 'kernel_size': 3, 'diagnostics_period': 1.0})
@@ -151,13 +140,13 @@ def test_tracker_in_the_loop_on_emulated_camera_frames(pylon_emulation, processe
         'features': f'TestImageSelector=Off;ImageFilename={folder};ImageFileMode=On'})
     camera.wait_for_output('camera open', timeout=30)
     assert 'camera refused' not in camera.output and 'camera changed' not in camera.output
-    assert spin_until(rclpy_node, lambda: len(centroids) >= 12, timeout=40), tracker.output[-3000:]
-    frames.wait(3, timeout=20, proc=camera)            # this process's subscriber may match later
-    assert {(w, h, enc) for _, _, w, h, enc in frames.got} == {(320, 270, 'bgr8')}
+    frames.wait(12, timeout=40, proc=tracker, kind='centroid')
+    frames.wait(3, timeout=20, proc=camera)
+    assert {(w, h, enc) for _, _, w, h, enc in frames.frames} == {(320, 270, 'bgr8')}
     seen = set()
-    for m in centroids:
-        d = [np.hypot(m.point.x - tx, m.point.y - ty) for tx, ty in truths]
-        assert min(d) < 0.02, (m.point, truths)                # each centroid is one rendered school's
+    for m in frames.records('centroid'):
+        d = [np.hypot(m['x'] - tx, m['y'] - ty) for tx, ty in truths]
+        assert min(d) < 0.02, (m, truths)                      # each centroid is one rendered school's
         seen.add(int(np.argmin(d)))
     assert len(seen) >= 4                                      # the emulator cycles through the frames
     assert 'frame skipped' not in tracker.output and 'Traceback' not in tracker.output

@@ -9,7 +9,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from camera_helpers import fake_camera, netns, pylon_emulation  # noqa: F401
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -36,13 +35,16 @@ def test_rig_graph_runs_on_an_emulated_camera(emulated_camera, processes, tmp_pa
                              '--set', 'fish_camera.stats_period=2.0'], name='tools/graph rig')
     graph.wait_for_output('camera open', timeout=60)
     # the rig file's 1280x1080 at 10 fps, read back from the emulated camera
-    assert re.search(r'camera open: .*1280x1080\+0\+0 Mono8, trigger free, 10 fps', graph.output), graph.output
+    assert re.search(r'camera open: .*1280x1080\+0\+0 Mono8, trigger free, 10 fps', graph.output), \
+        graph.output
     graph.wait_for_output('fish_camera]: published', timeout=30)
-    tracker_line = re.compile(r'fish_tracker\]: (\d+) frames, (\d+) centroids, \d+ without real fish, 0 skipped')
+    tracker_line = re.compile(r'fish_tracker\]: (\d+) frames, (\d+) centroids, \d+ without real fish, '
+                              r'0 skipped')
     graph.wait_for_output('centroids', timeout=60)
     m = tracker_line.search(graph.output)
     assert m and int(m.group(1)) > 0 and int(m.group(2)) > 0, graph.output[-3000:]
     assert 'died' not in graph.output and 'Traceback' not in graph.output
     graph.send_signal(signal.SIGINT)
     assert graph.proc.wait(60) == 0, graph.output[-3000:]
-    assert re.search(r'exit codes q_agent=0, virtual_fish_display=0, fish_tracker=0, fish_camera=0', graph.output)
+    assert re.search(r'exit codes q_agent=0, virtual_fish_display=0, fish_tracker=0, fish_camera=0',
+                     graph.output)

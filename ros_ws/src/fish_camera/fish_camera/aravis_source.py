@@ -49,7 +49,8 @@ def list_cameras():
     out = []
     for i in range(arv.get_n_devices()):
         out.append(f'{arv.get_device_id(i)} ({arv.get_device_vendor(i)} {arv.get_device_model(i)}, serial '
-                   f'{arv.get_device_serial_nbr(i)}, {arv.get_device_protocol(i)} {arv.get_device_address(i)})')
+                   f'{arv.get_device_serial_nbr(i)}, {arv.get_device_protocol(i)} '
+                   f'{arv.get_device_address(i)})')
     return out
 
 

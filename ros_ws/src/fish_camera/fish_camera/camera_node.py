@@ -252,13 +252,15 @@ class CameraNode(Node):
     def _publish_diagnostics(self, status):
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-        st = DiagnosticStatus(name=f'{self.get_name()}: camera', hardware_id=str(self.get_parameter('source').value))
+        st = DiagnosticStatus(name=f'{self.get_name()}: camera',
+                              hardware_id=str(self.get_parameter('source').value))
         bad = status.get('incomplete', 0) + status.get('missing', 0)
         st.level = DiagnosticStatus.ERROR if not status['connected'] else \
             DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
         st.message = 'camera not connected' if not status['connected'] else \
             f'{bad} frames incomplete or dropped' if bad else 'streaming'
-        st.values = [KeyValue(key=k, value=f'{v:.9g}' if isinstance(v, float) else str(v)) for k, v in status.items()]
+        st.values = [KeyValue(key=k, value=f'{v:.9g}' if isinstance(v, float) else str(v))
+                     for k, v in status.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)

@@ -108,7 +108,8 @@ def camera_settings(p):
         raise ParameterError('trigger_mode', f'{trigger!r} is not one of {", ".join(TRIGGERS)}')
     source = str(p.get('trigger_source', 'Line1') or 'Line1').strip()
     if not re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', source):
-        raise ParameterError('trigger_source', f'{source!r} is not a GenICam trigger source name (e.g. Line1)')
+        raise ParameterError('trigger_source', f'{source!r} is not a GenICam trigger source name '
+                             '(e.g. Line1)')
     fps = p.get('fps', 0.0) or None
     if trigger == 'software' and fps is None:
         raise ParameterError('fps', 'trigger_mode software needs fps > 0 (the rate of the software triggers)')
@@ -116,7 +117,8 @@ def camera_settings(p):
     if packet is not None and not 576 <= packet <= 65535:
         raise ParameterError('packet_size', f'{packet} is outside 576..65535 bytes (0 = leave / negotiate)')
     features = parse_features(p.get('features', '') or '')
-    return CameraSettings(features=features, width=opt('width', 0), height=opt('height', 0), offset_x=opt('offset_x', -1),
+    return CameraSettings(features=features, width=opt('width', 0), height=opt('height', 0),
+                          offset_x=opt('offset_x', -1),
                           offset_y=opt('offset_y', -1), fps=fps, exposure=opt('exposure', -1.0),
                           auto_exposure=opt('auto_exposure', -1), gain=opt('gain', -1.0), pixel_format=fmt,
                           trigger=trigger, trigger_source=source, packet_size=packet,

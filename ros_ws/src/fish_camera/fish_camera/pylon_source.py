@@ -149,7 +149,8 @@ class PylonSource:
                 if self._node(off) is not None and self.genicam.IsWritable(self._node(off)):
                     self._node(off).SetValue(0)
             for what, names, v in (('width', ('Width',), s.width), ('height', ('Height',), s.height),
-                                   ('offset_x', ('OffsetX',), s.offset_x), ('offset_y', ('OffsetY',), s.offset_y)):
+                                   ('offset_x', ('OffsetX',), s.offset_x),
+                                   ('offset_y', ('OffsetY',), s.offset_y)):
                 if v is None:
                     continue
                 self._set(f'{what}={v}', names, v)
@@ -169,7 +170,8 @@ class PylonSource:
             source = 'Software' if s.trigger == 'software' else s.trigger_source
             offered = self._entries('TriggerSource')
             if selector is None or source not in offered:
-                self._note(f'camera refused trigger_source={source} (offers {", ".join(offered)}); running free')
+                self._note(f'camera refused trigger_source={source} (offers {", ".join(offered)}); '
+                           'running free')
                 s.trigger = 'free'
             else:
                 self._set('TriggerMode', ('TriggerMode',), 'On')
