@@ -206,7 +206,8 @@ class ClockMapper:
     handed over. h - c = offset + drift * c + delay, with delay >= the frame's transfer time and
     otherwise random (network, scheduling). The fit is a lower envelope over the last ``window_s`` of
     camera time: the drift is the least-squares slope through the smallest h - c of each of ``bins``
-    time bins (robust against frames that waited), and the offset puts that line under every pair.
+    time bins (robust against frames that waited; 0 until ``min_span_s`` of frames are in, as jitter
+    swamps it over shorter spans), and the offset puts that line under every pair.
     A stamp is then c mapped by the line: the exposure time on the host clock plus the smallest
     transfer delay seen (which arrival times cannot reveal; ``latency_ns`` subtracts a known one).
     Stamps never run backwards and are never later than the frame's own receive time.
