@@ -106,11 +106,13 @@ def backends(args, video):
     from sysdeps import ensure_debian
 
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')
+    aw, ah = args.aravis_size
     runs = {
         'file': ('1280x1080 MJPG video file', args.file_fps,
                  {'source': video, 'loop': 'true', 'fps': args.file_fps}),
-        'aravis': ('aravis:// arv-fake-gv-camera-0.8, 2048x2048 Mono8 (full sensor)', args.aravis_fps,
-                   {'source': 'aravis://127.0.0.1', 'fps': args.aravis_fps, 'width': 2048, 'height': 2048,
+        'aravis': (f'aravis:// arv-fake-gv-camera-0.8, {aw}x{ah} Mono8'
+                   + (' (full sensor)' if (aw, ah) == (2048, 2048) else ''), args.aravis_fps,
+                   {'source': 'aravis://127.0.0.1', 'fps': args.aravis_fps, 'width': aw, 'height': ah,
                     'packet_size': 8192, 'buffers': 16}),
         'pylon': ('pylon:// Basler emulation, 1024x1040 Mono8', args.pylon_fps,
                   {'source': 'pylon://', 'fps': args.pylon_fps}),
@@ -158,6 +160,8 @@ def run():
                     choices=['file', 'aravis', 'pylon'], help='machine-vision comparison (empty = skip)')
     ap.add_argument('--file-fps', type=float, default=30.0)
     ap.add_argument('--aravis-fps', type=float, default=30.0)
+    ap.add_argument('--aravis-size', type=int, nargs=2, default=[2048, 2048], metavar=('W', 'H'),
+                    help='the fake camera region (default its full 2048x2048 sensor)')
     ap.add_argument('--pylon-fps', type=float, default=60.0)
     args = ap.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -280,6 +280,8 @@ class AravisSource:
             newer = self.stream.try_pop_buffer()
             if newer is None:
                 break
+            if buf.get_status() == self.arv.BufferStatus.SUCCESS:
+                self._last_id = buf.get_frame_id()      # a skipped frame is not a frame lost on the way
             self.stream.push_buffer(buf)
             self.skipped += 1
             buf = newer

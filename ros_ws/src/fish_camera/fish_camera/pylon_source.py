@@ -294,15 +294,16 @@ class PylonSource:
             if not result.GrabSucceeded():
                 self.incomplete += 1
                 return NO_FRAME
-            self.skipped += result.GetNumberOfSkippedImages()
+            skipped = result.GetNumberOfSkippedImages()
+            self.skipped += skipped
             raw = result.GetArray()                        # a copy
             camera_ns, frame_id = int(result.TimeStamp * self.tick_ns), int(result.BlockID)
         finally:
             result.Release()
         image = to_bgr(raw, self.pixel_format)
         self.received += 1
-        if self._last_id is not None and frame_id > self._last_id + 1:
-            self.missing += frame_id - self._last_id - 1
+        if self._last_id is not None and frame_id > self._last_id + 1 + skipped:
+            self.missing += frame_id - self._last_id - 1 - skipped      # skipped ones are not lost
         self._last_id = frame_id
         return Grab(image, camera_ns, host, frame_id)
 
