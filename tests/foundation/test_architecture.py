@@ -22,13 +22,14 @@ NODE_PACKAGES = ('fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display
 PROJECT = {p.name for p in SRC.iterdir() if (p / 'package.xml').is_file()}
 # ROS packages a node may import, declared under their own name
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'builtin_interfaces',
-                'rosgraph_msgs', 'ament_index_python'}
+                'rosgraph_msgs', 'ament_index_python', 'diagnostic_msgs'}
 # third-party modules -> their rosdep keys (checked against ros/rosdistro rosdep/python.yaml; the one
 # key rosdistro lacks is defined in requirements/rosdep.yaml)
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'cv2': 'python3-opencv', 'yaml': 'python3-yaml',
                'sklearn': 'python3-sklearn', 'scipy': 'python3-scipy', 'numba': 'python3-numba',
                'gymnasium': 'python3-gymnasium-pip', 'pygame': 'python3-pygame', 'rosbags': 'python3-rosbags-pip',
-               'foxglove': 'python3-foxglove-sdk-pip', 'websockets': 'python3-websockets'}
+               'foxglove': 'python3-foxglove-sdk-pip', 'websockets': 'python3-websockets', 'gi': 'python3-gi',
+               'pypylon': 'python3-pypylon-pip'}
 LOCAL_ROSDEP = ROOT / 'requirements' / 'rosdep.yaml'
 
 
@@ -118,7 +119,7 @@ def test_manifest_declares_every_import(package):
 def test_keys_missing_upstream_are_defined_locally():
     import yaml
     local = set(yaml.safe_load(LOCAL_ROSDEP.read_text()))
-    assert 'python3-foxglove-sdk-pip' in local
+    assert {'python3-foxglove-sdk-pip', 'gir1.2-aravis'} <= local
 
 
 def test_dependencies_point_one_way():

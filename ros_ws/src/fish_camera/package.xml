@@ -7,11 +7,19 @@
   <maintainer email="dev@fishrig.org">fishrig developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>fish_core</exec_depend>
   <exec_depend>fish_node</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
+  <!-- machine-vision cameras (scripts/setup with the cameras option): Aravis through GObject
+       introspection (the typelib is a local rosdep key, requirements/rosdep.yaml), Basler's pylon -->
+  <exec_depend>aravis</exec_depend>
+  <exec_depend>gir1.2-aravis</exec_depend>
+  <exec_depend>python3-gi</exec_depend>
+  <exec_depend>python3-pypylon-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
