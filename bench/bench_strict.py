@@ -1,0 +1,114 @@
+"""Strict lockstep (fish_sim speedup: max) against the paced 25x clock, in the same run.
+
+Runs tools/protocol three times: the paper's protocol (4500 recorded + 360 rest steps) in strict
+lockstep on `sim`, a shortened protocol at the paced 25x (its rate is what counts), and a shortened
+strict run on `sim-image` (camera render and tracker in the loop). While each runs, the CPU time of
+every graph process is sampled from /proc, so the figures say what bounds the rate.
+
+    source env.sh && python bench/bench_strict.py [--paced-scale 0.2] [--image-scale 0.05]
+
+Last lines: steps per wall second of each run, the ratio strict / 25x, the whole strict protocol's
+wall time, and each process's share of CPU during the strict run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ROLES = {'sim_node': 'fish_sim', 'display_node': 'display', 'agent_node': 'q_agent', 'tracker_node': 'tracker',
+         'fishrig_tools.protocol': 'protocol'}
+TICK = os.sysconf('SC_CLK_TCK')
+
+
+def _cpu_by_role():
+    out = {}
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+            fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        for key, role in ROLES.items():
+            if key in cmd and 'bench_strict' not in cmd:
+                out[(role, pid)] = (int(fields[11]) + int(fields[12])) / TICK
+    return out
+
+
+class CpuSampler(threading.Thread):
+    def __init__(self):
+        super().__init__(daemon=True)
+        self.last, self.stop_flag = {}, threading.Event()
+
+    def run(self):
+        while not self.stop_flag.wait(0.5):
+            self.last.update(_cpu_by_role())
+
+    def totals(self):
+        by_role = {}
+        for (role, _), sec in self.last.items():
+            by_role[role] = by_role.get(role, 0.0) + sec
+        return by_role
+
+
+def run_protocol(out, *args):
+    sampler = CpuSampler()
+    sampler.start()
+    t0 = time.monotonic()
+    proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--no-progress', '--no-analysis',
+                           '--cache-dir', str(ROOT / 'runs' / 'cache'), *args], capture_output=True, text=True)
+    wall = time.monotonic() - t0
+    sampler.stop_flag.set()
+    sampler.join()
+    if proc.returncode != 0:
+        print(proc.stdout[-3000:] + proc.stderr[-3000:], file=sys.stderr)
+        raise SystemExit(f'bench_strict: tools/protocol {" ".join(args)} failed')
+    meta = json.loads((Path(out) / 'protocol.json').read_text())
+    steps = sum(p['steps'] for p in meta['phases'])
+    phase_wall = sum(p['wall_s'] for p in meta['phases'])
+    missed = sum(p['missed_boundaries'] for p in meta['phases'])
+    return {'steps': steps, 'phase_wall': phase_wall, 'rate': steps / phase_wall, 'wall': wall,
+            'missed': missed, 'cpu': sampler.totals()}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--paced-scale', type=float, default=0.2, help='steps-scale of the 25x run (default 0.2)')
+    p.add_argument('--image-scale', type=float, default=0.05, help='steps-scale of the sim-image run (0.05)')
+    args = p.parse_args(argv)
+    os.environ.setdefault('ROS_DOMAIN_ID', '151')
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
+        tmp = Path(tmp)
+        strict = run_protocol(tmp / 'strict', '--config', 'sim', '--speedup', 'max', '--seed', '3')
+        paced = run_protocol(tmp / 'paced', '--config', 'sim', '--speedup', '25', '--seed', '3',
+                             '--steps-scale', str(args.paced_scale))
+        image = run_protocol(tmp / 'image', '--config', 'sim-image', '--speedup', 'max', '--seed', '3',
+                             '--steps-scale', str(args.image_scale))
+    for name, r in (('strict sim', strict), ('paced 25x sim', paced), ('strict sim-image', image)):
+        print(f'{name:18s} {r["steps"]:5d} steps in {r["phase_wall"]:7.1f} s of phases '
+              f'({r["wall"]:.1f} s with start-up and shut-down): {r["rate"]:6.1f} steps/s, '
+              f'{r["missed"]} boundaries missed')
+    busy = strict['cpu']
+    total = sum(busy.values())
+    print('strict sim CPU (s) by process: ' + ', '.join(
+        f'{role} {sec:.1f} ({sec / strict["wall"] * 100:.0f}% of a core)' for role, sec in sorted(busy.items()))
+        + f'; all {total:.1f} s in {strict["wall"]:.1f} s wall on {os.cpu_count()} cores')
+    print(f'strict: {strict["rate"]:.1f} steps per wall second (paper protocol {strict["wall"]:.1f} s wall)')
+    print(f'paced 25x: {paced["rate"]:.1f} steps per wall second')
+    print(f'ratio strict / 25x: {strict["rate"] / paced["rate"]:.2f}')
+    print(f'strict sim-image: {image["rate"]:.1f} steps per wall second')
+
+
+if __name__ == '__main__':
+    main()
