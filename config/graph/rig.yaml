@@ -11,9 +11,15 @@ use_sim_time: false
 
 record:
   args: []
+  respawn: true
+  required: true      # at the rig a run without its recording is no run
 
 nodes:
   - name: fish_camera
+    # supervision (as ros2 launch): a node that dies is restarted after respawn_delay s, at most
+    # max_restarts times in restart_window s; it continues where it was (its state file / checkpoint)
+    respawn: true
+    respawn_delay: 1.0
     package: fish_camera
     executable: camera_node
     parameters:
@@ -24,6 +30,8 @@ nodes:
       frame_id: camera
 
   - name: fish_tracker
+    respawn: true
+    respawn_delay: 1.0
     package: fish_tracker
     executable: tracker_node
     parameters:
@@ -35,6 +43,8 @@ nodes:
       kernel_size: 3
 
   - name: virtual_fish_display
+    respawn: true
+    respawn_delay: 1.0
     package: virtual_fish_display
     executable: display_node
     parameters:
@@ -43,6 +53,8 @@ nodes:
       num_cells: 10
 
   - name: q_agent
+    respawn: true
+    respawn_delay: 1.0
     package: q_agent
     executable: agent_node
     parameters:

@@ -14,9 +14,15 @@ use_sim_time: true
 # tools/graph --record DIR runs: tools/record --out DIR --use-sim-time <args>
 record:
   args: []
+  respawn: true
+  required: true
 
 nodes:
   - name: fish_sim
+    # supervision (as ros2 launch): a node that dies is restarted after respawn_delay s, at most
+    # max_restarts times in restart_window s; it continues where it was (its state file / checkpoint)
+    respawn: true
+    respawn_delay: 0.5
     package: fish_sim
     executable: sim_node
     parameters:
@@ -51,6 +57,8 @@ nodes:
       inv_tau_real: 1.0
 
   - name: virtual_fish_display
+    respawn: true
+    respawn_delay: 0.5
     package: virtual_fish_display
     executable: display_node
     parameters:
@@ -60,6 +68,8 @@ nodes:
       num_cells: 10
 
   - name: fish_tracker
+    respawn: true
+    respawn_delay: 0.5
     package: fish_tracker
     executable: tracker_node
     parameters:
@@ -74,6 +84,8 @@ nodes:
       kernel_size: 5           # real fish ~16 px: a 3 x 5x5 opening keeps fish, drops bars
 
   - name: q_agent
+    respawn: true
+    respawn_delay: 0.5
     package: q_agent
     executable: agent_node
     parameters:              # owned by tools/protocol, which overrides them per phase

@@ -8,9 +8,15 @@ use_sim_time: true
 # tools/graph --record DIR runs: tools/record --out DIR --use-sim-time <args>
 record:
   args: []
+  respawn: true       # a restarted recorder continues into a new file of the same bag
+  required: true      # its loss for good ends the run: no data would be recorded
 
 nodes:
   - name: fish_sim
+    # supervision (as ros2 launch): a node that dies is restarted after respawn_delay s, at most
+    # max_restarts times in restart_window s; it continues where it was (its state file / checkpoint)
+    respawn: true
+    respawn_delay: 0.5
     package: fish_sim
     executable: sim_node
     parameters:
@@ -42,6 +48,8 @@ nodes:
       inv_tau_real: 1.0
 
   - name: virtual_fish_display
+    respawn: true
+    respawn_delay: 0.5
     package: virtual_fish_display
     executable: display_node
     parameters:
@@ -54,6 +62,8 @@ nodes:
       num_cells: 10
 
   - name: q_agent
+    respawn: true
+    respawn_delay: 0.5
     package: q_agent
     executable: agent_node
     parameters:              # owned by tools/protocol, which overrides them per phase

@@ -114,8 +114,10 @@ def test_checkpoint_survives_kill_9_and_is_reloaded(processes, rclpy_node, tmp_p
     assert agent.proc.returncode == -signal.SIGKILL
     q2, meta2 = load_q(ck, (10, 10, 5))                 # a complete, valid table is still there
     assert np.array_equal(q1, q2)
-    assert [p.name for p in tmp_path.iterdir()] == ['ck.npz']
-    agent2 = start_agent(processes, mode='learned', train_steps=500, q_table=str(ck), checkpoint=str(ck))
+    # the checkpoint and the run state of the last step, no temp file left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['ck.npz', 'ck.npz.state.json']
+    agent2 = start_agent(processes, mode='learned', train_steps=500, q_table=str(ck), checkpoint=str(ck),
+                         resume=False)
     assert f'Q from {ck}' in agent2.output and f'(done {meta2["train_steps_done"]})' in agent2.output
     env.wait_connected()
     # the killed agent's endpoints linger in discovery for a while: run until the new one answers
@@ -131,6 +133,40 @@ def test_checkpoint_survives_kill_9_and_is_reloaded(processes, rclpy_node, tmp_p
     assert agent2.stop() == 0
     q3, _ = load_q(ck, (10, 10, 5))
     assert np.array_equal(q3, q2)                        # learned mode does not change Q
+
+
+def test_a_killed_agent_comes_back_where_it_was(processes, rclpy_node, tmp_path):
+    # the same command line again (a supervisor's respawn): Q, epsilon schedule, mode, direction,
+    # phase and counters from the checkpoint and its run state; no Q update spans the gap; the
+    # boundaries lost while it was down are counted
+    from fish_core.learner import load_q
+    ck = tmp_path / 'ck.npz'
+    params = dict(mode='train', train_steps=500, checkpoint=str(ck), checkpoint_every=5, switch_every=7)
+    agent = start_agent(processes, **params)
+    env = ScriptedEnv(rclpy_node)
+    env.wait_connected()
+    env.set_mode('random', -1)                          # a phase of the run: random, guiding left
+    before = env.run(14.0)
+    assert before and before[-1].mode == 'random'
+    last = before[-1]
+    agent.send_signal(signal.SIGKILL)
+    agent.proc.wait(10)
+    env.run(3.0, centroid=True)                         # 3 s of frames nobody steps on
+    agent2 = start_agent(processes, **params)
+    assert 'resumed: run 1 of this checkpoint' in agent2.output
+    for _ in range(40):
+        after = env.run(1.0)
+        if after:
+            break
+    after += env.run(3.0)
+    first = after[0]
+    assert first.mode == 'random' and first.step == last.step + 1            # the run goes on
+    assert first.episode_step == last.episode_step + 1
+    assert not first.learned                                                 # nothing learned across the gap
+    assert 'lost to the gap' in agent2.output
+    assert agent2.stop() == 0
+    _, meta = load_q(ck, (10, 10, 5))                  # written on shutdown: the second incarnation's
+    assert meta['run_state']['restarts'] == 1 and meta['run_state']['mode'] == 'random'
 
 
 def test_silent_centroid_source_pauses_and_resumes(processes, rclpy_node):

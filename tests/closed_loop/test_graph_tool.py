@@ -1,5 +1,6 @@
 """tools/graph: configuration handling (pure), and the real `sim` graph started, killed, stopped."""
 
+import json
 import os
 import re
 import signal
@@ -96,7 +97,7 @@ def test_cli_starts_sim_prefixes_logs_records_and_stops_cleanly_on_sigint(proces
 
 
 def test_cli_reports_a_killed_process_with_its_exit_code(processes):
-    proc = processes.start([TOOL, 'sim', '--set', 'fish_sim.speedup=5'], name='tools/graph')
+    proc = processes.start([TOOL, 'sim', '--set', 'fish_sim.speedup=5', '--no-respawn'], name='tools/graph')
     _wait_ready(proc)
     pids = _pids(proc.output.split('Ctrl-C stops')[0])
     os.kill(pids['virtual_fish_display'], signal.SIGKILL)
@@ -106,3 +107,32 @@ def test_cli_reports_a_killed_process_with_its_exit_code(processes):
     assert 'last' in out and 'virtual_fish_display ready' in out.split('died:')[1]   # its last log lines
     assert 'tools/graph: virtual_fish_display died' in out
     assert all(_gone(pids[n]) for n in ('fish_sim', 'q_agent'))
+
+
+def test_supervision_restarts_a_killed_node_which_comes_back_where_it_was(processes, tmp_path):
+    # strict lockstep (the sim default): the clock waits while the agent is down, so no boundary is lost
+    bag = tmp_path / 'bag'
+    proc = processes.start([TOOL, 'sim', '--record', str(bag), '--set', 'q_agent.mode=train',
+                            '--set', 'q_agent.checkpoint_every=10'], name='tools/graph')
+    _wait_ready(proc)
+    pids = _pids(proc.output.split('Ctrl-C stops')[0])
+    time.sleep(3.0)
+    os.kill(pids['q_agent'], signal.SIGKILL)
+    proc.wait_for_output('q_agent died (killed by SIGKILL (exit code -9))', timeout=30)
+    proc.wait_for_output('q_agent restarted', timeout=30)
+    proc.wait_for_output('resumed: run 1 of this checkpoint', timeout=30)
+    time.sleep(3.0)
+    assert proc.proc.poll() is None, proc.output                 # the graph runs on
+    proc.send_signal(signal.SIGINT)
+    assert proc.proc.wait(40) == 0, proc.output
+
+    from fishrig_tools import bagio
+    b = bagio.read_bag(bag)
+    events = [json.loads(m.data) for _, m in b.deserialize('/fishrig/events')]
+    assert [e['kind'] for e in events if e['process'] == 'q_agent'][:3] == ['died', 'respawning', 'restarted']
+    steps = [m for _, m in b.deserialize('/agent/step')]
+    idx = [m.step for m in steps]
+    assert idx == list(range(idx[0], idx[0] + len(idx)))        # one run of steps: nothing lost, none twice
+    t = [m.header.stamp.sec for m in steps]
+    assert t == list(range(t[0], t[0] + len(t)))                # every boundary has its step
+    assert sum(1 for m in steps if not m.learned) <= 2           # the first step, and the one after the gap

@@ -50,6 +50,35 @@ class GraphError(RuntimeError):
     """A configuration that cannot be started, or a graph process that died (message says which)."""
 
 
+# --- supervision (as ros2 launch's respawn / required) ------------------------------------------
+SUPERVISION_KEYS = ('respawn', 'respawn_delay', 'max_restarts', 'restart_window', 'required')
+SUPERVISION_DEFAULTS = {'respawn': False, 'respawn_delay': 1.0, 'max_restarts': 5, 'restart_window': 300.0,
+                        'required': True}
+
+
+def supervision(entry, where):
+    """The supervision settings of a node (or the recorder) entry, checked, defaults filled in:
+    respawn (restart it when it exits unasked), respawn_delay (s before the restart), max_restarts
+    within restart_window (s; more restarts give up on it), required (its loss, for good, ends the
+    run; a node that is not required may stay down)."""
+    out = dict(SUPERVISION_DEFAULTS)
+    for key in SUPERVISION_KEYS:
+        if key not in entry:
+            continue
+        value = entry[key]
+        default = SUPERVISION_DEFAULTS[key]
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= 0
+        else:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0
+        if not ok:
+            raise GraphError(f'{where}: {key} must be {type(default).__name__} >= 0, got {value!r}')
+        out[key] = type(default)(value) if not isinstance(default, bool) else value
+    return out
+
+
 # --- configuration ---------------------------------------------------------------------------
 def config_path(name_or_path):
     """A config name (`sim` -> config/graph/sim.yaml) or a path to a YAML file."""
@@ -86,7 +115,7 @@ def load_config(name_or_path):
     for i, node in enumerate(data['nodes']):
         if not isinstance(node, dict) or not node.get('package') or not node.get('executable'):
             raise GraphError(f'graph configuration {path}: node #{i + 1} needs `package` and `executable`')
-        bad = set(node) - {'name', 'package', 'executable', 'parameters', 'args'}
+        bad = set(node) - {'name', 'package', 'executable', 'parameters', 'args', *SUPERVISION_KEYS}
         if bad:
             raise GraphError(f'graph configuration {path}: node #{i + 1} has unknown keys {", ".join(sorted(bad))}')
         name = str(node.get('name') or node['package'])
@@ -100,8 +129,12 @@ def load_config(name_or_path):
         if not isinstance(args, list):
             raise GraphError(f'graph configuration {path}: args of {name} must be a list')
         nodes.append(dict(name=name, package=str(node['package']), executable=str(node['executable']),
-                          parameters=dict(params), args=[str(a) for a in args]))
+                          parameters=dict(params), args=[str(a) for a in args],
+                          supervision=supervision(node, f'graph configuration {path}: node {name}')))
     record = data.get('record') or {}
+    if not isinstance(record, dict) or set(record) - {'args', *SUPERVISION_KEYS}:
+        raise GraphError(f'graph configuration {path}: record must be a mapping of args and '
+                         f'{", ".join(SUPERVISION_KEYS)}')
     env = data.get('env') or {}
     if not isinstance(env, dict):
         raise GraphError(f'graph configuration {path}: env must be a mapping NAME: value')
@@ -109,7 +142,8 @@ def load_config(name_or_path):
     env = {str(k): os.path.expandvars(str(v).replace('$FISHRIG_ROOT', str(ROOT))) for k, v in env.items()}
     return dict(path=str(path), description=data.get('description', ''),
                 use_sim_time=bool(data.get('use_sim_time', False)), nodes=nodes,
-                record=dict(args=[str(a) for a in (record.get('args') or [])]), env=env)
+                record=dict(args=[str(a) for a in (record.get('args') or [])],
+                            supervision=supervision(record, f'graph configuration {path}: record')), env=env)
 
 
 def apply_overrides(config, overrides):
@@ -185,21 +219,39 @@ def write_params_file(folder, node, use_sim_time):
 
 # --- processes -------------------------------------------------------------------------------
 class GraphProcess:
-    """One process of the graph; its output lines go to `log` with the name in front."""
+    """One process of the graph; its output lines go to `log` with the name in front. ``sup`` holds
+    its supervision settings (see ``supervision``); ``restart()`` starts the same command again."""
 
-    def __init__(self, name, cmd, log, width, env=None):
+    def __init__(self, name, cmd, log, width, env=None, sup=None):
         self.name = name
         self.cmd = list(cmd)
         self.tail = deque(maxlen=TAIL_LINES)
         self.stopping = False
+        self.sup = dict(sup or SUPERVISION_DEFAULTS)
+        self.restarts = deque()          # wall times of the restarts inside the window
+        self.respawn_at = None           # when a scheduled restart is due (monotonic s)
+        self.exit_seen = False           # its last exit has been handled by the supervisor
+        self.given_up = False            # down for good (no respawn, or too many restarts)
+        self.starts = 0
         self._log = log
+        self._env = {**os.environ, **(env or {})}
         self._prefix = f'[{name}]'.ljust(width + 2) + ' '
+        self._spawn()
+
+    def _spawn(self):
         self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, text=True, bufsize=1, errors='replace',
-                                     env={**os.environ, **(env or {})}, start_new_session=True)
+                                     env=self._env, start_new_session=True)
         self.pid = self.proc.pid
-        self._reader = threading.Thread(target=self._read, name=f'graph-{name}', daemon=True)
+        self.starts += 1
+        self.exit_seen = False
+        self._reader = threading.Thread(target=self._read, name=f'graph-{self.name}', daemon=True)
         self._reader.start()
+
+    def restart(self):
+        self._reader.join(1.0)
+        self.respawn_at = None
+        self._spawn()
 
     def _read(self):
         for line in self.proc.stdout:
@@ -262,14 +314,77 @@ class GraphHandle:
         self.processes = {}
         self._tmp = tempfile.TemporaryDirectory(prefix='fishrig-graph-')
         self.stopped = False
+        self.events = []                 # every death, restart and give-up: dicts (see _event)
+        self.stopped_asked = False
+        self.on_event = None             # callable(event dict), e.g. a ROS publisher of fishrig/events
+        self._lock = threading.Lock()
 
     @property
     def nodes(self):
         return {k: p for k, p in self.processes.items() if k != RECORDER_NAME}
 
+    def _event(self, kind, p, **extra):
+        ev = {'t_wall': time.time(), 'kind': kind, 'process': p.name, 'pid': p.pid, 'start': p.starts, **extra}
+        self.events.append(ev)
+        if self.log is not None:
+            text = f"[graph] {time.strftime('%H:%M:%S')} {p.name} {kind}"
+            if kind == 'died':
+                text += f" ({ev['exit']}); last lines:\n" + '\n'.join('    ' + t for t in ev['tail'])
+            elif kind == 'respawning':
+                text += f" in {ev['delay']:g} s (restart {ev['restart']} of at most {p.sup['max_restarts']} " \
+                        f"in {p.sup['restart_window']:g} s)"
+            elif kind == 'gave_up':
+                text += f": {ev['why']}"
+            self.log(text)
+        if self.on_event is not None:
+            try:
+                self.on_event(ev)
+            except Exception as err:    # an event sink must never stop the supervision
+                if self.log is not None:
+                    self.log(f'[graph] could not publish event: {err}')
+        return ev
+
+    def supervise(self, now=None):
+        """Handle exits and due restarts (call often; check() and wait() do): a process that exited
+        unasked is reported with its exit code and last lines, then restarted after respawn_delay
+        if it may respawn and has restarted fewer than max_restarts times in restart_window s, else
+        it is given up (down for good)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            for p in list(self.processes.values()):
+                if p.stopping or p.given_up:
+                    continue
+                if p.respawn_at is not None:
+                    if now >= p.respawn_at and not self.stopped and not self.stopped_asked:
+                        p.restart()
+                        self._event('restarted', p)
+                    continue
+                if p.alive or p.exit_seen:
+                    continue
+                p.exit_seen = True
+                p._reader.join(1.0)
+                self._event('died', p, exit=p.describe_exit(), code=p.returncode, tail=list(p.tail)[-10:])
+                while p.restarts and now - p.restarts[0] > p.sup['restart_window']:
+                    p.restarts.popleft()
+                if p.sup['respawn'] and len(p.restarts) < p.sup['max_restarts']:
+                    p.restarts.append(now)
+                    p.respawn_at = now + p.sup['respawn_delay']
+                    self._event('respawning', p, delay=p.sup['respawn_delay'], restart=len(p.restarts))
+                else:
+                    p.given_up = True
+                    why = (f"{len(p.restarts)} restarts within {p.sup['restart_window']:g} s"
+                           if p.sup['respawn'] else 'it does not respawn')
+                    self._event('gave_up', p, why=why + ('; it is required: the run ends' if p.sup['required']
+                                                         else '; not required: the graph runs on without it'))
+
+    def down(self):
+        """Processes that are down for good (given up), required or not."""
+        return [p for p in self.processes.values() if p.given_up]
+
     def check(self, raise_on_dead=False):
-        """Processes that exited although nobody asked them to (empty list: all alive)."""
-        dead = [p for p in self.processes.values() if not p.alive and not p.stopping]
+        """Required processes that are down for good (empty list: the run can go on)."""
+        self.supervise()
+        dead = [p for p in self.down() if p.sup['required']]
         if dead and raise_on_dead:
             raise GraphError('\n'.join(p.report() for p in dead))
         return dead
@@ -290,6 +405,10 @@ class GraphHandle:
         the recorder (so it records to the end); SIGKILL to any straggler. Returns
         {name: (exit code, killed)}; idempotent."""
         result = {}
+        with self._lock:                 # no restart may start while the graph stops
+            self.stopped_asked = True
+            for p in self.processes.values():
+                p.stopping = True
         nodes = [p for p in reversed(list(self.processes.values())) if p.name != RECORDER_NAME]
         recorder = self.processes.get(RECORDER_NAME)
         for group in (nodes, [recorder] if recorder else []):
@@ -322,25 +441,54 @@ class GraphHandle:
         return False
 
 
+def _event_publisher(namespace):
+    """A callable that publishes each supervision event on fishrig/events (std_msgs/String, JSON;
+    transient local, so a recorder started later still gets them), or None without ROS."""
+    try:
+        from .events import EventPublisher
+        return EventPublisher(namespace)
+    except ImportError:
+        return None
+
+
 def _default_log(line, _lock=threading.Lock()):
     with _lock:
         sys.stdout.write(line + '\n')
         sys.stdout.flush()
 
 
+#: the parameter where a node that respawns keeps what it needs to come back where it was
+STATE_PARAMS = {'q_agent': ('checkpoint', 'q_checkpoint.npz'), 'fish_sim': ('state_file', 'fish_sim.state.json'),
+                'virtual_fish_display': ('state_file', 'display.state.json')}
+
+
+def fill_state_paths(node, folder):
+    """A node that respawns without a state file of its own gets one in ``folder``, so a restart
+    continues the run (the agent's checkpoint, the sim's and the display's state)."""
+    param, name = STATE_PARAMS.get(node['package'], (None, None))
+    if param and node['supervision']['respawn'] and not node['parameters'].get(param):
+        node['parameters'][param] = str(Path(folder) / f"{node['name']}.{name}" if node['name'] != node['package']
+                                        else Path(folder) / name)
+
+
 def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_default_log, exclude=(),
-                record_args=(), env=None, namespace=''):
+                record_args=(), env=None, namespace='', state_dir=None, respawn=True):
     """Start a configuration; returns a GraphHandle (raises GraphError on a bad configuration).
 
     overrides: {'node.param': value} or ['node.param=value']; record_dir: start tools/record
     --out record_dir first (must not exist); log: called with each prefixed output line (None:
     keep only the per-process tail); exclude: node names not to start; env: extra environment;
-    namespace: run every node (and the recorder, and the sim clock) under it."""
+    namespace: run every node (and the recorder, and the sim clock) under it; state_dir: where nodes
+    that respawn keep their state (default: the graph's temporary folder); respawn=False turns
+    supervision off (every process is required and never restarted)."""
     try:
         namespace = normalize_namespace(namespace)
     except ValueError as err:
         raise GraphError(f'--namespace: {err}') from None
     config = resolve_strict(apply_overrides(load_config(config_name_or_path), overrides))
+    if not respawn:
+        for entry in [*config['nodes'], config['record']]:
+            entry['supervision'].update(respawn=False, required=True)
     unknown = set(exclude) - {n['name'] for n in config['nodes']}
     if unknown:
         raise GraphError(f'cannot exclude unknown node(s) {", ".join(sorted(unknown))}')
@@ -359,11 +507,13 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
             if namespace:
                 cmd += ['--namespace', namespace]
             cmd += config['record']['args'] + list(record_args)
-            handle.processes[RECORDER_NAME] = GraphProcess(RECORDER_NAME, cmd, log, width, env)
+            handle.processes[RECORDER_NAME] = GraphProcess(RECORDER_NAME, cmd, log, width, env,
+                                                           config['record']['supervision'])
         for node in nodes:
+            fill_state_paths(node, state_dir or handle._tmp.name)
             params_file = write_params_file(handle._tmp.name, node, config['use_sim_time'])
             handle.processes[node['name']] = GraphProcess(node['name'], node_command(node, params_file, namespace),
-                                                          log, width, env)
+                                                          log, width, env, node['supervision'])
     except BaseException:
         handle.stop(timeout=5.0)
         raise
@@ -385,6 +535,8 @@ def main(argv=None):
     parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None, metavar='PORT',
                         help='also run fish_foxglove foxglove_node on ws://127.0.0.1:PORT (default 8765)')
     parser.add_argument('--without', action='append', default=[], metavar='NODE', help='do not start NODE')
+    parser.add_argument('--no-respawn', action='store_true',
+                        help='supervision off: the first process to die ends the graph (as without respawn)')
     parser.add_argument('--duration', type=float, default=0.0, help='stop after this many wall seconds (0 = Ctrl-C)')
     parser.add_argument('--stop-timeout', type=float, default=10.0,
                         help='seconds to wait after SIGINT before SIGKILL (default 10)')
@@ -421,7 +573,10 @@ def main(argv=None):
         signal.signal(signal.SIGINT, lambda *_: stop.set())
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         handle = start_graph(args.config, args.overrides, args.record, exclude=args.without,
-                             namespace=args.namespace)
+                             namespace=args.namespace, respawn=not args.no_respawn)
+        events = _event_publisher(handle.namespace)
+        if events is not None:
+            handle.on_event = events
         if args.foxglove is not None:   # Foxglove live next to the graph (fish_foxglove README)
             fox = {'name': 'foxglove', 'package': 'fish_foxglove', 'executable': 'foxglove_node', 'args': [],
                    'parameters': {'port': args.foxglove}}
@@ -440,6 +595,8 @@ def main(argv=None):
     reason = 'a process died' if dead else ('Ctrl-C' if stop.is_set() else f'--duration {args.duration:g} s')
     _default_log(f'[graph] stopping ({reason})')
     result = handle.stop(timeout=args.stop_timeout)
+    if handle.on_event is not None:
+        handle.on_event.close()
     killed = [n for n, (_, k) in result.items() if k]
     codes = ', '.join(f'{n}={c}' for n, (c, _) in result.items())
     _default_log(f'[graph] stopped after {time.monotonic() - t0:.1f} s: exit codes {codes}'

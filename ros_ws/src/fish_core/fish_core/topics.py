@@ -20,6 +20,7 @@ LOCKSTEP_DONE = 'lockstep/done'            # fish_msgs/msg/LockstepDone, strict 
 TRACKER_DEBUG_IMAGE = 'tracker/debug_image'
 SIM_SCHOOL_TRUTH = 'sim/school_truth'      # geometry_msgs/PointStamped, simulation ground truth
 RUN_INFO = 'fishrig/run_info'              # std_msgs/String (JSON), written by tools/record
+EVENTS = 'fishrig/events'                  # std_msgs/String (JSON), supervision: deaths and restarts
 PROTOCOL_STATUS = 'protocol/status'        # std_msgs/String (JSON), published by tools/protocol
 CLOCK = '/clock'                           # rosgraph_msgs/Clock (absolute; see clock_topic)
 

@@ -71,6 +71,30 @@ class SimCore:
         """Variable step (when another node owns the clock); returns the position."""
         return self.model.advance(dt, virtual_xy)
 
+    # -- coming back after a restart ----------------------------------------------------------------
+    def state(self):
+        """Everything the school's future depends on (JSON-able): the tick count (sim time), the
+        model's position, target, segment and the random generator's exact state."""
+        m = self.model
+        return {'seed': self.seed, 'rate': self.rate, 'ticks': self.ticks, 'position': list(m.position),
+                'target': list(m.target), 'segment_remaining': m.segment_remaining, 'reacting': m.reacting,
+                'boundaries': m.boundaries, 'rng': self.rng.bit_generator.state}
+
+    def restore(self, state):
+        """Continue from ``state()`` of a previous incarnation: the same school, the same draws to
+        come, sim time going on from where it was. ParameterError if it is another sim's state."""
+        if state.get('seed') != self.seed or state.get('rate') != self.rate:
+            raise ParameterError(f"the saved sim state has seed {state.get('seed')} at {state.get('rate')} Hz, "
+                                 f'this sim seed {self.seed} at {self.rate:g} Hz')
+        m = self.model
+        self.ticks = int(state['ticks'])
+        m.position = (float(state['position'][0]), float(state['position'][1]))
+        m.target = (float(state['target'][0]), float(state['target'][1]))
+        m.segment_remaining = float(state['segment_remaining'])
+        m.reacting = bool(state['reacting'])
+        m.boundaries = int(state['boundaries'])
+        self.rng.bit_generator.state = state['rng']
+
 
 class TickPacer:
     """How many ticks are due at wall time ``now`` so that sim time runs at ``speedup`` x wall time.
@@ -206,6 +230,7 @@ class StrictLockstep:
         self.boundary = None        # the boundary (sim s) whose answers are awaited; None: not started
         self.law = None             # the motion law in force since the boundary
         self.steps = 0              # boundaries passed
+        self.resume_ticks = None    # set by resume(): the first boundary is where a previous run stopped
 
     # -- inputs ------------------------------------------------------------------------------------
     def on_motion(self, motion) -> None:
@@ -216,9 +241,19 @@ class StrictLockstep:
             self.done[participant].add(round(stamp, 9))
 
     # -- what is missing -----------------------------------------------------------------------------
+    def resume(self, ticks: int) -> None:
+        """A restarted sim: start at the boundary of tick ``ticks`` (restored school state) instead of
+        the first one, and wait there for the answers as for any boundary (the display's and the
+        participants' answers to it may already be waiting in their topics' history)."""
+        if ticks % self.ticks_per_step:
+            raise ParameterError(f'saved sim state at tick {ticks} is not on a step boundary')
+        self.resume_ticks = int(ticks)
+
     def waiting_for(self) -> list[str]:
         """The answers still missing for the current boundary (empty: the clock may move)."""
         missing = []
+        if self.boundary is None and self.resume_ticks is not None:
+            return missing              # a resumed sim publishes its boundary again straight away
         if self.boundary is None:
             if not self.motions:
                 missing.append('virtual/motion (is virtual_fish_display running with strict_lockstep?)')
@@ -239,7 +274,9 @@ class StrictLockstep:
             return []
         core = self.core
         if self.boundary is None:
-            core.ticks = self.ticks_per_step           # the start state is observed at the first boundary
+            # the start state is observed at the first boundary (or a restarted sim publishes again
+            # the boundary it stopped at, from the state it saved there)
+            core.ticks = self.ticks_per_step if self.resume_ticks is None else self.resume_ticks
             self.boundary = core.time
             return [(self.boundary, False)]
         key = round(self.boundary, 9)

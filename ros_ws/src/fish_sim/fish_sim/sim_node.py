@@ -45,6 +45,8 @@ PARAMETERS = (
           'deterministic for a seed'),
     Param('lockstep_participants', '', 'strict lockstep: comma-separated extra participants whose '
           "lockstep/done each boundary waits for (e.g. 'protocol')"),
+    Param('state_file', '', "where the sim saves its state (school, random generator, sim time) every step "
+          "boundary, and resumes from when it restarts ('' = none): a respawned sim goes on where it was"),
     Param('publish_truth', False, 'also publish sim/school_truth'),
     Param('initial_x', 0.5, 'school start x', 'viewport', lo=0.0, hi=1.0),
     Param('initial_y', 0.5, 'school start y', 'viewport', lo=0.0, hi=1.0),
@@ -75,6 +77,8 @@ class SimNode(Node):
         except ParameterError as err:
             raise StartupError(f'bad parameter {err}') from None
 
+        self.state_file = d['state_file']
+        self.resumed = self._load_state()
         self.output = create_output(d['output'], self)
         self._truth_pub = None
         if d['publish_truth']:
@@ -118,7 +122,36 @@ class SimNode(Node):
                f"publish_clock speedup={d['speedup']:g}{' lockstep' if d['lockstep'] else ''}"
                if d['publish_clock'] else
                f"clock=node (use_sim_time={self.get_parameter('use_sim_time').value})")
-            + f" p_ignore={d['p_ignore']:g} theta={d['theta']:g} dt_max={d['dt_max']:g}")
+            + f" p_ignore={d['p_ignore']:g} theta={d['theta']:g} dt_max={d['dt_max']:g}"
+            + (f'; resumed at sim time {self.core.time:g} s from {self.state_file}' if self.resumed else ''))
+
+    # --- state, for coming back after a restart ----------------------------------------------
+    def _load_state(self):
+        import json
+        import os
+        if not self.state_file or not os.path.exists(self.state_file):
+            return None
+        try:
+            with open(self.state_file) as fh:
+                state = json.load(fh)
+            self.core.restore(state)
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise StartupError(f'bad parameter state_file: {self.state_file} is unreadable or not a fish_sim '
+                               f'state ({err}); file left untouched') from None
+        except ParameterError as err:
+            raise StartupError(f'bad parameter state_file: {self.state_file}: {err}; file left untouched') from None
+        return state
+
+    def _save_state(self):
+        if not self.state_file:
+            return
+        import json
+        from fish_core.atomic import atomic_write
+        text = json.dumps(self.core.state())
+        try:
+            atomic_write(self.state_file, lambda fh: fh.write(text), binary=False, durable=False)
+        except OSError as err:
+            self.get_logger().error(f'sim state {self.state_file} not written: {err}', throttle_duration_sec=10.0)
 
     # --- strict lockstep ---------------------------------------------------------------------
     def _setup_strict(self, d):
@@ -132,6 +165,8 @@ class SimNode(Node):
         participants = [p.strip() for p in d['lockstep_participants'].split(',') if p.strip()]
         try:
             self.strict = StrictLockstep(self.core, d['lockstep_step_period'], participants)
+            if self.resumed is not None:
+                self.strict.resume(self.core.ticks)
         except ParameterError as err:
             raise StartupError(f'bad parameter {err}') from None
         self._LagMotion = LagMotion
@@ -184,6 +219,8 @@ class SimNode(Node):
             self._queue.pop(0)
             self._head_stamp = None
             self._last_sent = time.monotonic()
+            if not self._queue:
+                self._save_state()      # at a boundary: a restarted sim starts again from here
 
     def _on_strict_watchdog(self):
         if self._head_stamp is not None:
@@ -240,6 +277,8 @@ class SimNode(Node):
         for i in range(due):
             t_prev = core.time
             t = core.tick(self.virtual.get(t_prev))
+            if core.ticks % max(1, int(round(core.rate))) == 0:
+                self._save_state()      # once per sim second
             stamp = fill_stamp(Time(), t)
             self._clock_msg.clock = stamp
             self._clock_pub.publish(self._clock_msg)

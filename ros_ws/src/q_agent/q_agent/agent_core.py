@@ -54,7 +54,7 @@ from fish_core import cells
 from fish_core.learner import QLearner, QTableError, load_q, save_q
 from fish_core.params import AgentParams, ParameterError
 from fish_core.policies import POLICIES, action_index, displacement, heuristic_action, stay_at_edge_action
-from fish_core.timing import boundary_index
+from fish_core.timing import boundaries_skipped, boundary_index
 
 STATE_SOURCES = ('measured', 'commanded')
 NAN = float('nan')
@@ -198,6 +198,10 @@ class AgentCore:
         self._commanded_x = None          # absolute x of the last commanded target
         self.recent_rewards = deque(maxlen=1000)
         self.dirty = False                # Q changed since the last checkpoint
+        self._last_stamp = None           # stamp (s) of the last step taken
+        self._resume_stamp = None         # after restore(): the last step of the previous incarnation
+        self.restarts = 0                 # incarnations before this one (restore() counts)
+        self.lost_to_restart = 0          # boundaries lost between the previous incarnation and this one
 
     # -- requests -----------------------------------------------------------------------------------
     def request_mode(self, mode):
@@ -336,6 +340,11 @@ class AgentCore:
 
     def _step(self, k, x, y, t):
         cfg, p = self.config, self.params
+        if self._resume_stamp is not None:
+            lost = boundaries_skipped(self._resume_stamp, t, cfg.step_period) if t > self._resume_stamp else 0
+            self.lost_to_restart += lost
+            self.missed_total += lost
+            self._resume_stamp = None
         switched = False
         if self._pending_mode is not None:
             # a mode request starts a new phase even when the mode is unchanged (e.g. a no_stimulus
@@ -414,6 +423,7 @@ class AgentCore:
         self._prev = _Prev(k, mode, d, state, ai, state_valid, x)
         self._last_boundary = k
         self._judged_stamp = t
+        self._last_stamp = t
         self.step_count += 1
         self.episode_step += 1
         self.steps_since_switch += 1
@@ -438,7 +448,41 @@ class AgentCore:
         return {'source': 'q_agent', 'train_steps_done': self.train_steps_done,
                 'train_steps': c.train_steps, 'updates': self.updates, 'steps': self.step_count,
                 'gamma': c.gamma, 'alpha': c.alpha, 'num_cells': c.num_cells, 'dw_max': c.dw_max,
-                'state_variant': c.state_variant, 'virtual_state_source': c.virtual_state_source}
+                'state_variant': c.state_variant, 'virtual_state_source': c.virtual_state_source,
+                'run_state': self.run_state()}
+
+    # -- coming back after a restart ----------------------------------------------------------------
+    RUN_STATE_KEYS = ('mode', 'direction', 'switch_every', 'train_steps_done', 'step_count', 'episode_step',
+                      'steps_since_switch', 'updates', 'missed_total', 'last_stamp', 'pending_mode',
+                      'pending_direction', 'restarts')
+
+    def run_state(self):
+        """Where the agent is (JSON-able): what a restarted agent needs to continue its run -- the
+        mode, direction and phase it was in (episode step, switching block), the epsilon schedule's
+        count, its counters, the stamp of its last step, and requests not applied yet."""
+        return {'mode': self.mode, 'direction': self.direction, 'switch_every': self.switch_every,
+                'train_steps_done': self.train_steps_done, 'step_count': self.step_count,
+                'episode_step': self.episode_step, 'steps_since_switch': self.steps_since_switch,
+                'updates': self.updates, 'missed_total': self.missed_total,
+                'last_stamp': self._last_stamp,
+                'pending_mode': self._pending_mode, 'pending_direction': self._pending_direction,
+                'restarts': self.restarts}
+
+    def restore(self, state):
+        """Continue from ``run_state()`` saved by a previous incarnation (after a crash or a kill):
+        the next step follows a gap (no Q update spans it) and the boundaries between the last step
+        saved and the next one taken are counted as missed (``lost_to_restart``)."""
+        check_mode(state['mode'])
+        check_direction_param(state['direction'])
+        self.mode, self.direction = state['mode'], int(state['direction'])
+        self.switch_every = int(state['switch_every'])
+        for key in ('train_steps_done', 'step_count', 'episode_step', 'steps_since_switch', 'updates',
+                    'missed_total'):
+            setattr(self, key, int(state[key]))
+        self._pending_mode = state.get('pending_mode')
+        self._pending_direction = state.get('pending_direction')
+        self._resume_stamp = state.get('last_stamp')
+        self.restarts = int(state.get('restarts', 0)) + 1
 
 
 # -- Q-table files ----------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from rclpy.time import Time
 from std_msgs.msg import Float32, Int8
 
 from fish_core import topics
+from fish_core.atomic import atomic_write
 from fish_core.learner import QTableError
 from fish_core.params import ParameterError
 from fish_core.policies import POLICIES
@@ -69,6 +70,8 @@ PARAMETERS = (
     Param('q_table', '', 'Q table (.npz from save_q / the offline trainer) to warm-start from; '
           "'' = zeros"),
     Param('checkpoint', '', "path the Q table is checkpointed to (atomic); '' = no checkpoints"),
+    Param('resume', True, 'when checkpoint holds a checkpoint of this schedule (train_steps), continue its run '
+          '(Q, epsilon schedule, mode, direction, phase, counters) instead of starting from q_table'),
     Param('checkpoint_every', 100, 'checkpoint every this many steps taken (0 = only on shutdown)',
           'steps', lo=0, hi=BIG, read_only=False),
     Param('seed', -1, 'seed of the agent RNG (exploration, tie-breaking); -1 = from the OS',
@@ -97,8 +100,14 @@ class AgentNode(Node):
         except ParameterError as exc:
             raise StartupError(f'bad parameter {exc}') from None
         rng = np.random.default_rng(None if values['seed'] < 0 else values['seed'])
-        q, done, source = None, 0, 'zeros'
-        if values['q_table']:
+        q, done, source, resumed = None, 0, 'zeros', None
+        self.checkpoint_path = values['checkpoint']
+        self.state_path = self.checkpoint_path + '.state.json' if self.checkpoint_path else ''
+        if values['resume'] and self.checkpoint_path and os.path.exists(self.checkpoint_path):
+            q, resumed = self._load_resume(values['train_steps'])
+            if resumed is not None:
+                source = f'{self.checkpoint_path} (resumed)'
+        if resumed is None and values['q_table']:
             try:
                 q, meta = load_table(values['q_table'], self.config.agent_params())
             except QTableError as exc:
@@ -106,7 +115,9 @@ class AgentNode(Node):
             done = resume_count(meta, self.config.train_steps)
             source = values['q_table']
         self.core = AgentCore(self.config, rng, q, train_steps_done=done)
-        self.checkpoint_path = values['checkpoint']
+        if resumed is not None:
+            self.core.restore(resumed)
+            done = self.core.train_steps_done
         self.checkpoint_every = values['checkpoint_every']
         self.log_every = values['log_every']
 
@@ -135,11 +146,13 @@ class AgentNode(Node):
         self._paused = False
         self._missed_run = 0
         self._since_ckpt = 0
+        self._reported_restart = False
         self.get_logger().info(
             f'q_agent ready: mode={self.core.mode} direction={self.core.direction:+d} '
             f'train_steps={self.config.train_steps} (done {done}) switch_every={self.config.switch_every} '
             f'step_period={self.config.step_period} s state={self.config.virtual_state_source} '
             f'Q from {source} checkpoint={self.checkpoint_path or "-"} '
+            f'{"resumed: run " + str(self.core.restarts) + " of this checkpoint, " if resumed else ""}'
             f'use_sim_time={self.get_parameter("use_sim_time").value}')
 
     # -- time ---------------------------------------------------------------------------------------
@@ -228,8 +241,46 @@ class AgentNode(Node):
         m.q_max = float(rec.q_max)
         return m
 
+    def _load_resume(self, train_steps):
+        """(Q, run state) of the checkpoint if it is one of this schedule, else (None, None). A corrupt
+        checkpoint ends the node (it is never overwritten: a person must look at it)."""
+        import json
+        try:
+            q, meta = load_table(self.checkpoint_path, self.config.agent_params())
+        except QTableError as exc:
+            raise StartupError(f'bad parameter checkpoint: {exc} (file left untouched; move it away or '
+                               'give resume:=false and another checkpoint path)') from None
+        if meta.get('source') != 'q_agent' or meta.get('train_steps') != train_steps or 'run_state' not in meta:
+            return None, None
+        state = meta['run_state']
+        try:                          # the state of every step, newer than the table's (see _save_state)
+            with open(self.state_path) as fh:
+                newer = json.load(fh)
+            if int(newer.get('step_count', -1)) >= int(state.get('step_count', 0)):
+                state = newer
+        except (OSError, ValueError):
+            pass                      # none (or half of one, never: it is renamed into place)
+        return q, state
+
+    def _save_state(self):
+        """The run state after every step (small JSON, atomic rename, no fsync: a killed process loses
+        nothing; the Q table itself follows every checkpoint_every steps)."""
+        if not self.state_path:
+            return
+        import json
+        state = json.dumps(self.core.run_state())
+        try:
+            atomic_write(self.state_path, lambda fh: fh.write(state), binary=False, durable=False)
+        except OSError as exc:
+            self.get_logger().error(f'run state {self.state_path} not written: {exc}', throttle_duration_sec=10.0)
+
     def _after_step(self, rec):
         core = self.core
+        self._save_state()
+        if core.lost_to_restart and not self._reported_restart:
+            self._reported_restart = True
+            self.get_logger().warning(f'resumed after a restart: {core.lost_to_restart} step boundary(ies) lost '
+                                      'to the gap (counted as missed); no learning across it')
         if self.log_every and core.step_count % self.log_every == 0:
             n = self.log_every
             self.get_logger().info(
@@ -239,8 +290,7 @@ class AgentNode(Node):
                 f'missed={core.missed_total}')
         self._since_ckpt += 1
         if self.checkpoint_path and self.checkpoint_every and self._since_ckpt >= self.checkpoint_every:
-            if core.dirty:
-                self.save_checkpoint()
+            self.save_checkpoint()      # also when Q did not change: the run state in it did
             self._since_ckpt = 0
 
     def _on_tick(self):
@@ -283,6 +333,8 @@ class AgentNode(Node):
                 self.checkpoint_every = p.value
             elif p.name == 'log_every':
                 self.log_every = p.value
+        if any(p.name in ('mode', 'direction', 'switch_every') for p in params):
+            self._save_state()          # a request not applied yet survives a restart too
 
     def _on_set_mode(self, request, response):
         params = []
@@ -321,8 +373,8 @@ class AgentNode(Node):
 
 
     def close(self):
-        """On shutdown: write the checkpoint if the table changed (or none exists yet)."""
-        if self.checkpoint_path and (self.core.dirty or not os.path.exists(self.checkpoint_path)):
+        """On shutdown: write the checkpoint if the table or the run state changed (or none exists)."""
+        if self.checkpoint_path and (self.core.dirty or self._since_ckpt or not os.path.exists(self.checkpoint_path)):
             if self.save_checkpoint('shutdown'):
                 print(f'q_agent: checkpoint written on shutdown: {self.checkpoint_path} '
                       f'({self.core.step_count} steps, {self.core.updates} updates)', flush=True)

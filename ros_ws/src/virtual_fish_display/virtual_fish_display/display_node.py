@@ -13,9 +13,11 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Int8
 
 from fish_core import topics
+from fish_core.atomic import atomic_write
 from fish_core.calibration import CalibrationError, load_calibration
 from fish_core.paths import default_calibration_path
 from fish_core.timing import fill_stamp, stamp_to_seconds
+from fish_core.virtual import LagMotion
 from fish_msgs.msg import AgentStep
 from fish_node import Param, StartupError, declare_table, run
 
@@ -23,6 +25,7 @@ from .group import DEFAULT_OFFSETS, LockstepMotion, VirtualGroup
 from .renderer import STIMULI, Renderer, RenderError, load_sprite
 
 OUTPUTS = ('window', 'headless', 'none')
+CLOCK_RESTART = 5.0     # s: a step this far before the law's start means the sim clock started again
 NO_STIMULUS = 'no_stimulus'
 
 PARAMETERS = (
@@ -48,6 +51,8 @@ PARAMETERS = (
     Param('background_color', [220, 230, 240], 'uniform background, R G B', '0..255', lo=0, hi=255),
     Param('stimulus_color', [40, 40, 40], 'colour of silhouette/dots/stripes, R G B', '0..255', lo=0, hi=255),
     Param('calibration', '', "calibration file with e, f, g, h ('' = $FISHRIG_ROOT/config/calibration.yaml)"),
+    Param('state_file', '', "where the display saves the virtual group's motion (position, target, stamp) "
+          "whenever it changes, and resumes from when it restarts ('' = none)"),
     Param('strict_lockstep', False, "with fish_sim strict_lockstep: one frame per /clock tick, each agent/step "
           "applied at its own stamp (the commanded target point) and answered on virtual/motion"),
 )
@@ -168,6 +173,33 @@ class DisplayNode(Node):
             self._step_stamp = t
             self.visible = msg.mode != NO_STIMULUS
 
+    # --- state, for coming back after a restart -------------------------------------------------
+    def _load_state(self):
+        import json
+        path = self.params['state_file']
+        if not path or not os.path.exists(path):
+            return None
+        try:
+            with open(path) as fh:
+                d = json.load(fh)
+            return LagMotion(float(d['t0']), float(d['x0']), float(d['y0']), float(d['tx']), float(d['ty']),
+                             float(d['inv_tau']), bool(d['visible']))
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise StartupError(f'bad parameter state_file: {path} is unreadable or not a display state '
+                               f'({err}); file left untouched') from None
+
+    def _save_state(self, law):
+        path = self.params['state_file']
+        if not path:
+            return
+        import json
+        text = json.dumps({'t0': law.t0, 'x0': law.x0, 'y0': law.y0, 'tx': law.tx, 'ty': law.ty,
+                           'inv_tau': law.inv_tau, 'visible': law.visible})
+        try:
+            atomic_write(path, lambda fh: fh.write(text), binary=False, durable=False)
+        except OSError as err:
+            self.get_logger().error(f'display state {path} not written: {err}', throttle_duration_sec=10.0)
+
     # --- strict lockstep -----------------------------------------------------------------------
     def _setup_strict(self):
         from fish_msgs.msg import LockstepDone, VirtualMotion
@@ -175,6 +207,10 @@ class DisplayNode(Node):
         from rosgraph_msgs.msg import Clock
 
         self.lockstep = LockstepMotion(self.group)
+        saved = self._load_state()
+        if saved is not None:
+            self.lockstep.law = saved
+            self.visible = saved.visible
         self._motion_msg = VirtualMotion()
         self._motion_msg.header.frame_id = 'viewport'
         handshake = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -186,6 +222,7 @@ class DisplayNode(Node):
         self._publish_motion(self.lockstep.law)          # the start: where the group is, shown
 
     def _publish_motion(self, law):
+        self._save_state(law)
         m = self._motion_msg
         fill_stamp(m.header.stamp, law.t0)
         m.visible = law.visible
@@ -194,7 +231,12 @@ class DisplayNode(Node):
 
     def _on_strict_step(self, msg):
         t = stamp_to_seconds(msg.header.stamp)
-        if 0.0 < t <= self.lockstep.law.t0:
+        law = self.lockstep.law
+        if 0.0 < t < law.t0 - CLOCK_RESTART:
+            # the sim clock started again (a sim restarted without its state): the group stays where it
+            # is, its law now counted from the new time
+            self.lockstep.law = LagMotion(t, law.x0, law.y0, law.tx, law.ty, law.inv_tau, law.visible)
+        elif 0.0 < t <= law.t0:
             # a step answered already (kept for late joiners, or sent again): answer it again, unchanged
             self._publish_motion(self.lockstep.law)
             return
