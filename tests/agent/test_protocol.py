@@ -2,7 +2,9 @@
 phase-exact bags and the analysis report."""
 
 import json
+import os
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -102,3 +104,71 @@ def test_a_user_written_protocol_file_under_a_namespace(tmp_path):
         assert dirs == [first_dir * (-1) ** (i // k) for i in range(24)], (phase, dirs)
     res = json.loads((out / 'analysis' / 'results.json').read_text())
     assert set(res['conditions']) == {'edge_left_first', 'heuristic_k6'}
+
+
+def _kill(run_dir, executable):
+    """SIGKILL to the node process(es) of this run (found by the run folder in their environment)."""
+    import signal
+    from fishrig_tools.protocol import leftover_processes
+    killed = 0
+    for pid in leftover_processes(run_dir):
+        try:
+            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
+            if executable in cmd and 'ros2' not in cmd.split('\0')[0]:
+                os.kill(pid, signal.SIGKILL)
+                killed += 1
+        except (OSError, ProcessLookupError):
+            pass
+    return killed
+
+
+def test_protocol_survives_a_kill_9_of_each_node_and_lists_the_gaps(tmp_path):
+    # strict lockstep: the clock waits while a node is down, so its restart loses no step
+    out = tmp_path / 'run'
+    cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max', '--steps-scale', '0.15',
+           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress', '--seed', '4']
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    victims = ['lib/q_agent/agent_node', 'lib/virtual_fish_display/display_node', 'lib/fish_sim/sim_node']
+    for line in proc.stdout:
+        lines.append(line)
+        if victims and ('phase train' in line or 'phase learned' in line or 'phase rest' in line
+                        or 'graph running' in line):
+            time.sleep(0.5)
+            assert _kill(out, victims.pop(0)) >= 1, ''.join(lines)
+    assert proc.wait(60) == 0, ''.join(lines)
+    meta = json.loads((out / 'protocol.json').read_text())
+    gaps = meta['gaps']
+    assert {g['process'] for g in gaps} == {'q_agent', 'virtual_fish_display', 'fish_sim'}, gaps
+    assert all(g['steps_lost'] == 0 and g['restarted_after_s'] is not None for g in gaps), gaps
+    assert [p['steps'] for p in meta['phases']] == [p['steps'] for p in meta['plan']]
+    report = (out / 'analysis' / 'report.md').read_text()
+    assert '## Gaps' in report and 'q_agent killed by SIGKILL' in report
+    res = json.loads((out / 'analysis' / 'results.json').read_text())
+    assert set(res['conditions']) == {'learned', 'stay_at_edge', 'no_stimulus'}
+
+
+def test_protocol_resume_after_the_protocol_process_itself_is_killed(tmp_path):
+    import signal
+    out = tmp_path / 'run'
+    cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max', '--steps-scale', '0.1',
+           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress', '--seed', '6']
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if 'phase learned:' in line:            # learned is done, the next phase is running
+            proc.send_signal(signal.SIGKILL)
+            break
+    proc.wait(30)
+    resumed = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--resume', str(out)], capture_output=True,
+                             text=True, timeout=240)
+    assert resumed.returncode == 0, ''.join(lines) + resumed.stdout + resumed.stderr
+    assert 'stopping' in resumed.stdout and 'process(es) left running' in resumed.stdout   # the old graph
+    meta = json.loads((out / 'protocol.json').read_text())
+    assert [p['phase'] for p in meta['phases']] == [p['phase'] for p in meta['plan']]
+    assert meta['resumed'] and any('resumed with --resume' in g['cause'] for g in meta['gaps'])
+    res = json.loads((out / 'analysis' / 'results.json').read_text())
+    assert set(res['conditions']) == {'learned', 'stay_at_edge', 'no_stimulus'} and 'train' in res['training']
+    for cond in res['conditions'].values():
+        assert cond['n_left'] + cond['n_right'] == 90

@@ -278,6 +278,7 @@ def analyze_paths(paths=(), out_dir='analysis', *, conditions=None, bins=20, ste
             results['problems'] += [f'{name}: {p}' for p in res['problems']]
             results['warnings'] += [f'{name}: {w}' for w in res['warnings']]
 
+    results['gaps'] = protocol_gaps(paths)
     from . import plots
     figs = results['figures']
     figs['timeseries'] = plots.timeseries({n: evals[n] for n in evals} or trains, out, formats)
@@ -336,6 +337,22 @@ def _p(v):
     return _f(v, '.3g') if not (isinstance(v, float) and math.isfinite(v) and v < 1e-3) else f'{v:.2e}'
 
 
+def protocol_gaps(paths) -> list[dict]:
+    """The gaps (a process down and back, a protocol resumed) that tools/protocol listed in the
+    protocol.json of each protocol folder among ``paths``."""
+    gaps = []
+    for raw in paths:
+        meta_path = Path(raw) / 'protocol.json'
+        if not meta_path.is_file():
+            continue
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            continue
+        gaps += [g for g in meta.get('gaps', []) if isinstance(g, dict)]
+    return gaps
+
+
 def render_report(results) -> str:
     conds, trains = results['conditions'], results['training']
     L = ['# fishrig analysis report', '',
@@ -345,6 +362,11 @@ def render_report(results) -> str:
         L += ['## What is missing', ''] + [f'- {p}' for p in results['problems']] + ['']
     if results['warnings']:
         L += ['## Warnings', ''] + [f'- {w}' for w in results['warnings']] + ['']
+    if results.get('gaps'):
+        L += ['## Gaps (a process died and came back, or the run was resumed)', '',
+              '| phase | cause | back after (s) | steps lost |', '|---|---|---|---|']
+        L += [f"| {g.get('phase')} | {g.get('cause')} | {g.get('restarted_after_s', '-')} | "
+              f"{g.get('steps_lost', '-')} |" for g in results['gaps']] + ['']
     L += ['## Inputs and data source', '', '| condition | bag | source of the steps | steps | modes | truncated |',
           '|---|---|---|---|---|---|']
     for group in (conds, trains):

@@ -317,7 +317,21 @@ class GraphHandle:
         self.events = []                 # every death, restart and give-up: dicts (see _event)
         self.stopped_asked = False
         self.on_event = None             # callable(event dict), e.g. a ROS publisher of fishrig/events
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
+        self._supervisor = None
+
+    def start_supervisor(self, period=0.1):
+        """Supervise in a thread of its own, so restarts happen whatever the caller is busy with."""
+        def loop():
+            while not self.stopped_asked:
+                try:
+                    self.supervise()
+                except Exception as err:     # a supervisor that dies silently would be worse
+                    if self.log is not None:
+                        self.log(f'[graph] supervisor error: {err}')
+                time.sleep(period)
+        self._supervisor = threading.Thread(target=loop, name='graph-supervisor', daemon=True)
+        self._supervisor.start()
 
     @property
     def nodes(self):
@@ -428,6 +442,8 @@ class GraphHandle:
                 result[p.name] = (code, killed)
         for p in self.processes.values():
             p._reader.join(1.0)
+        if self._supervisor is not None:
+            self._supervisor.join(2.0)
         if not self.stopped:
             self._tmp.cleanup()
         self.stopped = True
@@ -517,6 +533,7 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     except BaseException:
         handle.stop(timeout=5.0)
         raise
+    handle.start_supervisor()
     return handle
 
 

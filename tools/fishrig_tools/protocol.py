@@ -36,6 +36,7 @@ import argparse
 import datetime as dt
 import json
 import math
+import os
 import shutil
 import sys
 import threading
@@ -52,13 +53,59 @@ from .warm_start import ensure_warm_start, warm_start_path
 
 ROOT = Path(__file__).resolve().parents[2]
 CONDITIONS = ('learned', 'stay_at_edge', 'no_stimulus')
+RUN_ENV = 'FISHRIG_RUN'         # every graph process of a run carries its folder (to find leftovers)
+
+
+def leftover_processes(run_dir):
+    """PIDs of processes still running from an earlier incarnation of the run in ``run_dir`` (their
+    environment names it): after the protocol process itself was killed, its graph went on."""
+    want = f'{RUN_ENV}={Path(run_dir).resolve()}'.encode()
+    pids = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if want in (entry / 'environ').read_bytes().split(b'\0'):
+                pids.append(int(entry.name))
+        except OSError:
+            continue
+    return pids
+
+
+def stop_leftovers(run_dir, log=print, timeout=10.0):
+    """SIGINT, then SIGKILL, to the leftover graph of a run (nothing else is touched)."""
+    import signal
+    pids = leftover_processes(run_dir)
+    if not pids:
+        return 0
+    log(f'protocol: stopping {len(pids)} process(es) left running by the previous incarnation')
+    for sig in (signal.SIGINT, signal.SIGKILL):
+        for pid in pids:
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and leftover_processes(run_dir):
+            time.sleep(0.1)
+        pids = leftover_processes(run_dir)
+        if not pids:
+            break
+    return len(pids)
+
+
+def save_meta(out, meta):
+    """protocol.json, atomically: --resume reads it after a crash at any moment."""
+    from fish_core.atomic import atomic_write
+    text = json.dumps(meta, indent=2, default=str)
+    atomic_write(Path(out) / 'protocol.json', lambda fh: fh.write(text), binary=False)
 
 
 # ------------------------------------------------------------------------------------------------
 # graph
 # ------------------------------------------------------------------------------------------------
 
-def start_graph(config, overrides, log_dir, namespace=''):
+def start_graph(config, overrides, log_dir, namespace='', run_dir=None):
     """Start ``config`` with fishrig_tools.graph (each node a `ros2 run` process); nested
     ``overrides`` {node: {param: value}}; every process's output goes to log_dir/graph.log (with the
     process name in front), not to the terminal. Returns a GraphAdapter."""
@@ -77,7 +124,9 @@ def start_graph(config, overrides, log_dir, namespace=''):
             except ValueError:
                 pass
     try:
-        handle = graph_mod.start_graph(config, overrides=flat, log=log, namespace=namespace)
+        handle = graph_mod.start_graph(config, overrides=flat, log=log, namespace=namespace,
+                                       state_dir=None if run_dir is None else Path(run_dir) / 'state',
+                                       env=None if run_dir is None else {RUN_ENV: str(Path(run_dir).resolve())})
     except graph_mod.GraphError as err:
         logfile.close()
         raise UsageError(f'--config {config}: {err}') from None
@@ -85,11 +134,13 @@ def start_graph(config, overrides, log_dir, namespace=''):
 
 
 class GraphAdapter:
-    """.dead() -> [report text of each process that died], .stop() -> {name: (code, killed)}."""
+    """.dead() -> [report text of each required process down for good], .events (the supervision
+    events, a growing list), .stop() -> {name: (code, killed)}."""
 
     def __init__(self, handle, logfile=None):
         self.h = handle
         self.logfile = logfile
+        self.events = handle.events
 
     def dead(self):
         return [p.report() for p in self.h.check()]
@@ -114,6 +165,11 @@ def build_parser():
     p.add_argument('--protocol', default=str(DEFAULT_PROTOCOL), metavar='FILE',
                    help='protocol file: phases, K, warm start (default config/protocol/paper.yaml)')
     p.add_argument('--out', default='runs/protocol', help='output folder (default runs/protocol)')
+    p.add_argument('--resume', metavar='DIR', default=None,
+                   help='continue the run in DIR whose protocol process died (Ctrl-C, kill, power cut): its '
+                        'finished phases are kept, the interrupted one is run again (its partial bag goes to '
+                        'DIR/interrupted/), with the Q table, sim and display state the graph saved; every '
+                        'other option is the original run\'s')
     p.add_argument('--force', action='store_true', help='replace the phase bags/analysis of an existing --out')
     p.add_argument('--seed', type=int, default=0, help='seed of the sim, the agent and the warm start (default 0)')
     p.add_argument('--speedup', type=_speedup, default=None,
@@ -238,12 +294,32 @@ def run(args, log=print):
     strict = speedup == 'max'
     if strict and 'fish_sim' not in config_nodes:
         raise UsageError(f"--speedup max: configuration {args.config} has no simulated school (fish_sim)")
-    domain = choose_domain(args.domain_id)
+    resume = getattr(args, 'resume_meta', None)
+    domain = choose_domain(str(resume['ros_domain_id']) if resume else args.domain_id)
     overrides_extra = parse_sets(args.set)
-    out = prepare_out(args.out, args.force, [p.name for p in plan if p.recorded])
     t_run = time.monotonic()
+    if resume:
+        out = Path(args.out)
+        done_phases = {rec['phase'] for rec in resume['phases']}
+        todo = [p for p in plan if p.name not in done_phases]
+        if not todo:
+            raise UsageError(f'--resume {out}: every phase is done already')
+        stop_leftovers(out, log)
+        interrupted = todo[0]
+        partial = out / interrupted.name
+        if partial.exists():            # run again from its start: the partial bag is kept aside
+            aside = out / 'interrupted'
+            aside.mkdir(exist_ok=True)
+            k = 1 + sum(1 for q in aside.iterdir() if q.name.startswith(interrupted.name + '-'))
+            shutil.move(str(partial), str(aside / f'{interrupted.name}-{k}'))
+        log(f'protocol: resuming {out}: {len(done_phases)} phase(s) done, phase {interrupted.name} runs again')
+    else:
+        out = prepare_out(args.out, args.force, [p.name for p in plan if p.recorded])
+        todo = plan
 
-    q_path, warm = resolve_warm_start(args, protocol, k_used, log)
+    q_path, warm = (Path(resume['warm_start']['path']) if resume and resume['warm_start']['path'] else None,
+                    {k: v for k, v in resume['warm_start'].items() if k != 'path'}) if resume else \
+        resolve_warm_start(args, protocol, k_used, log)
     log(f'protocol: {protocol.name} ({protocol.path}); warm start: {q_path or "-"} ({warm["how"]})')
 
     overrides = {
@@ -268,8 +344,8 @@ def run(args, log=print):
     for node, params in overrides_extra.items():
         overrides.setdefault(node, {}).update(params)
 
-    meta = {'tool': 'fishrig protocol', 'created': dt.datetime.now(dt.timezone.utc).isoformat(),
-            'command': ['tools/protocol'] + list(args._argv), 'git': git_revision(),
+    meta = resume or {'tool': 'fishrig protocol', 'created': dt.datetime.now(dt.timezone.utc).isoformat(),
+            'command': ['tools/protocol'] + list(args._argv), 'argv': list(args._argv), 'git': git_revision(),
             'config': args.config, 'protocol': {'name': protocol.name, 'file': protocol.path,
                                                 'description': protocol.description},
             'namespace': namespace, 'ros_domain_id': domain, 'seed': args.seed, 'speedup': speedup,
@@ -277,7 +353,13 @@ def run(args, log=print):
             'switch_every_requested': protocol.switch_every,
             'virtual_state_source': args.virtual_state_source,
             'warm_start': {'path': str(q_path) if q_path else None, **warm},
-            'plan': [p.as_dict() for p in plan], 'overrides': overrides, 'phases': []}
+            'plan': [p.as_dict() for p in plan], 'overrides': overrides, 'phases': [], 'events': [], 'gaps': []}
+    if resume:
+        meta.setdefault('resumed', []).append({'at': dt.datetime.now(dt.timezone.utc).isoformat(),
+                                               'phases_done': sorted(done_phases), 'git': git_revision()})
+        meta.setdefault('gaps', []).append({'phase': interrupted.name, 'cause': 'the protocol process stopped; '
+                                            'resumed with --resume, the phase ran again from its start',
+                                            'restarted_after_s': None, 'steps_lost': 0})
     run_context = {k: meta[k] for k in ('config', 'seed', 'speedup', 'p_ignore', 'switch_every',
                                         'virtual_state_source', 'warm_start', 'namespace')}
     run_context['protocol'] = protocol.name
@@ -300,23 +382,30 @@ def run(args, log=print):
 
     def phase_done(rec):
         meta['phases'].append(rec)
+        meta['events'] = prior_events + runner.events
+        meta['gaps'] = prior_gaps + runner.gaps
+        save_meta(out, meta)            # a later --resume starts after this phase
         if args.no_progress:
             log(f'protocol: phase {rec["phase"]}: {rec["steps"]} steps in {rec["wall_s"]:.1f} s, '
                 f'{rec["missed_boundaries"]} boundaries missed')
 
     from . import protocol_driver
 
+    prior_events, prior_gaps = list(meta.get('events', [])), list(meta.get('gaps', []))
     graph = driver = runner = None
     try:
         log(f'protocol: starting graph {args.config!r} (speed-up '
             f'{"max: strict lockstep" if strict else f"{speedup:g}x"}, seed {args.seed}, '
             f'ROS_DOMAIN_ID={domain}{", namespace " + namespace if namespace else ""})')
-        graph = start_graph(args.config, overrides, out / 'logs', namespace)
+        graph = start_graph(args.config, overrides, out / 'logs', namespace, run_dir=out)
+        save_meta(out, meta)
         driver = protocol_driver.start(namespace, strict=strict)
-        runner = ProtocolRunner(plan, driver, graph.dead, make_bag, step_period=step_period,
+        graph.h.on_event = driver.publish_event
+        runner = ProtocolRunner(todo, driver, graph.dead, make_bag, step_period=step_period,
                                 stall_timeout=args.stall_timeout, startup_timeout=args.startup_timeout,
                                 progress=progress, log=log, context={'config': args.config, 'run_dir': str(out),
-                                                                     'namespace': namespace})
+                                                                     'namespace': namespace},
+                                events=graph.events, resuming=bool(resume))
         runner.run(on_phase_done=phase_done)
         meta['mode_answers_missing'] = runner.mode_answers_missing
         if runner.mode_answers_missing:
@@ -330,8 +419,11 @@ def run(args, log=print):
         if graph is not None:
             codes = graph.stop()
             meta['exit_codes'] = codes if isinstance(codes, dict) else None
-        meta['wall_s'] = round(time.monotonic() - t_run, 1)
-        (out / 'protocol.json').write_text(json.dumps(meta, indent=2, default=str))
+        meta['wall_s'] = round(time.monotonic() - t_run, 1) + (resume.get('wall_s', 0) if resume else 0)
+        if runner is not None:
+            meta['events'] = prior_events + runner.events
+            meta['gaps'] = prior_gaps + runner.gaps
+        save_meta(out, meta)
 
     results = None
     if not args.no_analysis:
@@ -342,7 +434,7 @@ def run(args, log=print):
         except AnalyzeError as err:
             raise ProtocolError(f'analysis failed: {err}') from None
         meta['analysis'] = str(out / 'analysis')
-        (out / 'protocol.json').write_text(json.dumps(meta, indent=2, default=str))
+        save_meta(out, meta)
     return meta, results
 
 
@@ -366,6 +458,21 @@ def summary_table(results, conditions=CONDITIONS):
     return '\n'.join(rows)
 
 
+def resume_args(run_dir):
+    """The original run's arguments, from its protocol.json, set up to continue it."""
+    path = Path(run_dir) / 'protocol.json'
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise UsageError(f'--resume {run_dir}: cannot read {path} ({err}); is it a tools/protocol run?') from None
+    if 'argv' not in meta:
+        raise UsageError(f'--resume {run_dir}: {path} has no recorded command line (made by an older fishrig?)')
+    args = build_parser().parse_args(meta['argv'])
+    args._argv = meta['argv']
+    args.out, args.force, args.resume, args.resume_meta = str(run_dir), False, str(run_dir), meta
+    return args
+
+
 def _external_shutdown():
     try:
         from rclpy.executors import ExternalShutdownException
@@ -379,6 +486,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(raw)
     args._argv = raw
     try:
+        if args.resume:
+            args = resume_args(args.resume)
         meta, results = run(args)
     except UsageError as err:
         print(f'protocol: {err}', file=sys.stderr)

@@ -20,7 +20,6 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
-from builtin_interfaces.msg import Time
 from fish_core import topics
 from fish_core.timing import stamp_to_ns
 from fish_msgs.msg import AgentStep
@@ -63,7 +62,10 @@ class RosDriver(Node):
             handshake = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.done_pub = self.create_publisher(LockstepDone, topics.LOCKSTEP_DONE, handshake)
-            self._held = Time()         # the boundary whose lockstep/done is held back (0: the start)
+            self._held = None           # the boundary whose lockstep/done is held back (None: the clock's now)
+        from .events import EVENTS_QOS, event_text
+        self._event_text = event_text
+        self.events_pub = self.create_publisher(String, topics.EVENTS, EVENTS_QOS)
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
 
@@ -116,10 +118,15 @@ class RosDriver(Node):
 
     # -- callbacks ---------------------------------------------------------------------------------
     def release_boundary(self):
-        """Strict lockstep: answer the held boundary (the next phase's mode is in), so the clock moves."""
+        """Strict lockstep: answer the held boundary (the next phase's mode is in), so the clock moves;
+        before any step of this process that is the clock's own time: 0 at a fresh start (the sim waits
+        to begin), the boundary a resumed sim publishes again after a restart."""
         done = self._Done(participant='protocol')
-        done.header.stamp = self._held
+        done.header.stamp = self._held if self._held is not None else self.get_clock().now().to_msg()
         self.done_pub.publish(done)
+
+    def publish_event(self, ev):
+        self.events_pub.publish(String(data=self._event_text(ev)))
 
     def _on_step(self, data):
         m = deserialize_message(data, AgentStep)

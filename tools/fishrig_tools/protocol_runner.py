@@ -75,6 +75,12 @@ class PhaseRouting:
         if self.bag is not None:
             self.bag.write(topic, stamp_ns, data)
 
+    def on_event(self, ev: dict) -> None:
+        """A supervision event (a process died or came back) goes into the running phase's bag."""
+        bag = self.bag or self.phase_bag
+        if bag is not None:
+            bag.write_event(ev)
+
 
 
 class ProtocolRunner:
@@ -86,7 +92,7 @@ class ProtocolRunner:
 
     def __init__(self, plan, driver, dead, make_bag, *, step_period=1.0, stall_timeout=30.0,
                  answer_timeout=15.0, startup_timeout=60.0, progress=None, log=print,
-                 clock=time.monotonic, status_period=0.5, context=None):
+                 clock=time.monotonic, status_period=0.5, context=None, events=None, resuming=False):
         self.plan = list(plan)
         self.driver = driver
         self.dead = dead
@@ -101,6 +107,12 @@ class ProtocolRunner:
         self.status_period = status_period
         self.context = dict(context or {})
         self.records: list[dict] = []
+        self.events_source = events if events is not None else []   # the graph's supervision events (a list)
+        self._events_seen = 0
+        self.events: list[dict] = []
+        self.gaps: list[dict] = []       # every outage of a graph process: phase, cause, steps lost
+        self._open_gaps: dict[str, dict] = {}
+        self.resuming = resuming
         self.open_bags: list = []
         self.mode_answers_missing = 0
         self._t0 = None
@@ -111,8 +123,47 @@ class ProtocolRunner:
     # -- helpers -----------------------------------------------------------------------------------
     def _check_health(self):
         dead = self.dead()
+        self._poll_events()
         if dead:
             raise ProtocolError(dead[0])
+        bag = self.driver.routing.phase_bag
+        if bag is not None and getattr(bag, 'error', None) is not None:
+            raise ProtocolError(f'recording {bag.path} failed: {bag.error} (disk full?); the run stops, the '
+                                'bags written so far are kept')
+
+    def _poll_events(self):
+        """Supervision events since the last look: into the events list, the running bag and the gaps."""
+        new = self.events_source[self._events_seen:]
+        self._events_seen += len(new)
+        tr = self._tracker
+        phase = self.plan[self._phase_index].name if self._phase_index < len(self.plan) else None
+        for ev in new:
+            ev = {**ev, 'phase': phase}
+            self.events.append(ev)
+            self.driver.routing.on_event(ev)
+            if ev['kind'] == 'died':
+                self._open_gaps[ev['process']] = {
+                    'phase': phase, 'process': ev['process'], 'cause': f"{ev['process']} {ev.get('exit', 'died')}",
+                    't_died': ev['t_wall'], 't_died_mono': self.clock(),
+                    'missed_before': tr.missed if tr is not None else 0,
+                    'restarted_after_s': None, 'steps_lost': None}
+            elif ev['kind'] == 'restarted' and ev['process'] in self._open_gaps:
+                gap = self._open_gaps[ev['process']]
+                gap['restarted_after_s'] = round(ev['t_wall'] - gap['t_died'], 2)
+
+    def _close_gaps(self, phase_done=False):
+        """A gap is over at the first step after its process came back (or at the end of its phase):
+        the boundaries the phase tracker counted as missed meanwhile are its steps lost."""
+        tr = self._tracker
+        for name, gap in list(self._open_gaps.items()):
+            if gap['restarted_after_s'] is None and not phase_done:
+                continue
+            gap['steps_lost'] = (tr.missed if tr is not None else 0) - gap.pop('missed_before')
+            gap.pop('t_died_mono', None)
+            self.gaps.append(gap)
+            self.log(f"protocol: gap in phase {gap['phase']}: {gap['cause']}, back after "
+                     f"{gap['restarted_after_s']} s, {gap['steps_lost']} step(s) lost")
+            del self._open_gaps[name]
 
     def _status(self, state='running', force=False):
         now = self.clock()
@@ -139,9 +190,16 @@ class ProtocolRunner:
         """Until the agent steps (in no_stimulus before the first phase) and this process follows
         the graph's clock: bags are stamped in sim time."""
         d = self.driver
-        if getattr(d, 'strict', False):
-            return          # the clock starts only once the first phase's mode is in (run_phase)
         deadline = self.clock() + self.startup_timeout
+        if getattr(d, 'strict', False):
+            # the clock starts only once the first phase's mode is in (run_phase); a resumed run's sim
+            # publishes again the boundary it saved, and the answer must be for that one
+            while self.resuming and not d.clock_running():
+                self._check_health()
+                if self.clock() > deadline:
+                    raise ProtocolError(f'the resumed sim published no clock within {self.startup_timeout:g} s')
+                d.spin(0.05)
+            return
         while d.steps_seen < 2 or not d.clock_running():
             self._check_health()
             if self.clock() > deadline:
@@ -178,6 +236,10 @@ class ProtocolRunner:
                                         f'({tracker.count}/{phase.steps} steps done)')
                 self._status()
                 d.spin(0.05)
+                if self._open_gaps and d.last_step_wall is not None and any(
+                        g['restarted_after_s'] is not None and d.last_step_wall > g['t_died_mono']
+                        for g in self._open_gaps.values()):
+                    self._close_gaps()
         finally:
             d.routing.end()
             if bar is not None:
@@ -187,8 +249,11 @@ class ProtocolRunner:
             self.mode_answers_missing += 1
         wall = self.clock() - t0
         rec = tracker.record()
+        self._poll_events()
+        self._close_gaps(phase_done=True)
         rec.update(wall_s=round(wall, 2), steps_per_wall_s=round(tracker.count / wall, 1) if wall else None,
-                   recorded=phase.recorded, switch_every=phase.switch_every)
+                   recorded=phase.recorded, switch_every=phase.switch_every,
+                   gaps=[g for g in self.gaps if g['phase'] == phase.name])
         if bag is not None:
             rec['messages'] = bag.close({'phase_record': rec})
             rec['bag'] = str(bag.path)
