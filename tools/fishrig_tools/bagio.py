@@ -243,8 +243,34 @@ def is_bag_dir(path) -> bool:
                               or any(path.glob('*.db3')))
 
 
+PART_PREFIX = '.part-'     # a recorder's file being written into an existing bag (tools/record --append)
+
+
+def storage_files(folder) -> list[Path]:
+    """The storage files of a bag folder: its own, then those of parts still being (or cut while
+    being) written, in order."""
+    folder = Path(folder)
+    own = sorted(folder.glob('*.mcap')) + sorted(folder.glob('*.db3'))
+    parts = sorted((p for p in folder.glob(PART_PREFIX + '*') if p.is_dir()), key=lambda p: p.name)
+    return own + [f for part in parts for f in sorted(part.glob('*.mcap')) + sorted(part.glob('*.db3'))]
+
+
+def listed_files(folder) -> list[str]:
+    """relative_file_paths of the folder's metadata.yaml ([] without one)."""
+    import yaml
+    try:
+        meta = yaml.safe_load((Path(folder) / 'metadata.yaml').read_text())
+        return list(meta['rosbag2_bagfile_information']['relative_file_paths'])
+    except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+        return []
+
+
 def read_bag(path, topics=None) -> BagContents:
-    """Read a bag folder (or a lone .mcap/.db3 file). topics: keep raw messages of these only (None: all)."""
+    """Read a bag folder (or a lone .mcap/.db3 file). topics: keep raw messages of these only (None: all).
+
+    A folder's files listed in its metadata.yaml are read with rosbags; any other storage file in it
+    (a file cut by a kill before metadata.yaml was written, a part a restarted recorder was writing)
+    is scanned record by record and merged in, and the result is marked truncated."""
     path = Path(path)
     if not path.exists():
         raise BagError(f'{path}: no such file or directory')
@@ -254,33 +280,130 @@ def read_bag(path, topics=None) -> BagContents:
         files, folder = [path], path.parent
     else:
         folder = path
-        files = sorted(path.glob('*.mcap')) + sorted(path.glob('*.db3'))
+        files = storage_files(path)
         if not files and not (path / 'metadata.yaml').is_file():
             raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml, .mcap or .db3 inside)')
     wanted = None if topics is None else set(topics)
+    result, reason = None, ''
     if path.is_dir() and (path / 'metadata.yaml').is_file():
+        listed = {(path / f).resolve() for f in listed_files(path)}
         try:
-            return _read_complete(path, wanted)
+            result = _read_complete(path, wanted)
+            files = [f for f in files if f.resolve() not in listed]
+            if not files:
+                return result
+            reason = f'{len(files)} storage file(s) not closed (recording cut, or a part being written)'
         except BagError:
             raise
-        except Exception as err:   # noqa: BLE001 - cut or damaged storage: fall back to scanning
+        except Exception as err:   # cut or damaged storage: fall back to scanning
             reason = f'rosbags could not read it ({type(err).__name__}: {err})'
+            result = None
     else:
         reason = 'metadata.yaml missing (recording was not closed)'
-    if not files:
+    if not files and result is None:
         raise BagError(f'{path}: bag has metadata.yaml but no storage file')
-    result = None
     for file in files:
         part = _scan_mcap(file, wanted) if file.suffix == '.mcap' else _scan_sqlite(file, wanted)
         result = part if result is None else _merge(result, part)
     result.path = folder
-    if result.truncated or reason:
-        result.truncated = True
-        when = ('no messages' if result.start_ns is None else
-                f'up to t={(result.end_ns - result.start_ns) * 1e-9:.3f} s after the first message '
-                f'(stamp {result.end_ns * 1e-9:.3f})')
-        result.note = f'bag truncated: read {result.message_count} messages {when}; {reason}'
+    result.truncated = True
+    when = ('no messages' if result.start_ns is None else
+            f'up to t={(result.end_ns - result.start_ns) * 1e-9:.3f} s after the first message '
+            f'(stamp {result.end_ns * 1e-9:.3f})')
+    result.note = f'bag truncated: read {result.message_count} messages {when}; {reason}'
     return result
+
+
+def repair_bag(path, log=print) -> dict:
+    """Make a bag folder whole after a kill: every storage file that is not closed (cut MCAP, part
+    folders) is rewritten, from what can be read of it, as a complete file of the bag, and one
+    metadata.yaml lists them all, so rosbags, ros2 bag and every MCAP reader open it. Nothing
+    readable is dropped; the cut originals are kept as <file>.cut until the rewrite is complete.
+    Returns {'files': [...], 'repaired': n, 'messages': n}."""
+    path = Path(path)
+    listed = {(path / f).resolve() for f in listed_files(path)}
+    todo = [f for f in storage_files(path) if f.resolve() not in listed]
+    if not todo and (path / 'metadata.yaml').is_file():
+        return {'files': listed_files(path), 'repaired': 0, 'messages': None}
+    n = 0
+    import shutil
+    for file in todo:
+        if file.parent != path and (file.parent / 'metadata.yaml').is_file():
+            name = _next_file_name(path, file.suffix)      # a part closed normally: it just joins the bag
+            file.rename(path / name)
+            _merge_metadata(path, file.parent / 'metadata.yaml', name)
+            shutil.rmtree(file.parent)
+            continue
+        contents = _scan_mcap(file, None) if file.suffix == '.mcap' else _scan_sqlite(file, None)
+        tmp = path / f'.repair-{file.stem}'
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        store = typestore_for_connections(contents.connections)
+        w = BagWriter(tmp, storage='mcap' if file.suffix == '.mcap' else 'sqlite3', flush_period=0.0, store=store)
+        msgs = []
+        for conn in contents.connections:
+            w.add_topic(conn.topic, conn.msgtype, offers=qos_dicts(conn.offered_qos),
+                        rihs01=conn.digest or None)
+            msgs += [(stamp, conn.topic, raw) for stamp, raw in contents.messages.get(conn.topic, [])]
+        msgs.sort(key=lambda m: m[0])
+        w.write_many([(topic, stamp, raw) for stamp, topic, raw in msgs])
+        for key, value in contents.custom_data.items():
+            w.set_custom_data(key, value)
+        w.close()
+        name = _next_file_name(path, file.suffix)
+        new = next(tmp.glob('*' + file.suffix))
+        file.rename(file.with_name(file.name + '.cut'))
+        new.rename(path / name)
+        _merge_metadata(path, tmp / 'metadata.yaml', name)
+        shutil.rmtree(tmp)
+        if file.parent != path:
+            shutil.rmtree(file.parent, ignore_errors=True)
+        n += 1
+        log(f'repaired {file} -> {path / name} ({len(msgs)} messages)')
+    for cut in path.rglob('*.cut'):
+        cut.unlink()
+    return {'files': listed_files(path), 'repaired': n, 'messages': None}
+
+
+def _next_file_name(folder, suffix):
+    k = 0
+    while (Path(folder) / f'{Path(folder).name}_{k}{suffix}').exists():
+        k += 1
+    return f'{Path(folder).name}_{k}{suffix}'
+
+
+def _merge_metadata(folder, part_metadata, file_name):
+    """Add a closed part (its own metadata.yaml) to the bag's metadata.yaml as one more file (the way
+    ros2 bag lists the files of a split bag): counts and times summed, topics merged."""
+    import yaml
+    part = yaml.safe_load(Path(part_metadata).read_text())['rosbag2_bagfile_information']
+    for f in part.get('files', []):
+        f['path'] = file_name
+    part['relative_file_paths'] = [file_name]
+    target = Path(folder) / 'metadata.yaml'
+    if not target.is_file():
+        info = part
+    else:
+        info = yaml.safe_load(target.read_text())['rosbag2_bagfile_information']
+        start = min(info['starting_time']['nanoseconds_since_epoch'], part['starting_time']['nanoseconds_since_epoch'])
+        end = max(info['starting_time']['nanoseconds_since_epoch'] + info['duration']['nanoseconds'],
+                  part['starting_time']['nanoseconds_since_epoch'] + part['duration']['nanoseconds'])
+        info['starting_time']['nanoseconds_since_epoch'] = start
+        info['duration']['nanoseconds'] = end - start
+        info['message_count'] += part['message_count']
+        topics_ = {t['topic_metadata']['name']: t for t in info['topics_with_message_count']}
+        for t in part['topics_with_message_count']:
+            name = t['topic_metadata']['name']
+            if name in topics_:
+                topics_[name]['message_count'] += t['message_count']
+            else:
+                info['topics_with_message_count'].append(t)
+        info['relative_file_paths'] = list(info['relative_file_paths']) + [file_name]
+        info['files'] = list(info.get('files', [])) + list(part.get('files', []))
+        info['custom_data'] = {**(info.get('custom_data') or {}), **(part.get('custom_data') or {})}
+    from fish_core.atomic import atomic_write
+    text = yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False)
+    atomic_write(target, lambda fh: fh.write(text), binary=False)
 
 
 def _read_complete(path, wanted):

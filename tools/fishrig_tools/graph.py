@@ -517,7 +517,8 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     width = max([len(n['name']) for n in nodes] + [len(RECORDER_NAME)])
     try:
         if record_dir is not None:
-            cmd = [str(RECORD_TOOL), '--out', str(record_dir)]
+            # --append: a recorder the supervisor restarts continues the same bag in a new file
+            cmd = [str(RECORD_TOOL), '--out', str(record_dir), '--append']
             if config['use_sim_time']:
                 cmd.append('--use-sim-time')
             if namespace:

@@ -94,11 +94,15 @@ def stop_leftovers(run_dir, log=print, timeout=10.0):
     return len(pids)
 
 
-def save_meta(out, meta):
-    """protocol.json, atomically: --resume reads it after a crash at any moment."""
+def save_meta(out, meta, log=print):
+    """protocol.json, atomically: --resume reads it after a crash at any moment. A failure (a full
+    disk) is said and leaves the previous version."""
     from fish_core.atomic import atomic_write
     text = json.dumps(meta, indent=2, default=str)
-    atomic_write(Path(out) / 'protocol.json', lambda fh: fh.write(text), binary=False)
+    try:
+        atomic_write(Path(out) / 'protocol.json', lambda fh: fh.write(text), binary=False)
+    except OSError as err:
+        log(f'protocol: could not write {Path(out) / "protocol.json"}: {err} (the previous version is kept)')
 
 
 # ------------------------------------------------------------------------------------------------
@@ -121,7 +125,7 @@ def start_graph(config, overrides, log_dir, namespace='', run_dir=None):
         with lock:
             try:
                 logfile.write(line + '\n')
-            except ValueError:
+            except (ValueError, OSError):   # closed, or a full disk: the run's own checks say so
                 pass
     try:
         handle = graph_mod.start_graph(config, overrides=flat, log=log, namespace=namespace,

@@ -17,6 +17,7 @@ Ctrl-C / SIGTERM / --duration close the bag; after SIGKILL the bag is readable u
 from __future__ import annotations
 
 import argparse
+import errno
 import datetime as dt
 import importlib
 import json
@@ -161,6 +162,11 @@ def build_parser():
     p.add_argument('--queue-depth', type=int, default=1000, help='history depth of each subscription (default 1000)')
     p.add_argument('--status-period', type=float, default=10.0, help='seconds between status lines (0 = none)')
     p.add_argument('--no-params', action='store_true', help='do not read node parameters')
+    p.add_argument('--append', action='store_true',
+                   help='if --out is a bag already (a recorder before this one was killed), repair it and '
+                        'continue it in a new file of the same bag (tools/graph restarts the recorder so)')
+    p.add_argument('--repair', action='store_true',
+                   help='make the bag at --out complete (after a kill or a full disk) and exit')
     p.add_argument('--namespace', default='', metavar='NS',
                    help="record only NS's topics (one tank of several), on NS's clock with --use-sim-time")
     return p
@@ -186,13 +192,30 @@ def main(argv=None) -> int:
             print(f'record: bad --exclude regex: {err}', file=sys.stderr)
             return 2
     out = Path(args.out or dt.datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S'))
+    if args.repair:
+        return repair(out)
+    target = out                         # where rosbags writes: the bag, or a new part of it (--append)
     if out.exists():
-        print(f'record: {out} exists already, not overwriting', file=sys.stderr)
-        return 2
+        if not args.append:
+            print(f'record: {out} exists already, not overwriting (--append continues it)', file=sys.stderr)
+            return 2
+        if not bagio.is_bag_dir(out):
+            print(f'record: --append: {out} exists and is not a bag', file=sys.stderr)
+            return 2
+        try:
+            bagio.repair_bag(out, log=lambda m: print(f'record: {m}', flush=True))
+        except (bagio.BagError, OSError) as err:
+            print(f'record: --append: cannot repair {out}: {err}', file=sys.stderr)
+            return 1
+        k = 0
+        while (out / f'{bagio.PART_PREFIX}{k}').exists():
+            k += 1
+        target = out / f'{bagio.PART_PREFIX}{k}'
+        print(f'record: continuing {out} in a new file', flush=True)
     if args.compression != 'none' and args.storage != 'mcap':
         print('record: --compression zstd needs --storage mcap', file=sys.stderr)
         return 2
-    thread = WriterThread(lambda: bagio.BagWriter(out, storage=args.storage, flush_period=args.flush_period,
+    thread = WriterThread(lambda: bagio.BagWriter(target, storage=args.storage, flush_period=args.flush_period,
                                                   compression=args.compression))
     thread.start()
     thread.ready.wait()
@@ -236,12 +259,38 @@ def main(argv=None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if target != out and rc == 0:
+        try:                             # the part joins the bag as one more file of it
+            bagio.repair_bag(out, log=lambda m: None)
+        except Exception as err:         # the part is kept as it is: --repair joins it later
+            print(f'record: could not join {target} to {out}: {err} (tools/record --repair {out})', file=sys.stderr)
+            rc = 1
     if thread.error is not None:
-        print(f'record: writing failed: {thread.error}', file=sys.stderr)
+        err = thread.error
+        if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+            print(f'record: the disk is full ({out}): recording stopped after {sum(writer.counts.values())} '
+                  f'messages; the bag is readable up to its last flush (tools/analyze reads it; '
+                  f'tools/record --repair {out} makes it a complete bag)', file=sys.stderr)
+        else:
+            print(f'record: writing failed: {err}', file=sys.stderr)
         rc = 1
     elapsed = time.monotonic() - start_wall
     print_summary(out, args.storage, counts, writer.types, elapsed)
     return rc
+
+
+def repair(out) -> int:
+    """tools/record --repair BAG: a bag cut by a kill (or a full disk) made complete in place."""
+    if not bagio.is_bag_dir(out):
+        print(f'record: --repair: {out} is not a bag folder', file=sys.stderr)
+        return 2
+    try:
+        res = bagio.repair_bag(out, log=lambda m: print(f'record: {m}', flush=True))
+    except (bagio.BagError, OSError) as err:
+        print(f'record: --repair {out}: {err}', file=sys.stderr)
+        return 1
+    print(f'record: {out}: {res["repaired"]} file(s) repaired; complete bag of {len(res["files"])} file(s)')
+    return 0
 
 
 def print_summary(out, storage, counts, types, elapsed):
