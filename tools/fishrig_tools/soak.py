@@ -1,0 +1,500 @@
+"""A fault-injection campaign on the simulated graph: does a long run survive nodes dying, freezing and
+the clock stalling, and is every step either recorded or accounted for?
+
+  tools/soak --config sim --sim-hours 8 --fault-every 60 --seed 1 --out runs/soak
+  tools/soak --sim-hours 0.5 --fault-every 90 --out /tmp/soak            # the short one of the suite
+
+The graph (its configuration's supervision: nodes respawn, the recorder continues its bag) runs for H
+hours of sim time while the agent cycles through training and evaluation modes. Faults come at random
+sim times, on average every S sim seconds (exponential gaps, from --seed), drawn from:
+  kill   SIGKILL of a random graph process, the recorder included;
+  stop   SIGSTOP of a random node for 1-4 wall seconds, then SIGCONT (a frozen process);
+  clock  SIGSTOP of fish_sim for 1-4 wall seconds (the /clock stalls);
+  frames (sim-image) corrupted and malformed frames on camera/image_raw for 2 wall seconds, and the
+         tracker frozen for 1 s (frames dropped);
+  camera (sim-image) SIGKILL of fish_sim, the simulated camera (the source disappears and comes back).
+The soak's own node sees every agent/step; afterwards the bag is compared with it. DIR/soak.json holds
+sim_hours, every fault (t, kind, target, recovered_after_s), steps_expected (step boundaries passed),
+steps_recorded (those with a step in the bag), steps_marked_missing (boundaries without a step in the
+bag that a recorded outage explains: the recorder down, or the agent down and counting them as lost),
+unaccounted (the rest: must be 0), q_regressions (agent restarts after which its train-step count went
+back by more than checkpoint_every: must be 0), rss_growth (worst relative growth of a process's memory
+over the run, after a warm-up), zombies (processes left behind: must be 0); DIR/soak.png the timeline.
+Exit code 0 when every criterion holds, 1 when one fails, 2 on bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import os
+import random
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fish_core.provenance import git_revision
+
+from .cli import UsageError
+
+ROOT = Path(__file__).resolve().parents[2]
+KINDS = ('kill', 'stop', 'clock', 'frames', 'camera')
+IMAGE_KINDS = ('frames', 'camera')
+MODES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
+RUN_ENV = 'FISHRIG_RUN'
+
+
+@dataclass
+class Fault:
+    t: float                    # sim time it is due (s)
+    kind: str
+    target: str = ''
+    duration: float = 0.0       # wall s (stop, clock, frames)
+    done_wall: float | None = None
+    recovered_after_s: float | None = None
+
+    def as_dict(self):
+        return {'t': round(self.t, 3), 'kind': self.kind, 'target': self.target,
+                'duration_s': round(self.duration, 2), 'recovered_after_s': self.recovered_after_s}
+
+
+def plan_faults(rng: random.Random, sim_seconds: float, mean_gap: float, kinds, processes) -> list[Fault]:
+    """Fault times with exponential gaps (mean ``mean_gap`` sim s) over the run, each a kind and a
+    target: the whole campaign follows from the seed. Kills go round the processes in a shuffled
+    order, so a campaign with as many kills as processes kills each of them (the recorder too)."""
+    faults, t = [], rng.expovariate(1.0 / mean_gap)
+    nodes = [p for p in processes if p != 'record']
+    victims = []
+    while t < sim_seconds * 0.95:
+        kind = rng.choice(kinds)
+        if kind == 'kill':
+            if not victims:
+                victims = list(processes)
+                rng.shuffle(victims)
+            target = victims.pop()
+        elif kind == 'stop':
+            target = rng.choice(nodes)
+        elif kind in ('clock', 'camera'):
+            target = 'fish_sim'
+        else:
+            target = 'fish_tracker'
+        faults.append(Fault(t, kind, target, rng.uniform(1.0, 4.0) if kind in ('stop', 'clock') else 2.0))
+        t += rng.expovariate(1.0 / mean_gap)
+    return faults
+
+
+@dataclass
+class Accounting:
+    steps_expected: int = 0
+    steps_recorded: int = 0
+    steps_marked_missing: int = 0
+    unaccounted: int = 0
+    missing_boundaries: list = field(default_factory=list)
+
+
+def account(first: int, last: int, seen: set, in_bag: set, recorder_down: list, agent_lost: set) -> Accounting:
+    """Every step boundary from ``first`` to ``last`` (indices k, t = k * period) is recorded (in the
+    bag), marked missing (not in the bag but explained: the soak saw its step while the recorder was
+    down -- ``recorder_down``: [(k_from, k_to)] -- or the agent counted it lost to a restart), or
+    unaccounted."""
+    acc = Accounting()
+    for k in range(first, last + 1):
+        acc.steps_expected += 1
+        if k in in_bag:
+            acc.steps_recorded += 1
+        elif (k in seen and any(a <= k <= b for a, b in recorder_down)) or k in agent_lost:
+            acc.steps_marked_missing += 1
+        else:
+            acc.unaccounted += 1
+            acc.missing_boundaries.append(k)
+    return acc
+
+
+def _rss_kib(pid):
+    try:
+        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def rss_growth(samples: dict, min_samples: int = 30) -> tuple[float, str]:
+    """Worst relative memory growth of a long-lived process incarnation (at least ``min_samples``
+    samples, one a second) over its life, from the samples after its first fifth (start-up allocations
+    are not growth) to the median of its last five (one burst is not growth): (growth, which)."""
+    worst, who = 0.0, ''
+    for key, values in samples.items():
+        if len(values) < min_samples:
+            continue
+        start = values[len(values) // 5]
+        end = sorted(values[-5:])[2]            # the median of the last five: one burst is not growth
+        if start and (end - start) / start > worst:
+            worst, who = (end - start) / start, key
+    return worst, who
+
+
+class SoakNode:
+    """The soak's own rclpy node: the clock, every agent/step, mode switches, bad frames."""
+
+    def __init__(self, namespace='', image=False):
+        import rclpy
+        from fish_core import topics
+        from fish_msgs.msg import AgentStep
+        from fish_msgs.srv import SetMode
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+        from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from rosgraph_msgs.msg import Clock
+
+        self.rclpy = rclpy
+        rclpy.init(args=['fishrig_soak'])
+        self.node = rclpy.create_node('fishrig_soak', namespace=namespace or '/')
+        self.node.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
+        self.sim_time = 0.0
+        self.steps = {}                   # boundary stamp (s) -> step index
+        self.last_step_wall = time.monotonic()
+        self.node.create_subscription(Clock, topics.CLOCK, self._on_clock, 10)
+        self.node.create_subscription(AgentStep, topics.AGENT_STEP, self._on_step,
+                                      QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.client = self.node.create_client(SetMode, topics.SET_MODE_SERVICE)
+        self.SetMode = SetMode
+        self.image_pub = None
+        if image:
+            from sensor_msgs.msg import Image
+            self.Image = Image
+            self.image_pub = self.node.create_publisher(Image, topics.CAMERA_IMAGE, qos_profile_sensor_data)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    def _on_clock(self, msg):
+        self.sim_time = max(self.sim_time, msg.clock.sec + msg.clock.nanosec * 1e-9)
+
+    def _on_step(self, msg):
+        self.steps[round(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, 6)] = int(msg.step)
+        self.last_step_wall = time.monotonic()
+
+    def spin(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+
+    def set_mode(self, mode):
+        if self.client.service_is_ready():
+            self.client.call_async(self.SetMode.Request(mode=mode, direction=0, switch_every=-1))
+
+    def bad_frames(self, seconds):
+        """Frames the tracker must survive: wrong encoding, data shorter than their size, huge sizes."""
+        end = time.monotonic() + seconds
+        i = 0
+        while time.monotonic() < end:
+            m = self.Image()
+            m.header.stamp = self.node.get_clock().now().to_msg()
+            kind = i % 3
+            if kind == 0:
+                m.height, m.width, m.encoding, m.step, m.data = 4, 4, 'yuv422', 8, bytes(32)
+            elif kind == 1:
+                m.height, m.width, m.encoding, m.step, m.data = 540, 640, 'bgr8', 1920, bytes(100)
+            else:
+                m.height, m.width, m.encoding, m.step, m.data = 100000, 100000, 'bgr8', 300000, bytes(10)
+            self.image_pub.publish(m)
+            i += 1
+            self.spin(0.05)
+
+    def close(self):
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def _signal(proc, sig):
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def _agent_train_steps(state_dir):
+    try:
+        return int(json.loads((Path(state_dir) / 'q_checkpoint.npz.state.json').read_text())['train_steps_done'])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _leftovers(run_dir):
+    want = f'{RUN_ENV}={Path(run_dir).resolve()}'.encode()
+    out = []
+    for entry in Path('/proc').iterdir():
+        if entry.name.isdigit() and int(entry.name) != os.getpid():
+            try:
+                if want in (entry / 'environ').read_bytes().split(b'\0'):
+                    out.append(int(entry.name))
+            except OSError:
+                pass
+    return out
+
+
+def _zombie_children():
+    n = 0
+    for entry in Path('/proc').iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / 'stat').read_text().rsplit(')', 1)[1].split()
+                if fields[0] == 'Z' and int(fields[1]) == os.getpid():
+                    n += 1
+            except (OSError, IndexError):
+                pass
+    return n
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog='tools/soak', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--config', default='sim', help='graph configuration with a simulated school (sim, sim-image)')
+    p.add_argument('--sim-hours', type=float, default=1.0, help='hours of sim time to run (default 1)')
+    p.add_argument('--fault-every', type=float, default=60.0, help='mean sim seconds between faults (default 60)')
+    p.add_argument('--seed', type=int, default=0, help='seed of the fault campaign and of the graph (default 0)')
+    p.add_argument('--out', default='runs/soak', help='output folder (default runs/soak); must not hold a soak')
+    p.add_argument('--faults', default=None, help=f'comma-separated kinds (default: all that apply: {",".join(KINDS)})')
+    p.add_argument('--mode-every', type=float, default=300.0,
+                   help='sim seconds between mode switches (train, learned, stay_at_edge, no_stimulus; default 300)')
+    p.add_argument('--checkpoint-every', type=int, default=20, help="the agent's checkpoint_every (default 20)")
+    p.add_argument('--stall-timeout', type=float, default=60.0, help='wall seconds without a step: the soak fails')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    return p
+
+
+def run(args, log=print):
+    from . import graph as graph_mod
+
+    if args.sim_hours <= 0 or args.fault_every <= 0 or args.mode_every <= 0:
+        raise UsageError('--sim-hours, --fault-every and --mode-every must be > 0')
+    cfg = graph_mod.load_config(args.config)
+    names = [n['name'] for n in cfg['nodes']]
+    if 'fish_sim' not in names:
+        raise UsageError(f'--config {args.config}: the soak needs a simulated school (fish_sim)')
+    image = cfg['nodes'][names.index('fish_sim')]['parameters'].get('output') == 'image'
+    kinds = tuple(args.faults.split(',')) if args.faults else tuple(k for k in KINDS if image or k not in IMAGE_KINDS)
+    bad = [k for k in kinds if k not in KINDS or (k in IMAGE_KINDS and not image)]
+    if bad:
+        raise UsageError(f'--faults {",".join(bad)}: not a fault of this configuration (choose from '
+                         f'{", ".join(k for k in KINDS if image or k not in IMAGE_KINDS)})')
+    out = Path(args.out)
+    if (out / 'soak.json').exists() or (out / 'bag').exists():
+        raise UsageError(f'{out} holds a soak already; give another --out')
+    out.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randrange(101, 200)))
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rng = random.Random(args.seed)
+    sim_seconds = args.sim_hours * 3600.0
+    processes = names + ['record']
+    faults = plan_faults(rng, sim_seconds, args.fault_every, kinds, processes)
+    log(f'soak: {args.config}, {args.sim_hours:g} sim hours, {len(faults)} faults ({", ".join(kinds)}), '
+        f'seed {args.seed}, ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]}')
+
+    logfile = open(out / 'graph.log', 'a', buffering=1)
+    lock = threading.Lock()
+
+    def glog(line):
+        with lock:
+            logfile.write(line + '\n')
+    overrides = {'fish_sim.seed': args.seed, 'q_agent.seed': args.seed, 'q_agent.mode': 'train',
+                 'q_agent.train_steps': max(2, int(sim_seconds)), 'q_agent.checkpoint_every': args.checkpoint_every,
+                 'q_agent.log_every': 0}
+    handle = graph_mod.start_graph(args.config, overrides=overrides, record_dir=out / 'bag', log=glog,
+                                   state_dir=out / 'state', env={RUN_ENV: str(out.resolve())})
+    soak = SoakNode(image=image)
+    rss, recorder_down, agent_restarts, timeline = {}, [], [], []
+    q_regressions, t_wall0 = 0, time.monotonic()
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+        bar = tqdm(total=int(sim_seconds), unit='sim s', desc='soak', file=sys.stderr,
+                   mininterval=0.5 if sys.stderr.isatty() else 15.0)
+    problem = None
+    next_mode = args.mode_every
+    mode_i = 0
+    last_rss = 0.0
+    try:
+        pending = list(faults)
+        events_seen = 0
+        while soak.sim_time < sim_seconds:
+            soak.spin(0.1)
+            if bar is not None:
+                bar.n = int(min(soak.sim_time, sim_seconds))
+                bar.refresh() if sys.stderr.isatty() else None
+            dead = handle.check()
+            if dead:
+                problem = f'{dead[0].name} is down for good: ' + dead[0].report()
+                break
+            timeline.append((time.time(), soak.sim_time))
+            for ev in handle.events[events_seen:]:
+                if ev['process'] == 'record' and ev['kind'] == 'died':
+                    recorder_down.append([ev['t_wall'], None])
+                elif ev['process'] == 'record' and ev['kind'] == 'restarted' and recorder_down:
+                    # the restarted recorder needs its discovery pass before it records: the window
+                    # ends a little after the restart (every step seen then is looked for in the bag)
+                    recorder_down[-1][1] = ev['t_wall'] + 5.0
+            events_seen = len(handle.events)
+            for f in [f for f in faults if f.done_wall is not None and f.recovered_after_s is None]:
+                if soak.last_step_wall > f.done_wall:
+                    f.recovered_after_s = round(soak.last_step_wall - f.done_wall, 2)
+            if time.monotonic() - soak.last_step_wall > args.stall_timeout:
+                problem = f'no agent/step for {args.stall_timeout:g} s at sim time {soak.sim_time:.1f} s'
+                break
+            if soak.sim_time >= next_mode:
+                mode_i += 1
+                soak.set_mode(MODES[mode_i % len(MODES)])
+                next_mode += args.mode_every
+            if time.monotonic() - last_rss > 1.0:
+                last_rss = time.monotonic()
+                for name, p in handle.processes.items():
+                    if p.alive:
+                        rss.setdefault(f'{name}#{p.starts}', []).append(_rss_kib(p.pid))
+            if pending and soak.sim_time >= pending[0].t:
+                f = pending.pop(0)
+                proc = handle.processes.get(f.target)
+                if proc is None or not proc.alive:
+                    f.done_wall = time.monotonic()
+                    continue
+                if f.kind in ('kill', 'camera'):
+                    if f.target == 'q_agent':
+                        agent_restarts.append({'before': _agent_train_steps(out / 'state'), 'after': None,
+                                               'starts': proc.starts, 'wall': time.monotonic()})
+                    _signal(proc, signal.SIGKILL)
+                elif f.kind in ('stop', 'clock'):
+                    _signal(proc, signal.SIGSTOP)
+                    soak.spin(f.duration)
+                    _signal(proc, signal.SIGCONT)
+                elif f.kind == 'frames':
+                    soak.bad_frames(f.duration)
+                    _signal(proc, signal.SIGSTOP)
+                    soak.spin(1.0)
+                    _signal(proc, signal.SIGCONT)
+                f.done_wall = time.monotonic()
+                glog(f'[soak] fault {f.kind} {f.target} at sim {soak.sim_time:.1f} s')
+            agent = handle.processes['q_agent']
+            for r in agent_restarts:    # the restarted agent's count, once it has stepped again
+                if r['after'] is None and agent.starts > r['starts'] and soak.last_step_wall > r['wall'] + 1.0:
+                    r['after'] = _agent_train_steps(out / 'state')
+    finally:
+        if bar is not None:
+            bar.close()
+        soak.spin(1.0)
+        soak.close()
+        codes = handle.stop()
+        logfile.close()
+    wall = time.monotonic() - t_wall0
+    for r in agent_restarts:
+        if r['before'] is not None and r['after'] is not None and r['before'] - r['after'] > args.checkpoint_every:
+            q_regressions += 1
+    time.sleep(1.0)
+    zombies = len(_leftovers(out)) + _zombie_children()
+
+    from fish_core.timing import boundary_index
+
+    from . import bagio
+    period = 1.0
+    seen = {boundary_index(t, period) for t in soak.steps}
+    bag = bagio.read_bag(out / 'bag', topics={'/agent/step'})
+    in_bag = {boundary_index(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, period)
+              for _, m in bag.deserialize('/agent/step')} if '/agent/step' in bag.topics() else set()
+    def sim_at(t_wall):                 # the sim time the soak saw at a wall time (its own timeline)
+        before = [sim for wall, sim in timeline if wall <= t_wall]
+        return before[-1] if before else 0.0
+    down_sim = [(sim_at(a), soak.sim_time if b is None else sim_at(b)) for a, b in recorder_down]
+    # a killed recorder loses what it had not flushed (at most its flush period) and records again after
+    # its restart, repair and discovery: its outage is the gap of the bag around its death
+    recorded = sorted(in_bag)
+    down_k = []
+    for a, _ in down_sim:
+        k = boundary_index(a, period)
+        lo = max((j for j in recorded if j <= k), default=None)
+        hi = min((j for j in recorded if j > k), default=None)
+        down_k.append((k if lo is None else lo + 1, k if hi is None else hi - 1))
+    # the run as recorded: from the first step in the bag (a recorder joins a running graph after
+    # its discovery pass; what came before was never meant to be in the bag)
+    first = min(in_bag) if in_bag else 0
+    last = boundary_index(min(soak.sim_time, sim_seconds), period) - 1
+    acc = account(first, last, seen, in_bag, down_k, agent_lost=set())
+    growth, who = rss_growth({k: [v for v in vs if v] for k, vs in rss.items()})
+    result = {
+        'tool': 'fishrig soak', 'created': dt.datetime.now(dt.timezone.utc).isoformat(), 'git': git_revision(),
+        'config': args.config, 'seed': args.seed, 'fault_every_s': args.fault_every,
+        'sim_hours': round(soak.sim_time / 3600.0, 4), 'sim_hours_asked': args.sim_hours,
+        'wall_s': round(wall, 1), 'faults': [f.as_dict() for f in faults if f.done_wall is not None],
+        'faults_planned': len(faults), 'steps_expected': acc.steps_expected, 'steps_recorded': acc.steps_recorded,
+        'steps_marked_missing': acc.steps_marked_missing, 'unaccounted': acc.unaccounted,
+        'unaccounted_boundaries': acc.missing_boundaries[:50], 'q_regressions': q_regressions,
+        'agent_restarts': len(agent_restarts), 'rss_growth': round(growth, 4), 'rss_growth_process': who,
+        'zombies': zombies, 'exit_codes': codes, 'events': len(handle.events), 'problem': problem,
+        'recorder_down_sim_s': [[round(a, 1), round(b, 1)] for a, b in down_sim],
+        'rss_kib': {k: [v for v in vs if v][::max(1, len(vs) // 20)] for k, vs in rss.items()},
+    }
+    unrecovered = [f for f in result['faults'] if f['recovered_after_s'] is None]
+    result['unrecovered_faults'] = len(unrecovered)
+    result['passed'] = (problem is None and acc.unaccounted == 0 and q_regressions == 0 and zombies == 0
+                        and growth < 0.05 and not unrecovered)
+    (out / 'soak.json').write_text(json.dumps(result, indent=2, default=str))
+    plot(result, faults, out / 'soak.png')
+    return result
+
+
+def plot(result, faults, path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    done = [f for f in faults if f.done_wall is not None]
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    colours = {'kill': 'tab:red', 'stop': 'tab:orange', 'clock': 'tab:purple', 'frames': 'tab:blue',
+               'camera': 'tab:green'}
+    for kind in KINDS:
+        fs = [f for f in done if f.kind == kind]
+        if fs:
+            ax.scatter([f.t / 60 for f in fs], [f.recovered_after_s if f.recovered_after_s is not None else -0.5
+                                                for f in fs], label=kind, color=colours[kind], s=18)
+    ax.axhline(0, color='grey', lw=0.5)
+    ax.set_xlabel('sim time (min)')
+    ax.set_ylabel('recovered after (wall s)')
+    ax.set_title(f"soak {result['config']}: {result['sim_hours']:.2f} sim h, {len(done)} faults; unaccounted "
+                 f"{result['unaccounted']}, q regressions {result['q_regressions']}, zombies {result['zombies']}, "
+                 f"rss growth {result['rss_growth'] * 100:.1f}%", fontsize=9)
+    ax.legend(fontsize=8, loc='upper right')
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        res = run(args)
+    except UsageError as err:
+        print(f'soak: {err}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print('soak: interrupted', file=sys.stderr)
+        return 130
+    kinds = {}
+    for f in res['faults']:
+        kinds[f['kind']] = kinds.get(f['kind'], 0) + 1
+    rec = [f['recovered_after_s'] for f in res['faults'] if f['recovered_after_s'] is not None]
+    print(f"soak: {res['sim_hours']:.2f} sim hours in {res['wall_s']:.0f} s wall, {len(res['faults'])} faults "
+          f"({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))}); recovered after "
+          f"{(sorted(rec)[len(rec) // 2] if rec else math.nan):.2f} s median, {max(rec, default=math.nan):.2f} s worst")
+    print(f"soak: steps expected {res['steps_expected']}, recorded {res['steps_recorded']}, marked missing "
+          f"{res['steps_marked_missing']}, unaccounted {res['unaccounted']}; q regressions {res['q_regressions']}; "
+          f"rss growth {res['rss_growth'] * 100:.1f}% ({res['rss_growth_process'] or '-'}); zombies {res['zombies']}")
+    if res['problem']:
+        print(f"soak: {res['problem']}", file=sys.stderr)
+    print(f"soak: {'PASSED' if res['passed'] else 'FAILED'} -> {Path(args.out) / 'soak.json'}, soak.png")
+    return 0 if res['passed'] else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
