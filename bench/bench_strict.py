@@ -24,12 +24,15 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ROLES = {'sim_node': 'fish_sim', 'display_node': 'display', 'agent_node': 'q_agent', 'tracker_node': 'tracker',
-         'fishrig_tools.protocol': 'protocol'}
+ROLES = {'sim_node': 'fish_sim', 'display_node': 'display', 'agent_node': 'q_agent',
+         'tracker_node': 'tracker', 'fishrig_tools.protocol': 'protocol'}
 TICK = os.sysconf('SC_CLK_TCK')
 
 
-def _cpu_by_role():
+def _cpu_by_role(run_dir, protocol_pid):
+    """CPU seconds of this run's processes: tools/protocol marks each with FISHRIG_RUN=<its folder>, so
+    other graphs on the machine (another engineer's tests) are not counted."""
+    marker = f'FISHRIG_RUN={Path(run_dir).resolve()}'.encode()
     out = {}
     for pid in os.listdir('/proc'):
         if not pid.isdigit():
@@ -37,7 +40,10 @@ def _cpu_by_role():
         try:
             cmd = Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
             fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+            environ = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
         except OSError:
+            continue
+        if marker not in environ and int(pid) != protocol_pid:
             continue
         for key, role in ROLES.items():
             if key in cmd and 'bench_strict' not in cmd:
@@ -46,13 +52,14 @@ def _cpu_by_role():
 
 
 class CpuSampler(threading.Thread):
-    def __init__(self):
+    def __init__(self, run_dir, protocol_pid):
         super().__init__(daemon=True)
+        self.run_dir, self.protocol_pid = run_dir, protocol_pid
         self.last, self.stop_flag = {}, threading.Event()
 
     def run(self):
         while not self.stop_flag.wait(0.5):
-            self.last.update(_cpu_by_role())
+            self.last.update(_cpu_by_role(self.run_dir, self.protocol_pid))
 
     def totals(self):
         by_role = {}
@@ -62,16 +69,18 @@ class CpuSampler(threading.Thread):
 
 
 def run_protocol(out, *args):
-    sampler = CpuSampler()
-    sampler.start()
     t0 = time.monotonic()
-    proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--no-progress', '--no-analysis',
-                           '--cache-dir', str(ROOT / 'runs' / 'cache'), *args], capture_output=True, text=True)
+    proc = subprocess.Popen([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--no-progress',
+                             '--no-analysis', '--cache-dir', str(ROOT / 'runs' / 'cache'), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sampler = CpuSampler(out, proc.pid)
+    sampler.start()
+    stdout, stderr = proc.communicate()
     wall = time.monotonic() - t0
     sampler.stop_flag.set()
     sampler.join()
     if proc.returncode != 0:
-        print(proc.stdout[-3000:] + proc.stderr[-3000:], file=sys.stderr)
+        print(stdout[-3000:] + stderr[-3000:], file=sys.stderr)
         raise SystemExit(f'bench_strict: tools/protocol {" ".join(args)} failed')
     meta = json.loads((Path(out) / 'protocol.json').read_text())
     steps = sum(p['steps'] for p in meta['phases'])
@@ -102,7 +111,8 @@ def main(argv=None):
     busy = strict['cpu']
     total = sum(busy.values())
     print('strict sim CPU (s) by process: ' + ', '.join(
-        f'{role} {sec:.1f} ({sec / strict["wall"] * 100:.0f}% of a core)' for role, sec in sorted(busy.items()))
+        f'{role} {sec:.1f} ({sec / strict["wall"] * 100:.0f}% of a core)'
+        for role, sec in sorted(busy.items()))
         + f'; all {total:.1f} s in {strict["wall"]:.1f} s wall on {os.cpu_count()} cores')
     print(f'strict: {strict["rate"]:.1f} steps per wall second (paper protocol {strict["wall"]:.1f} s wall)')
     print(f'paced 25x: {paced["rate"]:.1f} steps per wall second')
