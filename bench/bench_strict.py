@@ -46,7 +46,7 @@ def _cpu_by_role(run_dir, protocol_pid):
         if marker not in environ and int(pid) != protocol_pid:
             continue
         for key, role in ROLES.items():
-            if key in cmd and 'bench_strict' not in cmd:
+            if key in cmd:
                 out[(role, pid)] = (int(fields[11]) + int(fields[12])) / TICK
     return out
 
