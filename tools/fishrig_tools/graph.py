@@ -75,7 +75,7 @@ def load_config(name_or_path):
     path = config_path(name_or_path)
     try:
         data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
+    except (OSError, yaml.YAMLError, UnicodeDecodeError, RecursionError) as err:
         raise GraphError(f'cannot read graph configuration {path}: {err}') from None
     if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:
         raise GraphError(f'graph configuration {path} must be a mapping with a non-empty list `nodes`')
@@ -102,6 +102,10 @@ def load_config(name_or_path):
         nodes.append(dict(name=name, package=str(node['package']), executable=str(node['executable']),
                           parameters=dict(params), args=[str(a) for a in args]))
     record = data.get('record') or {}
+    if not isinstance(record, dict) or not isinstance(record.get('args') or [], list):
+        raise GraphError(f'graph configuration {path}: record must be a mapping with a list `args`')
+    if not isinstance(data.get('use_sim_time', False), bool):
+        raise GraphError(f'graph configuration {path}: use_sim_time must be true or false')
     env = data.get('env') or {}
     if not isinstance(env, dict):
         raise GraphError(f'graph configuration {path}: env must be a mapping NAME: value')

@@ -118,7 +118,7 @@ def _phase(where, raw) -> Phase:
         raise ProtocolFileError(f'{where}: recorded must be true or false, got {recorded!r}')
     k = raw.get('switch_every')
     direction = raw.get('direction', 1)
-    if direction not in (1, -1) or isinstance(direction, bool):
+    if direction not in (1, -1) or not isinstance(direction, int) or isinstance(direction, bool):
         raise ProtocolFileError(f'{where}: direction must be 1 (right) or -1 (left), got {direction!r}')
     return Phase(name=name, mode=mode, steps=_int(where, 'steps', raw['steps'], 1), recorded=recorded,
                  switch_every=None if k is None else _int(where, 'switch_every', k, 0),
@@ -164,7 +164,7 @@ def load_protocol(path=None) -> Protocol:
         data = yaml.safe_load(path.read_text())
     except OSError as err:
         raise ProtocolFileError(f'protocol file {path}: {err.strerror or err}') from None
-    except yaml.YAMLError as err:
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as err:
         raise ProtocolFileError(f'protocol file {path} is not valid YAML: {err}') from None
     return replace(parse_protocol(data, f'protocol file {path}'), path=str(path))
 
