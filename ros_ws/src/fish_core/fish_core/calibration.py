@@ -9,6 +9,7 @@ YAML, written atomically so a crash mid-write never leaves a half calibration be
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -22,6 +23,20 @@ from .atomic import atomic_write
 
 class CalibrationError(ValueError):
     """A calibration file that is missing, unreadable or inconsistent (message names the file)."""
+
+
+#: largest camera or display side in pixels a calibration may name (a frame of that size is allocated)
+MAX_SIDE = 16384
+
+
+def _size(name: str, size: Any) -> tuple[int, int]:
+    """(width, height): two integers in [1, MAX_SIDE] (bool, float, strings refused)."""
+    ok = isinstance(size, (list, tuple)) and len(size) == 2 and all(
+        isinstance(s, numbers.Integral) and not isinstance(s, bool) and 0 < int(s) <= MAX_SIDE for s in size)
+    if not ok:
+        raise CalibrationError(f'{name} must be two integers (width, height) in [1, {MAX_SIDE}] pixels, '
+                               f'got {size!r}')
+    return int(size[0]), int(size[1])
 
 
 #: a coordinate the maps take: a float, or a numpy array of them (mapped element-wise)
@@ -47,15 +62,18 @@ class Calibration:
     def __post_init__(self) -> None:
         for name in 'abcdefgh':
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
                 raise CalibrationError(f'calibration constant {name} must be a finite number, got {value!r}')
+            object.__setattr__(self, name, float(value))
         for name in 'aceg':
             if getattr(self, name) == 0:
                 raise CalibrationError(f'calibration constant {name} must be non-zero (the map would collapse)')
         for name in ('camera_size', 'display_size'):
-            size = getattr(self, name)
-            if len(size) != 2 or any(int(s) <= 0 for s in size):
-                raise CalibrationError(f'{name} must be two positive integers, got {size!r}')
+            object.__setattr__(self, name, _size(name, getattr(self, name)))
+        if self.notes is None:
+            object.__setattr__(self, 'notes', {})
+        if not isinstance(self.notes, dict):
+            raise CalibrationError(f'calibration notes must be a mapping, got {self.notes!r}')
 
     # --- maps -------------------------------------------------------------------------------
     def camera_to_viewport(self, u: _Coord, v: _Coord) -> tuple[_Coord, _Coord]:
@@ -111,19 +129,18 @@ class Calibration:
 def load_calibration(path: str | os.PathLike[str]) -> Calibration:
     """Read a calibration file; a clear CalibrationError naming the file on any problem."""
     try:
-        with open(path) as fh:
+        with open(path, encoding='utf-8') as fh:
             data = yaml.safe_load(fh)
     except OSError as err:
-        raise CalibrationError(f'cannot read calibration file {path}: {err.strerror}') from None
-    except yaml.YAMLError as err:
+        raise CalibrationError(f'cannot read calibration file {path}: {err.strerror or err}') from None
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as err:
         raise CalibrationError(f'calibration file {path} is not valid YAML: {err}') from None
     if not isinstance(data, dict):
         raise CalibrationError(f'calibration file {path} must hold a mapping of constants a..h')
-    unknown = set(data) - set(Calibration.__dataclass_fields__)
-    if unknown:
+    unknown = set(map(str, data)) - set(Calibration.__dataclass_fields__)
+    if unknown or not all(isinstance(k, str) for k in data):
         raise CalibrationError(f'calibration file {path} has unknown keys: {", ".join(sorted(unknown))}')
     try:
-        data = {k: (tuple(v) if k.endswith('_size') else v) for k, v in data.items()}
         return Calibration(**data)
     except CalibrationError as err:
         raise CalibrationError(f'calibration file {path}: {err}') from None

@@ -15,7 +15,18 @@ from __future__ import annotations
 
 import math
 
-from .params import check_direction
+from .params import ParameterError, check_direction
+
+
+def _coordinate(name: str, x: float) -> float:
+    """``x`` as a float; ParameterError naming it unless it is a finite number (NaN, inf, a string)."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        v = math.nan
+    if isinstance(x, (str, bytes)) or not math.isfinite(v):
+        raise ParameterError(f'{name} must be a finite viewport coordinate, got {x!r}')
+    return v
 
 
 def _abs_cell_right(x: float, num_cells: int) -> int:
@@ -41,9 +52,10 @@ def _abs_cell_left(x: float, num_cells: int) -> int:
 
 
 def cell_of(x: float, direction: int, num_cells: int) -> int:
-    """Mirrored cell (0..W-1, W-1 = target end) of viewport x for the given guiding direction."""
+    """Mirrored cell (0..W-1, W-1 = target end) of viewport x for the given guiding direction
+    (ParameterError naming x if it is not a finite number)."""
     direction = check_direction(direction)
-    x = min(max(float(x), 0.0), 1.0)
+    x = min(max(_coordinate('x', x), 0.0), 1.0)
     if direction == 1:
         return _abs_cell_right(x, num_cells)
     return num_cells - 1 - _abs_cell_left(x, num_cells)
@@ -79,9 +91,10 @@ def mirrored_action(dw_abs: int, direction: int) -> int:
 
 
 def reward(x_real: float, direction: int) -> float:
-    """r = 2(x - 0.5) guiding right, 2(0.5 - x) guiding left; x clipped to [0, 1] so r in [-1, 1]."""
+    """r = 2(x - 0.5) guiding right, 2(0.5 - x) guiding left; x clipped to [0, 1] so r in [-1, 1].
+    A non-finite x (NaN, inf) is refused with ParameterError, as by :func:`cell_of`."""
     direction = check_direction(direction)
-    x = min(max(float(x_real), 0.0), 1.0)
+    x = min(max(_coordinate('x_real', x_real), 0.0), 1.0)
     return 2.0 * (x - 0.5) if direction == 1 else 2.0 * (0.5 - x)
 
 

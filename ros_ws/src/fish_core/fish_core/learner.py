@@ -11,6 +11,7 @@ Random draws (shared order with the fast trainer), from ``rng.random()`` (u in [
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -20,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .atomic import atomic_write
+from .npzfile import MAX_BYTES, NpzError, read_npz
 from .params import AgentParams, ParameterError, UniformRNG
 
 
@@ -107,20 +109,33 @@ def save_q(path: str | os.PathLike[str], q: npt.ArrayLike, metadata: Mapping[str
 
 def load_q(path: str | os.PathLike[str],
            expected_shape: Sequence[int] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-    """Read a Q table written by :func:`save_q` -> (q, metadata). Raises QTableError naming the file."""
+    """Read a Q table written by :func:`save_q` -> (q, metadata). Raises QTableError naming the file
+    (missing, truncated, corrupt, pickled objects, wrong shape or dtype, non-finite values, metadata
+    that is not a JSON mapping); headers are checked before any array is allocated
+    (:func:`fish_core.npzfile.read_npz`), and never more than the expected table is read."""
     path = Path(path)
     if not path.is_file():
         raise QTableError(f'Q table file {path} does not exist')
+    limit = MAX_BYTES if expected_shape is None else 8 * math.prod(expected_shape) + 1024 * 1024
     try:
-        with np.load(path, allow_pickle=False) as data:
-            if 'q' not in data.files:
-                raise QTableError(f'Q table file {path} has no array "q"')
-            q = np.array(data['q'], dtype=np.float64)
-            meta = json.loads(str(data['meta'])) if 'meta' in data.files else {}
-    except QTableError:
-        raise
-    except Exception as exc:   # zip/format/json errors: a corrupt file
-        raise QTableError(f'Q table file {path} is unreadable or corrupt: {exc}') from None
+        arrays = read_npz(path, max_bytes=limit)
+    except NpzError as err:
+        raise QTableError(f'Q table file {path} is unreadable or corrupt: {err}') from None
+    if 'q' not in arrays:
+        raise QTableError(f'Q table file {path} has no array "q"')
+    raw = arrays['q']
+    if raw.dtype.kind not in 'fiu':
+        raise QTableError(f'Q table file {path}: array "q" must hold real numbers, got dtype {raw.dtype}')
+    q = np.array(raw, dtype=np.float64)
+    meta: Any = {}
+    if 'meta' in arrays:
+        try:
+            meta = json.loads(str(arrays['meta'][()]) if arrays['meta'].ndim == 0 else '')
+        except (ValueError, TypeError) as err:
+            raise QTableError(f'Q table file {path}: metadata "meta" is not a JSON string ({err})') from None
+        if not isinstance(meta, dict):
+            raise QTableError(f'Q table file {path}: metadata "meta" must be a JSON mapping, got '
+                              f'{type(meta).__name__}')
     if expected_shape is not None and q.shape != tuple(expected_shape):
         raise QTableError(f'Q table file {path} has shape {q.shape}, expected {tuple(expected_shape)}')
     if not np.all(np.isfinite(q)):

@@ -124,7 +124,10 @@ class Trajectory:
     rewards: list[float] = field(default_factory=list)
 
     def as_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return (np.array(self.states, dtype=np.int64).reshape(len(self.states), -1),
+        """(states (n, state length), actions (n,), rewards (n,)); an empty trajectory gives n = 0
+        (and states of shape (0, 0))."""
+        width = len(self.states[0]) if self.states else 0
+        return (np.array(self.states, dtype=np.int64).reshape(len(self.states), width),
                 np.array(self.actions, dtype=np.int64), np.array(self.rewards, dtype=np.float64))
 
 

@@ -21,17 +21,20 @@ uniform stream of the identity tests).
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Callable, Sequence
 
 from .lag import lag_factor
-from .params import SchoolParams, UniformRNG
+from .params import ParameterError, SchoolParams, UniformRNG, check_real
 
 
 class SchoolModel:
     def __init__(self, params: SchoolParams, rng: UniformRNG, x0: Sequence[float] = (0.5, 0.5)) -> None:
         self.params = params
         self.rng = rng
-        self.position = (float(x0[0]), float(x0[1]))
+        self.position = (check_real('x0[0] (start x)', x0[0], 0.0, 1.0),
+                         check_real('x0[1] (start y)', x0[1], 0.0, 1.0))
         self.target = self.position
         self.segment_remaining = 0.0    # 0 -> a segment starts at the next advance()
         self.reacting = False           # whether the current segment is a reaction to the virtual fish
@@ -72,14 +75,15 @@ class SchoolModel:
     def advance(self, dt: float,
                 virtual_xy: Callable[[float], tuple[float, float]] | tuple[float, float] | None
                 ) -> tuple[float, float]:
-        """Move the school forward by dt seconds.
+        """Move the school forward by dt seconds (a finite number >= 0; ParameterError otherwise).
 
         ``virtual_xy``: the virtual group's position as (x, y) (held constant over dt), ``None`` when
         no virtual fish are shown (the school never reacts), or a callable ``t -> (x, y)`` giving
         its position t seconds after the start of this call (exact virtual motion).
         """
-        if dt < 0:
-            raise ValueError(f'dt must be >= 0, got {dt}')
+        if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not math.isfinite(dt) or dt < 0:
+            # NaN and inf would never reach the end of the interval: refused, never a hang
+            raise ParameterError(f'dt (s) must be a finite number >= 0, got {dt!r}')
         t = 0.0
         while True:
             left = dt - t

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from fish_core import validate
 from fish_core.params import ParameterError, SchoolParams, check_positive, check_real
 from fish_core.school import SchoolModel
 from fish_core.timing import boundary_index
@@ -28,9 +29,14 @@ class VirtualInput:
         self.t = -math.inf
 
     def update(self, x, y, t):
-        if math.isfinite(x) and math.isfinite(y):
-            self.xy = (float(x), float(y))
-            self.t = t
+        """A new position received at time t; returns None, or why it was not used (validate.Invalid:
+        NaN, inf or far outside the viewport; the display publishes nothing while no fish are shown)."""
+        bad = validate.point_problem(x, y, 'virtual/centroid')
+        if bad is not None:
+            return bad
+        self.xy = (float(x), float(y))
+        self.t = t
+        return None
 
     def get(self, t):
         if self.xy is None or t - self.t > self.timeout:
@@ -208,12 +214,31 @@ class StrictLockstep:
         self.steps = 0              # boundaries passed
 
     # -- inputs ------------------------------------------------------------------------------------
-    def on_motion(self, motion) -> None:
+    def on_motion(self, motion) -> validate.Invalid | None:
+        """The display's answer; returns why it was not used (a law that cannot be evaluated, or an
+        answer to a boundary not published yet), else None."""
+        bad = validate.motion_problem(motion)
+        if bad is None and self.boundary is not None and motion.t0 > self.boundary + 1e-6:
+            bad = validate.Invalid('future', f'virtual/motion stamped {motion.t0:.9g} s answers a boundary '
+                                             f'not published yet (the clock holds at {self.boundary:.9g} s)')
+        if bad is not None:
+            return bad
         self.motions[round(motion.t0, 9)] = motion
+        return None
 
-    def on_done(self, participant: str, stamp: float) -> None:
-        if participant in self.done:
-            self.done[participant].add(round(stamp, 9))
+    def on_done(self, participant: str, stamp: float) -> validate.Invalid | None:
+        """A participant's lockstep/done; returns why it was not used (an unknown participant, a
+        stamp that is no boundary published so far), else None."""
+        if participant not in self.done:
+            known = ', '.join(self.participants) or 'none configured'
+            return validate.Invalid('participant', f'lockstep/done from unknown participant {participant!r} '
+                                                   f'(lockstep_participants: {known})')
+        limit = 0.0 if self.boundary is None else self.boundary
+        if not math.isfinite(stamp) or stamp < 0.0 or stamp > limit + 1e-6:
+            return validate.Invalid('stamp', f'lockstep/done from {participant} stamped {stamp:.9g} s, not a '
+                                             f'boundary published so far (the clock holds at {limit:.9g} s)')
+        self.done[participant].add(round(stamp, 9))
+        return None
 
     # -- what is missing -----------------------------------------------------------------------------
     def waiting_for(self) -> list[str]:

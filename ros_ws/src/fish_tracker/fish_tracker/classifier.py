@@ -22,6 +22,7 @@ import hashlib
 import numpy as np
 
 from fish_core.atomic import atomic_write
+from fish_core.npzfile import NpzError, read_npz
 
 MODEL_KIND = 'fishrig-pixel-svm-v1'
 LUT_KIND = 'fishrig-colour-lut-v1'
@@ -49,14 +50,9 @@ def _atomic_savez(path, **arrays):
 
 def _load_npz(path, required):
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise ModelError(f'file {path} does not exist') from None
-    except OSError as err:
-        raise ModelError(f'cannot read {path}: {err}') from None
-    except Exception as err:   # zipfile.BadZipFile, ValueError (pickled object arrays), EOFError ...
-        raise ModelError(f'{path} is not a valid .npz file ({type(err).__name__}: {err})') from None
+        arrays = read_npz(path)          # headers checked first: no pickles, no oversized arrays
+    except NpzError as err:
+        raise ModelError(str(err)) from None
     missing = [k for k in required if k not in arrays]
     if missing:
         raise ModelError(f'{path} lacks arrays: {", ".join(missing)}')

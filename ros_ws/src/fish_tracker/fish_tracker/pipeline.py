@@ -104,7 +104,7 @@ class Tracker:
         check_frame(frame)
         if frame.shape != self.background.shape:
             raise FrameError(f'frame is {frame.shape[1]}x{frame.shape[0]} but the background is '
-                             f'{self.width}x{self.height}')
+                             f'{self.width}x{self.height}', 'size')
         fg, colours = self.foreground_points(frame)
         result = TrackResult(n_foreground=len(fg))
         real = fg[self.lut.is_real_bgr(colours)] if len(fg) else fg
@@ -160,10 +160,34 @@ def median_background(frames):
     return np.median(np.stack(frames), axis=0).round().astype(np.uint8)
 
 
+#: largest background the tracker loads (pixels; 64 M px = 192 MB as bgr8): a PNG whose header claims
+#: more is refused before it is decoded (a few MB of compressed zeros can claim gigabytes)
+MAX_BACKGROUND_PIXELS = 64 * 1024 * 1024
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+
+
+def _png_size(head):
+    """(width, height) from a PNG's IHDR chunk, or None if ``head`` is not the start of a PNG."""
+    if len(head) < 24 or not head.startswith(PNG_SIGNATURE) or head[12:16] != b'IHDR':
+        return None
+    return int.from_bytes(head[16:20], 'big'), int.from_bytes(head[20:24], 'big')
+
+
 def load_background(path):
+    """The background image p~ (bgr8); FrameError naming the file if it is missing, not an image,
+    truncated or corrupt, or larger than MAX_BACKGROUND_PIXELS."""
+    try:
+        with open(path, 'rb') as fh:
+            head = fh.read(24)
+    except OSError as err:
+        raise FrameError(f'cannot read background image {path}: {err.strerror or err}') from None
+    size = _png_size(head)
+    if size is not None and size[0] * size[1] > MAX_BACKGROUND_PIXELS:
+        raise FrameError(f'background image {path} claims {size[0]}x{size[1]} pixels, more than the '
+                         f'{MAX_BACKGROUND_PIXELS} a background may have')
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise FrameError(f'cannot read background image {path} (missing or not an image)')
+        raise FrameError(f'cannot read background image {path} (missing, truncated or not an image)')
     return img
 
 

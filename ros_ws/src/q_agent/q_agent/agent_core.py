@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fish_core import cells
+from fish_core import cells, validate
 from fish_core.learner import QLearner, QTableError, load_q, save_q
 from fish_core.params import AgentParams, ParameterError
 from fish_core.policies import POLICIES, action_index, displacement, heuristic_action, stay_at_edge_action
@@ -58,6 +58,8 @@ from fish_core.timing import boundary_index
 
 STATE_SOURCES = ('measured', 'commanded')
 NAN = float('nan')
+FUTURE_STEPS = 100     # a stamp more than this many step periods ahead of the clock is refused
+MAX_GAP = 100_000      # boundaries: a larger jump ahead restarts the step timing (as a jump back does)
 
 
 @dataclass(frozen=True)
@@ -198,6 +200,10 @@ class AgentCore:
         self._commanded_x = None          # absolute x of the last commanded target
         self.recent_rewards = deque(maxlen=1000)
         self.dirty = False                # Q changed since the last checkpoint
+        self.rejection = None             # why the last input was not used (validate.Invalid), or None
+        self.rejected = 0                 # inputs not used because they were malformed
+        # a stamp further ahead of the agent's clock than this cannot be a measurement
+        self.future_limit = FUTURE_STEPS * config.step_period
 
     # -- requests -----------------------------------------------------------------------------------
     def request_mode(self, mode):
@@ -212,15 +218,42 @@ class AgentCore:
         self.switch_every = k
 
     # -- inputs -------------------------------------------------------------------------------------
-    def on_virtual(self, x, y, t):
-        """Measured centroid of the virtual group at time t (NaN x: no virtual fish shown)."""
-        if x is None or not math.isfinite(x) or not math.isfinite(y):
+    def _reject(self, problem):
+        self.rejection = problem
+        self.rejected += 1
+        return problem
+
+    def _stamp_problem(self, t, now, what):
+        """Stamps in the future of a running clock are refused (``now`` <= 0: sim time not started)."""
+        return validate.stamp_problem(t, now, what, future=self.future_limit if now > 0.0 else math.inf)
+
+    def on_virtual(self, x, y, t, now=None):
+        """Measured centroid of the virtual group at time t (NaN x, y: no virtual fish shown). An
+        infinite or far-out-of-viewport point, or a stamp far ahead of ``now`` (the clock, if
+        given), is not used (``rejection`` says why) and the previous measurement is kept."""
+        self.rejection = None
+        if x is None or y is None or (math.isnan(x) and math.isnan(y)):
             self._virtual = None
+            return
+        bad = validate.point_problem(x, y, 'virtual/centroid')
+        if bad is None and now is not None:
+            bad = self._stamp_problem(t, now, 'virtual/centroid')
+        if bad is not None:
+            self._reject(bad)
             return
         self._virtual = (float(x), float(y), float(t))
 
-    def on_motion(self, law):
-        """Strict lockstep: the display's virtual/motion law (it answers each step with one)."""
+    def on_motion(self, law, now=None):
+        """Strict lockstep: the display's virtual/motion law (it answers each step with one). A law
+        that cannot be evaluated (NaN, inf, out of the viewport, 1/tau <= 0) or stamped far ahead of
+        ``now`` is not used (``rejection`` says why)."""
+        self.rejection = None
+        bad = validate.motion_problem(law)
+        if bad is None and now is not None:
+            bad = self._stamp_problem(law.t0, now, 'virtual/motion')
+        if bad is not None:
+            self._reject(bad)
+            return
         self._laws[round(law.t0, 9)] = law
 
     def strict_ready(self):
@@ -263,13 +296,32 @@ class AgentCore:
     def on_centroid(self, x, y, stamp, now):
         """A /school/centroid observation (stamp = frame time, now = node clock on arrival).
 
-        Returns (StepRecord or None, [Missed, ...]).
+        Returns (StepRecord or None, [Missed, ...]). A centroid that cannot be used is ignored and
+        ``rejection`` says why: a negative stamp or one far ahead of the clock, infinite coordinates or
+        a point far outside the viewport (``fish_core.validate``), NaN (the tracker's "no school in
+        this frame", ``publish_empty``) outside strict lockstep. In strict lockstep, NaN is that
+        signal and any unusable point on a new boundary answers the boundary as missed, so the clock
+        moves on.
         """
-        if x is None or not (math.isfinite(x) and math.isfinite(y)):
+        self.rejection = None
+        t = stamp if stamp > 0.0 else now
+        bad = self._stamp_problem(t if stamp >= 0.0 else stamp, now, 'school/centroid')   # NaN, < 0
+        if bad is not None:
+            self._reject(bad)
+            return None, []
+        if x is None or y is None:
+            x = y = NAN
+        blind = math.isnan(x) and math.isnan(y) and self.config.strict_lockstep
+        bad = None if blind else validate.point_problem(x, y, 'school/centroid')
+        if bad is not None and bad.kind == 'nan' and math.isnan(x) and math.isnan(y):
+            bad = validate.Invalid('nan', 'school/centroid is NaN (no school seen: the tracker\'s '
+                                          'publish_empty) outside strict lockstep')
+        if blind or bad is not None:
+            if bad is not None:
+                self._reject(bad)
             if self.config.strict_lockstep and stamp > 0.0:
                 return None, self._strict_blind(stamp)
             return None, []
-        t = stamp if stamp > 0.0 else now
         if now - t > self.config.stale_timeout:
             return None, []                       # delayed message: stale for any boundary
         k = self.boundary_of(t)
@@ -281,6 +333,12 @@ class AgentCore:
             self._prev = None
         if self._checked_boundary is not None and k <= self._checked_boundary:
             return None, []                       # this boundary already has its step (or was missed)
+        if self._checked_boundary is not None and k - self._checked_boundary > MAX_GAP:
+            # a jump ahead no run makes (a clock that was not running yet, then a stamp from far away):
+            # restart the step timing rather than list every boundary in between
+            self.clock_resets += 1
+            self._checked_boundary = None
+            self._prev = None
         missed = []
         started = self._checked_boundary is not None
         if started:
@@ -400,7 +458,8 @@ class AgentCore:
         else:
             dw = displacement(ai, p)
             dw_abs = cells.absolute_action(dw, d)
-            x_t, y_t, w_t = cells.target_point(w_virtual, dw, y, d, W)
+            # the target's y is the school's, kept on the display (a centroid may lie a little outside)
+            x_t, y_t, w_t = cells.target_point(w_virtual, dw, min(max(y, 0.0), 1.0), d, W)
             self._commanded_x = x_t
             q_max = float(self.learner.q[tuple(state)].max()) if mode in ('train', 'learned') else 0.0
 
@@ -443,8 +502,16 @@ class AgentCore:
 
 # -- Q-table files ----------------------------------------------------------------------------------
 def load_table(path, params: AgentParams):
-    """(q, metadata) from ``path``; QTableError (naming the file) if missing/corrupt/wrong shape."""
-    return load_q(path, expected_shape=params.q_shape)
+    """(q, metadata) from ``path``; QTableError (naming the file) if missing/corrupt/wrong shape, or
+    if it is a q_agent checkpoint whose step counts are not integers >= 0."""
+    q, meta = load_q(path, expected_shape=params.q_shape)
+    if meta.get('source') == 'q_agent':
+        for key in ('train_steps_done', 'train_steps', 'updates', 'steps'):
+            value = meta.get(key, 0)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise QTableError(f'Q table file {path}: checkpoint metadata {key} must be an integer >= 0, '
+                                  f'got {value!r}')
+    return q, meta
 
 
 def resume_count(metadata, train_steps):
