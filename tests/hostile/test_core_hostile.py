@@ -284,7 +284,7 @@ STEP = st.builds(SimpleNamespace, mode=st.one_of(st.sampled_from(['train', 'lear
 def test_agent_step_problem(step):
     bad = validate.agent_step_problem(step)
     from fish_core.policies import POLICIES
-    ok = step.mode in POLICIES and step.direction in (1, -1) and (
+    ok = step.mode in POLICIES and (
         step.mode == 'no_stimulus' or validate.point_problem(step.x_target, step.y_target) is None)
     assert (bad is None) == ok
     if bad is not None:

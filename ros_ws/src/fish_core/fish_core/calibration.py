@@ -25,6 +25,9 @@ class CalibrationError(ValueError):
     """A calibration file that is missing, unreadable or inconsistent (message names the file)."""
 
 
+#: what every calibration file names (tools/calibrate writes them all; notes are optional)
+REQUIRED_KEYS = tuple('abcdefgh') + ('camera_size', 'display_size')
+
 #: largest camera or display side in pixels a calibration may name (a frame of that size is allocated)
 MAX_SIDE = 16384
 
@@ -127,7 +130,8 @@ class Calibration:
 
 
 def load_calibration(path: str | os.PathLike[str]) -> Calibration:
-    """Read a calibration file; a clear CalibrationError naming the file on any problem."""
+    """Read a calibration file; a clear CalibrationError naming the file on any problem (unreadable,
+    not YAML, unknown or missing keys, values Calibration refuses)."""
     try:
         with open(path, encoding='utf-8') as fh:
             data = yaml.safe_load(fh)
@@ -141,11 +145,16 @@ def load_calibration(path: str | os.PathLike[str]) -> Calibration:
     if unknown or not all(isinstance(k, str) for k in data):
         raise CalibrationError(f'calibration file {path} has unknown keys: {", ".join(sorted(unknown))}')
     try:
-        return Calibration(**data)
+        calibration = Calibration(**data)
     except CalibrationError as err:
         raise CalibrationError(f'calibration file {path}: {err}') from None
     except TypeError as err:
         raise CalibrationError(f'calibration file {path}: {err}') from None
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:     # defaults would stand in silently for the lost half of a truncated file
+        raise CalibrationError(f'calibration file {path} lacks {", ".join(missing)} (truncated? '
+                               'tools/calibrate writes every constant)')
+    return calibration
 
 
 def save_calibration(path: str | os.PathLike[str], calibration: Calibration) -> None:

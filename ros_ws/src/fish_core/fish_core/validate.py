@@ -106,13 +106,11 @@ def mode_problem(mode: Any) -> Invalid | None:
 
 def agent_step_problem(step: Any) -> Invalid | None:
     """An AgentStep (fish_msgs/msg/AgentStep, duck-typed) a display or a simulator can act on: a known
-    mode, direction +-1, and, when virtual fish are shown (any mode but no_stimulus), a finite target
-    point within the viewport's margin."""
+    mode and, when virtual fish are shown (any mode but no_stimulus), a finite target point within the
+    viewport's margin (the fields its receivers use)."""
     bad = mode_problem(step.mode)
     if bad is not None:
         return Invalid(bad.kind, f'agent/step: {bad.message}')
-    if isinstance(step.direction, bool) or step.direction not in (1, -1):
-        return Invalid('direction', f'agent/step: direction {step.direction!r} is not +1 or -1')
     if step.mode != NO_STIMULUS:
         bad = point_problem(step.x_target, step.y_target, 'agent/step target')
         if bad is not None:

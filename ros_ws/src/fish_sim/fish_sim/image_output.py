@@ -14,7 +14,7 @@ from sensor_msgs.msg import Image
 
 from fish_core import topics
 from fish_core.calibration import CalibrationError, load_calibration
-from fish_core.image import fill_image, image_to_bgr
+from fish_core.image import FrameError, fill_image, image_to_bgr
 from fish_core.paths import default_calibration_path
 from fish_core.timing import stamp_to_seconds
 from fish_node import Param, StartupError, declare_table
@@ -71,10 +71,17 @@ class ImageOutput:
 
     def _on_display(self, msg):
         try:
-            self.display = image_to_bgr(msg)
-        except ValueError as err:
-            self.node.get_logger().error(f'display/image unusable: {err}', throttle_duration_sec=10.0)
+            frame = image_to_bgr(msg)
+        except FrameError as err:
+            self.node.guard.reject(topics.DISPLAY_IMAGE, err, 'display frame ignored')
             return
+        if (frame.shape[1], frame.shape[0]) != tuple(self.view.cal.display_size):
+            w, h = self.view.cal.display_size
+            self.node.guard.reject(topics.DISPLAY_IMAGE, FrameError(
+                f'frame is {frame.shape[1]}x{frame.shape[0]}, the calibration\'s display is {w}x{h}', 'size'),
+                'display frame ignored')
+            return
+        self.display = frame
         self.display_stamp = stamp_to_seconds(msg.header.stamp)
         if self.on_ready is not None:
             self.on_ready()

@@ -15,10 +15,10 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from fish_core import topics
+from fish_core import topics, validate
 from fish_core.params import ParameterError, SchoolParams
 from fish_core.timing import fill_stamp, stamp_to_seconds
-from fish_node import Param, StartupError, declare_table, run
+from fish_node import InputGuard, Param, StartupError, declare_table, run
 
 from .core import SimCore, StepGate, StrictLockstep, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
@@ -75,6 +75,7 @@ class SimNode(Node):
         except ParameterError as err:
             raise StartupError(f'bad parameter {err}') from None
 
+        self.guard = InputGuard(self.get_logger())     # throttled warnings about malformed input
         self.output = create_output(d['output'], self)
         self._truth_pub = None
         if d['publish_truth']:
@@ -153,12 +154,18 @@ class SimNode(Node):
         self.create_timer(0.25, self._on_strict_watchdog, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _on_motion(self, msg):
-        self.strict.on_motion(self._LagMotion(stamp_to_seconds(msg.header.stamp), msg.x0, msg.y0, msg.x_target,
-                                              msg.y_target, msg.inv_tau, msg.visible))
+        bad = self.strict.on_motion(self._LagMotion(stamp_to_seconds(msg.header.stamp), msg.x0, msg.y0,
+                                                    msg.x_target, msg.y_target, msg.inv_tau, msg.visible))
+        if bad is not None:
+            self.guard.reject(topics.VIRTUAL_MOTION, bad)
+            return
         self._pump()
 
     def _on_done(self, msg):
-        self.strict.on_done(msg.participant, stamp_to_seconds(msg.header.stamp))
+        bad = self.strict.on_done(msg.participant, stamp_to_seconds(msg.header.stamp))
+        if bad is not None:
+            self.guard.reject(topics.LOCKSTEP_DONE, bad)
+            return
         self._pump()
 
     def _pump(self):
@@ -213,7 +220,9 @@ class SimNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_virtual(self, msg):
-        self.virtual.update(msg.point.x, msg.point.y, self._now())
+        bad = self.virtual.update(msg.point.x, msg.point.y, self._now())
+        if bad is not None:
+            self.guard.reject(topics.VIRTUAL_CENTROID, bad)
 
     def _emit(self, stamp):
         self.output.publish(stamp, self.core)
@@ -228,7 +237,13 @@ class SimNode(Node):
             self._truth_pub.publish(m)
 
     def _on_step(self, msg):
-        self.gate.step_seen(stamp_to_seconds(msg.header.stamp))
+        t = stamp_to_seconds(msg.header.stamp)
+        # a step is stamped with a frame this sim published: one from the future would open the gate for good
+        bad = validate.stamp_problem(t, self.core.time, topics.AGENT_STEP, future=self.gate.period)
+        if bad is not None:
+            self.guard.reject(topics.AGENT_STEP, bad)
+            return
+        self.gate.step_seen(t)
 
     def _on_wall_tick(self):
         core, gate = self.core, self.gate

@@ -12,7 +12,7 @@ from fish_core import topics
 from fish_core.calibration import Calibration, CalibrationError, load_calibration
 from fish_core.image import FrameError, fill_image, image_to_bgr
 from fish_core.paths import resolve_path
-from fish_node import Param, StartupError, declare_table, run
+from fish_node import InputGuard, Param, StartupError, declare_table, run
 
 from .classifier import ColourLut, ModelError
 from .pipeline import Tracker, load_background
@@ -75,6 +75,7 @@ class TrackerNode(Node):
         self.debug = bool(p['debug'])
         self.publish_empty = bool(p['publish_empty'])
         self.period = float(p['diagnostics_period'])
+        self.guard = InputGuard(self.get_logger(), self.period)
         self.pub = self.create_publisher(PointStamped, topics.SCHOOL_CENTROID, 10)
         self.debug_pub = self.create_publisher(Image, topics.TRACKER_DEBUG_IMAGE, qos_profile_sensor_data) \
             if self.debug else None
@@ -95,7 +96,7 @@ class TrackerNode(Node):
             result = self.tracker.process(frame, want_mask=self.debug)
         except FrameError as err:
             self.counts['skipped'] += 1
-            self.get_logger().error(f'frame skipped: {err}', throttle_duration_sec=self.period)
+            self.guard.reject(topics.CAMERA_IMAGE, err, 'frame skipped')
             return
         if result.centroid is None and self.publish_empty:
             self._publish(msg.header.stamp, (float('nan'), float('nan')))

@@ -29,7 +29,7 @@ from fish_core.policies import POLICIES
 from fish_core.timing import stamp_to_seconds
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
-from fish_node import Param, StartupError, declare_table, run
+from fish_node import InputGuard, Param, StartupError, declare_table, run
 from q_agent.agent_core import (
     STATE_SOURCES,
     AgentConfig,
@@ -105,6 +105,11 @@ class AgentNode(Node):
                 raise StartupError(f'bad parameter q_table: {exc} (file left untouched)') from None
             done = resume_count(meta, self.config.train_steps)
             source = values['q_table']
+        if values['checkpoint'] and os.path.exists(values['checkpoint']):
+            try:    # a checkpoint this agent cannot read is never replaced by its own tables
+                load_table(values['checkpoint'], self.config.agent_params())
+            except QTableError as exc:
+                raise StartupError(f'bad parameter checkpoint: {exc} (file left untouched)') from None
         self.core = AgentCore(self.config, rng, q, train_steps_done=done)
         self.checkpoint_path = values['checkpoint']
         self.checkpoint_every = values['checkpoint_every']
@@ -112,6 +117,7 @@ class AgentNode(Node):
 
         self.add_post_set_parameters_callback(self._apply_params)
 
+        self.guard = InputGuard(self.get_logger())     # throttled warnings about malformed input
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_action = self.create_publisher(Int8, topics.AGENT_ACTION, reliable)
         self.pub_reward = self.create_publisher(Float32, topics.AGENT_REWARD, reliable)
@@ -149,7 +155,13 @@ class AgentNode(Node):
     # -- callbacks ----------------------------------------------------------------------------------
     def _on_virtual(self, msg):
         t = stamp_to_seconds(msg.header.stamp) or self._now()
-        self.core.on_virtual(msg.point.x, msg.point.y, t)
+        self.core.on_virtual(msg.point.x, msg.point.y, t, self._now())
+        self._check_input(topics.VIRTUAL_CENTROID)
+
+    def _check_input(self, topic):
+        """Malformed input the core did not use: a throttled warning saying why."""
+        if self.core.rejection is not None:
+            self.guard.reject(topic, self.core.rejection)
 
     def _setup_strict(self):
         from fish_core.virtual import LagMotion
@@ -163,7 +175,8 @@ class AgentNode(Node):
 
     def _on_motion(self, msg):
         self.core.on_motion(self._LagMotion(stamp_to_seconds(msg.header.stamp), msg.x0, msg.y0, msg.x_target,
-                                            msg.y_target, msg.inv_tau, msg.visible))
+                                            msg.y_target, msg.inv_tau, msg.visible), self._now())
+        self._check_input(topics.VIRTUAL_MOTION)
         while self._deferred and self.core.strict_ready():
             self._take_centroid(self._deferred.pop(0))
 
@@ -177,6 +190,7 @@ class AgentNode(Node):
         self._last_centroid_wall = time.monotonic()
         resets = self.core.clock_resets
         rec, missed = self.core.on_centroid(msg.point.x, msg.point.y, stamp_to_seconds(msg.header.stamp), self._now())
+        self._check_input(topics.SCHOOL_CENTROID)
         if self.core.clock_resets != resets:
             self.get_logger().warning('the clock went back (sim restarted?): step timing restarted, '
                                       'no learning across the jump')

@@ -3,6 +3,7 @@
 Thin ROS wiring of ``group`` (motion) and ``renderer`` / ``window`` (pixels); see README.md.
 """
 
+import math
 import os
 import sys
 
@@ -12,18 +13,21 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import Int8
 
-from fish_core import topics
+from fish_core import topics, validate
 from fish_core.calibration import CalibrationError, load_calibration
 from fish_core.paths import default_calibration_path
 from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_msgs.msg import AgentStep
-from fish_node import Param, StartupError, declare_table, run
+from fish_node import InputGuard, Param, StartupError, declare_table, run
 
 from .group import DEFAULT_OFFSETS, LockstepMotion, VirtualGroup
 from .renderer import STIMULI, Renderer, RenderError, load_sprite
 
 OUTPUTS = ('window', 'headless', 'none')
 NO_STIMULUS = 'no_stimulus'
+#: strict lockstep: an agent/step or lockstep/done stamped further ahead of the last /clock than this
+#: (s) is refused; taken as the newest step it would make every real step look answered already
+FUTURE_LIMIT = 100.0
 
 PARAMETERS = (
     Param('output', 'window', 'window: full screen (pygame); headless: publish display/image; none: no '
@@ -91,6 +95,8 @@ class DisplayNode(Node):
         if self.output != 'none':
             self._setup_rendering(p)
 
+        self.guard = InputGuard(self.get_logger())     # throttled warnings about malformed input
+        self._clock_t = None         # strict lockstep: the newest /clock (s)
         self._msg = PointStamped()
         self._msg.header.frame_id = 'viewport'
         self.pub = self.create_publisher(PointStamped, topics.VIRTUAL_CENTROID, 10)
@@ -149,11 +155,19 @@ class DisplayNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_action(self, msg):
+        bad = validate.action_problem(msg.data, self.group.num_cells)
+        if bad is not None:
+            self.guard.reject(topics.AGENT_ACTION, bad)
+            return
         self.group.apply_action(msg.data, self._now(), self.school_y)
         if self._step_stamp is None:     # no /agent/step seen (an agent without them): an action shows
             self.visible = True
 
     def _on_school(self, msg):
+        bad = validate.point_problem(msg.point.x, msg.point.y, 'school/centroid')
+        if bad is not None:       # (NaN: a frame without fish; the group keeps its y)
+            self.guard.reject(topics.SCHOOL_CENTROID, bad)
+            return
         self.school_y = msg.point.y
         if self.params['follow_school_y']:
             self.group.advance_to(self._now())
@@ -163,6 +177,10 @@ class DisplayNode(Node):
         # Visibility follows the newest step by stamp, never arrival order: after a stall, queued
         # /agent/action messages of the previous phase must not show the group in no_stimulus.
         # A stamp far in the past is a restarted clock, and is taken as the new newest.
+        bad = validate.agent_step_problem(msg)
+        if bad is not None:
+            self.guard.reject(topics.AGENT_STEP, bad)
+            return
         t = stamp_to_seconds(msg.header.stamp)
         if self._step_stamp is None or t >= self._step_stamp or self._step_stamp - t > 10.0:
             self._step_stamp = t
@@ -192,8 +210,25 @@ class DisplayNode(Node):
         m.x0, m.y0, m.x_target, m.y_target, m.inv_tau = law.x0, law.y0, law.tx, law.ty, law.inv_tau
         self.motion_pub.publish(m)
 
-    def _on_strict_step(self, msg):
+    def _strict_stamp(self, msg, topic):
+        """The stamp of a strict-lockstep message (s), or None (warned) if it is negative or far
+        ahead of the last /clock."""
         t = stamp_to_seconds(msg.header.stamp)
+        now = self._clock_t if self._clock_t is not None else t
+        bad = validate.stamp_problem(t, now, topic, future=FUTURE_LIMIT)
+        if bad is not None:
+            self.guard.reject(topic, bad)
+            return None
+        return t
+
+    def _on_strict_step(self, msg):
+        bad = validate.agent_step_problem(msg)
+        if bad is not None:
+            self.guard.reject(topics.AGENT_STEP, bad)
+            return
+        t = self._strict_stamp(msg, topics.AGENT_STEP)
+        if t is None:
+            return
         if 0.0 < t <= self.lockstep.law.t0:
             # a step answered already (kept for late joiners, or sent again): answer it again, unchanged
             self._publish_motion(self.lockstep.law)
@@ -204,12 +239,18 @@ class DisplayNode(Node):
         self._publish_motion(law)
 
     def _on_strict_done(self, msg):
-        t = stamp_to_seconds(msg.header.stamp)
-        if msg.participant == 'agent' and t > self.lockstep.law.t0:   # a boundary the agent could not step on
+        if msg.participant != 'agent':
+            return                        # other participants answer the sim, not the display
+        t = self._strict_stamp(msg, topics.LOCKSTEP_DONE)
+        if t is not None and t > self.lockstep.law.t0:   # a boundary the agent could not step on
             self._publish_motion(self.lockstep.on_missed(t))
 
     def _on_clock(self, msg):
         t = stamp_to_seconds(msg.clock)
+        if t < 0.0:
+            self.guard.reject(topics.CLOCK, validate.Invalid('stamp', f'/clock is negative ({t} s)'))
+            return
+        self._clock_t = t
         self._draw(self.lockstep.position(t), msg.clock)
 
     # --- frames -----------------------------------------------------------------------------
@@ -219,6 +260,10 @@ class DisplayNode(Node):
 
     def _draw(self, xy, stamp):
         x, y = xy
+        if not (math.isfinite(x) and math.isfinite(y)):     # never reached by checked inputs
+            self.guard.reject('display', validate.Invalid('position', f'group position ({x}, {y}) is not '
+                                                                      'finite: frame not drawn'))
+            return
         if self.visible:
             m = self._msg
             m.header.stamp = stamp
