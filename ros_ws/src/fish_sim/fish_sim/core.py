@@ -229,6 +229,8 @@ class StrictLockstep:
     def on_done(self, participant: str, stamp: float) -> validate.Invalid | None:
         """A participant's lockstep/done; returns why it was not used (an unknown participant, a
         stamp that is no boundary published so far), else None."""
+        if participant == 'agent' and participant not in self.done:
+            return None         # the agent's "no step at this boundary" is the display's to answer
         if participant not in self.done:
             known = ', '.join(self.participants) or 'none configured'
             return validate.Invalid('participant', f'lockstep/done from unknown participant {participant!r} '

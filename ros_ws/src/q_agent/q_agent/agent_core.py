@@ -224,8 +224,10 @@ class AgentCore:
         return problem
 
     def _stamp_problem(self, t, now, what):
-        """Stamps in the future of a running clock are refused (``now`` <= 0: sim time not started)."""
-        return validate.stamp_problem(t, now, what, future=self.future_limit if now > 0.0 else math.inf)
+        """Stamps more than ``future_limit`` ahead of or behind a running clock are refused (``now`` <= 0:
+        sim time not started); merely late ones (``stale_timeout``) are ignored without a warning."""
+        limit = self.future_limit if now > 0.0 else math.inf
+        return validate.stamp_problem(t, now, what, future=limit, past=limit)
 
     def on_virtual(self, x, y, t, now=None):
         """Measured centroid of the virtual group at time t (NaN x, y: no virtual fish shown). An
