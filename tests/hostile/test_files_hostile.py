@@ -44,6 +44,21 @@ def npy(shape, dtype='<f8', data=None, fortran=False):
     return buf.getvalue() + (data if data is not None else b'')
 
 
+def zip_bomb(shape, chunk=1 << 22):
+    """A compressed .npz whose q.npy really holds prod(shape) float64 zeros (written in chunks: the
+    test itself never holds them), a few hundred kB on disk for hundreds of MB declared."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, 'w', zipfile.ZIP_DEFLATED) as z:
+        with z.open('q.npy', 'w', force_zip64=True) as fh:
+            fh.write(npy(shape))
+            left = 8 * math.prod(shape)
+            zeros = bytes(chunk)
+            while left > 0:
+                fh.write(zeros[:min(chunk, left)])
+                left -= chunk
+    return buf.getvalue()
+
+
 def zip_of(members, compress=False):
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, 'w', zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED) as z:
@@ -127,6 +142,9 @@ def test_calibration_directory_and_missing_file(tmp_path):
 
 
 # --- Q tables and checkpoints (.npz) -----------------------------------------------------------------
+BOMB = zip_bomb((2 ** 25,))
+
+
 def hostile_npz():
     """Bytes of .npz-like files: valid tables of other shapes and dtypes, pickled object arrays, NaN,
     huge declared shapes, truncated data, non-.npy members, metadata of every kind."""
@@ -151,7 +169,7 @@ def hostile_npz():
     objects = st.just(zip_of({'q.npy': npy(SHAPE, '|O', b'\x80\x04N.')}))
     huge = st.sampled_from([(2 ** 40,), (2 ** 20, 2 ** 20), (10, 10, 2 ** 30), (2 ** 62, 4)]).map(
         lambda shape: zip_of({'q.npy': npy(shape, '<f8', b'\x00' * 64)}))
-    bomb = st.just(zip_of({'q.npy': npy((2 ** 24,), '<f8', bytes(8 * 2 ** 24))}, compress=True))
+    bomb = st.builds(lambda: BOMB)
     odd = st.sampled_from([
         zip_of({'q.npy': npy(SHAPE, '<f8', b'\x00' * 100)}),                    # truncated data
         zip_of({'q.npy': npy(SHAPE, '<f8', bytes(4000), fortran=True)}),        # Fortran order
@@ -234,7 +252,7 @@ def test_npz_with_a_pickled_object_array_is_refused_before_unpickling(tmp_path):
 
 def test_npz_bomb_is_refused_from_its_header(tmp_path):
     path = tmp_path / 'bomb.npz'
-    path.write_bytes(zip_of({'q.npy': npy((2 ** 27,), '<f8', bytes(8 * 2 ** 27))}, compress=True))  # 1 GB
+    path.write_bytes(BOMB)                                   # 256 MB of zeros in a few hundred kB
     assert path.stat().st_size < 2 * 1024 * 1024
     tracemalloc.start()
     with pytest.raises(QTableError, match='larger|more than'):
