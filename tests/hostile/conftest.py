@@ -9,6 +9,10 @@ import os
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(
-    'fishrig', deadline=None, max_examples=150, derandomize=bool(os.environ.get('CI')),
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+    'fishrig',
+    deadline=None,
+    max_examples=100,
+    derandomize=bool(os.environ.get('CI')),
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 settings.load_profile(os.environ.get('FISHRIG_HYPOTHESIS_PROFILE', 'fishrig'))

@@ -18,14 +18,19 @@ from q_agent.agent_core import AgentConfig, AgentCore, StepRecord
 
 pytestmark = pytest.mark.timeout(180)
 
-COORD = st.one_of(st.floats(-0.2, 1.2), st.floats(allow_nan=True, allow_infinity=True),
-                  st.sampled_from([1e300, -1e300, 5.0, -3.0]))
-STAMP_OFFSET = st.one_of(st.floats(-0.2, 0.2), st.sampled_from([1e9, 2.0 ** 31, -1e9, -5.0, math.nan, 1e300]))
+COORD = st.one_of(
+    st.floats(-0.2, 1.2),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([1e300, -1e300, 5.0, -3.0]),
+)
+STAMP_OFFSET = st.one_of(st.floats(-0.2, 0.2), st.sampled_from([1e9, 2.0**31, -1e9, -5.0, math.nan, 1e300]))
 EVENT = st.one_of(
     st.tuples(st.just('centroid'), COORD, COORD, STAMP_OFFSET),
     st.tuples(st.just('virtual'), COORD, COORD, STAMP_OFFSET),
     st.tuples(st.just('tick'), st.just(0.0), st.just(0.0), st.just(0.0)),
-    st.tuples(st.just('mode'), st.just(0.0), st.just(0.0), st.one_of(st.sampled_from(POLICIES), st.text(max_size=6))),
+    st.tuples(
+        st.just('mode'), st.just(0.0), st.just(0.0), st.one_of(st.sampled_from(POLICIES), st.text(max_size=6))
+    ),
 )
 
 
@@ -34,25 +39,56 @@ def to_message(rec: StepRecord):
     from fish_msgs.msg import AgentStep
 
     m = AgentStep()
-    for name in ('step', 'episode_step', 'mode', 'direction', 'num_cells', 'w_real', 'w_virtual', 'action',
-                 'action_absolute', 'w_target'):
+    for name in (
+        'step',
+        'episode_step',
+        'mode',
+        'direction',
+        'num_cells',
+        'w_real',
+        'w_virtual',
+        'action',
+        'action_absolute',
+        'w_target',
+    ):
         setattr(m, name, getattr(rec, name))
-    for name in ('x_target', 'y_target', 'reward', 'epsilon', 'x_real', 'y_real', 'x_virtual', 'y_virtual',
-                 'q_max'):
+    for name in (
+        'x_target',
+        'y_target',
+        'reward',
+        'epsilon',
+        'x_real',
+        'y_real',
+        'x_virtual',
+        'y_virtual',
+        'q_max',
+    ):
         setattr(m, name, float(getattr(rec, name)))
     m.learned = bool(rec.learned)
     return m
 
 
-@given(events=st.lists(EVENT, max_size=60), strict=st.booleans(), variant=st.sampled_from(['paper', 'heading']),
-       seed=st.integers(0, 1000))
-@example(events=[('centroid', 0.5, 0.5, 0.0), ('centroid', 0.5, 0.5, 1e9), ('centroid', 0.5, 0.5, 0.1)],
-         strict=False, variant='paper', seed=0)
-def test_agent_core_survives_any_observation_and_every_step_is_a_valid_agent_step(events, strict, variant, seed):
+@given(
+    events=st.lists(EVENT, max_size=60),
+    strict=st.booleans(),
+    variant=st.sampled_from(['paper', 'heading']),
+    seed=st.integers(0, 1000),
+)
+@example(
+    events=[('centroid', 0.5, 0.5, 0.0), ('centroid', 0.5, 0.5, 1e9), ('centroid', 0.5, 0.5, 0.1)],
+    strict=False,
+    variant='paper',
+    seed=0,
+)
+def test_agent_core_survives_any_observation_and_every_step_is_a_valid_agent_step(
+    events, strict, variant, seed
+):
     from fish_core.virtual import LagMotion
 
-    core = AgentCore(AgentConfig(mode='train', train_steps=50, strict_lockstep=strict, state_variant=variant),
-                     np.random.default_rng(seed))
+    core = AgentCore(
+        AgentConfig(mode='train', train_steps=50, strict_lockstep=strict, state_variant=variant),
+        np.random.default_rng(seed),
+    )
     if strict:
         core.on_motion(LagMotion(0.0, 0.5, 0.5, 0.5, 0.5, 1.0, True))
     now = 1.0
@@ -74,8 +110,11 @@ def test_agent_core_survives_any_observation_and_every_step_is_a_valid_agent_ste
             continue
         taken = core.step_count
         rec, missed = core.on_centroid(x, y, stamp, now)
-        usable = (all(math.isfinite(v) and -0.5 <= v <= 1.5 for v in (x, y))
-                  and math.isfinite(stamp) and 0.0 <= stamp <= now + core.future_limit)
+        usable = (
+            all(math.isfinite(v) and -0.5 <= v <= 1.5 for v in (x, y))
+            and math.isfinite(stamp)
+            and 0.0 <= stamp <= now + core.future_limit
+        )
         if not usable:
             assert rec is None and core.step_count == taken
             nan_in_strict = strict and math.isnan(x) and math.isnan(y)
@@ -86,7 +125,7 @@ def test_agent_core_survives_any_observation_and_every_step_is_a_valid_agent_ste
         assert 0 <= rec.w_real < rec.num_cells and -1.0 <= rec.reward <= 1.0
         assert math.isfinite(rec.x_real) and math.isfinite(rec.y_real) and math.isfinite(rec.q_max)
         if rec.publish_action:
-            assert 0.0 <= rec.x_target <= 1.0 and 0.0 <= rec.y_target <= 1.0   # on the display
+            assert 0.0 <= rec.x_target <= 1.0 and 0.0 <= rec.y_target <= 1.0  # on the display
         msg = to_message(rec)
         assert msg.mode in POLICIES
     assert np.all(np.isfinite(core.learner.q))
@@ -102,7 +141,7 @@ def test_a_stamp_far_in_the_future_is_refused_not_enumerated():
     rec, missed = core.on_centroid(0.5, 0.5, 1e9, 1.05)
     assert rec is None and missed == [] and core.rejection.kind == 'future'
     rec, _ = core.on_centroid(0.5, 0.5, 2.0, 2.0)
-    assert rec is not None and rec.boundary == 2                 # and the next good one is a step
+    assert rec is not None and rec.boundary == 2  # and the next good one is a step
 
 
 @pytest.mark.timeout(20)
@@ -132,5 +171,5 @@ def test_unusable_virtual_inputs_keep_the_last_measurement():
     for x, y, t in [(math.inf, 0.4, 1.1), (9.0, 0.4, 1.1), (0.3, 0.4, 1e9)]:
         core.on_virtual(x, y, t, 1.1)
         assert core.rejection is not None and core._virtual == (0.3, 0.4, 1.0)
-    core.on_virtual(math.nan, math.nan, 1.2, 1.2)       # NaN: no virtual fish shown (documented)
+    core.on_virtual(math.nan, math.nan, 1.2, 1.2)  # NaN: no virtual fish shown (documented)
     assert core.rejection is None and core._virtual is None

@@ -24,21 +24,21 @@ from fish_core.virtual import LagMotion
 pytestmark = pytest.mark.timeout(120)
 
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True)
-HUGE = 2 ** 40
+HUGE = 2**40
 
 
 # --- fish_core.image ---------------------------------------------------------------------------------
 ENCODINGS = st.sampled_from(['bgr8', 'rgb8', 'mono8', 'bgra8', '', 'BGR8', '16UC1', 'bgr8\x00', 'yuv422'])
-DIMENSION = st.one_of(st.integers(0, 64), st.integers(0, 2 ** 32 - 1), st.sampled_from([2 ** 31, 2 ** 32 - 1]))
+DIMENSION = st.one_of(st.integers(0, 64), st.integers(0, 2**32 - 1), st.sampled_from([2**31, 2**32 - 1]))
 
 
-@given(width=DIMENSION, height=DIMENSION, step=DIMENSION, encoding=ENCODINGS,
-       data=st.binary(max_size=4096))
-@example(width=2 ** 32 - 1, height=2 ** 32 - 1, step=2 ** 32 - 1, encoding='bgr8', data=b'\x00' * 30)
+@given(width=DIMENSION, height=DIMENSION, step=DIMENSION, encoding=ENCODINGS, data=st.binary(max_size=4096))
+@example(width=2**32 - 1, height=2**32 - 1, step=2**32 - 1, encoding='bgr8', data=b'\x00' * 30)
 @example(width=10, height=10, step=30, encoding='bgr8', data=b'\x00' * 299)
 @example(width=0, height=5, step=0, encoding='bgr8', data=b'')
 def test_image_to_bgr_raises_frame_error_or_returns_the_frame_without_large_allocations(
-        width, height, step, encoding, data):
+    width, height, step, encoding, data
+):
     msg = SimpleNamespace(width=width, height=height, step=step, encoding=encoding, data=data)
     tracemalloc.start()
     try:
@@ -49,17 +49,21 @@ def test_image_to_bgr_raises_frame_error_or_returns_the_frame_without_large_allo
     finally:
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-    assert peak < 1024 * 1024            # never more than the data (here <= 4 kB) plus bookkeeping
+    assert peak < 1024 * 1024  # never more than the data (here <= 4 kB) plus bookkeeping
     if frame is None:
         return
     assert encoding in ('bgr8', 'rgb8') and frame.shape == (height, width, 3) and frame.dtype == np.uint8
-    rows = np.frombuffer(data, np.uint8)[:step * height].reshape(height, step)[:, :3 * width]
+    rows = np.frombuffer(data, np.uint8)[: step * height].reshape(height, step)[:, : 3 * width]
     expect = rows.reshape(height, width, 3)
     np.testing.assert_array_equal(frame, expect if encoding == 'bgr8' else expect[:, :, ::-1])
 
 
-@given(dims=st.tuples(st.integers(1, 40), st.integers(1, 40)), pad=st.integers(0, 7),
-       seed=st.integers(0, 2 ** 32 - 1), view=st.booleans())
+@given(
+    dims=st.tuples(st.integers(1, 40), st.integers(1, 40)),
+    pad=st.integers(0, 7),
+    seed=st.integers(0, 2**32 - 1),
+    view=st.booleans(),
+)
 @example(dims=(1, 1), pad=1, seed=0, view=True)
 def test_image_round_trip_with_any_row_padding(dims, pad, seed, view):
     h, w = dims
@@ -131,7 +135,7 @@ def test_school_advance_refuses_non_finite_dt_instead_of_hanging(dt):
 VIRTUAL = st.one_of(st.none(), st.tuples(ANY_FLOAT, ANY_FLOAT))
 
 
-@given(steps=st.lists(st.tuples(st.floats(0.0, 5.0), VIRTUAL), max_size=30), seed=st.integers(0, 2 ** 16))
+@given(steps=st.lists(st.tuples(st.floats(0.0, 5.0), VIRTUAL), max_size=30), seed=st.integers(0, 2**16))
 def test_school_stays_in_the_viewport_whatever_the_virtual_group_claims(steps, seed):
     school = SchoolModel(SchoolParams(), np.random.default_rng(seed))
     for dt, v in steps:
@@ -173,14 +177,26 @@ def test_sim_core_variable_step_refuses_non_finite_dt(dt):
         SimCore(SchoolParams(), 10.0, 0).advance(dt, None)
 
 
-LAW = st.builds(LagMotion, t0=ANY_FLOAT, x0=ANY_FLOAT, y0=ANY_FLOAT, tx=ANY_FLOAT, ty=ANY_FLOAT,
-                inv_tau=ANY_FLOAT, visible=st.booleans())
+LAW = st.builds(
+    LagMotion,
+    t0=ANY_FLOAT,
+    x0=ANY_FLOAT,
+    y0=ANY_FLOAT,
+    tx=ANY_FLOAT,
+    ty=ANY_FLOAT,
+    inv_tau=ANY_FLOAT,
+    visible=st.booleans(),
+)
 
 
-@given(laws=st.lists(LAW, max_size=6), participants=st.lists(st.text(max_size=8), max_size=4),
-       stamps=st.lists(ANY_FLOAT, max_size=4))
+@given(
+    laws=st.lists(LAW, max_size=6),
+    participants=st.lists(st.text(max_size=8), max_size=4),
+    stamps=st.lists(ANY_FLOAT, max_size=4),
+)
 def test_strict_lockstep_takes_only_usable_answers_and_the_school_stays_in_the_viewport(
-        laws, participants, stamps):
+    laws, participants, stamps
+):
     from fish_sim.core import SimCore, StrictLockstep
 
     core = SimCore(SchoolParams(), 10.0, 0)
@@ -222,20 +238,28 @@ def test_trajectory_arrays_have_one_row_per_step(n, seed):
 
 # --- fish_core.calibration (the object; files are in test_files_hostile.py) ---------------------------
 CONSTANT = st.one_of(ANY_FLOAT, st.integers(-10, 10), st.booleans(), st.text(max_size=3), st.none())
-SIZE = st.one_of(st.tuples(st.integers(-5, MAX_SIDE + 5), st.integers(-5, MAX_SIDE + 5)),
-                 st.lists(st.one_of(st.integers(1, 4000), st.floats(1, 4000), st.booleans(), st.text(max_size=2)),
-                          max_size=3),
-                 st.text(max_size=3), st.integers(), st.none())
+SIZE = st.one_of(
+    st.tuples(st.integers(-5, MAX_SIDE + 5), st.integers(-5, MAX_SIDE + 5)),
+    st.lists(
+        st.one_of(st.integers(1, 4000), st.floats(1, 4000), st.booleans(), st.text(max_size=2)), max_size=3
+    ),
+    st.text(max_size=3),
+    st.integers(),
+    st.none(),
+)
 
 
 @given(a=CONSTANT, e=CONSTANT, camera_size=SIZE, display_size=SIZE)
 def test_calibration_accepts_only_finite_numbers_and_integer_sizes(a, e, camera_size, display_size):
     def good_constant(v):
-        return (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v != 0)
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v != 0
 
     def good_size(s):
-        return (isinstance(s, (list, tuple)) and len(s) == 2 and all(
-            isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_SIDE for v in s))
+        return (
+            isinstance(s, (list, tuple))
+            and len(s) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_SIDE for v in s)
+        )
 
     ok = good_constant(a) and good_constant(e) and good_size(camera_size) and good_size(display_size)
     try:
@@ -248,12 +272,19 @@ def test_calibration_accepts_only_finite_numbers_and_integer_sizes(a, e, camera_
     assert all(type(v) is int for v in cal.camera_size + cal.display_size)
 
 
-@pytest.mark.parametrize('kwargs,needle', [
-    (dict(a=True), 'constant a'), (dict(h=False), 'constant h'),
-    (dict(camera_size=(1280.0, 1080)), 'camera_size'), (dict(display_size=(1366, 768.5)), 'display_size'),
-    (dict(camera_size=('1280', '1080')), 'camera_size'), (dict(camera_size=(True, True)), 'camera_size'),
-    (dict(display_size=(100000, 100000)), 'display_size'), (dict(notes=[1]), 'notes'),
-])
+@pytest.mark.parametrize(
+    'kwargs,needle',
+    [
+        (dict(a=True), 'constant a'),
+        (dict(h=False), 'constant h'),
+        (dict(camera_size=(1280.0, 1080)), 'camera_size'),
+        (dict(display_size=(1366, 768.5)), 'display_size'),
+        (dict(camera_size=('1280', '1080')), 'camera_size'),
+        (dict(camera_size=(True, True)), 'camera_size'),
+        (dict(display_size=(100000, 100000)), 'display_size'),
+        (dict(notes=[1]), 'notes'),
+    ],
+)
 def test_calibration_refusals_found_in_review(kwargs, needle):
     # found in review: a=True was taken as the number 1, and sizes were not checked to be integers
     with pytest.raises(CalibrationError, match=needle):
@@ -275,17 +306,23 @@ def test_action_problem_is_the_range_a_w_cell_viewport_allows(dw, num_cells):
     assert (validate.action_problem(dw, num_cells) is None) == (abs(dw) <= num_cells - 1)
 
 
-STEP = st.builds(SimpleNamespace, mode=st.one_of(st.sampled_from(['train', 'learned', 'no_stimulus', 'random']),
-                                                  st.text(max_size=12)),
-                 direction=st.integers(-128, 127), x_target=ANY_FLOAT, y_target=ANY_FLOAT)
+STEP = st.builds(
+    SimpleNamespace,
+    mode=st.one_of(st.sampled_from(['train', 'learned', 'no_stimulus', 'random']), st.text(max_size=12)),
+    direction=st.integers(-128, 127),
+    x_target=ANY_FLOAT,
+    y_target=ANY_FLOAT,
+)
 
 
 @given(step=STEP)
 def test_agent_step_problem(step):
     bad = validate.agent_step_problem(step)
     from fish_core.policies import POLICIES
+
     ok = step.mode in POLICIES and (
-        step.mode == 'no_stimulus' or validate.point_problem(step.x_target, step.y_target) is None)
+        step.mode == 'no_stimulus' or validate.point_problem(step.x_target, step.y_target) is None
+    )
     assert (bad is None) == ok
     if bad is not None:
         assert bad.message.startswith('agent/step')
@@ -300,7 +337,10 @@ def test_input_guard_throttles_per_topic_and_kind_and_counts():
         guard.reject('camera/image_raw', FrameError('unsupported encoding', 'encoding'), 'frame skipped')
     guard.reject('camera/image_raw', FrameError('too short', 'short'), 'frame skipped')
     guard.reject('agent/action', validate.action_problem(127, 10))
-    assert len(lines) == 3 and lines[0] == 'camera/image_raw: frame skipped: unsupported encoding (1 such message so far)'
+    assert (
+        len(lines) == 3
+        and lines[0] == 'camera/image_raw: frame skipped: unsupported encoding (1 such message so far)'
+    )
     assert 'agent/action: malformed message ignored: action 127 is out of range' in lines[2]
     now[0] = 10.0
     guard.reject('camera/image_raw', FrameError('unsupported encoding', 'encoding'), 'frame skipped')

@@ -26,16 +26,31 @@ from fish_core.params import AgentParams
 
 pytestmark = pytest.mark.timeout(180)
 
-SHAPE = AgentParams().q_shape          # (10, 10, 5)
+SHAPE = AgentParams().q_shape  # (10, 10, 5)
 FINITE = st.floats(-1e6, 1e6, allow_nan=False)
-YAML_SCALAR = st.one_of(st.none(), st.booleans(), st.integers(-10 ** 6, 10 ** 6), st.floats(), st.text(max_size=8))
-YAML_VALUE = st.recursive(YAML_SCALAR, lambda c: st.one_of(st.lists(c, max_size=4),
-                                                            st.dictionaries(st.text(max_size=8), c, max_size=4)),
-                          max_leaves=12)
+YAML_SCALAR = st.one_of(
+    st.none(), st.booleans(), st.integers(-(10**6), 10**6), st.floats(), st.text(max_size=8)
+)
+YAML_VALUE = st.recursive(
+    YAML_SCALAR,
+    lambda c: st.one_of(st.lists(c, max_size=4), st.dictionaries(st.text(max_size=8), c, max_size=4)),
+    max_leaves=12,
+)
 NASTY_BYTES = st.one_of(
     st.binary(max_size=600),
-    st.sampled_from([b'\xff\xfe\x00\x01', b'[' * 3000 + b']' * 3000, b'a: &x [*x]', b'!!python/object:os.system {}',
-                     b'{' * 20, b'---\n...\n---\n', b'\x00' * 64, 'é: ü'.encode('latin-1')]))
+    st.sampled_from(
+        [
+            b'\xff\xfe\x00\x01',
+            b'[' * 3000 + b']' * 3000,
+            b'a: &x [*x]',
+            b'!!python/object:os.system {}',
+            b'{' * 20,
+            b'---\n...\n---\n',
+            b'\x00' * 64,
+            'é: ü'.encode('latin-1'),
+        ]
+    ),
+)
 
 
 def npy(shape, dtype='<f8', data=None, fortran=False):
@@ -54,7 +69,7 @@ def zip_bomb(shape, chunk=1 << 22):
             left = 8 * math.prod(shape)
             zeros = bytes(chunk)
             while left > 0:
-                fh.write(zeros[:min(chunk, left)])
+                fh.write(zeros[: min(chunk, left)])
                 left -= chunk
     return buf.getvalue()
 
@@ -85,15 +100,27 @@ def mutate(data, draw_ops):
     return bytes(out)
 
 
-EDITS = st.lists(st.tuples(st.sampled_from(['truncate', 'flip', 'insert', 'delete']), st.integers(0, 10 ** 6),
-                           st.integers(0, 255)), min_size=1, max_size=4)
+EDITS = st.lists(
+    st.tuples(
+        st.sampled_from(['truncate', 'flip', 'insert', 'delete']), st.integers(0, 10**6), st.integers(0, 255)
+    ),
+    min_size=1,
+    max_size=4,
+)
 
 
 # --- calibration -------------------------------------------------------------------------------------
-@given(content=st.one_of(NASTY_BYTES, YAML_VALUE.map(lambda v: yaml.safe_dump(v).encode()),
-                         st.dictionaries(st.sampled_from(list('abcdefgh') + ['camera_size', 'display_size',
-                                                                              'notes', 'zz']),
-                                         YAML_VALUE, max_size=6).map(lambda v: yaml.safe_dump(v).encode())))
+@given(
+    content=st.one_of(
+        NASTY_BYTES,
+        YAML_VALUE.map(lambda v: yaml.safe_dump(v).encode()),
+        st.dictionaries(
+            st.sampled_from(list('abcdefgh') + ['camera_size', 'display_size', 'notes', 'zz']),
+            YAML_VALUE,
+            max_size=6,
+        ).map(lambda v: yaml.safe_dump(v).encode()),
+    )
+)
 @example(content=b'camera_size: [a, b]\n')
 @example(content=b'camera_size: ab\n')
 @example(content=b'a: .nan\n')
@@ -105,16 +132,20 @@ def test_load_calibration_gives_a_calibration_or_an_error_naming_the_file(tmp_pa
         cal = load_calibration(path)
     except CalibrationError as err:
         assert str(path) in str(err)
-        assert path.read_bytes() == content           # never rewritten
+        assert path.read_bytes() == content  # never rewritten
         return
     assert isinstance(cal, Calibration)
     assert all(math.isfinite(getattr(cal, k)) for k in 'abcdefgh')
 
 
-@given(a=FINITE.filter(lambda v: v != 0), b=FINITE, g=FINITE.filter(lambda v: v != 0),
-       camera=st.tuples(st.integers(1, 16384), st.integers(1, 16384)),
-       display=st.tuples(st.integers(1, 16384), st.integers(1, 16384)),
-       notes=st.dictionaries(st.text(max_size=6), st.one_of(st.integers(), st.text(max_size=6)), max_size=3))
+@given(
+    a=FINITE.filter(lambda v: v != 0),
+    b=FINITE,
+    g=FINITE.filter(lambda v: v != 0),
+    camera=st.tuples(st.integers(1, 16384), st.integers(1, 16384)),
+    display=st.tuples(st.integers(1, 16384), st.integers(1, 16384)),
+    notes=st.dictionaries(st.text(max_size=6), st.one_of(st.integers(), st.text(max_size=6)), max_size=3),
+)
 def test_calibration_save_load_round_trip(tmp_path_factory, a, b, g, camera, display, notes):
     path = tmp_path_factory.mktemp('cal') / 'calibration.yaml'
     cal = Calibration(a=a, b=b, g=g, camera_size=camera, display_size=display, notes=notes)
@@ -142,17 +173,24 @@ def test_calibration_directory_and_missing_file(tmp_path):
 
 
 # --- Q tables and checkpoints (.npz) -----------------------------------------------------------------
-BOMB = zip_bomb((2 ** 25,))
+BOMB = zip_bomb((2**25,))
 
 
 def hostile_npz():
     """Bytes of .npz-like files: valid tables of other shapes and dtypes, pickled object arrays, NaN,
     huge declared shapes, truncated data, non-.npy members, metadata of every kind."""
     q_arrays = st.one_of(
-        st.just(np.zeros(SHAPE)), st.just(np.full(SHAPE, np.nan)), st.just(np.full(SHAPE, np.inf)),
-        st.just(np.zeros((10, 10, 3))), st.just(np.zeros(SHAPE, np.float32)), st.just(np.zeros(SHAPE, np.int16)),
-        st.just(np.zeros(SHAPE, complex)), st.just(np.array('text')), st.just(np.zeros(0)),
-        st.just(np.zeros(SHAPE, bool)))
+        st.just(np.zeros(SHAPE)),
+        st.just(np.full(SHAPE, np.nan)),
+        st.just(np.full(SHAPE, np.inf)),
+        st.just(np.zeros((10, 10, 3))),
+        st.just(np.zeros(SHAPE, np.float32)),
+        st.just(np.zeros(SHAPE, np.int16)),
+        st.just(np.zeros(SHAPE, complex)),
+        st.just(np.array('text')),
+        st.just(np.zeros(0)),
+        st.just(np.zeros(SHAPE, bool)),
+    )
 
     def saved(q, meta):
         buf = io.BytesIO()
@@ -162,22 +200,42 @@ def hostile_npz():
         np.savez(buf, **arrays)
         return buf.getvalue()
 
-    metas = st.one_of(st.none(), st.just('{}'), st.just('[1, 2]'), st.just('not json'), st.just('"text"'),
-                      st.just(json.dumps({'source': 'q_agent', 'train_steps_done': 'many', 'train_steps': 10})),
-                      st.just(json.dumps({'source': 'q_agent', 'train_steps_done': -3, 'train_steps': 10})),
-                      YAML_VALUE.map(json.dumps))
+    metas = st.one_of(
+        st.none(),
+        st.just('{}'),
+        st.just('[1, 2]'),
+        st.just('not json'),
+        st.just('"text"'),
+        st.just(json.dumps({'source': 'q_agent', 'train_steps_done': 'many', 'train_steps': 10})),
+        st.just(json.dumps({'source': 'q_agent', 'train_steps_done': -3, 'train_steps': 10})),
+        YAML_VALUE.map(json.dumps),
+    )
     objects = st.just(zip_of({'q.npy': npy(SHAPE, '|O', b'\x80\x04N.')}))
-    huge = st.sampled_from([(2 ** 40,), (2 ** 20, 2 ** 20), (10, 10, 2 ** 30), (2 ** 62, 4)]).map(
-        lambda shape: zip_of({'q.npy': npy(shape, '<f8', b'\x00' * 64)}))
+    huge = st.sampled_from([(2**40,), (2**20, 2**20), (10, 10, 2**30), (2**62, 4)]).map(
+        lambda shape: zip_of({'q.npy': npy(shape, '<f8', b'\x00' * 64)})
+    )
     bomb = st.builds(lambda: BOMB)
-    odd = st.sampled_from([
-        zip_of({'q.npy': npy(SHAPE, '<f8', b'\x00' * 100)}),                    # truncated data
-        zip_of({'q.npy': npy(SHAPE, '<f8', bytes(4000), fortran=True)}),        # Fortran order
-        zip_of({'q.txt': b'0' * 10}), zip_of({'q.npy': b'\x93NUMPY\x09\x00'}),  # not .npy
-        zip_of({}), b'PK\x03\x04garbage', b'\x93NUMPY\x01\x00v\x00' + b' ' * 118])
+    odd = st.sampled_from(
+        [
+            zip_of({'q.npy': npy(SHAPE, '<f8', b'\x00' * 100)}),  # truncated data
+            zip_of({'q.npy': npy(SHAPE, '<f8', bytes(4000), fortran=True)}),  # Fortran order
+            zip_of({'q.txt': b'0' * 10}),
+            zip_of({'q.npy': b'\x93NUMPY\x09\x00'}),  # not .npy
+            zip_of({}),
+            b'PK\x03\x04garbage',
+            b'\x93NUMPY\x01\x00v\x00' + b' ' * 118,
+        ]
+    )
     valid = st.builds(saved, q_arrays, metas)
-    return st.one_of(valid, objects, huge, bomb, odd, st.binary(max_size=300),
-                     st.tuples(valid, EDITS).map(lambda v: mutate(*v)))
+    return st.one_of(
+        valid,
+        objects,
+        huge,
+        bomb,
+        odd,
+        st.binary(max_size=300),
+        st.tuples(valid, EDITS).map(lambda v: mutate(*v)),
+    )
 
 
 @given(content=hostile_npz(), expect_shape=st.booleans())
@@ -193,8 +251,8 @@ def test_load_q_gives_a_finite_table_or_an_error_naming_the_file(tmp_path_factor
     finally:
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-    assert peak < 80 * 1024 * 1024        # at most the 64 MB a model file may declare (never the 2**40 claimed)
-    assert path.read_bytes() == content   # reading never changes the file
+    assert peak < 80 * 1024 * 1024  # at most the 64 MB a model file may declare (never the 2**40 claimed)
+    assert path.read_bytes() == content  # reading never changes the file
     if q is None:
         return
     assert q.dtype == np.float64 and np.all(np.isfinite(q)) and isinstance(meta, dict)
@@ -202,9 +260,12 @@ def test_load_q_gives_a_finite_table_or_an_error_naming_the_file(tmp_path_factor
         assert q.shape == SHAPE
 
 
-@given(q=arrays(np.float64, SHAPE, elements=FINITE),
-       meta=st.dictionaries(st.text(max_size=8), st.one_of(st.integers(), FINITE, st.text(max_size=8)),
-                            max_size=4))
+@given(
+    q=arrays(np.float64, SHAPE, elements=FINITE),
+    meta=st.dictionaries(
+        st.text(max_size=8), st.one_of(st.integers(), FINITE, st.text(max_size=8)), max_size=4
+    ),
+)
 def test_q_table_round_trip(tmp_path_factory, q, meta):
     path = tmp_path_factory.mktemp('q') / 'q.npz'
     save_q(path, q, meta)
@@ -252,7 +313,7 @@ def test_npz_with_a_pickled_object_array_is_refused_before_unpickling(tmp_path):
 
 def test_npz_bomb_is_refused_from_its_header(tmp_path):
     path = tmp_path / 'bomb.npz'
-    path.write_bytes(BOMB)                                   # 256 MB of zeros in a few hundred kB
+    path.write_bytes(BOMB)  # 256 MB of zeros in a few hundred kB
     assert path.stat().st_size < 2 * 1024 * 1024
     tracemalloc.start()
     with pytest.raises(QTableError, match='larger|more than'):
@@ -265,7 +326,7 @@ def test_npz_bomb_is_refused_from_its_header(tmp_path):
 # --- the tracker's LUT and background ------------------------------------------------------------------
 @pytest.fixture(scope='module')
 def lut_bytes(tmp_path_factory):
-    from fish_tracker.classifier import ColourLut, N_COLOURS
+    from fish_tracker.classifier import N_COLOURS, ColourLut
 
     table = np.zeros(N_COLOURS, bool)
     table[::7] = True
@@ -276,8 +337,9 @@ def lut_bytes(tmp_path_factory):
 
 @given(edits=EDITS, other=st.one_of(st.none(), hostile_npz()))
 @example(edits=[('truncate', 1000, 0)], other=None)
-def test_colour_lut_load_gives_the_table_or_a_model_error_naming_the_file(tmp_path_factory, lut_bytes, edits,
-                                                                           other):
+def test_colour_lut_load_gives_the_table_or_a_model_error_naming_the_file(
+    tmp_path_factory, lut_bytes, edits, other
+):
     from fish_tracker.classifier import ColourLut, ModelError
 
     good, table = lut_bytes
@@ -296,10 +358,12 @@ def test_colour_lut_load_gives_the_table_or_a_model_error_naming_the_file(tmp_pa
 def test_colour_lut_of_the_wrong_kind_or_size(tmp_path):
     from fish_tracker.classifier import LUT_KIND, ColourLut, ModelError
 
-    for name, arrays, needle in [('kind.npz', dict(kind=np.array('other'), bits=np.zeros(2 ** 21, np.uint8)), 'kind'),
-                                 ('size.npz', dict(kind=np.array(LUT_KIND), bits=np.zeros(10, np.uint8)), 'bytes'),
-                                 ('none.npz', dict(kind=np.array(LUT_KIND)), 'lacks')]:
-        np.savez(tmp_path / name, **arrays)
+    for name, contents, needle in [
+        ('kind.npz', dict(kind=np.array('other'), bits=np.zeros(2**21, np.uint8)), 'kind'),
+        ('size.npz', dict(kind=np.array(LUT_KIND), bits=np.zeros(10, np.uint8)), 'bytes'),
+        ('none.npz', dict(kind=np.array(LUT_KIND)), 'lacks'),
+    ]:
+        np.savez(tmp_path / name, **contents)
         with pytest.raises(ModelError, match=needle):
             ColourLut.load(tmp_path / name)
 
@@ -308,8 +372,14 @@ def png(width, height, idat=b'', crc_ok=True):
     def chunk(kind, data):
         crc = zlib.crc32(kind + data) ^ (0 if crc_ok else 1)
         return struct.pack('>I', len(data)) + kind + data + struct.pack('>I', crc)
+
     ihdr = struct.pack('>IIBBBBB', width, height, 8, 2, 0, 0, 0)
-    return b'\x89PNG\r\n\x1a\n' + chunk(b'IHDR', ihdr) + chunk(b'IDAT', zlib.compress(idat)) + chunk(b'IEND', b'')
+    return (
+        b'\x89PNG\r\n\x1a\n'
+        + chunk(b'IHDR', ihdr)
+        + chunk(b'IDAT', zlib.compress(idat))
+        + chunk(b'IEND', b'')
+    )
 
 
 @pytest.fixture(scope='module')
@@ -321,12 +391,24 @@ def background_png():
     return buf.tobytes(), img
 
 
-@given(content=st.one_of(
-    st.tuples(st.just(None), EDITS),
-    st.binary(max_size=400).map(lambda b: (b, None)),
-    st.sampled_from([png(100000, 100000), png(2 ** 31 - 1, 2), png(30000, 30000, b'\x00' * 90001),
-                     png(10, 10, b'\x00' * 5), png(10, 10, b'\x00' * 310, crc_ok=False)]).map(lambda b: (b, None))))
-def test_load_background_gives_an_image_or_a_frame_error_naming_the_file(tmp_path_factory, background_png, content):
+@given(
+    content=st.one_of(
+        st.tuples(st.just(None), EDITS),
+        st.binary(max_size=400).map(lambda b: (b, None)),
+        st.sampled_from(
+            [
+                png(100000, 100000),
+                png(2**31 - 1, 2),
+                png(30000, 30000, b'\x00' * 90001),
+                png(10, 10, b'\x00' * 5),
+                png(10, 10, b'\x00' * 310, crc_ok=False),
+            ]
+        ).map(lambda b: (b, None)),
+    )
+)
+def test_load_background_gives_an_image_or_a_frame_error_naming_the_file(
+    tmp_path_factory, background_png, content
+):
     from fish_core.image import FrameError
     from fish_tracker.pipeline import load_background
 
@@ -360,17 +442,32 @@ def test_background_claiming_gigapixels_is_refused_before_decoding(tmp_path):
 
 
 # --- graph configurations and protocol files ---------------------------------------------------------
-NODE = st.fixed_dictionaries({'package': st.one_of(st.text(max_size=6), st.integers(), st.none()),
-                              'executable': st.one_of(st.text(max_size=6), st.none())},
-                             optional={'name': YAML_VALUE, 'parameters': YAML_VALUE, 'args': YAML_VALUE,
-                                       'respawn': YAML_VALUE})
-CONFIG = st.fixed_dictionaries({'nodes': st.one_of(st.lists(NODE, max_size=3), YAML_VALUE)},
-                               optional={'description': YAML_VALUE, 'use_sim_time': YAML_VALUE,
-                                         'record': YAML_VALUE, 'env': YAML_VALUE, 'extra': YAML_VALUE})
+NODE = st.fixed_dictionaries(
+    {
+        'package': st.one_of(st.text(max_size=6), st.integers(), st.none()),
+        'executable': st.one_of(st.text(max_size=6), st.none()),
+    },
+    optional={'name': YAML_VALUE, 'parameters': YAML_VALUE, 'args': YAML_VALUE, 'respawn': YAML_VALUE},
+)
+CONFIG = st.fixed_dictionaries(
+    {'nodes': st.one_of(st.lists(NODE, max_size=3), YAML_VALUE)},
+    optional={
+        'description': YAML_VALUE,
+        'use_sim_time': YAML_VALUE,
+        'record': YAML_VALUE,
+        'env': YAML_VALUE,
+        'extra': YAML_VALUE,
+    },
+)
 
 
-@given(content=st.one_of(NASTY_BYTES, CONFIG.map(lambda v: yaml.safe_dump(v).encode()),
-                         YAML_VALUE.map(lambda v: yaml.safe_dump(v).encode())))
+@given(
+    content=st.one_of(
+        NASTY_BYTES,
+        CONFIG.map(lambda v: yaml.safe_dump(v).encode()),
+        YAML_VALUE.map(lambda v: yaml.safe_dump(v).encode()),
+    )
+)
 @example(content=b'nodes: [{package: a, executable: b}]\nrecord: 5\n')
 @example(content=b'\xff\xfe\x00nodes')
 @example(content=b'[' * 5000 + b']' * 5000)
@@ -396,24 +493,38 @@ def test_every_shipped_graph_configuration_loads():
         assert load_config(name)['nodes']
 
 
-PHASE = st.fixed_dictionaries({'name': st.one_of(st.text(max_size=6), st.integers(), st.none()),
-                               'mode': st.one_of(st.sampled_from(['train', 'learned', 'no_stimulus']),
-                                                 YAML_VALUE),
-                               'steps': st.one_of(st.integers(-3, 100), st.floats(), YAML_VALUE)},
-                              optional={'recorded': YAML_VALUE, 'switch_every': YAML_VALUE, 'rest': YAML_VALUE,
-                                        'direction': st.one_of(st.sampled_from([1, -1, 1.0, True, 0]),
-                                                               YAML_VALUE)})
-PROTOCOL = st.fixed_dictionaries({'phases': st.one_of(st.lists(PHASE, max_size=3), YAML_VALUE)},
-                                 optional={'name': YAML_VALUE, 'switch_every': YAML_VALUE,
-                                           'warm_start': st.one_of(YAML_VALUE, st.fixed_dictionaries(
-                                               {}, optional={'p_ignore': YAML_VALUE, 'steps': YAML_VALUE,
-                                                             'switch_every': YAML_VALUE}))})
+PHASE = st.fixed_dictionaries(
+    {
+        'name': st.one_of(st.text(max_size=6), st.integers(), st.none()),
+        'mode': st.one_of(st.sampled_from(['train', 'learned', 'no_stimulus']), YAML_VALUE),
+        'steps': st.one_of(st.integers(-3, 100), st.floats(), YAML_VALUE),
+    },
+    optional={
+        'recorded': YAML_VALUE,
+        'switch_every': YAML_VALUE,
+        'rest': YAML_VALUE,
+        'direction': st.one_of(st.sampled_from([1, -1, 1.0, True, 0]), YAML_VALUE),
+    },
+)
+PROTOCOL = st.fixed_dictionaries(
+    {'phases': st.one_of(st.lists(PHASE, max_size=3), YAML_VALUE)},
+    optional={
+        'name': YAML_VALUE,
+        'switch_every': YAML_VALUE,
+        'warm_start': st.one_of(
+            YAML_VALUE,
+            st.fixed_dictionaries(
+                {}, optional={'p_ignore': YAML_VALUE, 'steps': YAML_VALUE, 'switch_every': YAML_VALUE}
+            ),
+        ),
+    },
+)
 
 
 @given(data=st.one_of(PROTOCOL, YAML_VALUE))
 def test_parse_protocol_gives_a_protocol_or_a_protocol_file_error(data):
-    from fishrig_tools.protocol_plan import ProtocolFileError, make_plan, parse_protocol
     from fish_core.policies import POLICIES
+    from fishrig_tools.protocol_plan import ProtocolFileError, make_plan, parse_protocol
 
     try:
         protocol = parse_protocol(data, 'protocol file x.yaml')

@@ -29,20 +29,21 @@ from std_msgs.msg import Int8
 from fish_msgs.msg import AgentStep, LockstepDone, VirtualMotion
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'agent'))
-from agent_graph_helpers import ScriptedEnv, agent_params  # noqa: E402
+from agent_graph_helpers import ScriptedEnv, agent_params
 
 pytestmark = [pytest.mark.graph, pytest.mark.timeout(180)]
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-HANDSHAKE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-FAR_FUTURE = 2 ** 31 - 1          # the largest builtin_interfaces/Time sec: year 2038
-FAR_PAST = -2 ** 31
+HANDSHAKE = QoSProfile(
+    depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+FAR_FUTURE = 2**31 - 1  # the largest builtin_interfaces/Time sec: year 2038
+FAR_PAST = -(2**31)
 
 
 def stamp(t):
     sec = math.floor(t)
-    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 10 ** 9)
+    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 10**9)
 
 
 def point(x, y, t=None, sec=None):
@@ -55,8 +56,11 @@ def point(x, y, t=None, sec=None):
 
 def warnings(proc, topic, needle=''):
     """Warning lines of ``proc`` about malformed input on ``topic`` that contain ``needle``."""
-    return [line for line in proc.output.splitlines()
-            if '[WARN]' in line and f'{topic}: ' in line and needle in line]
+    return [
+        line
+        for line in proc.output.splitlines()
+        if '[WARN]' in line and f'{topic}: ' in line and needle in line
+    ]
 
 
 def wait_warned(proc, topic, needles, timeout=20.0):
@@ -96,9 +100,15 @@ def test_tracker_survives_malformed_images_and_still_tracks(processes, rclpy_nod
     w, h = 64, 54
     background = np.full((h, w, 3), 200, np.uint8)
     save_background(tmp_path / 'background.png', background)
-    proc = processes.ros2_run('fish_tracker', 'tracker_node', params={
-        'background_file': str(tmp_path / 'background.png'), 'opening_iterations': 0,
-        'diagnostics_period': 3600.0})      # one warning per kind for the whole test
+    proc = processes.ros2_run(
+        'fish_tracker',
+        'tracker_node',
+        params={
+            'background_file': str(tmp_path / 'background.png'),
+            'opening_iterations': 0,
+            'diagnostics_period': 3600.0,
+        },
+    )  # one warning per kind for the whole test
     proc.wait_for_output('tracker ready', timeout=30)
     got = []
     rclpy_node.create_subscription(PointStamped, '/school/centroid', got.append, RELIABLE)
@@ -106,20 +116,25 @@ def test_tracker_survives_malformed_images_and_still_tracks(processes, rclpy_nod
     assert spin_until(rclpy_node, lambda: pub.get_subscription_count() >= 1, 20)
 
     good = background.copy()
-    good[20:30, 40:48] = 30                                 # a dark school: centroid (43.5, 24.5) px
+    good[20:30, 40:48] = 30  # a dark school: centroid (43.5, 24.5) px
     raw = bytes(good.tobytes())
-    bad = {                                                 # the warning's words -> malformed images
+    bad = {  # the warning's words -> malformed images
         'unsupported encoding': [image(w, h, 3 * w, enc, raw) for enc in ('mono8', 'bgra8', '', '16UC3')],
-        'too short': [image(w, h, 3 * w, 'bgr8', raw[:100]),                     # size > data
-                      image(2 ** 30, 2 ** 31, 2 ** 32 - 1, 'bgr8', raw),         # 2^61 pixels claimed
-                      image(2 ** 30, 4, 2 ** 32 - 1, 'rgb8', raw)],
-        'shorter than a row': [image(2 ** 32 - 1, 2 ** 32 - 1, 3 * w, 'bgr8', raw),
-                               image(w, h, 10, 'bgr8', raw)],
-        'empty image': [image(0, 0, 0, 'bgr8', b''), image(w, 0, 3 * w, 'bgr8', raw), image(w, h, 3 * w, 'bgr8', b'')],
+        'too short': [
+            image(w, h, 3 * w, 'bgr8', raw[:100]),  # size > data
+            image(2**30, 2**31, 2**32 - 1, 'bgr8', raw),  # 2^61 pixels claimed
+            image(2**30, 4, 2**32 - 1, 'rgb8', raw),
+        ],
+        'shorter than a row': [image(2**32 - 1, 2**32 - 1, 3 * w, 'bgr8', raw), image(w, h, 10, 'bgr8', raw)],
+        'empty image': [
+            image(0, 0, 0, 'bgr8', b''),
+            image(w, 0, 3 * w, 'bgr8', raw),
+            image(w, h, 3 * w, 'bgr8', b''),
+        ],
         'but the background is': [fill_image(Image(), np.zeros((10, 12, 3), np.uint8))],
     }
     sent = 0
-    for _ in range(5):                      # best effort: send again what has not been seen yet
+    for _ in range(5):  # best effort: send again what has not been seen yet
         for needle, msgs in bad.items():
             if warnings(proc, 'camera/image_raw', needle):
                 continue
@@ -132,17 +147,20 @@ def test_tracker_survives_malformed_images_and_still_tracks(processes, rclpy_nod
         if all(warnings(proc, 'camera/image_raw', n) for n in bad):
             break
     wait_warned(proc, 'camera/image_raw', list(bad))
-    for needle in bad:                     # throttled: one line per kind although each came 3+ times
+    for needle in bad:  # throttled: one line per kind although each came 3+ times
         assert len(warnings(proc, 'camera/image_raw', needle)) == 1, proc.output
     assert len(warnings(proc, 'camera/image_raw')) < sent
 
     ok = fill_image(Image(), good)
     ok.header.stamp = Time(sec=7, nanosec=0)
-    assert spin_until(rclpy_node, lambda: (pub.publish(ok), spin(rclpy_node, 0.1),
-                                           any(m.header.stamp.sec == 7 for m in got))[-1], 20), proc.output
+    assert spin_until(
+        rclpy_node,
+        lambda: (pub.publish(ok), spin(rclpy_node, 0.1), any(m.header.stamp.sec == 7 for m in got))[-1],
+        20,
+    ), proc.output
     m = [m for m in got if m.header.stamp.sec == 7][0]
     assert (m.point.x, m.point.y) == pytest.approx((43.5 / w, 24.5 / h), abs=1e-9)
-    assert not [m for m in got if m.header.stamp.sec == 5]   # no bad frame produced a centroid
+    assert not [m for m in got if m.header.stamp.sec == 5]  # no bad frame produced a centroid
     assert_survived(proc)
 
 
@@ -154,27 +172,43 @@ def test_agent_ignores_malformed_centroids_and_keeps_stepping(processes, rclpy_n
     env.wait_connected()
     before = env.run(4.0)
     assert before, proc.output
-    t = env.t                               # the clock stands here while the bad messages arrive
-    bad_school = [point(math.nan, math.nan, t), point(math.inf, 0.4, t), point(0.5, -math.inf, t),
-                  point(1e300, 0.4, t), point(-5.0, 0.4, t), point(0.5, 7.0, t),
-                  point(0.5, 0.4, sec=FAR_FUTURE), point(0.5, 0.4, sec=FAR_PAST)]
-    bad_virtual = [point(math.inf, 0.5, t), point(0.5, math.nan, t), point(3.0, 0.5, t),
-                   point(0.5, 0.5, sec=FAR_FUTURE)]
+    t = env.t  # the clock stands here while the bad messages arrive
+    bad_school = [
+        point(math.nan, math.nan, t),
+        point(math.inf, 0.4, t),
+        point(0.5, -math.inf, t),
+        point(1e300, 0.4, t),
+        point(-5.0, 0.4, t),
+        point(0.5, 7.0, t),
+        point(0.5, 0.4, sec=FAR_FUTURE),
+        point(0.5, 0.4, sec=FAR_PAST),
+    ]
+    bad_virtual = [
+        point(math.inf, 0.5, t),
+        point(0.5, math.nan, t),
+        point(3.0, 0.5, t),
+        point(0.5, 0.5, sec=FAR_FUTURE),
+    ]
     for _ in range(3):
         for m in bad_school:
             env.pub_school.publish(m)
         for m in bad_virtual:
             env.pub_virtual.publish(m)
         spin(rclpy_node, 0.1)
-    wait_warned(proc, 'school/centroid', ['is NaN', 'is infinite', 'outside the viewport', 'ahead of the clock',
-                                          'invalid stamp'])
-    wait_warned(proc, 'virtual/centroid', ['is infinite', 'is NaN', 'outside the viewport', 'ahead of the clock'])
-    assert len(warnings(proc, 'school/centroid', 'outside the viewport')) == 1     # throttled (3 x 3 sent)
+    wait_warned(
+        proc,
+        'school/centroid',
+        ['is NaN', 'is infinite', 'outside the viewport', 'ahead of the clock', 'invalid stamp'],
+    )
+    wait_warned(
+        proc, 'virtual/centroid', ['is infinite', 'is NaN', 'outside the viewport', 'ahead of the clock']
+    )
+    assert len(warnings(proc, 'school/centroid', 'outside the viewport')) == 1  # throttled (3 x 3 sent)
 
     after = env.run(6.0)
     assert len(after) >= 5, proc.output[-3000:]
     secs = [m.header.stamp.sec for m in after]
-    assert secs == list(range(secs[0], secs[0] + len(secs))), secs       # one step per boundary, none missed
+    assert secs == list(range(secs[0], secs[0] + len(secs))), secs  # one step per boundary, none missed
     for m in after:
         ts = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
         assert m.x_real == pytest.approx(env.x_of(ts), abs=1e-9) and m.y_real == pytest.approx(0.4)
@@ -184,8 +218,13 @@ def test_agent_ignores_malformed_centroids_and_keeps_stepping(processes, rclpy_n
 
 # --- the display -------------------------------------------------------------------------------------
 def test_display_ignores_malformed_actions_steps_and_centroids(processes, rclpy_node):
-    proc = processes.ros2_run('virtual_fish_display', 'display_node', params=dict(
-        output='headless', frame_rate=10.0, use_sim_time='true', inv_tau_virtual=2.0, num_cells=10))
+    proc = processes.ros2_run(
+        'virtual_fish_display',
+        'display_node',
+        params=dict(
+            output='headless', frame_rate=10.0, use_sim_time='true', inv_tau_virtual=2.0, num_cells=10
+        ),
+    )
     proc.wait_for_output('virtual_fish_display ready', timeout=30)
     node = rclpy_node
     clock = node.create_publisher(Clock, '/clock', 10)
@@ -193,11 +232,15 @@ def test_display_ignores_malformed_actions_steps_and_centroids(processes, rclpy_
     school = node.create_publisher(PointStamped, '/school/centroid', 10)
     steps = node.create_publisher(AgentStep, '/agent/step', 10)
     virtual, images = [], []
-    node.create_subscription(PointStamped, '/virtual/centroid',
-                             lambda m: virtual.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9,
-                                                       m.point.x, m.point.y)), 100)
-    node.create_subscription(Image, '/display/image', lambda m: images.append(m.header.stamp.sec),
-                             qos_profile_sensor_data)
+    node.create_subscription(
+        PointStamped,
+        '/virtual/centroid',
+        lambda m: virtual.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, m.point.x, m.point.y)),
+        100,
+    )
+    node.create_subscription(
+        Image, '/display/image', lambda m: images.append(m.header.stamp.sec), qos_profile_sensor_data
+    )
     now = [1.0]
 
     def run(seconds):
@@ -247,22 +290,32 @@ def test_display_ignores_malformed_actions_steps_and_centroids(processes, rclpy_
     _, x, y = shown[-1]
     assert x == pytest.approx(0.75, abs=0.01) and y == pytest.approx(0.5, abs=0.01)
     assert all(math.isfinite(v[1]) and math.isfinite(v[2]) for v in virtual)
-    assert spin_until(node, lambda: len(images) > n_images, 10)       # and it still draws frames
+    assert spin_until(node, lambda: len(images) > n_images, 10)  # and it still draws frames
     assert_survived(proc)
 
 
 # --- fish_sim (paced, lockstep gate) -------------------------------------------------------------------
 def test_sim_ignores_malformed_virtual_centroids_and_future_steps(processes, rclpy_node):
-    proc = processes.ros2_run('fish_sim', 'sim_node', params=dict(
-        publish_clock=True, speedup=5.0, lockstep=True, lockstep_timeout=0.05, publish_truth=True, seed=3))
+    proc = processes.ros2_run(
+        'fish_sim',
+        'sim_node',
+        params=dict(
+            publish_clock=True, speedup=5.0, lockstep=True, lockstep_timeout=0.05, publish_truth=True, seed=3
+        ),
+    )
     proc.wait_for_output('fish_sim ready', timeout=30)
     node = rclpy_node
     truth = []
     node.create_subscription(PointStamped, '/sim/school_truth', truth.append, 100)
     virtual = node.create_publisher(PointStamped, '/virtual/centroid', 10)
     steps = node.create_publisher(AgentStep, '/agent/step', RELIABLE)
-    assert spin_until(node, lambda: len(truth) > 5 and virtual.get_subscription_count() >= 1
-                      and steps.get_subscription_count() >= 1, 30), proc.output
+    assert spin_until(
+        node,
+        lambda: (
+            len(truth) > 5 and virtual.get_subscription_count() >= 1 and steps.get_subscription_count() >= 1
+        ),
+        30,
+    ), proc.output
     for _ in range(3):
         for x, y in ((math.nan, math.nan), (math.inf, 0.5), (0.5, -math.inf), (1e300, 0.5)):
             virtual.publish(point(x, y, 1.0))
@@ -273,7 +326,7 @@ def test_sim_ignores_malformed_virtual_centroids_and_future_steps(processes, rcl
     wait_warned(proc, 'virtual/centroid', ['is NaN', 'is infinite', 'outside the viewport'])
     wait_warned(proc, 'agent/step', ['ahead of the clock'])
     n = len(truth)
-    assert spin_until(node, lambda: len(truth) > n + 20, 30), proc.output[-3000:]   # the clock runs on
+    assert spin_until(node, lambda: len(truth) > n + 20, 30), proc.output[-3000:]  # the clock runs on
     assert all(math.isfinite(m.point.x) and 0.0 <= m.point.x <= 1.0 for m in truth)
     assert_survived(proc)
 
@@ -298,7 +351,7 @@ class StrictLoop:
         self.clock_t = max(self.clock_t, m.clock.sec + m.clock.nanosec * 1e-9)
 
     def _on_step(self, m):
-        if m.header.frame_id == 'viewport':        # the agent's (this test's own garbage has none)
+        if m.header.frame_id == 'viewport':  # the agent's (this test's own garbage has none)
             self.steps[m.header.stamp.sec] = m
 
     def answer(self, t, participant='protocol'):
@@ -307,25 +360,45 @@ class StrictLoop:
         self.done.publish(m)
 
     def wait_step(self, sec, timeout=30.0):
-        assert spin_until(self.node, lambda: sec in self.steps and self.clock_t >= sec, timeout), \
+        assert spin_until(self.node, lambda: sec in self.steps and self.clock_t >= sec, timeout), (
             f'no agent/step for boundary {sec} (clock at {self.clock_t}, steps {sorted(self.steps)[-5:]})'
+        )
 
 
 def test_strict_lockstep_loop_survives_malformed_handshakes(processes, rclpy_node):
     common = {'use_sim_time': True}
-    sim = processes.ros2_run('fish_sim', 'sim_node', params=dict(
-        publish_clock=True, strict_lockstep=True, lockstep=False, lockstep_step_period=1.0, seed=0,
-        lockstep_participants='protocol', publish_truth=True))
-    display = processes.ros2_run('virtual_fish_display', 'display_node', params=dict(
-        output='none', frame_rate=10.0, inv_tau_virtual=3.0, strict_lockstep=True, **common))
-    agent = processes.ros2_run('q_agent', 'agent_node', params=agent_params(mode='learned', strict_lockstep=True))
-    for p, ready in ((sim, 'fish_sim ready'), (display, 'virtual_fish_display ready'), (agent, 'q_agent ready')):
+    sim = processes.ros2_run(
+        'fish_sim',
+        'sim_node',
+        params=dict(
+            publish_clock=True,
+            strict_lockstep=True,
+            lockstep=False,
+            lockstep_step_period=1.0,
+            seed=0,
+            lockstep_participants='protocol',
+            publish_truth=True,
+        ),
+    )
+    display = processes.ros2_run(
+        'virtual_fish_display',
+        'display_node',
+        params=dict(output='none', frame_rate=10.0, inv_tau_virtual=3.0, strict_lockstep=True, **common),
+    )
+    agent = processes.ros2_run(
+        'q_agent', 'agent_node', params=agent_params(mode='learned', strict_lockstep=True)
+    )
+    for p, ready in (
+        (sim, 'fish_sim ready'),
+        (display, 'virtual_fish_display ready'),
+        (agent, 'q_agent ready'),
+    ):
         p.wait_for_output(ready, timeout=30)
     loop = StrictLoop(rclpy_node)
     truth = []
     rclpy_node.create_subscription(PointStamped, '/sim/school_truth', truth.append, 100)
     assert spin_until(rclpy_node, lambda: loop.done.get_subscription_count() >= 2, 30)
-    loop.answer(0.0)                                          # ready
+    loop.answer(0.0)  # ready
     for b in (1, 2):
         loop.wait_step(b)
         loop.answer(b)
@@ -333,8 +406,13 @@ def test_strict_lockstep_loop_survives_malformed_handshakes(processes, rclpy_nod
     b = 3
     loop.wait_step(b)
     # the clock is held at b until this test answers: inject garbage into every handshake
-    for fields in (dict(x0=math.nan), dict(inv_tau=math.inf), dict(x_target=math.inf), dict(y0=-1e300),
-                   dict(inv_tau=-3.0)):
+    for fields in (
+        dict(x0=math.nan),
+        dict(inv_tau=math.inf),
+        dict(x_target=math.inf),
+        dict(y0=-1e300),
+        dict(inv_tau=-3.0),
+    ):
         m = VirtualMotion(visible=True, x0=0.5, y0=0.5, x_target=0.5, y_target=0.5, inv_tau=3.0)
         for k, v in fields.items():
             setattr(m, k, v)
@@ -344,18 +422,31 @@ def test_strict_lockstep_loop_survives_malformed_handshakes(processes, rclpy_nod
     future_motion.header.stamp = Time(sec=FAR_FUTURE, nanosec=0)
     loop.motion.publish(future_motion)
     loop.answer(b, 'intruder')
-    loop.answer(1e6)                                          # 'protocol' answering a boundary not published
-    for m in (AgentStep(mode='learned', direction=1, x_target=0.5, y_target=0.5),   # the future: would stall
-              AgentStep(mode='dance', direction=1), AgentStep(mode='learned', direction=1, x_target=math.nan)):
-        m.header.stamp = Time(sec=FAR_FUTURE, nanosec=0) if m.mode == 'learned' and m.x_target == 0.5 \
-            else stamp(b + 1)
+    loop.answer(1e6)  # 'protocol' answering a boundary not published
+    for m in (
+        AgentStep(mode='learned', direction=1, x_target=0.5, y_target=0.5),  # the future: would stall
+        AgentStep(mode='dance', direction=1),
+        AgentStep(mode='learned', direction=1, x_target=math.nan),
+    ):
+        m.header.stamp = (
+            Time(sec=FAR_FUTURE, nanosec=0) if m.mode == 'learned' and m.x_target == 0.5 else stamp(b + 1)
+        )
         loop.step_pub.publish(m)
     done_future = LockstepDone(participant='agent')
     done_future.header.stamp = Time(sec=FAR_FUTURE, nanosec=0)
     loop.done.publish(done_future)
     loop.school.publish(point(math.inf, 0.5, b))
-    wait_warned(sim, 'virtual/motion', ['start point x is NaN', 'inv_tau is infinite', 'outside the viewport',
-                                        'inv_tau must be > 0', 'not published yet'])
+    wait_warned(
+        sim,
+        'virtual/motion',
+        [
+            'start point x is NaN',
+            'inv_tau is infinite',
+            'outside the viewport',
+            'inv_tau must be > 0',
+            'not published yet',
+        ],
+    )
     wait_warned(sim, 'lockstep/done', ["unknown participant 'intruder'", 'not a boundary published'])
     wait_warned(display, 'agent/step', ['ahead of the clock', "unknown mode 'dance'", 'target x is NaN'])
     wait_warned(display, 'lockstep/done', ['ahead of the clock'])
@@ -366,7 +457,7 @@ def test_strict_lockstep_loop_survives_malformed_handshakes(processes, rclpy_nod
     for k in range(b, b + 6):
         loop.answer(k)
         loop.wait_step(k + 1)
-    assert sorted(loop.steps)[:b + 6] == list(range(1, b + 7))
+    assert sorted(loop.steps)[: b + 6] == list(range(1, b + 7))
     assert all(m.mode == 'learned' and math.isfinite(m.x_virtual) for k, m in loop.steps.items() if k > 1)
     assert truth and all(math.isfinite(m.point.x) and 0.0 <= m.point.x <= 1.0 for m in truth)
     for p in (sim, display, agent):
