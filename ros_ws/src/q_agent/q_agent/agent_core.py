@@ -34,6 +34,11 @@ State
     mirrored frame from its absolute x. When the chosen source has no value (start-up, after
     no_stimulus, display silent) the other one is used if available, else the viewport centre; such a
     step acts but its state is marked invalid (no Q update into or out of it).
+Malformed input
+    Observations the core cannot use are ignored and ``rejection`` says why (``fish_core.validate``):
+    infinite or far-out-of-viewport points, negative stamps, stamps more than ``FUTURE_STEPS`` step
+    periods ahead of or behind a running clock; NaN centroids are the tracker's "no school" (strict
+    lockstep: the boundary is answered as missed). The node warns about each, throttled.
 Mode / direction changes
     Requested changes (service or parameter) are applied at the start of the next step. A mode
     request starts a new phase (episode_step = 0) even if the mode is unchanged. Every
