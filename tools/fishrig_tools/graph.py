@@ -104,7 +104,7 @@ def load_config(name_or_path):
     path = config_path(name_or_path)
     try:
         data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
+    except (OSError, yaml.YAMLError, UnicodeDecodeError, RecursionError) as err:
         raise GraphError(f'cannot read graph configuration {path}: {err}') from None
     if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:
         raise GraphError(f'graph configuration {path} must be a mapping with a non-empty list `nodes`')
@@ -132,9 +132,12 @@ def load_config(name_or_path):
                           parameters=dict(params), args=[str(a) for a in args],
                           supervision=supervision(node, f'graph configuration {path}: node {name}')))
     record = data.get('record') or {}
-    if not isinstance(record, dict) or set(record) - {'args', *SUPERVISION_KEYS}:
-        raise GraphError(f'graph configuration {path}: record must be a mapping of args and '
+    if not isinstance(record, dict) or set(record) - {'args', *SUPERVISION_KEYS} \
+            or not isinstance(record.get('args') or [], list):
+        raise GraphError(f'graph configuration {path}: record must be a mapping of a list `args` and '
                          f'{", ".join(SUPERVISION_KEYS)}')
+    if not isinstance(data.get('use_sim_time', False), bool):
+        raise GraphError(f'graph configuration {path}: use_sim_time must be true or false')
     env = data.get('env') or {}
     if not isinstance(env, dict):
         raise GraphError(f'graph configuration {path}: env must be a mapping NAME: value')
