@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'tools'))
 
-from fishrig_tools import analyze, bagio, synthbag  # noqa: E402
+from fishrig_tools import analyze, bagio, synthbag
 
 
 def main():

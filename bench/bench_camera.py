@@ -18,8 +18,8 @@ the ROS clock (exposure -> publish -> received), for the file the read time, for
 
 import argparse
 import os
-import signal
 import shutil
+import signal
 import struct
 import subprocess
 import sys

@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tests' / 'foxglove'))
 
-from wsclient import FoxgloveClient  # noqa: E402
+from wsclient import FoxgloveClient
 
 
 class Watcher(threading.Thread):
@@ -53,7 +53,7 @@ class Watcher(threading.Thread):
                     self.counts[t] = self.counts.get(t, 0) + len(v)
                     v.clear()
             client.close()
-        except Exception as err:   # noqa: BLE001 - reported
+        except Exception as err:   # reported
             self.error = err
 
 

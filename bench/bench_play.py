@@ -29,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tools'))
 
-from fishrig_tools import bagio, playsched, synthbag  # noqa: E402
+from fishrig_tools import bagio, playsched, synthbag
 
 LARGE_IMAGES = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')}
 
@@ -60,7 +60,7 @@ class Receiver:
     def _spin(self):
         try:
             self.executor.spin()
-        except Exception:   # noqa: BLE001 - shutdown
+        except Exception:   # shutdown
             pass
 
     def _stamped(self, topic, msg):
@@ -104,10 +104,10 @@ def play(bag, rate, tmp, env=None, extra=()):
 
 def graph_part(args, tmp):
     from geometry_msgs.msg import PointStamped
+    from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float32, Int8
 
     from fish_msgs.msg import AgentStep
-    from rosgraph_msgs.msg import Clock
     n = int(args.minutes * 60)
     rng = np.random.default_rng(0)
     d = synthbag.alternating_direction(n, 60)

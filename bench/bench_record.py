@@ -21,7 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tools'))
 
-from fishrig_tools import bagio  # noqa: E402
+from fishrig_tools import bagio
 
 
 def main():

@@ -25,12 +25,12 @@ sys.path.insert(0, str(ROOT / 'tools'))
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randrange(101, 200)))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
-import rclpy  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 
-from fish_msgs.msg import AgentStep  # noqa: E402
-from fishrig_tools.graph import start_graph  # noqa: E402
+from fish_msgs.msg import AgentStep
+from fishrig_tools.graph import start_graph
 
 
 class Counter:

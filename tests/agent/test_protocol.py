@@ -109,6 +109,7 @@ def test_a_user_written_protocol_file_under_a_namespace(tmp_path):
 def _kill(run_dir, executable):
     """SIGKILL to the node process(es) of this run (found by the run folder in their environment)."""
     import signal
+
     from fishrig_tools.protocol import leftover_processes
     killed = 0
     for pid in leftover_processes(run_dir):

@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+
 from fishrig_tools import soak
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -6,9 +6,8 @@ import json
 import subprocess
 import sys
 
-import pytest
-
 import golden
+import pytest
 
 pytestmark = [pytest.mark.graph, pytest.mark.timeout(600)]
 

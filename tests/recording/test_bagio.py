@@ -10,7 +10,7 @@ import pytest
 from fishrig_tools import bagio, synthbag
 
 sys.path.insert(0, str(Path(__file__).parent))
-from testpub import expected_agent_step  # noqa: E402
+from testpub import expected_agent_step
 
 STEP = 'fish_msgs/msg/AgentStep'
 

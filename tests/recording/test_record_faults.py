@@ -14,8 +14,8 @@ from graph_helpers import wait_recorded
 from fishrig_tools import bagio
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_bagio import as_dict, assert_same  # noqa: E402
-from testpub import expected_agent_step  # noqa: E402
+from test_bagio import as_dict, assert_same
+from testpub import expected_agent_step
 
 ROOT = Path(__file__).resolve().parents[2]
 PUB = [sys.executable, str(Path(__file__).parent / 'testpub.py')]

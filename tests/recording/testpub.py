@@ -104,7 +104,7 @@ def main():
             while sent < due and (args.forever or sent < args.count):
                 try:
                     pub.publish(make(sent))
-                except Exception:   # noqa: BLE001 - context shut down by SIGINT/SIGTERM mid-loop
+                except Exception:   # context shut down by SIGINT/SIGTERM mid-loop
                     if rclpy.ok():
                         raise
                     raise KeyboardInterrupt from None

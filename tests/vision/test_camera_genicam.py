@@ -4,8 +4,19 @@ the camera -> ROS clock fit and the grab loop."""
 import numpy as np
 import pytest
 
-from fish_camera.genicam import (NO_FRAME, ClockMapper, Grab, GrabLoop, ParameterError, camera_settings,
-                                 fmt_info, parse_camera_uri, parse_features, raw_array, to_bgr)
+from fish_camera.genicam import (
+    NO_FRAME,
+    ClockMapper,
+    Grab,
+    GrabLoop,
+    ParameterError,
+    camera_settings,
+    fmt_info,
+    parse_camera_uri,
+    parse_features,
+    raw_array,
+    to_bgr,
+)
 from fish_camera.sources import Reopener, SourceError
 
 

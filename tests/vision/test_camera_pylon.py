@@ -43,7 +43,7 @@ def test_pylon_source_survives_removal_and_counts_failed_buffers(pylon_emulation
         assert counters['incomplete'] == 3 and counters['stream.Failed_Buffer_Count'] == 3
         try:
             cam.cam.FirePnPCallback.Execute()                 # "the camera has been physically removed"
-        except Exception:  # noqa: BLE001 - pylon raises the removal out of the command as well
+        except Exception:  # pylon raises the removal out of the command as well
             pass
         n = len(published)
         for _ in range(200):

@@ -27,7 +27,13 @@ from pathlib import Path
 
 from fish_core import topics
 from fish_core.interfaces import (  # noqa: F401 - the type store and QoS helpers, re-exported for the tools
-    ensure_type, interface_dir, msgdef_and_hash, project_typestore, types_from_package, typestore_for_connections)
+    ensure_type,
+    interface_dir,
+    msgdef_and_hash,
+    project_typestore,
+    types_from_package,
+    typestore_for_connections,
+)
 from fish_core.qos import adapt_qos, qos_dicts, rosbags_qos  # noqa: F401
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -216,7 +222,7 @@ class BagContents:
         for stamp, raw in self.messages.get(topic, []):
             try:
                 out.append((stamp, self.store.deserialize_cdr(raw, msgtype)))
-            except Exception:   # noqa: BLE001 - a cut message at the very end of a salvaged bag
+            except Exception:   # a cut message at the very end of a salvaged bag
                 self.note = (self.note + '; ' if self.note else '') + f'undecodable message on {topic}'
                 break
         return out
@@ -412,7 +418,7 @@ def _read_complete(path, wanted):
     try:
         reader = Reader(path)
         reader.open()
-    except Exception as err:   # noqa: BLE001
+    except Exception as err:
         raise RuntimeError(str(err)) from err
     try:
         conns = [ConnInfo(c.topic, c.msgtype, c.msgdef.data, c.msgdef.format, c.digest, c.msgcount,
@@ -478,7 +484,7 @@ def _scan_mcap(file, wanted):
                 if op == 0x06:
                     try:
                         records = _chunk_records(buf, start, end)
-                    except Exception:   # noqa: BLE001 - a damaged chunk ends the readable part
+                    except Exception:   # a damaged chunk ends the readable part
                         break
                     _mcap_records(records, 0, len(records), schemas, channels, out, wanted)
                 elif op in (0x03, 0x04, 0x05):
@@ -630,7 +636,7 @@ class BagStream:
                 self.info = self._complete_info()
             except BagError:
                 raise
-            except Exception:   # noqa: BLE001 - cut or damaged: salvage below
+            except Exception:   # cut or damaged: salvage below
                 self.info = None
         if self.info is None:
             self._salvage()

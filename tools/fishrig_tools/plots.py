@@ -8,11 +8,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Patch
 
-from . import stats  # noqa: E402
+from . import stats
 
 RIGHT_BG, LEFT_BG = '#cfe2f3', '#fce5cd'
 REAL, VIRTUAL, BAR, MEAN_BAR = '#1f1f1f', '#c0392b', '#7f9fbf', '#ff8c00'

@@ -95,7 +95,7 @@ class RecorderNode(Node):
         is lost. Without sim time, a clock at 0 cannot happen; wall time is the safe fallback."""
         try:
             ns = self.get_clock().now().nanoseconds
-        except Exception:   # noqa: BLE001 - clock unusable after shutdown
+        except Exception:   # clock unusable after shutdown
             ns = 0
         if ns <= 0:
             if self.args.use_sim_time and len(self.held) < self.MAX_HELD:
@@ -226,7 +226,7 @@ class RecorderNode(Node):
             return
         try:
             names = list(future.result().result.names)
-        except Exception as err:   # noqa: BLE001
+        except Exception as err:
             self.params[fqn] = {'_unavailable': str(err)}
             self._drop(fqn)
             return
@@ -241,7 +241,7 @@ class RecorderNode(Node):
         try:
             values = future.result().values
             self.params[fqn] = {n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values)}
-        except Exception as err:   # noqa: BLE001
+        except Exception as err:
             self.params[fqn] = {'_unavailable': str(err)}
         self._drop(fqn)
         self.param_dirty = True

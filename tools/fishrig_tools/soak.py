@@ -145,13 +145,14 @@ class SoakNode:
 
     def __init__(self, namespace='', image=False):
         import rclpy
-        from fish_core import topics
-        from fish_msgs.msg import AgentStep
-        from fish_msgs.srv import SetMode
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
         from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from rosgraph_msgs.msg import Clock
+
+        from fish_core import topics
+        from fish_msgs.msg import AgentStep
+        from fish_msgs.srv import SetMode
 
         self.rclpy = rclpy
         rclpy.init(args=['fishrig_soak'])

@@ -70,7 +70,7 @@ def resolve(ident):
 def missing_message(ident, why):
     try:
         found = list_cameras()
-    except Exception as err:  # noqa: BLE001 - the listing is a hint; never hide the real error
+    except Exception as err:  # the listing is a hint; never hide the real error
         found = [f'(listing failed: {err})']
     there = ('cameras found: ' + '; '.join(found)) if found else \
         'no GenICam camera found (GigE: camera and host NIC on one subnet, MTU; USB3: udev rules, cable)'

@@ -383,12 +383,12 @@ class GrabLoop:
         while not self._stop.is_set():
             try:
                 self.step()
-            except Exception as err:  # noqa: BLE001 - one bad frame must not end the thread
+            except Exception as err:  # one bad frame must not end the thread
                 if self._stop.is_set():
                     return
                 try:
                     self.log('error', f'grab failed: {type(err).__name__}: {err}')
-                except Exception:  # noqa: BLE001 - logging gone (shutdown): stop quietly
+                except Exception:  # logging gone (shutdown): stop quietly
                     return
                 self._stop.wait(self.idle)
 
@@ -402,7 +402,7 @@ class GrabLoop:
         if cam is not None and hasattr(cam, 'readback'):
             try:
                 out.update(cam.readback())
-            except Exception:  # noqa: BLE001 - a camera going away mid-read: counters only
+            except Exception:  # a camera going away mid-read: counters only
                 pass
         out.update(published=self.published, reopened=self.reopener.reopened,
                    connected=cam is not None)

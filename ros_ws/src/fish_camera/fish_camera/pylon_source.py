@@ -33,7 +33,7 @@ def _describe_device(d):
     try:
         if d.IsIpAddressAvailable():
             ip = f', {d.GetIpAddress()}'
-    except Exception:  # noqa: BLE001 - not every transport layer has addresses
+    except Exception:  # not every transport layer has addresses
         pass
     user = f' "{d.GetUserDefinedName()}"' if d.GetUserDefinedName() else ''
     return f'{d.GetModelName()} serial {d.GetSerialNumber()}{user} ({d.GetDeviceClass()}{ip})'
@@ -49,7 +49,7 @@ def _matches(d, ident):
     try:
         if d.IsIpAddressAvailable():
             names.append(d.GetIpAddress())
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
     return ident in [n for n in names if n]
 
@@ -332,5 +332,5 @@ class PylonSource:
         for step in (cam.StopGrabbing, cam.Close, cam.DestroyDevice):
             try:
                 step()
-            except Exception:  # noqa: BLE001 - a removed camera throws on every call
+            except Exception:  # a removed camera throws on every call
                 pass

@@ -304,7 +304,7 @@ class Prefetcher:
                 item = self.source.read()
             except EndOfSource as end:
                 item = end
-            except Exception as err:   # noqa: BLE001 - handed to the reader
+            except Exception as err:   # handed to the reader
                 item = EndOfSource(f'reading the source failed: {err}')
             while not self._stop.is_set():
                 try:

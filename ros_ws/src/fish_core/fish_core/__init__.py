@@ -7,14 +7,38 @@ overview. ``fish_core.fast`` (numba) and ``fish_core.gym_env`` (gymnasium) are i
 not here.
 """
 
-from .cells import (absolute_action, cell_centre_x, cell_of, heading_of, mirrored_action, reward,
-                    target_cell, target_point)
+from .cells import (
+    absolute_action,
+    cell_centre_x,
+    cell_of,
+    heading_of,
+    mirrored_action,
+    reward,
+    target_cell,
+    target_point,
+)
 from .lag import lag_factor, lag_step
 from .learner import QLearner, QTableError, load_q, save_q
-from .params import (EVAL_STEPS, STATE_VARIANTS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams,
-                     VirtualParams, step_period)
-from .policies import (POLICIES, action_index, choose_action_index, displacement, heuristic_action,
-                       learned_action, random_action, stay_at_edge_action)
+from .params import (
+    EVAL_STEPS,
+    STATE_VARIANTS,
+    STEP_PERIOD,
+    AgentParams,
+    ParameterError,
+    SchoolParams,
+    VirtualParams,
+    step_period,
+)
+from .policies import (
+    POLICIES,
+    action_index,
+    choose_action_index,
+    displacement,
+    heuristic_action,
+    learned_action,
+    random_action,
+    stay_at_edge_action,
+)
 from .school import SchoolModel
 from .virtual import VirtualFish
 

@@ -29,8 +29,15 @@ import numpy as np
 import numpy.typing as npt
 
 from .lag import lag_factor
-from .params import (EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams, VirtualParams,
-                     check_int)
+from .params import (
+    EVAL_STEPS,
+    STEP_PERIOD,
+    AgentParams,
+    ParameterError,
+    SchoolParams,
+    VirtualParams,
+    check_int,
+)
 from .policies import HEURISTIC_LEAD, check_policy
 
 MODE = {'train': 0, 'learned': 1, 'heuristic': 2, 'stay_at_edge': 3, 'no_stimulus': 4, 'random': 5}

@@ -71,7 +71,7 @@ def ensure_type(store: Any, msgtype: str) -> bool:
         try:
             store.generate_msgdef(msgtype, ros_version=2)
             return True
-        except Exception as err:   # noqa: BLE001 - rosbags raises KeyError/TypesysError for unknown types
+        except Exception as err:   # rosbags raises KeyError/TypesysError for unknown types
             missing = _missing_type_name(err, store, msgtype)
             if missing is None:
                 return False
@@ -82,7 +82,7 @@ def ensure_type(store: Any, msgtype: str) -> bool:
                 return False
             try:
                 store.register(get_types_from_msg(path.read_text(), missing))
-            except Exception:   # noqa: BLE001
+            except Exception:
                 return False
     return False
 
@@ -121,12 +121,12 @@ def typestore_for_connections(connections: Any) -> Any:
                         typs.update(get_types_from_idl(part.split('\n', 1)[1]))
                 else:
                     typs.update(get_types_from_idl(data))
-        except Exception:   # noqa: BLE001 - a broken definition: use the project's one instead
+        except Exception:   # a broken definition: use the project's one instead
             continue
     store = get_typestore(Stores.EMPTY)
     try:
         store.register(typs)
-    except Exception:   # noqa: BLE001
+    except Exception:
         store = get_typestore(Stores.EMPTY)
     base = project_typestore()
     store.register({k: v for k, v in base.fielddefs.items() if k not in store.fielddefs})

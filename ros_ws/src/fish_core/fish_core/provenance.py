@@ -12,7 +12,6 @@ from typing import Any
 from .paths import project_root
 
 
-
 def _git(root: Path, *args: str) -> str:
     try:
         return subprocess.run(['git', '-C', str(root), *args], capture_output=True, text=True,

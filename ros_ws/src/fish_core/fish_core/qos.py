@@ -56,7 +56,7 @@ def qos_dicts(offered: Any) -> list[dict]:
         from rosbags.rosbag2.metadata import parse_qos
         try:
             offered = parse_qos(offered)
-        except Exception:   # noqa: BLE001 - unreadable profile: treated as unknown
+        except Exception:   # unreadable profile: treated as unknown
             return []
 
     def name(value):

@@ -16,10 +16,16 @@ from typing import Any
 
 import numpy as np
 
-
 from .learner import QTableError, load_q, save_q
-from .params import (EVAL_STEPS, STATE_VARIANTS, AgentParams, ParameterError, SchoolParams, VirtualParams,
-                     check_int)
+from .params import (
+    EVAL_STEPS,
+    STATE_VARIANTS,
+    AgentParams,
+    ParameterError,
+    SchoolParams,
+    VirtualParams,
+    check_int,
+)
 
 GRID_P = (0.0, 0.3, 0.6, 0.9)
 GRID_N = tuple(10 ** k for k in range(2, 8))
