@@ -56,7 +56,8 @@ def main():
         gen = time.perf_counter() - t0
         info = bagio.read_bag(full, topics=[])
         size = sum(f.stat().st_size for f in full.iterdir()) / 1e6
-        print(f'generated {args.minutes:g} min bag: {info.message_count} messages, {size:.1f} MB in {gen:.1f} s')
+        print(f'generated {args.minutes:g} min bag: {info.message_count} messages, {size:.1f} MB '
+              f'in {gen:.1f} s')
 
         t0 = time.perf_counter()
         every = bagio.read_bag(full)

@@ -10,7 +10,8 @@ which lose best-effort samples). The node's own log shows what it published.
 The whole run is in a loopback-only network namespace (tests/netns.py; needs root), so camera
 discovery stays on this machine. Backends (large-image transport): `file` = the 1280x1080 MJPG file
 at --file-fps; `aravis` = arv-fake-gv-camera-0.8 at its full sensor, 2048x2048 Mono8, --aravis-fps,
-GigE packets of 8 KB (loopback MTU 64 KB); `pylon` = Basler's emulation at its 1024x1040 Mono8, --pylon-fps. Latency =
+GigE packets of 8 KB (loopback MTU 64 KB); `pylon` = Basler's emulation at its 1024x1040 Mono8, \
+--pylon-fps. Latency =
 this subscriber's receive time - header.stamp: for aravis the camera's exposure timestamp mapped onto
 the ROS clock (exposure -> publish -> received), for the file the read time, for the pylon emulation
 (no camera timestamps) the node's receive time. Last lines: the figures and the ratios to the file.
@@ -170,14 +171,15 @@ def run():
     lines = []
     for transport in args.transports:
         if transport == 'large':
-            os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')
+            os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = \
+                str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')
         else:
             os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
         for fps in args.rates:
             n, rate = measure(video, fps, args.seconds)
-            lines.append(f'camera node, 1280x1080 MJPG file, asked {fps:g} fps, {transport} DDS transport: received '
-                         f'{rate:.1f} frames/s ({n} frames in {args.seconds:g} s; target >= 60; ratio to asked '
-                         f'{rate / fps:.2f})')
+            lines.append(f'camera node, 1280x1080 MJPG file, asked {fps:g} fps, {transport} DDS transport: '
+                         f'received {rate:.1f} frames/s ({n} frames in {args.seconds:g} s; target >= 60; '
+                         f'ratio to asked {rate / fps:.2f})')
     if args.backends:
         results = backends(args, video)
         base = results.get('file')

@@ -64,7 +64,8 @@ def protocol(out, args):
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.monotonic() - t0
     if proc.returncode != 0:
-        raise SystemExit(f'tools/protocol failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}')
+        raise SystemExit(f'tools/protocol failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n'
+                         f'{proc.stderr[-2000:]}')
     meta = json.loads((Path(out) / 'protocol.json').read_text())
     steps = sum(p['steps'] for p in meta['phases'])
     phase_wall = sum(p['wall_s'] for p in meta['phases'])
@@ -74,8 +75,9 @@ def protocol(out, args):
 
 def with_foxglove(out, args):
     counts = {}
-    foxglove = subprocess.Popen(['ros2', 'run', 'fish_foxglove', 'foxglove_node', '--ros-args', '-p', 'port:=0',
-                                 '-p', 'use_sim_time:=true'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    foxglove = subprocess.Popen(['ros2', 'run', 'fish_foxglove', 'foxglove_node', '--ros-args',
+                                 '-p', 'port:=0', '-p', 'use_sim_time:=true'],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 text=True, start_new_session=True)
     try:
         url = None

@@ -100,7 +100,8 @@ def throughput(args, log_dir):
         graph = start_graph('sim', {
             'fish_sim': {'speedup': speedup, 'seed': 1, 'publish_clock': True},
             'virtual_fish_display': {'use_sim_time': True},
-            'q_agent': {'use_sim_time': True, 'mode': 'train', 'train_steps': 100000, 'seed': 1, 'log_every': 0},
+            'q_agent': {'use_sim_time': True, 'mode': 'train', 'train_steps': 100000, 'seed': 1,
+                        'log_every': 0},
         }, log_dir / f'throughput_{speedup:g}')
         rclpy.init()
         node = rclpy.create_node('bench_throughput')
@@ -189,8 +190,8 @@ def latency(args, log_dir):
             agent.send(signal.SIGKILL)
             agent.wait(5)
     p50, p99 = pct(lat, 0.5), pct(lat, 0.99)
-    print(f'latency: {len(lat)} steps at real time: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {max(lat):.2f} ms',
-          flush=True)
+    print(f'latency: {len(lat)} steps at real time: p50 {p50:.2f} ms, p99 {p99:.2f} ms, '
+          f'max {max(lat):.2f} ms', flush=True)
     return p50, p99, len(lat)
 
 
@@ -235,8 +236,8 @@ def graph_vs_offline(args, log_dir):
     wall = time.monotonic() - t0
     q_graph, meta = load_q(ck, agent.q_shape)
     done = meta.get('train_steps_done')
-    print(f'graph training: {done} train steps (asked {N}), {meta.get("updates")} Q updates, in {wall:.1f} s wall',
-          flush=True)
+    print(f'graph training: {done} train steps (asked {N}), {meta.get("updates")} Q updates, '
+          f'in {wall:.1f} s wall', flush=True)
 
     def score(q, seeds):
         return float(np.mean([evaluate('learned', 9000, agent, school, virtual, np.random.default_rng(s),
@@ -279,17 +280,19 @@ def main(argv=None):
         best = max(v[0] for v in res.values())
         healthy = max([v[0] for v in res.values() if v[1] <= 0.01] or [float('nan')])
         lines.append(f'FIGURE throughput_steps_per_wall_s {best:.1f} (healthy, <= 1% boundaries missed: '
-                     f'{healthy:.1f}; speedups ' + ', '.join(f'{k:g}x: {v[0]:.1f} steps/s {v[1] * 100:.1f}% missed'
-                                                           for k, v in res.items())
+                     f'{healthy:.1f}; speedups '
+                     + ', '.join(f'{k:g}x: {v[0]:.1f} steps/s {v[1] * 100:.1f}% missed'
+                                 for k, v in res.items())
                      + f'; target >= 50; ratio to target {best / 50:.2f})')
     if 'latency' not in args.skip:
         p50, p99, n = latency(args, log_dir)
-        lines.append(f'FIGURE latency_centroid_to_action_ms p50 {p50:.2f} p99 {p99:.2f} (n = {n}; target p99 < 10; '
-                     f'ratio p99/target {p99 / 10:.2f})')
+        lines.append(f'FIGURE latency_centroid_to_action_ms p50 {p50:.2f} p99 {p99:.2f} '
+                     f'(n = {n}; target p99 < 10; ratio p99/target {p99 / 10:.2f})')
     if 'training' not in args.skip:
         r_graph, mean_off, sd_off, diff, z, r_hat, done, rank = graph_vs_offline(args, log_dir)
         lines.append(f'FIGURE policy_quality N={args.train_steps} p=0.6: R_graph {r_graph:.4f}  '
-                     f'R_offline {mean_off:.4f} +- {sd_off:.4f} (sd, {args.offline_seeds} seeds)  difference {diff:+.4f} '
+                     f'R_offline {mean_off:.4f} +- {sd_off:.4f} (sd, {args.offline_seeds} seeds)  '
+                     f'difference {diff:+.4f} '
                      f'({z:+.2f} sd, percentile {rank * 100:.0f})  '
                      f'R_hat(heuristic) {r_hat:.4f}  ratios R/R_hat graph {r_graph / r_hat:.3f} '
                      f'offline {mean_off / r_hat:.3f}')

@@ -128,8 +128,10 @@ def graph_part(args, tmp):
         x, d, mode='learned', centroid_hz=10, virtual_hz=20, x_virtual=np.clip(x + 0.1 * d, 0, 1))))
     info = bagio.BagStream(bag).info
     print(f'graph bag: {args.minutes:g} min, {info.message_count} messages '
-          f'({(info.end_ns - info.start_ns) * 1e-9:.0f} bag s), written in {time.perf_counter() - t0:.1f} s', flush=True)
-    rec = Receiver({'/school/centroid': PointStamped, '/virtual/centroid': PointStamped, '/agent/step': AgentStep},
+          f'({(info.end_ns - info.start_ns) * 1e-9:.0f} bag s), written in {time.perf_counter() - t0:.1f} s',
+          flush=True)
+    rec = Receiver({'/school/centroid': PointStamped, '/virtual/centroid': PointStamped,
+                    '/agent/step': AgentStep},
                    {'/agent/action': Int8, '/agent/reward': Float32, '/clock': Clock})
     try:
         t1 = time.perf_counter()
@@ -140,12 +142,14 @@ def graph_part(args, tmp):
         rec.close()
     fig = rec.figures(args.rate)
     received = sum(rec.counts.values())
-    print(f'graph: played {summary["messages"]} messages in {summary["wall_s"]:.1f} s wall ({wall:.1f} s with '
-          f'start-up), player: achieved {summary["achieved_rate"]:.3f}x, lateness p50 {summary["error_p50_ms"]:.2f} '
-          f'ms p99 {summary["error_p99_ms"]:.2f} ms max {summary["error_max_ms"]:.1f} ms', flush=True)
+    print(f'graph: played {summary["messages"]} messages in {summary["wall_s"]:.1f} s wall ({wall:.1f} s '
+          f'with start-up), player: achieved {summary["achieved_rate"]:.3f}x, lateness p50 '
+          f'{summary["error_p50_ms"]:.2f} ms p99 {summary["error_p99_ms"]:.2f} ms '
+          f'max {summary["error_max_ms"]:.1f} ms', flush=True)
     print(f'graph: received {received}/{summary["messages"]} messages; receiver: achieved '
-          f'{fig["achieved_rate"]:.3f}x, timing error p50 {fig["error_p50_ms"]:.2f} ms p99 {fig["error_p99_ms"]:.2f} '
-          f'ms max {fig["error_max_ms"]:.1f} ms ({fig["received_stamped"]} header-stamped messages)', flush=True)
+          f'{fig["achieved_rate"]:.3f}x, timing error p50 {fig["error_p50_ms"]:.2f} ms '
+          f'p99 {fig["error_p99_ms"]:.2f} ms max {fig["error_max_ms"]:.1f} ms '
+          f'({fig["received_stamped"]} header-stamped messages)', flush=True)
     return {'requested': args.rate, 'player': summary['achieved_rate'], 'receiver': fig['achieved_rate'],
             'p50': fig['error_p50_ms'], 'p99': fig['error_p99_ms'], 'lost': summary['messages'] - received}
 
@@ -186,9 +190,10 @@ def image_part(args, tmp):
     print(f'image: played {summary["messages"]} frames in {summary["wall_s"]:.1f} s, player achieved '
           f'{summary["achieved_rate"]:.3f}x, lateness p50 {summary["error_p50_ms"]:.2f} ms p99 '
           f'{summary["error_p99_ms"]:.2f} ms', flush=True)
-    print(f'image: received {got}/{n} frames, {fps:.2f} frames/s, timing error p50 {fig["error_p50_ms"]:.2f} ms '
-          f'p99 {fig["error_p99_ms"]:.2f} ms', flush=True)
-    return {'hz': hz, 'fps': fps, 'received': got, 'n': n, 'p50': fig['error_p50_ms'], 'p99': fig['error_p99_ms']}
+    print(f'image: received {got}/{n} frames, {fps:.2f} frames/s, timing error p50 '
+          f'{fig["error_p50_ms"]:.2f} ms p99 {fig["error_p99_ms"]:.2f} ms', flush=True)
+    return {'hz': hz, 'fps': fps, 'received': got, 'n': n, 'p50': fig['error_p50_ms'],
+            'p99': fig['error_p99_ms']}
 
 
 def main():
@@ -204,13 +209,15 @@ def main():
         im = image_part(args, tmp) if args.part in ('image', 'all') else None
     print('---')
     if g:
-        print(f'graph {args.minutes:g} min at --rate {g["requested"]:g}: achieved {g["receiver"]:.3f}x at the '
-              f'receiver ({g["player"]:.3f}x player side) = {g["receiver"] / g["requested"]:.4f} of the requested '
-              f'factor (baseline); timing error p50 {g["p50"]:.2f} ms, p99 {g["p99"]:.2f} ms; lost {g["lost"]}')
+        print(f'graph {args.minutes:g} min at --rate {g["requested"]:g}: achieved {g["receiver"]:.3f}x '
+              f'at the receiver ({g["player"]:.3f}x player side) = {g["receiver"] / g["requested"]:.4f} '
+              f'of the requested factor (baseline); timing error p50 {g["p50"]:.2f} ms, '
+              f'p99 {g["p99"]:.2f} ms; lost {g["lost"]}')
     if im:
-        print(f'image 1280x1080 at {im["hz"]:g} Hz: {im["fps"]:.2f} frames/s received = {im["fps"] / im["hz"]:.3f} '
-              f'of the recorded frame rate (baseline); {im["received"]}/{im["n"]} frames; timing error p50 '
-              f'{im["p50"]:.2f} ms, p99 {im["p99"]:.2f} ms')
+        print(f'image 1280x1080 at {im["hz"]:g} Hz: {im["fps"]:.2f} frames/s received = '
+              f'{im["fps"] / im["hz"]:.3f} of the recorded frame rate (baseline); '
+              f'{im["received"]}/{im["n"]} frames; timing error p50 {im["p50"]:.2f} ms, '
+              f'p99 {im["p99"]:.2f} ms')
 
 
 if __name__ == '__main__':

@@ -36,12 +36,13 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / 'bench'
         rec = subprocess.Popen([str(ROOT / 'tools' / 'record'), '--out', str(bag), '--topics', '/bench',
-                                '--storage', args.storage, '--status-period', '0', '--discovery-period', '0.5'],
+                                '--storage', args.storage, '--status-period', '0',
+                                '--discovery-period', '0.5'],
                                env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         cpu0 = os.times()
-        pub = subprocess.run([sys.executable, str(ROOT / 'tests' / 'recording' / 'testpub.py'), '--topic', '/bench',
-                              '--type', 'int32', '--count', str(count), '--rate', str(args.rate),
-                              '--wait-subscribers', '1', '--linger', '2'],
+        pub = subprocess.run([sys.executable, str(ROOT / 'tests' / 'recording' / 'testpub.py'),
+                              '--topic', '/bench', '--type', 'int32', '--count', str(count),
+                              '--rate', str(args.rate), '--wait-subscribers', '1', '--linger', '2'],
                              env=env, capture_output=True, text=True, timeout=args.seconds * 5 + 60)
         line = next((ln for ln in pub.stdout.splitlines() if ln.startswith('published')), '')
         published = int(line.split()[1]) if line else 0
@@ -51,16 +52,19 @@ def main():
         cpu1 = os.times()
         got = bagio.read_bag(bag, topics=['/bench'])
         store = got.store
-        seq = [store.deserialize_cdr(raw, 'std_msgs/msg/Int32').data for _, raw in got.messages.get('/bench', [])]
+        seq = [store.deserialize_cdr(raw, 'std_msgs/msg/Int32').data
+               for _, raw in got.messages.get('/bench', [])]
     recorded = len(seq)
     unique = len(set(seq))
     print(out.strip().splitlines()[-3] if out.strip() else 'recorder printed nothing')
     rate = published / pub_elapsed if pub_elapsed else float('nan')
     child_cpu = (cpu1.children_user + cpu1.children_system) - (cpu0.children_user + cpu0.children_system)
-    print(f'publisher_rate_msgs_per_s {rate:.0f}  (baseline: what the publisher achieved; asked {args.rate:g})')
+    print(f'publisher_rate_msgs_per_s {rate:.0f}  '
+          f'(baseline: what the publisher achieved; asked {args.rate:g})')
     print(f'published {published}  recorded {recorded}  unique {unique}  in_order {seq == sorted(seq)}')
     print(f'child_cpu_s {child_cpu:.1f}  (recorder + publisher, {args.seconds:g} s run)')
-    print(f'loss {published - unique}  ratio_recorded_to_published {unique / published if published else 0:.4f}')
+    print(f'loss {published - unique}  '
+          f'ratio_recorded_to_published {unique / published if published else 0:.4f}')
     return 0 if published and unique == published else 1
 
 

@@ -24,8 +24,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ROLES = {'sim_node': 'fish_sim', 'display_node': 'display', 'agent_node': 'q_agent', 'tracker_node': 'tracker',
-         'fishrig_tools.protocol': 'protocol'}
+ROLES = {'sim_node': 'fish_sim', 'display_node': 'display', 'agent_node': 'q_agent',
+         'tracker_node': 'tracker', 'fishrig_tools.protocol': 'protocol'}
 TICK = os.sysconf('SC_CLK_TCK')
 
 
@@ -65,8 +65,9 @@ def run_protocol(out, *args):
     sampler = CpuSampler()
     sampler.start()
     t0 = time.monotonic()
-    proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--no-progress', '--no-analysis',
-                           '--cache-dir', str(ROOT / 'runs' / 'cache'), *args], capture_output=True, text=True)
+    proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--no-progress',
+                           '--no-analysis', '--cache-dir', str(ROOT / 'runs' / 'cache'), *args],
+                          capture_output=True, text=True)
     wall = time.monotonic() - t0
     sampler.stop_flag.set()
     sampler.join()
@@ -102,7 +103,8 @@ def main(argv=None):
     busy = strict['cpu']
     total = sum(busy.values())
     print('strict sim CPU (s) by process: ' + ', '.join(
-        f'{role} {sec:.1f} ({sec / strict["wall"] * 100:.0f}% of a core)' for role, sec in sorted(busy.items()))
+        f'{role} {sec:.1f} ({sec / strict["wall"] * 100:.0f}% of a core)'
+        for role, sec in sorted(busy.items()))
         + f'; all {total:.1f} s in {strict["wall"]:.1f} s wall on {os.cpu_count()} cores')
     print(f'strict: {strict["rate"]:.1f} steps per wall second (paper protocol {strict["wall"]:.1f} s wall)')
     print(f'paced 25x: {paced["rate"]:.1f} steps per wall second')

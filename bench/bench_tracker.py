@@ -105,8 +105,9 @@ def main():
                         f'{1e3 * t_sim_svm:.0f} ms/frame = {t_sim_svm / t_lut_frame:.0f}x the LUT')
         else:
             sim_note = ''
-        lines.append(f'{size[0]}x{size[1]}: LUT pipeline {1e3 * t_lut_frame:.2f} ms/frame = {1 / t_lut_frame:.0f} '
-                     f'frames/s (target >= 200 at 1280x1080); per-pixel SVM {1e3 * t_svm_frame:.1f} ms/frame; '
+        lines.append(f'{size[0]}x{size[1]}: LUT pipeline {1e3 * t_lut_frame:.2f} ms/frame = '
+                     f'{1 / t_lut_frame:.0f} frames/s (target >= 200 at 1280x1080); '
+                     f'per-pixel SVM {1e3 * t_svm_frame:.1f} ms/frame; '
                      f'ratio {t_svm_frame / t_lut_frame:.0f}x; ~{fg_mean:.0f} foreground px/frame; '
                      f'identical centroids: {same}{sim_note}')
     if not args.no_footage:

@@ -67,14 +67,16 @@ def main(argv=None):
             load = open('/proc/loadavg').read().split()[0] if Path('/proc/loadavg').exists() else '?'
 
     print(f'fast trainer (heading state): {head_cpu / 1e6:.1f} M steps/s (cpu)')
-    print(f'fast trainer: {fast_cpu / 1e6:.1f} M learning steps/s on one core (cpu time; wall {fast_wall / 1e6:.1f} M/s)'
+    print(f'fast trainer: {fast_cpu / 1e6:.1f} M learning steps/s on one core '
+          f'(cpu time; wall {fast_wall / 1e6:.1f} M/s)'
           f'  [target >= 15]')
     print(f'reference: {ref_cpu / 1e3:.1f} k learning steps/s (cpu time; wall {ref_wall / 1e3:.1f} k/s)')
     print(f'ratio fast/reference: {fast_cpu / ref_cpu:.0f}x  [target >= 100]')
     if grid_wall is not None:
         print(f'full --paper grid: {grid_cpu:.1f} CPU-s in total (= {grid_cpu / 2:.1f} s on 2 idle cores); '
               f'load average during the run {load}')
-        print(f'full --paper grid, --jobs 2: {grid_wall:.1f} s wall (incl. start-up and outputs)  [target < 20]')
+        print(f'full --paper grid, --jobs 2: {grid_wall:.1f} s wall (incl. start-up and outputs)  '
+              '[target < 20]')
     else:
         print('full --paper grid: skipped (--skip-grid)')
     return 0

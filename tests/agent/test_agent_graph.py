@@ -21,7 +21,8 @@ def start_agent(processes, **params):
     return proc
 
 
-def test_each_mode_publishes_what_it_defines_and_switches_take_effect_next_step(processes, rclpy_node, tmp_path):
+def test_each_mode_publishes_what_it_defines_and_switches_take_effect_next_step(processes, rclpy_node,
+                                                                                tmp_path):
     from fish_core.learner import save_q
     q = np.zeros((10, 10, 5))
     q[:, :, 1] = 1.0                                   # greedy action: dw = -1 everywhere

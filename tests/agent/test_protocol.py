@@ -94,7 +94,8 @@ def test_a_user_written_protocol_file_under_a_namespace(tmp_path):
     assert [p['phase'] for p in meta['phases']] == ['warmup', 'edge_left_first', 'rest_before_heuristic_k6',
                                                     'heuristic_k6']
     assert not (out / 'warmup').exists() and not (out / 'rest_before_heuristic_k6').exists()
-    for phase, mode, k, first_dir in (('edge_left_first', 'stay_at_edge', 8, -1), ('heuristic_k6', 'heuristic', 6, 1)):
+    for phase, mode, k, first_dir in (('edge_left_first', 'stay_at_edge', 8, -1),
+                                      ('heuristic_k6', 'heuristic', 6, 1)):
         bag = bagio.read_bag(out / phase)
         assert all(t.startswith('/tank7/') for t in bag.topics()), bag.topics()
         msgs = [m for _, m in bag.deserialize('/tank7/agent/step')]
@@ -127,7 +128,8 @@ def test_protocol_survives_a_kill_9_of_each_node_and_lists_the_gaps(tmp_path):
     # strict lockstep: the clock waits while a node is down, so its restart loses no step
     out = tmp_path / 'run'
     cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max', '--steps-scale', '0.15',
-           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress', '--seed', '4']
+           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress',
+           '--seed', '4']
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     victims = ['lib/q_agent/agent_node', 'lib/virtual_fish_display/display_node', 'lib/fish_sim/sim_node']
@@ -153,7 +155,8 @@ def test_protocol_resume_after_the_protocol_process_itself_is_killed(tmp_path):
     import signal
     out = tmp_path / 'run'
     cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max', '--steps-scale', '0.1',
-           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress', '--seed', '6']
+           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress',
+           '--seed', '6']
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     for line in proc.stdout:

@@ -71,7 +71,8 @@ def test_a_user_protocol_with_own_phases_directions_and_k():
     ([{'name': 'a', 'mode': 'train', 'steps': 0}], 'steps must be an integer >= 1'),
     ([{'name': 'a', 'mode': 'train', 'steps': 3, 'speed': 2}], 'unknown keys speed'),
     ([{'name': 'a/b', 'mode': 'train', 'steps': 3}], 'names a folder'),
-    ([{'name': 'a', 'mode': 'train', 'steps': 3}, {'name': 'a', 'mode': 'learned', 'steps': 3}], 'used twice'),
+    ([{'name': 'a', 'mode': 'train', 'steps': 3}, {'name': 'a', 'mode': 'learned', 'steps': 3}],
+     'used twice'),
     ([{'name': 'a', 'mode': 'train', 'steps': 3, 'direction': 0}], 'direction must be 1'),
     ([], 'non-empty list'),
 ])

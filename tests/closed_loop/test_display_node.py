@@ -38,7 +38,9 @@ class Rig:
         self.virtual = []
         self.images = []
         node.create_subscription(PointStamped, '/virtual/centroid',
-                                 lambda m: self.virtual.append((stamp_s(m.header.stamp), m.point.x, m.point.y)), 100)
+                                 lambda m: self.virtual.append((stamp_s(m.header.stamp), m.point.x,
+                                                                m.point.y)),
+                                 100)
         node.create_subscription(Image, '/display/image', self._on_image, qos_profile_sensor_data)
         self.t = 1.0
 

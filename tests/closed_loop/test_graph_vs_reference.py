@@ -24,7 +24,8 @@ def test_strict_graph_takes_the_reference_simulations_steps(tmp_path):
     from fishrig_tools import bagio
 
     proto = tmp_path / 'one_way.yaml'
-    proto.write_text(f'name: one_way\nswitch_every: 0\nphases:\n  - {{name: train, mode: train, steps: {N}}}\n')
+    proto.write_text('name: one_way\nswitch_every: 0\nphases:\n'
+                     f'  - {{name: train, mode: train, steps: {N}}}\n')
     out = tmp_path / 'run'
     proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--protocol', str(proto), '--speedup', 'max',
                            '--seed', str(SEED), '--out', str(out), '--no-analysis', '--no-progress'],
@@ -41,7 +42,8 @@ def test_strict_graph_takes_the_reference_simulations_steps(tmp_path):
     for n, m in enumerate(steps):
         (xr, yr), (xv, yv) = sim.school.position, sim.virtual.position
         assert (m.w_real, m.w_virtual) == s, f'step {n}: state {(m.w_real, m.w_virtual)} != reference {s}'
-        worst = max(worst, abs(m.x_real - xr), abs(m.y_real - yr), abs(m.x_virtual - xv), abs(m.y_virtual - yv))
+        worst = max(worst, abs(m.x_real - xr), abs(m.y_real - yr), abs(m.x_virtual - xv),
+                    abs(m.y_virtual - yv))
         assert worst < 1e-9, f'step {n}: positions differ by {worst:g}'
         a = learner.select(s, learner.epsilon(n, N))
         assert m.action == a - agent.dw_max, f'step {n}: action {m.action} != reference {a - agent.dw_max}'

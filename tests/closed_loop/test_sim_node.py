@@ -122,7 +122,8 @@ def test_lockstep_holds_the_clock_for_a_slow_agent_and_runs_free_without_one(pro
     args = ['--ros-args', '-r', f'__node:={name}']
     for topic in ('clock', 'school/centroid', 'virtual/centroid', 'agent/step'):
         args += ['-r', f'/{topic}:=/{name}/{topic}']
-    for k, v in dict(publish_clock='true', speedup=100.0, seed=1, lockstep='true', lockstep_timeout=2.0).items():
+    for k, v in dict(publish_clock='true', speedup=100.0, seed=1, lockstep='true',
+                     lockstep_timeout=2.0).items():
         args += ['-p', f'{k}:={v}']
     sim = processes.start(['ros2', 'run', 'fish_sim', 'sim_node', *args], name=name)
     sim.wait_for_output('lockstep', timeout=30)

@@ -43,9 +43,9 @@ def test_rss_growth_ignores_start_up_and_single_bursts():
 @pytest.mark.timeout(600)
 def test_short_soak_of_the_simulated_graph(tmp_path):
     out = tmp_path / 'soak'
-    proc = subprocess.run([str(ROOT / 'tools' / 'soak'), '--config', 'sim', '--sim-hours', '0.5', '--fault-every',
-                           '90', '--seed', '0', '--out', str(out), '--no-progress'], capture_output=True, text=True,
-                          timeout=580)
+    proc = subprocess.run([str(ROOT / 'tools' / 'soak'), '--config', 'sim', '--sim-hours', '0.5',
+                           '--fault-every', '90', '--seed', '0', '--out', str(out), '--no-progress'],
+                          capture_output=True, text=True, timeout=580)
     res = json.loads((out / 'soak.json').read_text())
     assert proc.returncode == 0, proc.stdout + proc.stderr + json.dumps(res, indent=1)[:3000]
     assert res['passed'] and res['unaccounted'] == 0 and res['q_regressions'] == 0 and res['zombies'] == 0

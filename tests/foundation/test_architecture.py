@@ -18,7 +18,8 @@ ROOT = Path(__file__).resolve().parents[2]
 SRC = ROOT / 'ros_ws' / 'src'
 PYTHON_PACKAGES = ('fish_core', 'fish_node', 'fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display',
                    'fish_sim', 'fish_foxglove')
-NODE_PACKAGES = ('fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display', 'fish_sim', 'fish_foxglove')
+NODE_PACKAGES = ('fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display', 'fish_sim',
+                 'fish_foxglove')
 PROJECT = {p.name for p in SRC.iterdir() if (p / 'package.xml').is_file()}
 # ROS packages a node may import, declared under their own name
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'builtin_interfaces',
@@ -27,9 +28,9 @@ ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_
 # key rosdistro lacks is defined in requirements/rosdep.yaml)
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'cv2': 'python3-opencv', 'yaml': 'python3-yaml',
                'sklearn': 'python3-sklearn', 'scipy': 'python3-scipy', 'numba': 'python3-numba',
-               'gymnasium': 'python3-gymnasium-pip', 'pygame': 'python3-pygame', 'rosbags': 'python3-rosbags-pip',
-               'foxglove': 'python3-foxglove-sdk-pip', 'websockets': 'python3-websockets', 'gi': 'python3-gi',
-               'pypylon': 'python3-pypylon-pip'}
+               'gymnasium': 'python3-gymnasium-pip', 'pygame': 'python3-pygame',
+               'rosbags': 'python3-rosbags-pip', 'foxglove': 'python3-foxglove-sdk-pip',
+               'websockets': 'python3-websockets', 'gi': 'python3-gi', 'pypylon': 'python3-pypylon-pip'}
 LOCAL_ROSDEP = ROOT / 'requirements' / 'rosdep.yaml'
 
 
@@ -55,7 +56,8 @@ def _exec_depends(package):
 
 
 def test_core_never_imports_rclpy():
-    names = ['fish_core'] + [f'fish_core.{m.name}' for m in pkgutil.iter_modules([str(SRC / 'fish_core' / 'fish_core')])]
+    names = ['fish_core'] + [f'fish_core.{m.name}'
+                             for m in pkgutil.iter_modules([str(SRC / 'fish_core' / 'fish_core')])]
     code = ('import importlib, sys\n'
             f'for name in {names!r}: importlib.import_module(name)\n'
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py', "
@@ -86,9 +88,11 @@ def test_core_public_api_is_annotated():
                 params = [p for p in sig.parameters.values() if p.name not in ('self', 'cls')
                           and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
                 unannotated = [p.name for p in params if p.annotation is inspect.Parameter.empty]
-                no_return = sig.return_annotation is inspect.Signature.empty and qual.split('.')[-1] != '__init__'
+                no_return = (sig.return_annotation is inspect.Signature.empty
+                             and qual.split('.')[-1] != '__init__')
                 if unannotated or no_return:
-                    missing.append(f'{mod.__name__}.{qual}: ' + ', '.join(unannotated + (['return'] if no_return else [])))
+                    missing.append(f'{mod.__name__}.{qual}: '
+                                   + ', '.join(unannotated + (['return'] if no_return else [])))
     assert not missing, 'public fish_core API without annotations:\n' + '\n'.join(missing)
 
 

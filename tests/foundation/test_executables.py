@@ -52,7 +52,8 @@ def test_executable_applies_parameter_and_stops_on_ctrl_c(package, executable, n
     params = {k: (FILES[v](tmp_path) if v in FILES else v) for k, v in params.items()}
     proc = processes.ros2_run(package, executable, params=params)
     client = rclpy_node.create_client(GetParameters, f'/{node_name}/get_parameters')
-    assert spin_until(rclpy_node, lambda: client.service_is_ready() or proc.proc.poll() is not None, timeout=30)
+    assert spin_until(rclpy_node, lambda: client.service_is_ready() or proc.proc.poll() is not None,
+                      timeout=30)
     assert client.service_is_ready(), f'{package}/{executable} never offered its services:\n{proc.output}'
     response = call_service(rclpy_node, client, GetParameters.Request(names=list(expected)))
     assert response is not None, f'get_parameters did not answer:\n{proc.output}'
@@ -68,7 +69,8 @@ BAD = [
     # package, executable, {param: bad value}, text the one error line must hold
     ('q_agent', 'agent_node', {'gamma': 1.5}, 'gamma'),
     ('fish_sim', 'sim_node', {'rate': -5.0}, 'bad parameter rate'),
-    ('virtual_fish_display', 'display_node', {'output': 'none', 'frame_rate': -1.0}, 'bad parameter frame_rate'),
+    ('virtual_fish_display', 'display_node', {'output': 'none', 'frame_rate': -1.0},
+     'bad parameter frame_rate'),
     ('fish_tracker', 'tracker_node', {'background_file': '<background>', 'threshold': -3.0},
      'bad parameter threshold'),
     ('fish_camera', 'camera_node', {'source': '<folder>', 'fps': 'fast'}, 'bad parameter fps'),

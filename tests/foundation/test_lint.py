@@ -24,12 +24,14 @@ def test_ruff_finds_nothing():
 def test_no_orphan_noqa_pragmas():
     # a noqa that silences nothing is noise (RUF100 finds those for the rules in force)
     out = subprocess.run([_tool('ruff'), 'check', '--no-cache', '--output-format', 'concise',
-                          '--extend-select', 'RUF100', '.'], cwd=ROOT, capture_output=True, text=True, timeout=120)
+                          '--extend-select', 'RUF100', '.'],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
 
 
 def test_mypy_on_the_core():
-    out = subprocess.run([_tool('mypy'), '--no-incremental'], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    out = subprocess.run([_tool('mypy'), '--no-incremental'], cwd=ROOT, capture_output=True, text=True,
+                         timeout=600)
     assert out.returncode == 0, out.stdout + out.stderr
 
 

@@ -31,10 +31,10 @@ def test_agent_step_message_definition_covers_every_field():
 
 def test_message_arrives_intact_between_two_ros2_run_processes(processes):
     sent = random_step(1)
-    echo = processes.ros2_run('fish_msgs', 'msg_tool', 'echo', '/fishrig_test/step', STEP_TYPE, '--count', '1',
-                              '--timeout', '60')
-    pub = processes.ros2_run('fish_msgs', 'msg_tool', 'pub', '/fishrig_test/step', STEP_TYPE, json.dumps(sent),
-                             '--rate', '5')
+    echo = processes.ros2_run('fish_msgs', 'msg_tool', 'echo', '/fishrig_test/step', STEP_TYPE,
+                              '--count', '1', '--timeout', '60')
+    pub = processes.ros2_run('fish_msgs', 'msg_tool', 'pub', '/fishrig_test/step', STEP_TYPE,
+                             json.dumps(sent), '--rate', '5')
     assert echo.proc.wait(60) == 0, echo.output
     pub.stop()
     received = json.loads(echo.output.strip().splitlines()[-1])

@@ -79,13 +79,16 @@ def test_live_topics_with_ros2_schemas_and_cdr_payloads(processes):
         store = bagio.project_typestore()
         for topic, msgtype in wanted.items():
             ch = client.by_topic[topic]
-            assert ch['schemaName'] == msgtype and ch['encoding'] == 'cdr' and ch['schemaEncoding'] == 'ros2msg'
+            assert (ch['schemaName'] == msgtype and ch['encoding'] == 'cdr'
+                    and ch['schemaEncoding'] == 'ros2msg')
             # the full concatenated definition, exactly as tools/record stores it in its MCAP schemas
             assert ch['schema'] == bagio.msgdef_and_hash(store, msgtype)[0]
-            assert f'{SEP}MSG: std_msgs/Header\n' in ch['schema'] and f'{SEP}MSG: builtin_interfaces/Time\n' in ch['schema']
+            assert (f'{SEP}MSG: std_msgs/Header\n' in ch['schema']
+                    and f'{SEP}MSG: builtin_interfaces/Time\n' in ch['schema'])
         subs = {t: client.subscribe(t) for t in wanted}
         assert client.wait_for(lambda: all(len(client.messages.get(t, [])) >= (4 if 'image' in t else 10)
-                                           for t in wanted), timeout=60), {t: len(v) for t, v in client.messages.items()}
+                                           for t in wanted), timeout=60), \
+            {t: len(v) for t, v in client.messages.items()}
 
         dec = {t: decoder(client.by_topic[t]) for t in wanted}
         for _, raw in client.messages['/agent/step']:

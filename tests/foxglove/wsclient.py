@@ -1,5 +1,6 @@
 """A Foxglove WebSocket protocol client for tests (`websockets` library; subprotocol foxglove.sdk.v1,
-the current name of foxglove.websocket.v1, or the old name): collects the server's advertisements, subscribes, and parses binary message frames."""
+the current name of foxglove.websocket.v1, or the old name): collects the server's advertisements,
+subscribes, and parses binary message frames."""
 
 import json
 import struct

@@ -30,8 +30,8 @@ FIELDS = ('phase', 'stamp', 'step', 'episode_step', 'mode', 'direction', 'num_ce
 
 
 def run_protocol(out: Path, cache: Path, extra=(), env=None) -> subprocess.CompletedProcess:
-    cmd = [str(ROOT / 'tools' / 'protocol'), '--protocol', str(PROTOCOL), '--speedup', 'max', '--seed', str(SEED),
-           '--out', str(out), '--cache-dir', str(cache), '--no-progress', *extra]
+    cmd = [str(ROOT / 'tools' / 'protocol'), '--protocol', str(PROTOCOL), '--speedup', 'max',
+           '--seed', str(SEED), '--out', str(out), '--cache-dir', str(cache), '--no-progress', *extra]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
 
 
@@ -77,7 +77,8 @@ def first_difference(expected: list[dict], got: list[dict]) -> str | None:
             how = '; '.join(f'{f}: expected {a.get(f)}, got {b.get(f)}' for f in fields)
             return f'row {i} (phase {a["phase"]}, step {a["step"]}) differs: {how}'
     if len(expected) != len(got):
-        return f'{len(got)} steps instead of {len(expected)} (equal up to step {min(len(expected), len(got))})'
+        return (f'{len(got)} steps instead of {len(expected)} '
+                f'(equal up to step {min(len(expected), len(got))})')
     return None
 
 

@@ -23,7 +23,8 @@ def _reference(policy, agent, school, virtual, values, n_steps, q0, switch_every
     learner = QLearner(agent, stream, q=q0.copy())
     sim = ref.ReferenceSim(agent, school, virtual, stream)
     traj = ref.Trajectory()
-    mean = ref.run_policy(sim, policy, n_steps, learner, n_total=n_steps, record=traj, switch_every=switch_every)
+    mean = ref.run_policy(sim, policy, n_steps, learner, n_total=n_steps, record=traj,
+                          switch_every=switch_every)
     return mean, traj.as_arrays(), learner.q, stream.pos, sim
 
 
@@ -101,7 +102,8 @@ def test_train_then_evaluate_identical():
     R1, q1 = ref.train_and_evaluate(2000, 1000, agent, school, virtual, ref.UniformStream(values))
     R2, q2 = train_and_evaluate_fast(2000, 1000, agent, school, virtual, FastRNG.from_stream(values))
     assert R1 == R2 and np.array_equal(q1, q2)
-    R1, q1 = ref.train_and_evaluate(2000, 1000, agent, school, virtual, ref.UniformStream(values), switch_every=60)
+    R1, q1 = ref.train_and_evaluate(2000, 1000, agent, school, virtual, ref.UniformStream(values),
+                                    switch_every=60)
     R2, q2 = train_and_evaluate_fast(2000, 1000, agent, school, virtual, FastRNG.from_stream(values),
                                      switch_every=60)
     assert R1 == R2 and np.array_equal(q1, q2)

@@ -1,4 +1,5 @@
-"""Gymnasium env: passes the env checker, reproducible from reset(seed=...), same dynamics as the reference."""
+"""Gymnasium env: passes the env checker, reproducible from reset(seed=...), same dynamics as the
+reference."""
 
 import gymnasium as gym
 import numpy as np

@@ -37,7 +37,8 @@ def test_virtual_params_refused():
 def test_defaults_are_the_papers():
     a, s, v = AgentParams(), SchoolParams(), VirtualParams()
     assert (a.gamma, a.alpha, a.num_cells, a.dw_max) == (0.9, 0.1, 10, 2)
-    assert (s.dt_max, s.theta, s.p_ignore, s.dx_max, s.dy_max, s.inv_tau_real) == (3.0, 0.3, 0.6, 0.2, 0.2, 1.0)
+    assert (s.dt_max, s.theta, s.p_ignore, s.dx_max, s.dy_max, s.inv_tau_real) == \
+        (3.0, 0.3, 0.6, 0.2, 0.2, 1.0)
     assert v.inv_tau_virtual == 3.0
     assert a.num_actions == 5 and list(a.actions) == [-2, -1, 0, 1, 2]
     assert a.q_shape == (10, 10, 5)

@@ -32,7 +32,8 @@ def test_quick_writes_every_output(tmp_path, capsys):
     assert len(lines) == 1 + 2 * 4 * 2 + 2 * 2          # header + learned (2 variants) + heuristic
     q, meta = load_q(out / 'q_tables' / 'q_p0.9_N1000.npz', expected_shape=AgentParams().q_shape)
     assert meta['N'] == 1000 and meta['p'] == 0.9 and meta['seed'] == 4
-    load_q(out / 'q_tables' / 'q_heading_p0_N100.npz', expected_shape=AgentParams(state_variant='heading').q_shape)
+    load_q(out / 'q_tables' / 'q_heading_p0_N100.npz',
+           expected_shape=AgentParams(state_variant='heading').q_shape)
     report = (out / 'report.md').read_text()
     assert 'Ratio R / R_hat' in report and 'side by side' in report
     assert 'ratio R/R_hat' in capsys.readouterr().out
@@ -55,7 +56,8 @@ def test_same_seed_same_numbers_whatever_jobs(tmp_path):
     (['--trials', 'many'], 'trials'),
 ])
 def test_bad_input_one_line_nonzero(args, message, tmp_path):
-    proc = subprocess.run([str(ROOT / 'tools' / 'sim_study'), '--out', str(tmp_path / 'x'), '--no-progress'] + args,
+    proc = subprocess.run([str(ROOT / 'tools' / 'sim_study'), '--out', str(tmp_path / 'x'),
+                           '--no-progress'] + args,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
     err = proc.stderr.strip().splitlines()

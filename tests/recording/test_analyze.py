@@ -87,7 +87,8 @@ def test_bhattacharyya_equals_closed_form_on_constructed_histograms(tmp_path):
     d = np.array([-1] * 40 + [1] * 40)
     synthbag.make_graph_bag(tmp_path / 'constructed', x, d)
     # disjoint: left all in bin 1, right all in bin 18 -> inf
-    synthbag.make_graph_bag(tmp_path / 'disjoint', [CENTRES[1]] * 10 + [CENTRES[18]] * 10, [-1] * 10 + [1] * 10)
+    synthbag.make_graph_bag(tmp_path / 'disjoint', [CENTRES[1]] * 10 + [CENTRES[18]] * 10,
+                            [-1] * 10 + [1] * 10)
     assert analyze.main([str(tmp_path / 'constructed'), str(tmp_path / 'disjoint'), '--out',
                          str(tmp_path / 'out')]) == 0
     saved = strict_json(tmp_path / 'out' / 'results.json')

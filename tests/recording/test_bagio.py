@@ -84,7 +84,8 @@ def test_cut_mcap_is_read_up_to_the_last_complete_chunk(tmp_path):
     writer.add_topic('/agent/step', STEP)
     sizes = []
     for i in range(300):
-        writer.write('/agent/step', 10**9 * (i + 1), store.serialize_cdr(build(store, expected_agent_step(i)), STEP))
+        writer.write('/agent/step', 10**9 * (i + 1),
+                     store.serialize_cdr(build(store, expected_agent_step(i)), STEP))
         if i % 100 == 99:
             writer.flush()              # closes a chunk: what a hard kill keeps
             sizes.append(writer.writer.storage.bio.tell())
@@ -129,7 +130,8 @@ def test_select_topic_excludes_images_unless_asked():
     assert not select_topic('/camera/image_raw', 'sensor_msgs/msg/Image', set(), False, None)
     assert select_topic('/camera/image_raw', 'sensor_msgs/msg/Image', set(), True, None)
     assert select_topic('/camera/image_raw', 'sensor_msgs/msg/Image', {'/camera/image_raw'}, False, None)
-    assert not select_topic('/school/centroid', 'geometry_msgs/msg/PointStamped', {'/agent/step'}, False, None)
+    assert not select_topic('/school/centroid', 'geometry_msgs/msg/PointStamped', {'/agent/step'},
+                            False, None)
     assert not select_topic('/rosout', 'rcl_interfaces/msg/Log', set(), False, '^/rosout$')
 
 

@@ -83,17 +83,19 @@ def read_mcap_stream(path):
 def test_every_storage_option_and_a_killed_bag_decode_with_their_stored_schemas(processes, tmp_path):
     recs = {}
     for name, opts in VARIANTS.items():
-        recs[name] = processes.start([str(ROOT / 'tools' / 'record'), '--out', str(tmp_path / name), '--images',
-                                      '--status-period', '0', '--discovery-period', '0.3', '--flush-period', '0.5',
-                                      '--topics', '/agent/step', '/school/centroid', '/camera/image_raw', *opts],
+        recs[name] = processes.start([str(ROOT / 'tools' / 'record'), '--out', str(tmp_path / name),
+                                      '--images', '--status-period', '0', '--discovery-period', '0.3',
+                                      '--flush-period', '0.5', '--topics', '/agent/step', '/school/centroid',
+                                      '/camera/image_raw', *opts],
                                      name=f'record {name}')
     for rec in recs.values():
         rec.wait_for_output('record: recording to', timeout=60)
-    pubs = [processes.start(PUB + ['--topic', '/agent/step', '--forever', '--rate', '100', '--wait-subscribers', '5']),
-            processes.start(PUB + ['--topic', '/school/centroid', '--type', 'point', '--forever', '--rate', '50',
+    pubs = [processes.start(PUB + ['--topic', '/agent/step', '--forever', '--rate', '100',
                                    '--wait-subscribers', '5']),
-            processes.start(PUB + ['--topic', '/camera/image_raw', '--type', 'image', '--forever', '--rate', '20',
-                                   '--wait-subscribers', '5'])]
+            processes.start(PUB + ['--topic', '/school/centroid', '--type', 'point', '--forever',
+                                   '--rate', '50', '--wait-subscribers', '5']),
+            processes.start(PUB + ['--topic', '/camera/image_raw', '--type', 'image', '--forever',
+                                   '--rate', '20', '--wait-subscribers', '5'])]
     for p in pubs:
         p.wait_for_output('publishing', timeout=60)
     time.sleep(3.0)
@@ -120,12 +122,14 @@ def test_every_storage_option_and_a_killed_bag_decode_with_their_stored_schemas(
             con = sqlite3.connect(f'file:{bag / files[0]}?mode=ro', uri=True)
             defs = {t: (e, d) for t, e, d in con.execute(
                 'SELECT topic_type, encoding, encoded_message_definition FROM message_definitions')}
-            topics = {i: (n, t, f) for i, n, t, f in con.execute('SELECT id, name, type, serialization_format FROM topics')}
+            topics = {i: (n, t, f) for i, n, t, f in con.execute(
+                'SELECT id, name, type, serialization_format FROM topics')}
             dec = {}
             for tid, (topic, msgtype, fmt) in topics.items():
                 enc, text = defs[msgtype]
                 assert enc == 'ros2msg' and text and fmt == 'cdr'
-                dec[tid] = factory.decoder_for('cdr', Schema(id=tid, name=msgtype, encoding=enc, data=text.encode()))
+                dec[tid] = factory.decoder_for('cdr', Schema(id=tid, name=msgtype, encoding=enc,
+                                                             data=text.encode()))
             decoded = [(topics[tid][0], dec[tid](data)) for tid, data in
                        con.execute('SELECT topic_id, data FROM messages ORDER BY timestamp, id')]
             con.close()

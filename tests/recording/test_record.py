@@ -37,13 +37,14 @@ def check_steps(steps, first=0):
 
 
 def test_records_a_live_graph_intact_with_qos_and_run_info(processes, tmp_path):
-    latched = pub(processes, '--topic', '/latched', '--type', 'int32', '--count', '3', '--qos', 'transient_local',
-                  '--linger', '120')
+    latched = pub(processes, '--topic', '/latched', '--type', 'int32', '--count', '3',
+                  '--qos', 'transient_local', '--linger', '120')
     latched.wait_for_output('published 3')
     image = pub(processes, '--topic', '/camera/image_raw', '--type', 'image', '--forever', '--rate', '20')
     image.wait_for_output('publishing')
     rec = start_recorder(processes, tmp_path / 'bag', '--label', 'live graph test')
-    steps = pub(processes, '--topic', '/agent/step', '--count', '300', '--rate', '200', '--wait-subscribers', '1')
+    steps = pub(processes, '--topic', '/agent/step', '--count', '300', '--rate', '200',
+                '--wait-subscribers', '1')
     cen = pub(processes, '--topic', '/school/centroid', '--type', 'point', '--count', '100', '--rate', '100',
               '--qos', 'best_effort', '--wait-subscribers', '1')
     steps.wait_for_output('published 300', timeout=60)
@@ -65,7 +66,8 @@ def test_records_a_live_graph_intact_with_qos_and_run_info(processes, tmp_path):
     check_steps(decoded)
     assert [m.data for _, m in bag.deserialize('/latched')] == [0, 1, 2]      # transient local, late joiner
     points = bag.deserialize('/school/centroid')
-    assert len(points) >= 90                               # best effort: allowed to lose a few, not to corrupt
+    # best effort: allowed to lose a few, not to corrupt
+    assert len(points) >= 90
     for _, m in points:
         i = m.header.stamp.sec - 1000
         assert m.point.x == pytest.approx((i % 100) / 100) and m.point.y == 0.5
@@ -79,7 +81,8 @@ def test_records_a_live_graph_intact_with_qos_and_run_info(processes, tmp_path):
     assert info['git'] and len(info['git']['revision']) == 40
     assert info['command'][:3] == ['tools/record', '--out', str(tmp_path / 'bag')]
     assert info['type_hash_mismatches'] == {}             # our .msg-derived hash == the publisher's
-    assert any(n.startswith('/testpub_agent_step') and 'use_sim_time' in p for n, p in info['parameters'].items())
+    assert any(n.startswith('/testpub_agent_step') and 'use_sim_time' in p
+               for n, p in info['parameters'].items())
     assert '"label": "live graph test"' in bag.custom_data[bagio.RUN_INFO_KEY]
 
 
@@ -88,7 +91,8 @@ def test_sim_time_messages_before_the_first_clock_keep_their_order(processes, tm
     # wall-time stamps (they would sort after the whole sim-time run, as seen once in CI): they are
     # held and stamped with the first sim time, so the bag keeps arrival order and stays in sim time.
     rec = start_recorder(processes, tmp_path / 'bag', '--use-sim-time')
-    steps = pub(processes, '--topic', '/agent/step', '--count', '200', '--rate', '50', '--wait-subscribers', '1')
+    steps = pub(processes, '--topic', '/agent/step', '--count', '200', '--rate', '50',
+                '--wait-subscribers', '1')
     steps.wait_for_output('publishing', timeout=60)
     time.sleep(1.0)                                   # about 50 steps recorded before any clock
     clock = pub(processes, '--topic', '/clock', '--type', 'clock', '--forever', '--rate', '100',
@@ -144,8 +148,9 @@ def test_sigkill_leaves_a_bag_readable_up_to_the_last_flush(processes, tmp_path,
     assert len(decoded) > 10                                   # what was flushed before the kill
     check_steps(decoded)                                       # a clean prefix: 0, 1, 2, ... intact
 
-    proc = subprocess.run([str(ROOT / 'tools' / 'analyze'), str(tmp_path / 'bag'), '--out', str(tmp_path / 'an'),
-                           '--no-svg'], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([str(ROOT / 'tools' / 'analyze'), str(tmp_path / 'bag'),
+                           '--out', str(tmp_path / 'an'), '--no-svg'],
+                          capture_output=True, text=True, timeout=120)
     assert 'Traceback' not in proc.stderr
     assert proc.returncode == 0, proc.stderr
     assert f'bag truncated: read {bag.message_count} messages' in proc.stderr
@@ -158,5 +163,6 @@ def test_bad_options_exit_with_one_line(tmp_path):
     proc = subprocess.run([str(ROOT / 'tools' / 'record'), '--out', str(tmp_path / 'exists')],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and 'exists already' in proc.stderr and 'Traceback' not in proc.stderr
-    proc = subprocess.run([str(ROOT / 'tools' / 'record'), '--help'], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run([str(ROOT / 'tools' / 'record'), '--help'], capture_output=True, text=True,
+                          timeout=60)
     assert proc.returncode == 0 and '--storage' in proc.stdout and '--use-sim-time' in proc.stdout

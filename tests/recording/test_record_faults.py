@@ -127,7 +127,7 @@ def test_a_full_disk_stops_recording_with_a_clear_message_and_a_readable_bag(pro
 def test_a_protocol_on_a_full_disk_stops_cleanly(small_disk, tmp_path):
     out = small_disk / 'run'
     proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max',
-                           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress',
-                           '--seed', '2'], capture_output=True, text=True, timeout=300)
+                           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'),
+                           '--no-progress', '--seed', '2'], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert 'disk full' in proc.stderr and 'Traceback' not in proc.stdout + proc.stderr

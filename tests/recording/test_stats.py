@@ -97,9 +97,9 @@ def test_welch_effective_uses_scipy_from_stats_with_n_eff():
     d = np.repeat([1, -1, 1, -1], 50)
     x = np.cumsum(rng.normal(0, 0.02, 200)) + 0.5 + 0.05 * d
     res = stats.welch_effective(x, d)
-    l, r = x[d == -1], x[d == 1]
-    ref = sps.ttest_ind_from_stats(r.mean(), r.std(ddof=1), res['n_eff_right'],
-                                   l.mean(), l.std(ddof=1), res['n_eff_left'], equal_var=False)
+    left, right = x[d == -1], x[d == 1]
+    ref = sps.ttest_ind_from_stats(right.mean(), right.std(ddof=1), res['n_eff_right'],
+                                   left.mean(), left.std(ddof=1), res['n_eff_left'], equal_var=False)
     assert res['p'] == pytest.approx(ref.pvalue)
 
 

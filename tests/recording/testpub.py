@@ -18,7 +18,8 @@ MODES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
 def expected_agent_step(i):
     """Field values of AgentStep number i (all exactly representable in their types)."""
     return {
-        'header': {'stamp': {'sec': 1000 + i, 'nanosec': (i * 7919) % 1_000_000_000}, 'frame_id': f'viewport{i % 3}'},
+        'header': {'stamp': {'sec': 1000 + i, 'nanosec': (i * 7919) % 1_000_000_000},
+                   'frame_id': f'viewport{i % 3}'},
         'step': i, 'episode_step': i % 7, 'mode': MODES[i % 4], 'direction': 1 if i % 2 else -1,
         'num_cells': 10, 'w_real': i % 10, 'w_virtual': (i % 11) - 1, 'action': (i % 5) - 2,
         'action_absolute': 2 - (i % 5), 'w_target': (i * 3) % 10,
@@ -59,8 +60,10 @@ def main():
     rclpy.init()
     node = rclpy.create_node(f'testpub_{args.topic.strip("/").replace("/", "_")}')
     qos = QoSProfile(depth=args.depth,
-                     reliability=ReliabilityPolicy.BEST_EFFORT if args.qos == 'best_effort' else ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL if args.qos == 'transient_local' else DurabilityPolicy.VOLATILE)
+                     reliability=(ReliabilityPolicy.BEST_EFFORT if args.qos == 'best_effort'
+                                  else ReliabilityPolicy.RELIABLE),
+                     durability=(DurabilityPolicy.TRANSIENT_LOCAL if args.qos == 'transient_local'
+                                 else DurabilityPolicy.VOLATILE))
     if args.type == 'agentstep':
         from fish_msgs.msg import AgentStep as cls
 

@@ -70,7 +70,8 @@ def test_played_bag_is_recorded_again_intact_with_its_qos_and_names(processes, t
     assert finish(p) == 0, p.output
     out = p.output
     assert 'play: done: 241 messages' in out and 'Traceback' not in out
-    assert '[best_effort/volatile/5] -> /raw/n' in out and '[reliable/transient_local/1] -> /tank1/latched' in out
+    assert ('[best_effort/volatile/5] -> /raw/n' in out
+            and '[reliable/transient_local/1] -> /tank1/latched' in out)
     rec.wait_for_output('subscribed /raw/n')
     wait_recorded(rec, 241 + 1)                                 # every message played + its own run info
     assert rec.stop(signal.SIGINT) == 0, rec.output
@@ -101,7 +102,8 @@ def test_played_bag_is_recorded_again_intact_with_its_qos_and_names(processes, t
 def test_a_bag_cut_by_sigkill_plays_up_to_its_last_readable_message(processes, tmp_path, storage):
     rec = start_recorder(processes, tmp_path / 'cut', '--topics', '/agent/step', '--storage', storage,
                          '--flush-period', '0.5')
-    pub = processes.start(PUB + ['--topic', '/agent/step', '--forever', '--rate', '100', '--wait-subscribers', '1'],
+    pub = processes.start(PUB + ['--topic', '/agent/step', '--forever', '--rate', '100',
+                                 '--wait-subscribers', '1'],
                           name='testpub')
     pub.wait_for_output('publishing', timeout=30)
     time.sleep(2.0)
@@ -149,7 +151,8 @@ def test_clock_follows_the_bag_and_loop_stops_cleanly_on_ctrl_c(processes, tmp_p
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path):
     def run(*args):
-        return subprocess.run([str(ROOT / 'tools' / 'play'), *args], capture_output=True, text=True, timeout=60)
+        return subprocess.run([str(ROOT / 'tools' / 'play'), *args], capture_output=True, text=True,
+                              timeout=60)
     src = make_bag(tmp_path / 'src', n=5)
     for args, text in [((str(tmp_path / 'missing'),), 'no such file'),
                        ((str(src), '--rate', '0'), '--rate'),

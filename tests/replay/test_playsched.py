@@ -64,7 +64,8 @@ def test_output_names_namespace_remap_and_clock():
 def test_topic_selection():
     topics = ['/agent/step', '/camera/image_raw', '/school/centroid', '/rosout']
     assert ps.select_topics(topics) == sorted(topics)
-    assert ps.select_topics(topics, only=['/agent/step', 'school/centroid']) == ['/agent/step', '/school/centroid']
+    assert ps.select_topics(topics, only=['/agent/step', 'school/centroid']) == \
+        ['/agent/step', '/school/centroid']
     assert ps.select_topics(topics, exclude='^/(rosout|camera)') == ['/agent/step', '/school/centroid']
     with pytest.raises(ps.PlayUsageError, match='not in the bag: /nope'):
         ps.select_topics(topics, only=['/nope'])
@@ -82,7 +83,8 @@ def test_replay_qos_from_recorded_offers():
     assert mixed == {'history': 'keep_last', 'depth': 5, 'reliability': 'reliable', 'durability': 'volatile'}
     assert ps.replay_qos([])['depth'] == 10
     # a depth floor for reliable volatile topics only (transient local: what late joiners get)
-    assert ps.replay_qos([{'reliability': 'reliable', 'durability': 'volatile', 'depth': 10}], min_depth=100)['depth'] == 100
+    assert ps.replay_qos([{'reliability': 'reliable', 'durability': 'volatile', 'depth': 10}],
+                         min_depth=100)['depth'] == 100
     assert ps.replay_qos([rel_tl], min_depth=100)['depth'] == 1
     assert ps.replay_qos([be_vol], min_depth=100)['depth'] == 5
 

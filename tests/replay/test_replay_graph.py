@@ -21,7 +21,8 @@ PHASE_TOPICS = ['/agent/step', '/agent/action', '/agent/reward', '/school/centro
 
 def record(processes, out, *extra, env=None):
     rec = processes.start([str(ROOT / 'tools' / 'record'), '--out', str(out), '--status-period', '0',
-                           '--discovery-period', '0.3', '--no-params', *extra], name=f'record {out.name}', env=env)
+                           '--discovery-period', '0.3', '--no-params', *extra],
+                          name=f'record {out.name}', env=env)
     rec.wait_for_output('record: recording to', timeout=30)
     return rec
 
@@ -30,8 +31,9 @@ def record(processes, out, *extra, env=None):
 
 def play(bag, *extra, env=None, timeout=180):
     import os
-    proc = subprocess.run([str(ROOT / 'tools' / 'play'), str(bag), '--no-progress', '--wait-for-subscribers', '60',
-                           *extra], capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})})
+    proc = subprocess.run([str(ROOT / 'tools' / 'play'), str(bag), '--no-progress',
+                           '--wait-for-subscribers', '60', *extra],
+                          capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})})
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert 'Traceback' not in proc.stderr
     return proc.stdout
@@ -43,13 +45,14 @@ def stamp(header):
 
 def test_recorded_camera_frames_retracked_with_other_parameters(processes, tmp_path):
     # 1. a camera-image bag, recorded from the simulated camera (fish_sim image output + headless display)
-    processes.ros2_run('virtual_fish_display', 'display_node', params={'output': 'headless', 'frame_rate': 10.0},
-                       env=LARGE_IMAGES)
+    processes.ros2_run('virtual_fish_display', 'display_node',
+                       params={'output': 'headless', 'frame_rate': 10.0}, env=LARGE_IMAGES)
     sim = processes.ros2_run('fish_sim', 'sim_node', params={'output': 'image', 'rate': 10.0, 'speedup': 1.0,
-                                                             'publish_truth': True, 'seed': 4}, env=LARGE_IMAGES)
+                                                             'publish_truth': True, 'seed': 4},
+                             env=LARGE_IMAGES)
     sim.wait_for_output('fish_sim ready', timeout=60)
-    rec = record(processes, tmp_path / 'frames', '--images', '--topics', '/camera/image_raw', '/sim/school_truth',
-                 env=LARGE_IMAGES)
+    rec = record(processes, tmp_path / 'frames', '--images', '--topics', '/camera/image_raw',
+                 '/sim/school_truth', env=LARGE_IMAGES)
     rec.wait_for_output('subscribed /camera/image_raw', timeout=60)
     time.sleep(4.0)
     assert rec.stop(signal.SIGINT) == 0, rec.output
@@ -84,8 +87,8 @@ def test_recorded_camera_frames_retracked_with_other_parameters(processes, tmp_p
 
 
 STATS = ('n_left', 'n_right', 'mean_left', 'mean_right', 'difference', 'welch_p', 'welch_t', 'welch_df',
-         'bhattacharyya', 'std_left', 'std_right', 'hist_left', 'hist_right', 'mean_bin_left', 'mean_bin_right',
-         'n_steps', 'modes', 'reward_mean', 'autocorrelation_aware')
+         'bhattacharyya', 'std_left', 'std_right', 'hist_left', 'hist_right', 'mean_bin_left',
+         'mean_bin_right', 'n_steps', 'modes', 'reward_mean', 'autocorrelation_aware')
 
 
 def test_protocol_bags_played_with_clock_and_recorded_again_analyse_the_same(processes, tmp_path):
@@ -119,8 +122,8 @@ def test_protocol_bags_played_with_clock_and_recorded_again_analyse_the_same(pro
         assert first - 10**9 <= stamps[0] and stamps[-1] <= last + 10**9
 
     res = json.loads((run / 'analysis' / 'results.json').read_text())
-    cp = subprocess.run([str(ROOT / 'tools' / 'analyze'), str(again), '--out', str(tmp_path / 'an'), '--no-svg'],
-                        capture_output=True, text=True, timeout=180)
+    cp = subprocess.run([str(ROOT / 'tools' / 'analyze'), str(again), '--out', str(tmp_path / 'an'),
+                         '--no-svg'], capture_output=True, text=True, timeout=180)
     assert cp.returncode == 0, cp.stderr
     res2 = json.loads((tmp_path / 'an' / 'results.json').read_text())
     assert set(res2['conditions']) == set(res['conditions']) == {'learned', 'stay_at_edge', 'no_stimulus'}
@@ -131,5 +134,6 @@ def test_protocol_bags_played_with_clock_and_recorded_again_analyse_the_same(pro
             assert r2[key] == r[key], (cond, key)
     assert res2['training'].keys() == res['training'].keys()
     for name, t in res['training'].items():
-        assert {k: v for k, v in res2['training'][name].items() if k not in ('bag', 'run_info', 'source')} == \
+        assert {k: v for k, v in res2['training'][name].items()
+                if k not in ('bag', 'run_info', 'source')} == \
             {k: v for k, v in t.items() if k not in ('bag', 'run_info', 'source')}

@@ -41,7 +41,8 @@ def test_centroid_error_below_001_including_overlaps(sim_rig, tracker):
 def test_virtual_fish_alone_never_produce_a_centroid(sim_rig, tracker):
     rng = np.random.default_rng(12)
     for k in range(40):
-        img, truth = sim_rig.view.render(sim_rig.display(tuple(rng.uniform(0.05, 0.95, 2)), seed=100 + k), None)
+        img, truth = sim_rig.view.render(sim_rig.display(tuple(rng.uniform(0.05, 0.95, 2)), seed=100 + k),
+                                         None)
         assert truth is None
         result = tracker.process(img)
         assert result.n_foreground > 0            # the sprites are seen ...

@@ -44,7 +44,8 @@ def test_train_classifier_from_masks_and_from_points(tmp_path, sim_rig, capsys):
     real = sim_rig.view.fish_mask(school) > 0
     mask = np.zeros_like(img)
     mask[real] = (0, 0, 255)                      # red (R,G,B 255,0,0) = real
-    mask[(~real) & (np.abs(img.astype(int) - sim_rig.background.astype(int)).sum(2) > 60)] = (255, 0, 0)  # blue
+    # blue
+    mask[(~real) & (np.abs(img.astype(int) - sim_rig.background.astype(int)).sum(2) > 60)] = (255, 0, 0)
     cv2.imwrite(str(tmp_path / 'mask.png'), mask)
     out = tmp_path / 'm'
     rc = train_classifier.main(['--frames', str(frame), '--masks', str(tmp_path / 'mask.png'),
@@ -107,7 +108,8 @@ def test_calibrate_writes_one_file_both_halves(tmp_path, capsys):
 
 @pytest.mark.parametrize('args,why', [
     (['--camera-size', '640', '480', '--left', '1'], 'all four'),
-    (['--camera-size', '640', '480', '--left', '5', '--right', '5', '--top', '0', '--bottom', '9'], 'enclose'),
+    (['--camera-size', '640', '480', '--left', '5', '--right', '5', '--top', '0', '--bottom', '9'],
+     'enclose'),
     (['--left', '0', '--right', '5', '--top', '0', '--bottom', '9'], '--camera-size'),
     (['--camera-size', '640', '480', '--left', '0', '--right', '600', '--top', '0', '--bottom', '400',
       '--display-points', '1,1', '2,2'], 'go together'),

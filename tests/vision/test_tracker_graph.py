@@ -33,7 +33,8 @@ def start_tracker(processes, rclpy_node, rig_files):
     return node, got, pub
 
 
-def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rclpy_node, rig_files, small_rig):
+def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rclpy_node, rig_files,
+                                                                  small_rig):
     from sensor_msgs.msg import Image
 
     node, got, pub = start_tracker(processes, rclpy_node, rig_files)

@@ -1,1 +1,2 @@
-"""fishrig's offline tools (see tools/README.md). Each tool is `tools/<name>` -> `fishrig_tools.<name>.main`."""
+"""fishrig's offline tools (see tools/README.md). Each tool is `tools/<name>` ->
+`fishrig_tools.<name>.main`."""

@@ -71,7 +71,8 @@ def resolve_inputs(paths=(), named=None) -> list[tuple[str, Path]]:
     names = [n for n, _ in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise AnalyzeError(f'two inputs have the condition name {dup[0]!r}; name them with --condition NAME=PATH')
+        raise AnalyzeError(f'two inputs have the condition name {dup[0]!r}; '
+                           'name them with --condition NAME=PATH')
     return out
 
 
@@ -105,18 +106,21 @@ def load_condition(name, path, step_topic='/agent/step', centroid_topic='/school
                     centroid_topic = topics.resolve(topics.SCHOOL_CENTROID, ns)
                 if virtual_topic == topics.resolve(topics.VIRTUAL_CENTROID):
                     virtual_topic = topics.resolve(topics.VIRTUAL_CENTROID, ns)
-            bag = bagio.read_bag(path, topics=wanted | {step_topic, centroid_topic, virtual_topic,
-                                                        topics.resolve(topics.RUN_INFO, info.get('namespace'))})
+            bag = bagio.read_bag(path,
+                                 topics=wanted | {step_topic, centroid_topic, virtual_topic,
+                                                  topics.resolve(topics.RUN_INFO, info.get('namespace'))})
     except bagio.BagError as err:
         raise AnalyzeError(str(err)) from None
     info.update(truncated=bag.truncated, storage=bag.storage, message_count=bag.message_count,
-                topics={t: {'type': ty, 'messages': next((c.count for c in bag.connections if c.topic == t), None)}
+                topics={t: {'type': ty,
+                            'messages': next((c.count for c in bag.connections if c.topic == t), None)}
                         for t, ty in bag.topics().items()})
     if bag.truncated:
         info['warnings'].append(bag.note)
         info['truncation'] = bag.note
     run_info = bag.run_info()
-    info['run_info'] = {k: run_info.get(k) for k in ('label', 'git', 'start_time', 'command') if k in run_info}
+    info['run_info'] = {k: run_info.get(k) for k in ('label', 'git', 'start_time', 'command')
+                        if k in run_info}
     steps = bag.deserialize(step_topic) if step_topic in bag.topics() else []
     if steps:
         s = smp.from_agent_steps(steps, step_topic)
@@ -192,8 +196,10 @@ def training_result(name, s, info, window):
             'truncated': info['truncated'], 'problems': list(info['problems']),
             'warnings': list(info['warnings']), 'window': int(window),
             'reward_mean': float(np.nanmean(r)) if len(r) and np.isfinite(r).any() else math.nan,
-            'reward_first_tenth': float(np.nanmean(r[:q])) if len(r) and np.isfinite(r[:q]).any() else math.nan,
-            'reward_last_tenth': float(np.nanmean(r[-q:])) if len(r) and np.isfinite(r[-q:]).any() else math.nan,
+            'reward_first_tenth': (float(np.nanmean(r[:q])) if len(r) and np.isfinite(r[:q]).any()
+                                   else math.nan),
+            'reward_last_tenth': (float(np.nanmean(r[-q:])) if len(r) and np.isfinite(r[-q:]).any()
+                                  else math.nan),
             'moving_average_final': float(ma[-1]) if len(ma) else math.nan}
 
 
@@ -367,7 +373,8 @@ def render_report(results) -> str:
               '| phase | cause | back after (s) | steps lost |', '|---|---|---|---|']
         L += [f"| {g.get('phase')} | {g.get('cause')} | {g.get('restarted_after_s', '-')} | "
               f"{g.get('steps_lost', '-')} |" for g in results['gaps']] + ['']
-    L += ['## Inputs and data source', '', '| condition | bag | source of the steps | steps | modes | truncated |',
+    L += ['## Inputs and data source', '',
+          '| condition | bag | source of the steps | steps | modes | truncated |',
           '|---|---|---|---|---|---|']
     for group in (conds, trains):
         for name, r in group.items():
@@ -410,7 +417,8 @@ def render_report(results) -> str:
                      f'{_p(pm["min_p"])} | {_f(we["rho1_left"])} / {_f(we["rho1_right"])} | '
                      f'{_f(we["n_eff_left"], ".1f")} / {_f(we["n_eff_right"], ".1f")} | {_p(we["p"])} |')
         L += ['', '## Bhattacharyya distance between the left and right histograms (paper Fig. 12)', '',
-              'D_B = -ln(sum_i sqrt(p_i q_i)) over the normalised histograms; inf when they do not overlap.', '',
+              'D_B = -ln(sum_i sqrt(p_i q_i)) over the normalised histograms; inf when they do not overlap.',
+              '',
               '| condition | D_B | coefficient BC |', '|---|---|---|']
         for name, r in conds.items():
             L.append(f'| {name} | {_f(r["bhattacharyya"])} | {_f(r["bhattacharyya_coefficient"])} |')
@@ -428,11 +436,13 @@ def render_report(results) -> str:
         L += ['Bhattacharyya distance per condition (paper Fig. 12):', '',
               f'![Bhattacharyya distance]({figs["bhattacharyya"][0]})', '']
     if trains:
-        L += ['## Training', '', '| bag | steps | mean reward | first 10 % | last 10 % | final moving average |',
+        L += ['## Training', '',
+              '| bag | steps | mean reward | first 10 % | last 10 % | final moving average |',
               '|---|---|---|---|---|---|']
         for name, r in trains.items():
             L.append(f'| {name} | {r["n_steps"]} | {_f(r["reward_mean"])} | {_f(r["reward_first_tenth"])} | '
-                     f'{_f(r["reward_last_tenth"])} | {_f(r["moving_average_final"])} ({r["window"]} steps) |')
+                     f'{_f(r["reward_last_tenth"])} | {_f(r["moving_average_final"])} '
+                     f'({r["window"]} steps) |')
         L.append('')
         for name in trains:
             if figs.get(f'learning_curve_{name}'):
@@ -459,12 +469,14 @@ def build_parser():
     p.add_argument('--step-period', type=float, default=1.0,
                    help='step period (s) for resampling the centroid when /agent/step is absent (default 1)')
     p.add_argument('--direction', default=None,
-                   help='target direction for bags without /agent/step: left, right, or switch:PERIOD_S[:left|right]')
+                   help='target direction for bags without /agent/step: left, right, or '
+                        'switch:PERIOD_S[:left|right]')
     p.add_argument('--split-modes', action='store_true',
                    help='split a bag holding several agent modes into one condition per mode')
     p.add_argument('--permutations', type=int, default=10000, help='random permutations of the phase test')
     p.add_argument('--seed', type=int, default=0, help='seed of the phase permutation test')
-    p.add_argument('--window', type=int, default=50, help='moving-average window of the learning curve (steps)')
+    p.add_argument('--window', type=int, default=50,
+                   help='moving-average window of the learning curve (steps)')
     p.add_argument('--step-topic', default='/agent/step')
     p.add_argument('--centroid-topic', default='/school/centroid')
     p.add_argument('--virtual-topic', default='/virtual/centroid')
@@ -485,8 +497,8 @@ def main(argv=None) -> int:
         res = analyze_paths(args.paths, args.out, conditions=named, bins=args.bins,
                             step_period=args.step_period, direction=args.direction,
                             split_modes=args.split_modes, n_permutations=args.permutations, seed=args.seed,
-                            window=args.window, step_topic=args.step_topic, centroid_topic=args.centroid_topic,
-                            virtual_topic=args.virtual_topic,
+                            window=args.window, step_topic=args.step_topic,
+                            centroid_topic=args.centroid_topic, virtual_topic=args.virtual_topic,
                             formats=('png',) if args.no_svg else ('png', 'svg'), progress=True)
     except AnalyzeError as err:
         print(f'analyze: {err}', file=sys.stderr)
@@ -501,8 +513,9 @@ def main(argv=None) -> int:
           f'{"welch_p":>10} {"perm_p":>8} {"D_B":>7}')
     for name, r in res['conditions'].items():
         perm = r['autocorrelation_aware']['phase_permutation']['p']
-        print(f'{name:<16} {r["n_left"]:>7} {r["n_right"]:>7} {_f(r["mean_left"]):>7} {_f(r["mean_right"]):>7} '
-              f'{_f(r["difference"]):>7} {_p(r["welch_p"]):>10} {_p(perm):>8} {_f(r["bhattacharyya"]):>7}')
+        print(f'{name:<16} {r["n_left"]:>7} {r["n_right"]:>7} {_f(r["mean_left"]):>7} '
+              f'{_f(r["mean_right"]):>7} {_f(r["difference"]):>7} {_p(r["welch_p"]):>10} {_p(perm):>8} '
+              f'{_f(r["bhattacharyya"]):>7}')
     for name, r in res['training'].items():
         print(f'{name:<16} training: {r["n_steps"]} steps, mean reward {_f(r["reward_mean"])}')
     if res['problems']:

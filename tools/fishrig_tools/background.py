@@ -22,14 +22,17 @@ from .vision_common import ToolError, frames_from_source, frames_from_topic, par
 
 def build_parser():
     p = argparse.ArgumentParser(prog='tools/background', description=__doc__.split('\n\n')[0],
-                                epilog=__doc__.split('\n\n', 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                                epilog=__doc__.split('\n\n', 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument('--topic', help='live sensor_msgs/Image topic (bgr8), e.g. /camera/image_raw')
     src.add_argument('--source', help='video file, image folder or one image file')
-    src.add_argument('--render-sim', metavar='CALIBRATION', help='render the simulated rig (calibration file)')
+    src.add_argument('--render-sim', metavar='CALIBRATION',
+                     help='render the simulated rig (calibration file)')
     p.add_argument('--frames', type=int, default=30, help='frames in the median (default 30)')
     p.add_argument('--every', type=int, default=1, help='use every K-th frame (default 1)')
-    p.add_argument('--timeout', type=float, default=30.0, help='--topic: give up after this many s without a frame')
+    p.add_argument('--timeout', type=float, default=30.0,
+                   help='--topic: give up after this many s without a frame')
     p.add_argument('--camera-size', type=int, nargs=2, metavar=('W', 'H'), help='--render-sim: frame size')
     p.add_argument('--display-color', default='220,230,240', help='--render-sim: display background R,G,B '
                    '(the display node\'s background_color; default 220,230,240)')
@@ -59,7 +62,8 @@ def body(args):
         save_background(args.out, bg)
     except FrameError as err:
         raise ToolError(str(err)) from None
-    spread = np.median(np.abs(np.stack(frames[:20]).astype(np.int16) - bg.astype(np.int16))) if len(frames) > 1 else 0
+    spread = (np.median(np.abs(np.stack(frames[:20]).astype(np.int16) - bg.astype(np.int16)))
+              if len(frames) > 1 else 0)
     print(f'background: {bg.shape[1]}x{bg.shape[0]} median of {len(frames)} frames -> {args.out} '
           f'(median |frame - background| = {float(spread):.1f} levels)')
     return 0

@@ -59,7 +59,8 @@ class BagWriter:
     (McapWriter.close_chunk/bio, Sqlite3Writer.conn), pinned in requirements/constraints.txt.
     """
 
-    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None, compression='none'):
+    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None,
+                 compression='none'):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.path = Path(path)
@@ -123,7 +124,8 @@ class BagWriter:
             self._flush_if_due()
 
     def _flush_if_due(self):
-        if self.flush_period > 0 and not self.closed and time.monotonic() - self._last_flush >= self.flush_period:
+        if (self.flush_period > 0 and not self.closed
+                and time.monotonic() - self._last_flush >= self.flush_period):
             self._flush()
 
     def write_message(self, topic, timestamp_ns, msg, msgtype):
@@ -345,7 +347,8 @@ def repair_bag(path, log=print) -> dict:
         if tmp.exists():
             shutil.rmtree(tmp)
         store = typestore_for_connections(contents.connections)
-        w = BagWriter(tmp, storage='mcap' if file.suffix == '.mcap' else 'sqlite3', flush_period=0.0, store=store)
+        w = BagWriter(tmp, storage='mcap' if file.suffix == '.mcap' else 'sqlite3', flush_period=0.0,
+                      store=store)
         msgs = []
         for conn in contents.connections:
             w.add_topic(conn.topic, conn.msgtype, offers=qos_dicts(conn.offered_qos),
@@ -391,7 +394,8 @@ def _merge_metadata(folder, part_metadata, file_name):
         info = part
     else:
         info = yaml.safe_load(target.read_text())['rosbag2_bagfile_information']
-        start = min(info['starting_time']['nanoseconds_since_epoch'], part['starting_time']['nanoseconds_since_epoch'])
+        start = min(info['starting_time']['nanoseconds_since_epoch'],
+                    part['starting_time']['nanoseconds_since_epoch'])
         end = max(info['starting_time']['nanoseconds_since_epoch'] + info['duration']['nanoseconds'],
                   part['starting_time']['nanoseconds_since_epoch'] + part['duration']['nanoseconds'])
         info['starting_time']['nanoseconds_since_epoch'] = start
@@ -586,7 +590,8 @@ def _scan_sqlite(file, wanted):
         except sqlite3.Error:
             pass
         ids = {}
-        for tid, name, msgtype, qos in conn.execute('SELECT id, name, type, offered_qos_profiles FROM topics'):
+        for tid, name, msgtype, qos in conn.execute(
+                'SELECT id, name, type, offered_qos_profiles FROM topics'):
             enc, data = defs.get(msgtype, ('ros2msg', ''))
             ids[tid] = name
             out.connections.append(ConnInfo(name, msgtype, data, enc, '', 0, qos))

@@ -1,7 +1,8 @@
 """tools/calibrate: the rig's one calibration file (paper section 2.3), read by the tracker and the display.
 
 camera -> viewport (a, b, c, d) from the viewport's four boundaries in a camera frame:
-  tools/calibrate --frame frame.png --left 40 --right 1240 --top 100 --bottom 980 --out config/calibration.yaml
+  tools/calibrate --frame frame.png --left 40 --right 1240 --top 100 --bottom 980 \
+--out config/calibration.yaml
 display <-> viewport (e, f, g, h) from two points shown at known display pixels and found in the camera image:
   tools/calibrate --frame frame.png --left 40 --right 1240 --top 100 --bottom 980 \
       --display-points 200,150 1100,600 --camera-points 300,250 1000,800 --out config/calibration.yaml
@@ -23,15 +24,20 @@ from .vision_common import ToolError, have_gui, parse_xy, read_image, run_main
 
 def build_parser():
     p = argparse.ArgumentParser(prog='tools/calibrate', description=__doc__.split('\n\n')[0],
-                                epilog=__doc__.split('\n\n', 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                                epilog=__doc__.split('\n\n', 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--frame', help='a saved camera frame (gives the camera size; needed for --interactive)')
     p.add_argument('--camera-size', type=int, nargs=2, metavar=('W', 'H'), help='camera frame size in pixels')
-    p.add_argument('--display-size', type=int, nargs=2, metavar=('W', 'H'), help='display size (default 1366 768)')
+    p.add_argument('--display-size', type=int, nargs=2, metavar=('W', 'H'),
+                   help='display size (default 1366 768)')
     for side in ('left', 'right', 'top', 'bottom'):
         p.add_argument(f'--{side}', type=float, help=f'{side} viewport boundary in camera pixels')
-    p.add_argument('--display-points', nargs=2, metavar='PX,PY', help='two points shown on the display (display pixels)')
-    p.add_argument('--camera-points', nargs=2, metavar='U,V', help='where those two points appear in the camera frame')
-    p.add_argument('--interactive', action='store_true', help='click boundaries and points in an OpenCV window')
+    p.add_argument('--display-points', nargs=2, metavar='PX,PY',
+                   help='two points shown on the display (display pixels)')
+    p.add_argument('--camera-points', nargs=2, metavar='U,V',
+                   help='where those two points appear in the camera frame')
+    p.add_argument('--interactive', action='store_true',
+                   help='click boundaries and points in an OpenCV window')
     p.add_argument('--keep', help='existing calibration to take the constants not given here from')
     p.add_argument('--out', required=True, help='calibration YAML to write (e.g. config/calibration.yaml)')
     return p
@@ -40,15 +46,18 @@ def build_parser():
 def click(frame, prompts):
     import cv2
     if not have_gui():
-        raise ToolError('--interactive needs a display and a GUI OpenCV build (opencv-python-headless has none): '
+        raise ToolError('--interactive needs a display and a GUI OpenCV build '
+                        '(opencv-python-headless has none): '
                         'give --left/--right/--top/--bottom and --camera-points instead')
     points = []
     name = 'tools/calibrate (Esc = abort)'
     cv2.namedWindow(name)
-    cv2.setMouseCallback(name, lambda ev, x, y, *_: points.append((x, y)) if ev == cv2.EVENT_LBUTTONDOWN else None)
+    cv2.setMouseCallback(name, lambda ev, x, y, *_: (points.append((x, y))
+                                                     if ev == cv2.EVENT_LBUTTONDOWN else None))
     while len(points) < len(prompts):
         show = frame.copy()
-        cv2.putText(show, f'click: {prompts[len(points)]}', (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2)
+        cv2.putText(show, f'click: {prompts[len(points)]}', (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8,
+                    (0, 0, 255), 2)
         for p in points:
             cv2.drawMarker(show, p, (0, 0, 255), cv2.MARKER_CROSS, 15, 1)
         cv2.imshow(name, show)
@@ -72,7 +81,8 @@ def body(args):
     if frame is not None:
         camera_size = (frame.shape[1], frame.shape[0])
         if args.camera_size and tuple(args.camera_size) != camera_size:
-            raise ToolError(f'--camera-size {args.camera_size} differs from the frame ({camera_size[0]}x{camera_size[1]})')
+            raise ToolError(f'--camera-size {args.camera_size} differs from the frame '
+                            f'({camera_size[0]}x{camera_size[1]})')
     elif args.camera_size:
         camera_size = tuple(args.camera_size)
     elif base is not None:
@@ -108,7 +118,8 @@ def body(args):
     elif base is not None:
         constants.update({k: getattr(base, k) for k in 'abcd'})
     else:
-        raise ToolError('give the four viewport boundaries (--left --right --top --bottom), --interactive or --keep')
+        raise ToolError('give the four viewport boundaries (--left --right --top --bottom), '
+                        '--interactive or --keep')
     cam = Calibration(**constants, camera_size=camera_size, display_size=display_size)
     if args.display_points or cam_pts:
         if not (args.display_points and cam_pts):
@@ -125,7 +136,8 @@ def body(args):
         dw, dh = display_size
         constants.update(e=float(dw), f=0.0, g=float(dh), h=0.0)
         print('note: no --display-points: display assumed to cover the viewport exactly (e=W, g=H, f=h=0)')
-    notes = {'tool': 'tools/calibrate', 'boundaries': [float(b) for b in bounds] if bounds[0] is not None else None}
+    notes = {'tool': 'tools/calibrate',
+             'boundaries': [float(b) for b in bounds] if bounds[0] is not None else None}
     if cam_pts:
         notes['camera_points'] = [list(map(float, p)) for p in cam_pts]
         notes['display_points'] = [list(parse_xy(p)) for p in args.display_points]
@@ -146,7 +158,8 @@ def body(args):
         for (u, v), p in zip(cam_pts, args.display_points):
             x, y = cal.camera_to_viewport(u, v)
             px, py = cal.viewport_to_display(x, y)
-            print(f'  camera ({u:g}, {v:g}) -> viewport ({x:.4f}, {y:.4f}) -> display ({px:.1f}, {py:.1f}) [shown at {p}]')
+            print(f'  camera ({u:g}, {v:g}) -> viewport ({x:.4f}, {y:.4f}) '
+                  f'-> display ({px:.1f}, {py:.1f}) [shown at {p}]')
     print(f'wrote {args.out}')
     return 0
 

@@ -105,7 +105,8 @@ def render() -> str:
                     if mname.startswith('_') or not (inspect.isfunction(member) or isinstance(
                             member, (property, staticmethod, classmethod))):
                         continue
-                    func = member.fget if isinstance(member, property) else getattr(member, '__func__', member)
+                    func = (member.fget if isinstance(member, property)
+                            else getattr(member, '__func__', member))
                     sig = '' if isinstance(member, property) else _signature(func)
                     doc = _first_paragraph(func.__doc__)
                     out.append(f'  - `{pname}.{mname}{sig}`' + (f': {doc}' if doc else ''))

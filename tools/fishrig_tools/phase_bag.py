@@ -12,7 +12,8 @@ from fish_core import topics
 from . import bagio
 
 LOOP_QOS = [{'history': 'keep_last', 'depth': 10, 'reliability': 'reliable', 'durability': 'volatile'}]
-RUN_INFO_QOS = [{'history': 'keep_last', 'depth': 1, 'reliability': 'reliable', 'durability': 'transient_local'}]
+RUN_INFO_QOS = [{'history': 'keep_last', 'depth': 1, 'reliability': 'reliable',
+                 'durability': 'transient_local'}]
 
 
 class PhaseBag:

@@ -153,8 +153,8 @@ def replay_qos(offers: list, default_depth: int = 10, min_depth: int = 0) -> dic
     writer history lets a briefly stalled reader (a recorder on a busy machine) catch up instead of
     losing samples; transient local topics keep their recorded depth (it is what late joiners get)."""
     if not offers:
-        return {'history': 'keep_last', 'depth': max(default_depth, int(min_depth)), 'reliability': 'reliable',
-                'durability': 'volatile'}
+        return {'history': 'keep_last', 'depth': max(default_depth, int(min_depth)),
+                'reliability': 'reliable', 'durability': 'volatile'}
     rel = {o.get('reliability') for o in offers}
     dur = {o.get('durability') for o in offers}
     depths = [int(o.get('depth') or 0) for o in offers]

@@ -62,7 +62,8 @@ class RosDriver(Node):
             handshake = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.done_pub = self.create_publisher(LockstepDone, topics.LOCKSTEP_DONE, handshake)
-            self._held = None           # the boundary whose lockstep/done is held back (None: the clock's now)
+            # the boundary whose lockstep/done is held back (None: the clock's now)
+            self._held = None
         from .events import EVENTS_QOS, event_text
         self._event_text = event_text
         self.events_pub = self.create_publisher(String, topics.EVENTS, EVENTS_QOS)

@@ -143,7 +143,8 @@ class ProtocolRunner:
             self.driver.routing.on_event(ev)
             if ev['kind'] == 'died':
                 self._open_gaps[ev['process']] = {
-                    'phase': phase, 'process': ev['process'], 'cause': f"{ev['process']} {ev.get('exit', 'died')}",
+                    'phase': phase, 'process': ev['process'],
+                    'cause': f"{ev['process']} {ev.get('exit', 'died')}",
                     't_died': ev['t_wall'], 't_died_mono': self.clock(),
                     'missed_before': tr.missed if tr is not None else 0,
                     'restarted_after_s': None, 'steps_lost': None}
@@ -197,7 +198,8 @@ class ProtocolRunner:
             while self.resuming and not d.clock_running():
                 self._check_health()
                 if self.clock() > deadline:
-                    raise ProtocolError(f'the resumed sim published no clock within {self.startup_timeout:g} s')
+                    raise ProtocolError('the resumed sim published no clock within '
+                                        f'{self.startup_timeout:g} s')
                 d.spin(0.05)
             return
         while d.steps_seen < 2 or not d.clock_running():

@@ -66,7 +66,8 @@ def _finish(cols, modes, source):
 
 
 def from_agent_steps(messages, topic='/agent/step') -> Samples:
-    """messages: [(bag timestamp ns, AgentStep)]; sorted by header stamp (then step: robust to an agent restart)."""
+    """messages: [(bag timestamp ns, AgentStep)]; sorted by header stamp (then step: robust to an agent
+    restart)."""
     rows = sorted(((int(m.step), _stamp(m.header, ns), m) for ns, m in messages), key=lambda r: (r[1], r[0]))
     cols = {k: [] for k in FIELDS if k != 't'}
     modes = []
@@ -104,7 +105,8 @@ def parse_direction(spec):
         if period <= 0 or first is None:
             raise ValueError(f'bad --direction {spec!r}: expected switch:PERIOD_S[:left|right], PERIOD_S > 0')
         return lambda t: first * (1 - 2 * (int(math.floor(t / period)) % 2))
-    raise ValueError(f'bad --direction {spec!r}: expected left, right, -1, +1 or switch:PERIOD_S[:left|right]')
+    raise ValueError(f'bad --direction {spec!r}: expected left, right, -1, +1 or '
+                     'switch:PERIOD_S[:left|right]')
 
 
 def from_centroid(centroid, virtual=None, period=1.0, direction=None, topic='/school/centroid') -> Samples:

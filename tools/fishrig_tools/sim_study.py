@@ -88,7 +88,8 @@ def build_parser():
     preset = ap.add_mutually_exclusive_group()
     preset.add_argument('--quick', action='store_true', help='N = 1e2..1e5, 3 trials (default)')
     preset.add_argument('--paper', action='store_true', help='full grid: N = 1e2..1e7, 10 trials')
-    ap.add_argument('--out', default=None, help='output folder (default runs/sim_study, or runs/sim_study_paper)')
+    ap.add_argument('--out', default=None,
+                    help='output folder (default runs/sim_study, or runs/sim_study_paper)')
     ap.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
     ap.add_argument('--seed', type=int, default=0, help='study seed (default 0)')
     ap.add_argument('--p', type=_float_list, default=list(GRID_P), metavar='P,P,..',
@@ -132,10 +133,12 @@ def resolve_config(args):
     variants = [v.strip() for v in args.variants.split(',') if v.strip()]
     for v in variants:
         if v not in STATE_VARIANTS:
-            raise UsageError(f'--variants: unknown state variant {v!r} (choose from {", ".join(STATE_VARIANTS)})')
+            raise UsageError(f'--variants: unknown state variant {v!r} '
+                             f'(choose from {", ".join(STATE_VARIANTS)})')
     if len(set(variants)) != len(variants) or not variants:
         raise UsageError('--variants must list distinct variants')
-    out = Path(args.out) if args.out else ROOT / ('runs/sim_study_paper' if preset == 'paper' else 'runs/sim_study')
+    out = (Path(args.out) if args.out
+           else ROOT / ('runs/sim_study_paper' if preset == 'paper' else 'runs/sim_study'))
     return dict(preset=preset, Ns=Ns, ps=[float(p) for p in args.p], trials=cfg['trials'],
                 heuristic_trials=cfg['heuristic_trials'], M=args.M, variants=variants, out=out,
                 seed=args.seed, jobs=args.jobs, q_tables=not args.no_q_tables)
@@ -148,11 +151,12 @@ def make_tasks(cfg, agent_base=AgentParams(), school=SchoolParams(), virtual=Vir
         for p in cfg['ps']:
             for N in cfg['Ns']:
                 for trial in range(cfg['trials']):
-                    tasks.append(make_task('learned', p, N, trial, cfg['seed'], cfg['M'], agent, school, virtual,
-                                           return_q=(trial == 0)))
+                    tasks.append(make_task('learned', p, N, trial, cfg['seed'], cfg['M'], agent, school,
+                                           virtual, return_q=(trial == 0)))
     for p in cfg['ps']:      # the heuristic ignores the state variant: one baseline per p
         for trial in range(cfg['heuristic_trials']):
-            tasks.append(make_task('heuristic', p, 0, trial, cfg['seed'], cfg['M'], agent_base, school, virtual))
+            tasks.append(make_task('heuristic', p, 0, trial, cfg['seed'], cfg['M'], agent_base, school,
+                                   virtual))
     return tasks
 
 
@@ -256,7 +260,8 @@ def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams()
     files = []
     # every trial
     lines = [['state_variant', 'policy', 'p', 'N', 'trial', 'M', 'R']]
-    for r in sorted(results, key=lambda r: (r['kind'] != 'learned', r['variant'], r['p'], r['N'], r['trial'])):
+    for r in sorted(results, key=lambda r: (r['kind'] != 'learned', r['variant'], r['p'], r['N'],
+                                            r['trial'])):
         lines.append([r['variant'] if r['kind'] == 'learned' else '', r['kind'], f"{r['p']:g}", r['N'],
                       r['trial'], r['M'], repr(r['R'])])
     atomic_write(out / 'results.csv', lambda f: csv.writer(f).writerows(lines), binary=False)
@@ -266,7 +271,8 @@ def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams()
         for r in results:
             if r['kind'] == 'learned' and r['trial'] == 0:
                 a = AgentParams(**r['agent'])
-                meta = warm_start_metadata(r['p'], r['N'], cfg['seed'], r['R'], a, SchoolParams(**r['school']),
+                meta = warm_start_metadata(r['p'], r['N'], cfg['seed'], r['R'], a,
+                                           SchoolParams(**r['school']),
                                            VirtualParams(**r['virtual']), r['M'])
                 save_q(out / 'q_tables' / q_table_name(r['p'], r['N'], r['variant']), r['q'], meta)
         files.append('q_tables/')
@@ -277,12 +283,14 @@ def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams()
         'agent': asdict(agent), 'school': {k: v for k, v in asdict(school).items() if k != 'p_ignore'},
         'virtual': asdict(virtual), 'step_period_s': 1.0, 'direction': +1,
         'initial_positions': {'real': [0.5, 0.5], 'virtual': [0.5, 0.5]},
-        'heuristic_lead': 3, 'epsilon': '1 - n/(N-1)', 'evaluation': 'greedy on Q, fresh start, mean of M rewards',
+        'heuristic_lead': 3, 'epsilon': '1 - n/(N-1)',
+        'evaluation': 'greedy on Q, fresh start, mean of M rewards',
     }
     doc = {
         'params': params, 'rows': rows_by_variant[primary], 'state_variant': primary,
         'rows_by_variant': rows_by_variant, 'seed': cfg['seed'], 'jobs': cfg['jobs'],
-        'software': software_versions(), 'git_revision': git_revision(), 'command': ['tools/sim_study'] + list(argv),
+        'software': software_versions(), 'git_revision': git_revision(),
+        'command': ['tools/sim_study'] + list(argv),
         'wall_time_s': wall,
     }
     _atomic_write_text(out / 'results.json', json.dumps(doc, indent=1, sort_keys=False) + '\n')
@@ -347,7 +355,8 @@ def _ratio_table(cfg, rows):
     lines = [head, sep]
     for p in cfg['ps']:
         rs = [r for r in rows if r['p'] == p]
-        lines.append(f'| {p:g} | {rs[0]["R_hat"]:.3f} | ' + ' | '.join(f'{r["ratio"]:.2f}' for r in rs) + ' |')
+        lines.append(f'| {p:g} | {rs[0]["R_hat"]:.3f} | ' + ' | '.join(f'{r["ratio"]:.2f}' for r in rs)
+                     + ' |')
     return lines
 
 

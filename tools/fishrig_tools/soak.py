@@ -97,7 +97,8 @@ class Accounting:
     missing_boundaries: list = field(default_factory=list)
 
 
-def account(first: int, last: int, seen: set, in_bag: set, recorder_down: list, agent_lost: set) -> Accounting:
+def account(first: int, last: int, seen: set, in_bag: set, recorder_down: list,
+            agent_lost: set) -> Accounting:
     """Every step boundary from ``first`` to ``last`` (indices k, t = k * period) is recorded (in the
     bag), marked missing (not in the bag but explained: the soak saw its step while the recorder was
     down -- ``recorder_down``: [(k_from, k_to)] -- or the agent counted it lost to a restart), or
@@ -222,7 +223,8 @@ def _signal(proc, sig):
 
 def _agent_train_steps(state_dir):
     try:
-        return int(json.loads((Path(state_dir) / 'q_checkpoint.npz.state.json').read_text())['train_steps_done'])
+        return int(json.loads(
+            (Path(state_dir) / 'q_checkpoint.npz.state.json').read_text())['train_steps_done'])
     except (OSError, ValueError, KeyError):
         return None
 
@@ -256,16 +258,24 @@ def _zombie_children():
 def build_parser():
     p = argparse.ArgumentParser(prog='tools/soak', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--config', default='sim', help='graph configuration with a simulated school (sim, sim-image)')
+    p.add_argument('--config', default='sim',
+                   help='graph configuration with a simulated school (sim, sim-image)')
     p.add_argument('--sim-hours', type=float, default=1.0, help='hours of sim time to run (default 1)')
-    p.add_argument('--fault-every', type=float, default=60.0, help='mean sim seconds between faults (default 60)')
-    p.add_argument('--seed', type=int, default=0, help='seed of the fault campaign and of the graph (default 0)')
-    p.add_argument('--out', default='runs/soak', help='output folder (default runs/soak); must not hold a soak')
-    p.add_argument('--faults', default=None, help=f'comma-separated kinds (default: all that apply: {",".join(KINDS)})')
+    p.add_argument('--fault-every', type=float, default=60.0,
+                   help='mean sim seconds between faults (default 60)')
+    p.add_argument('--seed', type=int, default=0,
+                   help='seed of the fault campaign and of the graph (default 0)')
+    p.add_argument('--out', default='runs/soak',
+                   help='output folder (default runs/soak); must not hold a soak')
+    p.add_argument('--faults', default=None,
+                   help=f'comma-separated kinds (default: all that apply: {",".join(KINDS)})')
     p.add_argument('--mode-every', type=float, default=300.0,
-                   help='sim seconds between mode switches (train, learned, stay_at_edge, no_stimulus; default 300)')
-    p.add_argument('--checkpoint-every', type=int, default=20, help="the agent's checkpoint_every (default 20)")
-    p.add_argument('--stall-timeout', type=float, default=60.0, help='wall seconds without a step: the soak fails')
+                   help='sim seconds between mode switches (train, learned, stay_at_edge, no_stimulus; '
+                        'default 300)')
+    p.add_argument('--checkpoint-every', type=int, default=20,
+                   help="the agent's checkpoint_every (default 20)")
+    p.add_argument('--stall-timeout', type=float, default=60.0,
+                   help='wall seconds without a step: the soak fails')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
 
@@ -280,7 +290,8 @@ def run(args, log=print):
     if 'fish_sim' not in names:
         raise UsageError(f'--config {args.config}: the soak needs a simulated school (fish_sim)')
     image = cfg['nodes'][names.index('fish_sim')]['parameters'].get('output') == 'image'
-    kinds = tuple(args.faults.split(',')) if args.faults else tuple(k for k in KINDS if image or k not in IMAGE_KINDS)
+    kinds = (tuple(args.faults.split(',')) if args.faults
+             else tuple(k for k in KINDS if image or k not in IMAGE_KINDS))
     bad = [k for k in kinds if k not in KINDS or (k in IMAGE_KINDS and not image)]
     if bad:
         raise UsageError(f'--faults {",".join(bad)}: not a fault of this configuration (choose from '
@@ -305,7 +316,8 @@ def run(args, log=print):
         with lock:
             logfile.write(line + '\n')
     overrides = {'fish_sim.seed': args.seed, 'q_agent.seed': args.seed, 'q_agent.mode': 'train',
-                 'q_agent.train_steps': max(2, int(sim_seconds)), 'q_agent.checkpoint_every': args.checkpoint_every,
+                 'q_agent.train_steps': max(2, int(sim_seconds)),
+                 'q_agent.checkpoint_every': args.checkpoint_every,
                  'q_agent.log_every': 0}
     handle = graph_mod.start_graph(args.config, overrides=overrides, record_dir=out / 'bag', log=glog,
                                    state_dir=out / 'state', env={RUN_ENV: str(out.resolve())})
@@ -381,7 +393,8 @@ def run(args, log=print):
                 glog(f'[soak] fault {f.kind} {f.target} at sim {soak.sim_time:.1f} s')
             agent = handle.processes['q_agent']
             for r in agent_restarts:    # the restarted agent's count, once it has stepped again
-                if r['after'] is None and agent.starts > r['starts'] and soak.last_step_wall > r['wall'] + 1.0:
+                if (r['after'] is None and agent.starts > r['starts']
+                        and soak.last_step_wall > r['wall'] + 1.0):
                     r['after'] = _agent_train_steps(out / 'state')
     finally:
         if bar is not None:
@@ -392,7 +405,8 @@ def run(args, log=print):
         logfile.close()
     wall = time.monotonic() - t_wall0
     for r in agent_restarts:
-        if r['before'] is not None and r['after'] is not None and r['before'] - r['after'] > args.checkpoint_every:
+        if (r['before'] is not None and r['after'] is not None
+                and r['before'] - r['after'] > args.checkpoint_every):
             q_regressions += 1
     time.sleep(1.0)
     zombies = len(_leftovers(out)) + _zombie_children()
@@ -425,11 +439,13 @@ def run(args, log=print):
     acc = account(first, last, seen, in_bag, down_k, agent_lost=set())
     growth, who = rss_growth({k: [v for v in vs if v] for k, vs in rss.items()})
     result = {
-        'tool': 'fishrig soak', 'created': dt.datetime.now(dt.timezone.utc).isoformat(), 'git': git_revision(),
+        'tool': 'fishrig soak', 'created': dt.datetime.now(dt.timezone.utc).isoformat(),
+        'git': git_revision(),
         'config': args.config, 'seed': args.seed, 'fault_every_s': args.fault_every,
         'sim_hours': round(soak.sim_time / 3600.0, 4), 'sim_hours_asked': args.sim_hours,
         'wall_s': round(wall, 1), 'faults': [f.as_dict() for f in faults if f.done_wall is not None],
-        'faults_planned': len(faults), 'steps_expected': acc.steps_expected, 'steps_recorded': acc.steps_recorded,
+        'faults_planned': len(faults), 'steps_expected': acc.steps_expected,
+        'steps_recorded': acc.steps_recorded,
         'steps_marked_missing': acc.steps_marked_missing, 'unaccounted': acc.unaccounted,
         'unaccounted_boundaries': acc.missing_boundaries[:50], 'q_regressions': q_regressions,
         'agent_restarts': len(agent_restarts), 'rss_growth': round(growth, 4), 'rss_growth_process': who,
@@ -457,14 +473,15 @@ def plot(result, faults, path):
     for kind in KINDS:
         fs = [f for f in done if f.kind == kind]
         if fs:
-            ax.scatter([f.t / 60 for f in fs], [f.recovered_after_s if f.recovered_after_s is not None else -0.5
-                                                for f in fs], label=kind, color=colours[kind], s=18)
+            ax.scatter([f.t / 60 for f in fs],
+                       [f.recovered_after_s if f.recovered_after_s is not None else -0.5 for f in fs],
+                       label=kind, color=colours[kind], s=18)
     ax.axhline(0, color='grey', lw=0.5)
     ax.set_xlabel('sim time (min)')
     ax.set_ylabel('recovered after (wall s)')
     ax.set_title(f"soak {result['config']}: {result['sim_hours']:.2f} sim h, {len(done)} faults; unaccounted "
-                 f"{result['unaccounted']}, q regressions {result['q_regressions']}, zombies {result['zombies']}, "
-                 f"rss growth {result['rss_growth'] * 100:.1f}%", fontsize=9)
+                 f"{result['unaccounted']}, q regressions {result['q_regressions']}, "
+                 f"zombies {result['zombies']}, rss growth {result['rss_growth'] * 100:.1f}%", fontsize=9)
     ax.legend(fontsize=8, loc='upper right')
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -485,12 +502,14 @@ def main(argv=None) -> int:
     for f in res['faults']:
         kinds[f['kind']] = kinds.get(f['kind'], 0) + 1
     rec = [f['recovered_after_s'] for f in res['faults'] if f['recovered_after_s'] is not None]
-    print(f"soak: {res['sim_hours']:.2f} sim hours in {res['wall_s']:.0f} s wall, {len(res['faults'])} faults "
-          f"({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))}); recovered after "
-          f"{(sorted(rec)[len(rec) // 2] if rec else math.nan):.2f} s median, {max(rec, default=math.nan):.2f} s worst")
+    print(f"soak: {res['sim_hours']:.2f} sim hours in {res['wall_s']:.0f} s wall, {len(res['faults'])} "
+          f"faults ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))}); recovered after "
+          f"{(sorted(rec)[len(rec) // 2] if rec else math.nan):.2f} s median, "
+          f"{max(rec, default=math.nan):.2f} s worst")
     print(f"soak: steps expected {res['steps_expected']}, recorded {res['steps_recorded']}, marked missing "
-          f"{res['steps_marked_missing']}, unaccounted {res['unaccounted']}; q regressions {res['q_regressions']}; "
-          f"rss growth {res['rss_growth'] * 100:.1f}% ({res['rss_growth_process'] or '-'}); zombies {res['zombies']}")
+          f"{res['steps_marked_missing']}, unaccounted {res['unaccounted']}; q regressions "
+          f"{res['q_regressions']}; rss growth {res['rss_growth'] * 100:.1f}% "
+          f"({res['rss_growth_process'] or '-'}); zombies {res['zombies']}")
     if res['problem']:
         print(f"soak: {res['problem']}", file=sys.stderr)
     print(f"soak: {'PASSED' if res['passed'] else 'FAILED'} -> {Path(args.out) / 'soak.json'}, soak.png")

@@ -26,7 +26,8 @@ def _types(store):
 def agent_step(store, n, stamp_ns, x_real, direction, mode='learned', x_virtual=float('nan'), **kw):
     AgentStep, Header, Time, *_ = _types(store)
     reward = 2 * (x_real - 0.5) if direction > 0 else 2 * (0.5 - x_real)
-    fields = dict(header=Header(stamp=Time(sec=int(stamp_ns // NS), nanosec=int(stamp_ns % NS)), frame_id='viewport'),
+    fields = dict(header=Header(stamp=Time(sec=int(stamp_ns // NS), nanosec=int(stamp_ns % NS)),
+                                frame_id='viewport'),
                   step=int(n), episode_step=int(n), mode=mode, direction=int(direction), num_cells=10,
                   w_real=int(min(9, max(0, x_real * 10))), w_virtual=-1, action=0, action_absolute=0,
                   w_target=-1, x_target=float('nan'), y_target=float('nan'), reward=float(reward),
@@ -74,7 +75,8 @@ def graph_messages(x_real, direction, mode='learned', t0_ns=1_700_000_000 * NS, 
         batch.append((ts + 2000, '/agent/step', 'fish_msgs/msg/AgentStep', step))
         if extras:
             batch.append((ts + 3000, '/agent/action', 'std_msgs/msg/Int8', Int8(data=int(direction[n]) * 2)))
-            batch.append((ts + 4000, '/agent/reward', 'std_msgs/msg/Float32', Float32(data=float(step.reward))))
+            batch.append((ts + 4000, '/agent/reward', 'std_msgs/msg/Float32',
+                          Float32(data=float(step.reward))))
         for tj, topic, msgtype, msg in sorted(batch, key=lambda b: b[0]):
             yield topic, msgtype, tj, msg
 

@@ -6,7 +6,8 @@ the exact 2^24-colour lookup table (.npz) the tracker loads.
   # from frames and label masks (mask PNG: real-fish pixels one colour, virtual-fish pixels another)
   tools/train_classifier --frames f1.png f2.png --masks m1.png m2.png --out-dir config/rig
   # from a few clicks given on the command line (x,y in frame pixels, a disc of --radius around each)
-  tools/train_classifier --frames f1.png --real 412,300 420,310 --virtual 800,420 --radius 3 --out-dir config/rig
+  tools/train_classifier --frames f1.png --real 412,300 420,310 --virtual 800,420 --radius 3 \
+--out-dir config/rig
   # clicking in an OpenCV window (left = real fish, right = virtual fish, n = next frame, q = done)
   tools/train_classifier --frames f1.png f2.png --interactive --out-dir config/rig
   # the simulated rig (fish_sim.camera_view + the display's renderer; masks are known)
@@ -14,7 +15,8 @@ the exact 2^24-colour lookup table (.npz) the tracker loads.
       --out-dir config/sim
 
 With --background (and --threshold), only labelled pixels that pass background subtraction are used
-(the SVM only ever sees foreground pixels). Writes OUT_DIR/classifier_model.npz and OUT_DIR/classifier_lut.npz.
+(the SVM only ever sees foreground pixels). Writes OUT_DIR/classifier_model.npz and \
+OUT_DIR/classifier_lut.npz.
 """
 
 from __future__ import annotations
@@ -30,14 +32,20 @@ from .vision_common import ToolError, have_gui, parse_colour, parse_xy, read_ima
 
 def build_parser():
     p = argparse.ArgumentParser(prog='tools/train_classifier', description=__doc__.split('\n\n')[0],
-                                epilog=__doc__.split('\n\n', 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                                epilog=__doc__.split('\n\n', 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--frames', nargs='+', default=[], help='camera frames (images)')
     p.add_argument('--masks', nargs='+', default=[], help='label masks, one per frame')
-    p.add_argument('--real-color', default='255,0,0', help='mask colour of real-fish pixels R,G,B (default red)')
-    p.add_argument('--virtual-color', default='0,0,255', help='mask colour of virtual-fish pixels R,G,B (default blue)')
-    p.add_argument('--real', nargs='+', default=[], metavar='X,Y', help='real-fish points in the (first) frame')
-    p.add_argument('--virtual', nargs='+', default=[], metavar='X,Y', help='virtual-fish points in the (first) frame')
-    p.add_argument('--radius', type=int, default=3, help='disc radius around each point in pixels (default 3)')
+    p.add_argument('--real-color', default='255,0,0',
+                   help='mask colour of real-fish pixels R,G,B (default red)')
+    p.add_argument('--virtual-color', default='0,0,255',
+                   help='mask colour of virtual-fish pixels R,G,B (default blue)')
+    p.add_argument('--real', nargs='+', default=[], metavar='X,Y',
+                   help='real-fish points in the (first) frame')
+    p.add_argument('--virtual', nargs='+', default=[], metavar='X,Y',
+                   help='virtual-fish points in the (first) frame')
+    p.add_argument('--radius', type=int, default=3,
+                   help='disc radius around each point in pixels (default 3)')
     p.add_argument('--interactive', action='store_true', help='click points in an OpenCV window')
     p.add_argument('--render-sim', metavar='CALIBRATION', help='render labelled frames of the simulated rig')
     p.add_argument('--sim-frames', type=int, default=8, help='--render-sim: frames to render (default 8)')
@@ -45,7 +53,9 @@ def build_parser():
     p.add_argument('--threshold', type=float, default=40.0, help='background subtraction theta (default 40)')
     p.add_argument('--C', type=float, default=1.0, help='SVM C (default 1)')
     p.add_argument('--gamma', default='scale', help="RBF gamma on standardised RGB (default 'scale')")
-    p.add_argument('--max-per-class', type=int, default=1000, help='training pixels per class (default 1000; the LUT compile time grows with the support vectors)')
+    p.add_argument('--max-per-class', type=int, default=1000,
+                   help='training pixels per class (default 1000; the LUT compile time grows with the '
+                        'support vectors)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--out-dir', required=True, help='folder for classifier_model.npz and classifier_lut.npz')
     return p
@@ -76,7 +86,8 @@ def click_points(frames):
             elif event == cv2.EVENT_RBUTTONDOWN:
                 virt.append((x, y))
 
-        name = f'frame {k + 1}/{len(frames)}: left click = real fish, right click = virtual fish, n/q = next/done'
+        name = (f'frame {k + 1}/{len(frames)}: left click = real fish, right click = virtual fish, '
+                'n/q = next/done')
         cv2.namedWindow(name)
         cv2.setMouseCallback(name, on_mouse)
         done = False
@@ -146,12 +157,14 @@ def body(args):
             for f, m in zip(frames, args.masks):
                 mask = read_image(m, 'mask')
                 if mask.shape != f.shape:
-                    raise ToolError(f'mask {m} is {mask.shape[1]}x{mask.shape[0]}, its frame {f.shape[1]}x{f.shape[0]}')
+                    raise ToolError(f'mask {m} is {mask.shape[1]}x{mask.shape[0]}, '
+                                    f'its frame {f.shape[1]}x{f.shape[0]}')
                 labels.append(((mask == rc).all(axis=2), (mask == vc).all(axis=2)))
         elif args.interactive:
             picks = click_points(frames)
             frames = frames[:len(picks)]
-            labels = [(disc_pixels(f, r, args.radius), disc_pixels(f, v, args.radius)) for f, (r, v) in zip(frames, picks)]
+            labels = [(disc_pixels(f, r, args.radius), disc_pixels(f, v, args.radius))
+                      for f, (r, v) in zip(frames, picks)]
         elif args.real or args.virtual:
             real = [parse_xy(p, '--real point') for p in args.real]
             virt = [parse_xy(p, '--virtual point') for p in args.virtual]
@@ -178,7 +191,8 @@ def body(args):
         real_px.append(f[r])
         virt_px.append(f[v & ~r])
     real_px, virt_px = np.concatenate(real_px), np.concatenate(virt_px)
-    print(f'training set: {len(real_px)} real-fish pixels, {len(virt_px)} virtual-fish pixels from {len(frames)} frames')
+    print(f'training set: {len(real_px)} real-fish pixels, {len(virt_px)} virtual-fish pixels '
+          f'from {len(frames)} frames')
     t0 = time.perf_counter()
     try:
         model, report = train_svm(real_px, virt_px, C=args.C, gamma=gamma, max_per_class=args.max_per_class,

@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer='fishrig developers',
     maintainer_email='dev@fishrig.org',
-    description='Camera node: V4L2/UVC device, video file or image folder -> sensor_msgs/Image on /camera/image_raw.',
+    description='Camera node: V4L2/UVC device, video file or image folder -> sensor_msgs/Image on '
+                '/camera/image_raw.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -14,7 +14,7 @@ setup(
     zip_safe=True,
     maintainer='fishrig developers',
     maintainer_email='dev@fishrig.org',
-    description="fishrig's pure-Python core: the paper's model, calibration, atomic writes, image conversion, "
-                'timing, topic names, provenance (never imports rclpy).',
+    description="fishrig's pure-Python core: the paper's model, calibration, atomic writes, "
+                'image conversion, timing, topic names, provenance (never imports rclpy).',
     license='Apache-2.0',
 )

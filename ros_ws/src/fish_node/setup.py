@@ -14,6 +14,7 @@ setup(
     zip_safe=True,
     maintainer='fishrig developers',
     maintainer_email='dev@fishrig.org',
-    description="fishrig's node skeleton: declarative parameter tables, start-up checks, one main() for every node.",
+    description="fishrig's node skeleton: declarative parameter tables, start-up checks, "
+                'one main() for every node.',
     license='Apache-2.0',
 )

@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer='fishrig developers',
     maintainer_email='dev@fishrig.org',
-    description='Simulated school (paper section 4.1): publishes /school/centroid (and /clock) in place of camera and tracker.',
+    description='Simulated school (paper section 4.1): publishes /school/centroid (and /clock) '
+                'in place of camera and tracker.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer='fishrig developers',
     maintainer_email='dev@fishrig.org',
-    description='Real-fish tracker: camera image -> real-school centroid in viewport coordinates (paper section 5.1).',
+    description='Real-fish tracker: camera image -> real-school centroid in viewport coordinates '
+                '(paper section 5.1).',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer='fishrig developers',
     maintainer_email='dev@fishrig.org',
-    description='Q-learning agent node of the paper: state, reward, epsilon-greedy Q-learning, baseline policies, checkpoints (on the fish_core model).',
+    description='Q-learning agent node of the paper: state, reward, epsilon-greedy Q-learning, '
+                'baseline policies, checkpoints (on the fish_core model).',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

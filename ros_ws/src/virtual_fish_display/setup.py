@@ -14,7 +14,8 @@ setup(
     zip_safe=True,
     maintainer='fishrig developers',
     maintainer_email='dev@fishrig.org',
-    description='Virtual fish display: agent action -> virtual-fish motion (first-order lag), rendered to a window or /display/image.',
+    description='Virtual fish display: agent action -> virtual-fish motion (first-order lag), '
+                'rendered to a window or /display/image.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -48,7 +48,8 @@ def resolve_kind(spec, kind='auto'):
         raise SourceError(f"bad parameter source_type: {kind!r} is not one of {', '.join(KINDS)}")
     spec = str(spec).strip()
     if not spec:
-        raise SourceError('bad parameter source is empty (give /dev/videoN, a camera index, a video file or a folder)')
+        raise SourceError('bad parameter source is empty '
+                          '(give /dev/videoN, a camera index, a video file or a folder)')
     if kind == 'device' or (kind == 'auto' and (spec.isdigit() or re.fullmatch(r'/dev/video\d+', spec))):
         return 'device', (int(spec) if spec.isdigit() else spec)
     if kind == 'folder' or (kind == 'auto' and os.path.isdir(spec)):
@@ -130,7 +131,8 @@ class VideoFileSource:
         self.cap = cv2.VideoCapture(path)
         if not self.cap.isOpened():
             self.cap.release()
-            raise SourceError(f'bad parameter source: cannot open video file {path} (not a video OpenCV can read)')
+            raise SourceError(f'bad parameter source: cannot open video file {path} '
+                              '(not a video OpenCV can read)')
         ok, frame = self.cap.read()
         if not ok:
             self.cap.release()
@@ -175,7 +177,8 @@ class FolderSource:
         self.files = sorted(os.path.join(folder, f) for f in os.listdir(folder)
                             if f.lower().endswith(IMAGE_EXTENSIONS))
         if not self.files:
-            raise SourceError(f'bad parameter source: folder {folder} holds no images ({", ".join(IMAGE_EXTENSIONS)})')
+            raise SourceError(f'bad parameter source: folder {folder} holds no images '
+                              f'({", ".join(IMAGE_EXTENSIONS)})')
         self.index = 0
         self.frames = 0
         self.rate = None

@@ -102,7 +102,8 @@ def msgdef_and_hash(store: Any, msgtype: str) -> tuple[str, str]:
 
 
 def typestore_for_connections(connections: Any) -> Any:
-    """A store that decodes a bag with the definitions the bag itself carries (falls back to the project's)."""
+    """A store that decodes a bag with the definitions the bag itself carries (falls back to the
+    project's)."""
     from rosbags.interfaces import MessageDefinitionFormat
     from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 

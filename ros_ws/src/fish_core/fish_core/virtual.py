@@ -61,4 +61,5 @@ class LagMotion:
         target or visibility: what the display publishes when a step changes the law."""
         x, y = self.position_at(t)
         tx, ty = target if target is not None else (self.tx, self.ty)
-        return LagMotion(t, x, y, float(tx), float(ty), self.inv_tau, self.visible if visible is None else visible)
+        return LagMotion(t, x, y, float(tx), float(ty), self.inv_tau,
+                         self.visible if visible is None else visible)

@@ -57,7 +57,8 @@ def read_token(token_file: str, environ=os.environ) -> str:
             with open(token_file, encoding='utf8') as fh:
                 token = fh.readline().strip()
         except OSError as err:
-            raise ConfigError(f'bad parameter token_file: cannot read {token_file!r} ({err.strerror})') from None
+            raise ConfigError(f'bad parameter token_file: cannot read {token_file!r} '
+                              f'({err.strerror})') from None
         if not token:
             raise ConfigError(f'bad parameter token_file: {token_file!r} holds no token')
     else:
@@ -116,7 +117,8 @@ class TokenGate:
     those that carry the token when one is set (token '' = everyone: the legacy-name gate on loopback)."""
 
     def __init__(self, address, port, upstream_port, token, log=print):
-        self.address, self.port, self.upstream_port, self.token = address, int(port), int(upstream_port), token
+        self.address, self.port, self.upstream_port, self.token = \
+            address, int(port), int(upstream_port), token
         self.log = log
         self.loop = None
         self.server = None
@@ -131,7 +133,8 @@ class TokenGate:
         self.thread.start()
         self._ready.wait(timeout)
         if self._error is not None:
-            raise ConfigError(f'bad parameter port: cannot listen on {self.address}:{self.port} ({self._error})')
+            raise ConfigError(f'bad parameter port: cannot listen on {self.address}:{self.port} '
+                              f'({self._error})')
         return self.port
 
     def _run(self):

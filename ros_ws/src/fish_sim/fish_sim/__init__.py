@@ -1,1 +1,2 @@
-"""Simulated school (paper section 4.1): publishes /school/centroid (and /clock) in place of camera and tracker."""
+"""Simulated school (paper section 4.1): publishes /school/centroid (and /clock) in place of camera
+and tracker."""

@@ -23,7 +23,8 @@ import numpy as np
 class CameraView:
     def __init__(self, calibration, size=None, n_fish=3, fish_length=0.12, spread=0.06, noise=3.0,
                  blur_sigma=0.7, gain=0.95, outside_colour=(40, 40, 40), seed=None):
-        """size = (width, height) rendered; default the calibration's camera_size. Lengths in viewport x units."""
+        """size = (width, height) rendered; default the calibration's camera_size. Lengths in viewport x
+        units."""
         self.cal = calibration
         self.size = tuple(int(s) for s in (size or calibration.camera_size))
         w, h = self.size
@@ -61,7 +62,8 @@ class CameraView:
         return self.cal.camera_to_viewport(u * self.sx, v * self.sy)
 
     def background(self, display_frame):
-        """The camera's view of a display frame alone (no real fish, no noise): what tools/background captures."""
+        """The camera's view of a display frame alone (no real fish, no noise): what tools/background
+        captures."""
         w, h = self.size
         img = cv2.warpAffine(display_frame, self.warp, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=self.outside_colour)

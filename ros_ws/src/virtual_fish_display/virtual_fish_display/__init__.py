@@ -1,1 +1,2 @@
-"""Virtual fish display: agent action -> virtual-fish motion (first-order lag), rendered to a window or /display/image."""
+"""Virtual fish display: agent action -> virtual-fish motion (first-order lag), rendered to a window
+or /display/image."""

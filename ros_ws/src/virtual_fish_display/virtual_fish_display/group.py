@@ -130,7 +130,8 @@ class LockstepMotion:
         self.law = LagMotion(0.0, group.x, group.y, group.x, group.y, group.inv_tau, True)
 
     def on_step(self, t, shown, x_target=float('nan'), y_target=float('nan')):
-        target = (x_target, y_target) if shown and math.isfinite(x_target) and math.isfinite(y_target) else None
+        target = ((x_target, y_target) if shown and math.isfinite(x_target) and math.isfinite(y_target)
+                  else None)
         self.position(t)
         self.law = self.law.rebased(t, target, shown)
         if target is not None:
