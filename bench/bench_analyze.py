@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'tools'))
 
-from fishrig_tools import analyze, bagio, synthbag  # noqa: E402
+from fishrig_tools import analyze, bagio, synthbag
 
 
 def main():
@@ -56,7 +56,8 @@ def main():
         gen = time.perf_counter() - t0
         info = bagio.read_bag(full, topics=[])
         size = sum(f.stat().st_size for f in full.iterdir()) / 1e6
-        print(f'generated {args.minutes:g} min bag: {info.message_count} messages, {size:.1f} MB in {gen:.1f} s')
+        print(f'generated {args.minutes:g} min bag: {info.message_count} messages, {size:.1f} MB '
+              f'in {gen:.1f} s')
 
         t0 = time.perf_counter()
         every = bagio.read_bag(full)

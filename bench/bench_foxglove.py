@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tests' / 'foxglove'))
 
-from wsclient import FoxgloveClient  # noqa: E402
+from wsclient import FoxgloveClient
 
 
 class Watcher(threading.Thread):
@@ -53,7 +53,7 @@ class Watcher(threading.Thread):
                     self.counts[t] = self.counts.get(t, 0) + len(v)
                     v.clear()
             client.close()
-        except Exception as err:   # noqa: BLE001 - reported
+        except Exception as err:   # reported
             self.error = err
 
 
@@ -64,7 +64,8 @@ def protocol(out, args):
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.monotonic() - t0
     if proc.returncode != 0:
-        raise SystemExit(f'tools/protocol failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}')
+        raise SystemExit(f'tools/protocol failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n'
+                         f'{proc.stderr[-2000:]}')
     meta = json.loads((Path(out) / 'protocol.json').read_text())
     steps = sum(p['steps'] for p in meta['phases'])
     phase_wall = sum(p['wall_s'] for p in meta['phases'])
@@ -74,8 +75,9 @@ def protocol(out, args):
 
 def with_foxglove(out, args):
     counts = {}
-    foxglove = subprocess.Popen(['ros2', 'run', 'fish_foxglove', 'foxglove_node', '--ros-args', '-p', 'port:=0',
-                                 '-p', 'use_sim_time:=true'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    foxglove = subprocess.Popen(['ros2', 'run', 'fish_foxglove', 'foxglove_node', '--ros-args',
+                                 '-p', 'port:=0', '-p', 'use_sim_time:=true'],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 text=True, start_new_session=True)
     try:
         url = None

@@ -27,7 +27,13 @@ from pathlib import Path
 
 from fish_core import topics
 from fish_core.interfaces import (  # noqa: F401 - the type store and QoS helpers, re-exported for the tools
-    ensure_type, interface_dir, msgdef_and_hash, project_typestore, types_from_package, typestore_for_connections)
+    ensure_type,
+    interface_dir,
+    msgdef_and_hash,
+    project_typestore,
+    types_from_package,
+    typestore_for_connections,
+)
 from fish_core.qos import adapt_qos, qos_dicts, rosbags_qos  # noqa: F401
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -53,7 +59,8 @@ class BagWriter:
     (McapWriter.close_chunk/bio, Sqlite3Writer.conn), pinned in requirements/constraints.txt.
     """
 
-    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None, compression='none'):
+    def __init__(self, path, storage: str = 'mcap', flush_period: float = 1.0, store=None,
+                 compression='none'):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         self.path = Path(path)
@@ -117,7 +124,8 @@ class BagWriter:
             self._flush_if_due()
 
     def _flush_if_due(self):
-        if self.flush_period > 0 and not self.closed and time.monotonic() - self._last_flush >= self.flush_period:
+        if (self.flush_period > 0 and not self.closed
+                and time.monotonic() - self._last_flush >= self.flush_period):
             self._flush()
 
     def write_message(self, topic, timestamp_ns, msg, msgtype):
@@ -216,7 +224,7 @@ class BagContents:
         for stamp, raw in self.messages.get(topic, []):
             try:
                 out.append((stamp, self.store.deserialize_cdr(raw, msgtype)))
-            except Exception:   # noqa: BLE001 - a cut message at the very end of a salvaged bag
+            except Exception:   # a cut message at the very end of a salvaged bag
                 self.note = (self.note + '; ' if self.note else '') + f'undecodable message on {topic}'
                 break
         return out
@@ -339,7 +347,8 @@ def repair_bag(path, log=print) -> dict:
         if tmp.exists():
             shutil.rmtree(tmp)
         store = typestore_for_connections(contents.connections)
-        w = BagWriter(tmp, storage='mcap' if file.suffix == '.mcap' else 'sqlite3', flush_period=0.0, store=store)
+        w = BagWriter(tmp, storage='mcap' if file.suffix == '.mcap' else 'sqlite3', flush_period=0.0,
+                      store=store)
         msgs = []
         for conn in contents.connections:
             w.add_topic(conn.topic, conn.msgtype, offers=qos_dicts(conn.offered_qos),
@@ -385,7 +394,8 @@ def _merge_metadata(folder, part_metadata, file_name):
         info = part
     else:
         info = yaml.safe_load(target.read_text())['rosbag2_bagfile_information']
-        start = min(info['starting_time']['nanoseconds_since_epoch'], part['starting_time']['nanoseconds_since_epoch'])
+        start = min(info['starting_time']['nanoseconds_since_epoch'],
+                    part['starting_time']['nanoseconds_since_epoch'])
         end = max(info['starting_time']['nanoseconds_since_epoch'] + info['duration']['nanoseconds'],
                   part['starting_time']['nanoseconds_since_epoch'] + part['duration']['nanoseconds'])
         info['starting_time']['nanoseconds_since_epoch'] = start
@@ -412,7 +422,7 @@ def _read_complete(path, wanted):
     try:
         reader = Reader(path)
         reader.open()
-    except Exception as err:   # noqa: BLE001
+    except Exception as err:
         raise RuntimeError(str(err)) from err
     try:
         conns = [ConnInfo(c.topic, c.msgtype, c.msgdef.data, c.msgdef.format, c.digest, c.msgcount,
@@ -478,7 +488,7 @@ def _scan_mcap(file, wanted):
                 if op == 0x06:
                     try:
                         records = _chunk_records(buf, start, end)
-                    except Exception:   # noqa: BLE001 - a damaged chunk ends the readable part
+                    except Exception:   # a damaged chunk ends the readable part
                         break
                     _mcap_records(records, 0, len(records), schemas, channels, out, wanted)
                 elif op in (0x03, 0x04, 0x05):
@@ -580,7 +590,8 @@ def _scan_sqlite(file, wanted):
         except sqlite3.Error:
             pass
         ids = {}
-        for tid, name, msgtype, qos in conn.execute('SELECT id, name, type, offered_qos_profiles FROM topics'):
+        for tid, name, msgtype, qos in conn.execute(
+                'SELECT id, name, type, offered_qos_profiles FROM topics'):
             enc, data = defs.get(msgtype, ('ros2msg', ''))
             ids[tid] = name
             out.connections.append(ConnInfo(name, msgtype, data, enc, '', 0, qos))
@@ -630,7 +641,7 @@ class BagStream:
                 self.info = self._complete_info()
             except BagError:
                 raise
-            except Exception:   # noqa: BLE001 - cut or damaged: salvage below
+            except Exception:   # cut or damaged: salvage below
                 self.info = None
         if self.info is None:
             self._salvage()
