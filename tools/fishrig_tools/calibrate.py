@@ -1,8 +1,8 @@
-"""tools/calibrate: the rig's one calibration file (paper section 2.3), read by the tracker and the display.
+r"""tools/calibrate: the rig's one calibration file (paper section 2.3), read by the tracker and the display.
 
 camera -> viewport (a, b, c, d) from the viewport's four boundaries in a camera frame:
   tools/calibrate --frame frame.png --left 40 --right 1240 --top 100 --bottom 980 \
---out config/calibration.yaml
+      --out config/calibration.yaml
 display <-> viewport (e, f, g, h) from two points shown at known display pixels and found in the camera image:
   tools/calibrate --frame frame.png --left 40 --right 1240 --top 100 --bottom 980 \
       --display-points 200,150 1100,600 --camera-points 300,250 1000,800 --out config/calibration.yaml

@@ -1,4 +1,4 @@
-"""tools/train_classifier: the tracker's real-vs-virtual pixel classifier (paper 5.1 step 2). Builds a
+r"""tools/train_classifier: the tracker's real-vs-virtual pixel classifier (paper 5.1 step 2). Builds a
 pixel training set, trains an RBF SVM on scaled RGB (scikit-learn), reports accuracy on held-out
 pixels, and writes the model (.npz: support vectors, dual coefficients, intercept, gamma, scaler) and
 the exact 2^24-colour lookup table (.npz) the tracker loads.
@@ -7,7 +7,7 @@ the exact 2^24-colour lookup table (.npz) the tracker loads.
   tools/train_classifier --frames f1.png f2.png --masks m1.png m2.png --out-dir config/rig
   # from a few clicks given on the command line (x,y in frame pixels, a disc of --radius around each)
   tools/train_classifier --frames f1.png --real 412,300 420,310 --virtual 800,420 --radius 3 \
---out-dir config/rig
+      --out-dir config/rig
   # clicking in an OpenCV window (left = real fish, right = virtual fish, n = next frame, q = done)
   tools/train_classifier --frames f1.png f2.png --interactive --out-dir config/rig
   # the simulated rig (fish_sim.camera_view + the display's renderer; masks are known)
@@ -15,7 +15,7 @@ the exact 2^24-colour lookup table (.npz) the tracker loads.
       --out-dir config/sim
 
 With --background (and --threshold), only labelled pixels that pass background subtraction are used
-(the SVM only ever sees foreground pixels). Writes OUT_DIR/classifier_model.npz and \
+(the SVM only ever sees foreground pixels). Writes OUT_DIR/classifier_model.npz and
 OUT_DIR/classifier_lut.npz.
 """
 
