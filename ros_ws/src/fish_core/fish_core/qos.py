@@ -8,6 +8,12 @@ from __future__ import annotations
 
 from typing import Any
 
+#: history depth of the writers of the loop's measurement and decision streams (centroids, agent
+#: steps, actions, rewards): a reliable keep-last writer drops what a reader has not acknowledged once
+#: its history is full, so a reader (a recorder on a loaded machine) may lag this many samples and
+#: lose nothing
+OUTPUT_DEPTH = 1000
+
 
 def adapt_qos(offers: list[dict], depth: int = 1000) -> dict:
     """The subscription QoS that matches every publisher's offer, as rosbag2's recorder chooses it.

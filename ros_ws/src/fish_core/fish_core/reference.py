@@ -26,8 +26,18 @@ import numpy.typing as npt
 
 from .cells import cell_of, heading_of, reward, target_point
 from .learner import QLearner
-from .params import (EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams, UniformRNG,
-                     VirtualParams, check_direction, check_int, check_positive)
+from .params import (
+    EVAL_STEPS,
+    STEP_PERIOD,
+    AgentParams,
+    ParameterError,
+    SchoolParams,
+    UniformRNG,
+    VirtualParams,
+    check_direction,
+    check_int,
+    check_positive,
+)
 from .policies import check_policy, choose_action_index
 from .school import SchoolModel
 from .virtual import VirtualFish

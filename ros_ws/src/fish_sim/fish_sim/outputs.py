@@ -17,6 +17,7 @@ import importlib
 from geometry_msgs.msg import PointStamped
 
 from fish_core import topics
+from fish_core.qos import OUTPUT_DEPTH
 from fish_node import StartupError
 
 OUTPUTS = {
@@ -29,7 +30,7 @@ class CentroidOutput:
     """The school's centroid itself, as the tracker would measure it (no camera, no tracker)."""
 
     def __init__(self, node):
-        self.pub = node.create_publisher(PointStamped, topics.SCHOOL_CENTROID, 10)
+        self.pub = node.create_publisher(PointStamped, topics.SCHOOL_CENTROID, OUTPUT_DEPTH)
         self.msg = PointStamped()
         self.msg.header.frame_id = 'viewport'
 

@@ -17,6 +17,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fish_core import topics, validate
 from fish_core.params import ParameterError, SchoolParams
+from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_node import InputGuard, Param, StartupError, declare_table, run
 
@@ -83,7 +84,7 @@ class SimNode(Node):
         self.output = create_output(d['output'], self)
         self._truth_pub = None
         if d['publish_truth']:
-            self._truth_pub = self.create_publisher(PointStamped, topics.SIM_SCHOOL_TRUTH, 10)
+            self._truth_pub = self.create_publisher(PointStamped, topics.SIM_SCHOOL_TRUTH, OUTPUT_DEPTH)
             self._truth = PointStamped()
             self._truth.header.frame_id = 'viewport'
         if d['strict_lockstep']:
@@ -147,6 +148,7 @@ class SimNode(Node):
         if not self.state_file:
             return
         import json
+
         from fish_core.atomic import atomic_write
         text = json.dumps(self.core.state())
         try:
@@ -156,9 +158,10 @@ class SimNode(Node):
 
     # --- strict lockstep ---------------------------------------------------------------------
     def _setup_strict(self, d):
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
         from fish_core.virtual import LagMotion
         from fish_msgs.msg import LockstepDone, VirtualMotion
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
         if not d['publish_clock']:
             raise StartupError('bad parameter strict_lockstep: needs publish_clock:=true (only the node '

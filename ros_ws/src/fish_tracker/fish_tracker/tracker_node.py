@@ -12,6 +12,7 @@ from fish_core import topics
 from fish_core.calibration import Calibration, CalibrationError, load_calibration
 from fish_core.image import FrameError, fill_image, image_to_bgr
 from fish_core.paths import resolve_path
+from fish_core.qos import OUTPUT_DEPTH
 from fish_node import InputGuard, Param, StartupError, declare_table, run
 
 from .classifier import ColourLut, ModelError
@@ -76,7 +77,7 @@ class TrackerNode(Node):
         self.publish_empty = bool(p['publish_empty'])
         self.period = float(p['diagnostics_period'])
         self.guard = InputGuard(self.get_logger(), self.period)
-        self.pub = self.create_publisher(PointStamped, topics.SCHOOL_CENTROID, 10)
+        self.pub = self.create_publisher(PointStamped, topics.SCHOOL_CENTROID, OUTPUT_DEPTH)
         self.debug_pub = self.create_publisher(Image, topics.TRACKER_DEBUG_IMAGE, qos_profile_sensor_data) \
             if self.debug else None
         self.sub = self.create_subscription(Image, topics.CAMERA_IMAGE, self.on_image, qos_profile_sensor_data)

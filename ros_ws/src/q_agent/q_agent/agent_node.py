@@ -27,6 +27,7 @@ from fish_core.atomic import atomic_write
 from fish_core.learner import QTableError
 from fish_core.params import ParameterError
 from fish_core.policies import POLICIES
+from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import stamp_to_seconds
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
@@ -130,11 +131,15 @@ class AgentNode(Node):
 
         self.guard = InputGuard(self.get_logger())     # throttled warnings about malformed input
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_action = self.create_publisher(Int8, topics.AGENT_ACTION, reliable)
-        self.pub_reward = self.create_publisher(Float32, topics.AGENT_REWARD, reliable)
-        # strict lockstep: a step must reach the display even if it subscribed late (its answer holds
-        # the clock), so the last steps are kept for late joiners
-        step_qos = reliable if not values['strict_lockstep'] else QoSProfile(
+        # a reliable keep-last writer drops what a reader has not acknowledged once its history is full:
+        # paced, the agent's outputs are kept for OUTPUT_DEPTH samples (fish_core.qos) so a recorder
+        # lagging on a loaded machine still gets them; in strict lockstep every reader that must not miss a step is in the
+        # handshake (display, protocol, recorder), so the clock never runs ahead of them, and the last
+        # steps are kept for late joiners (a restarted display or recorder answers the held boundary)
+        output = QoSProfile(depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_action = self.create_publisher(Int8, topics.AGENT_ACTION, output)
+        self.pub_reward = self.create_publisher(Float32, topics.AGENT_REWARD, output)
+        step_qos = output if not values['strict_lockstep'] else QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, step_qos)
         self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)

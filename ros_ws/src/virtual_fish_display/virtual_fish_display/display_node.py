@@ -17,6 +17,7 @@ from fish_core import topics, validate
 from fish_core.atomic import atomic_write
 from fish_core.calibration import CalibrationError, load_calibration
 from fish_core.paths import default_calibration_path
+from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_core.virtual import LagMotion
 from fish_msgs.msg import AgentStep
@@ -104,7 +105,7 @@ class DisplayNode(Node):
         self._clock_t = None         # strict lockstep: the newest /clock (s)
         self._msg = PointStamped()
         self._msg.header.frame_id = 'viewport'
-        self.pub = self.create_publisher(PointStamped, topics.VIRTUAL_CENTROID, 10)
+        self.pub = self.create_publisher(PointStamped, topics.VIRTUAL_CENTROID, OUTPUT_DEPTH)
         self.frames = 0
         self.lockstep = None
         if p['strict_lockstep']:
@@ -220,9 +221,10 @@ class DisplayNode(Node):
 
     # --- strict lockstep -----------------------------------------------------------------------
     def _setup_strict(self):
-        from fish_msgs.msg import LockstepDone, VirtualMotion
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
+
+        from fish_msgs.msg import LockstepDone, VirtualMotion
 
         self.lockstep = LockstepMotion(self.group)
         saved = self._load_state()
