@@ -16,6 +16,7 @@ AGENT_REWARD = 'agent/reward'              # std_msgs/Float32, r_n of the paper
 AGENT_STEP = 'agent/step'                  # fish_msgs/msg/AgentStep, one record per step
 VIRTUAL_MOTION = 'virtual/motion'          # fish_msgs/msg/VirtualMotion, the virtual group's lag law
 DISPLAY_IMAGE = 'display/image'            # sensor_msgs/Image, the display's frame (headless mode)
+DISPLAY_CALIBRATION_PATTERN = 'display/calibration_pattern'   # std_msgs/String (JSON), the markers shown
 LOCKSTEP_DONE = 'lockstep/done'            # fish_msgs/msg/LockstepDone, strict lockstep handshake
 TRACKER_DEBUG_IMAGE = 'tracker/debug_image'
 SIM_SCHOOL_TRUTH = 'sim/school_truth'      # geometry_msgs/PointStamped, simulation ground truth

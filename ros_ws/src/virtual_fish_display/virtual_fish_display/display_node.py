@@ -3,15 +3,17 @@
 Thin ROS wiring of ``group`` (motion) and ``renderer`` / ``window`` (pixels); see README.md.
 """
 
+import json
 import math
 import os
 import sys
 
 from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image
-from std_msgs.msg import Int8
+from std_msgs.msg import Int8, String
 
 from fish_core import topics, validate
 from fish_core.atomic import atomic_write
@@ -24,6 +26,7 @@ from fish_msgs.msg import AgentStep
 from fish_node import InputGuard, Param, StartupError, declare_table, run
 
 from .group import DEFAULT_OFFSETS, LockstepMotion, VirtualGroup
+from .markers import DICTIONARY, PATTERNS, marker_layout, render_pattern
 from .renderer import STIMULI, Renderer, RenderError, load_sprite
 
 OUTPUTS = ('window', 'headless', 'none')
@@ -58,9 +61,17 @@ PARAMETERS = (
     Param('calibration', '', "calibration file with e, f, g, h ('' = $FISHRIG_ROOT/config/calibration.yaml)"),
     Param('state_file', '', "where the display saves the virtual group's motion (position, target, stamp) "
           "whenever it changes, and resumes from when it restarts ('' = none)"),
-    Param('strict_lockstep', False, "with fish_sim strict_lockstep: one frame per /clock tick, each agent/step "
-          "applied at its own stamp (the commanded target point) and answered on virtual/motion"),
+    Param('strict_lockstep', False, "with fish_sim strict_lockstep: one frame per /clock tick, each "
+          "agent/step applied at its own stamp (the commanded target point) and answered on virtual/motion"),
+    # set at run time by the console (a background capture pauses the display; the automatic calibration
+    # shows the markers); their changes are checked by _check_runtime and applied by _apply_runtime
+    Param('paused', False, 'show the background only: no virtual fish drawn and no virtual/centroid, as in '
+          'no_stimulus (the group keeps moving unseen)', read_only=False),
+    Param('calibration_pattern', 'none', 'aruco: ArUco markers at known display pixels instead of the fish '
+          '(layout on display/calibration_pattern), for the automatic calibration; not with output none',
+          choices=PATTERNS, read_only=False),
 )
+RUNTIME = {p.name: p for p in PARAMETERS if not p.read_only}
 
 
 class QuitRequested(Exception):
@@ -76,7 +87,8 @@ def default_sprite_path():
             return path
     except (ImportError, LookupError, ValueError):   # not installed: fall back to the source tree
         pass
-    return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'data', 'fish_sprite.png')
+    package_dir = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return os.path.join(package_dir, 'data', 'fish_sprite.png')
 
 
 class DisplayNode(Node):
@@ -102,6 +114,16 @@ class DisplayNode(Node):
             self._setup_rendering(p)
 
         self.guard = InputGuard(self.get_logger())     # throttled warnings about malformed input
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._pattern_pub = self.create_publisher(String, topics.DISPLAY_CALIBRATION_PATTERN, latched)
+        self._pattern = None         # the marker frame while calibration_pattern is aruco
+        if p['calibration_pattern'] != 'none' and self.renderer is None:
+            raise StartupError('bad parameter calibration_pattern: output none draws nothing, so no '
+                               'calibration pattern can be shown')
+        self._set_pattern(p['calibration_pattern'])
+        self.add_on_set_parameters_callback(self._check_runtime)
+        self.add_post_set_parameters_callback(self._apply_runtime)
         self._clock_t = None         # strict lockstep: the newest /clock (s)
         self._msg = PointStamped()
         self._msg.header.frame_id = 'viewport'
@@ -155,6 +177,51 @@ class DisplayNode(Node):
                 self.get_logger().warning(
                     f'monitor {p["monitor"]} is {self.window.desktop_size[0]}x{self.window.desktop_size[1]}, '
                     f'the calibration expects {width}x{height}; frames are drawn at the calibration size')
+
+    # --- runtime parameters (the console): paused, calibration_pattern --------------------------
+    def _check_runtime(self, params):
+        """Refuse (with a warning naming the parameter, never a traceback) a change that cannot be
+        applied; nothing is changed then."""
+        for prm in params:
+            row = RUNTIME.get(prm.name)
+            if row is None:
+                continue
+            try:
+                row.check(prm.value)
+            except StartupError as err:
+                reason = str(err)
+            else:
+                if prm.name != 'calibration_pattern' or prm.value == 'none' or self.renderer is not None:
+                    continue
+                reason = 'bad parameter calibration_pattern: output none draws nothing, no pattern to show'
+            self.guard.reject('set_parameters', validate.Invalid(prm.name, reason), 'change refused')
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _apply_runtime(self, params):
+        for prm in params:
+            if prm.name == 'paused':
+                self.params['paused'] = bool(prm.value)
+                self.get_logger().info('display paused: background only' if prm.value else 'display resumed')
+            elif prm.name == 'calibration_pattern':
+                self._set_pattern(prm.value)
+
+    def _set_pattern(self, name):
+        """Show (aruco) or hide (none) the calibration pattern; its layout goes out latched on
+        display/calibration_pattern ({"shown": false} without it)."""
+        self.params['calibration_pattern'] = name
+        info = {'shown': False}
+        if name == 'aruco':
+            size = self.renderer.size
+            layout = marker_layout(size)
+            self._pattern = render_pattern(size, layout)
+            info = {'shown': True, 'pattern': 'aruco', 'dictionary': DICTIONARY, 'display_size': list(size),
+                    'markers': layout, 'stamp': self._now()}
+            self.get_logger().info(f'showing the ArUco calibration pattern ({len(layout)} markers)')
+        elif self._pattern is not None:
+            self._pattern = None
+            self.get_logger().info('calibration pattern off')
+        self._pattern_pub.publish(String(data=json.dumps(info)))
 
     # --- callbacks (lean: they run hundreds of times per wall second in the fast sim) -----------
     def _now(self):
@@ -308,7 +375,8 @@ class DisplayNode(Node):
             self.guard.reject('display', validate.Invalid('position', f'group position ({x}, {y}) is not '
                                                                       'finite: frame not drawn'))
             return
-        if self.visible:
+        shown = self.visible and not self.params['paused'] and self._pattern is None
+        if shown:
             m = self._msg
             m.header.stamp = stamp
             m.point.x = x
@@ -317,7 +385,9 @@ class DisplayNode(Node):
         self.frames += 1
         if self.renderer is None:
             return
-        if self.visible:
+        if self._pattern is not None:
+            frame = self._pattern
+        elif shown:
             self._fish_xy = self.group.fish_positions(self._fish_xy)
             frame = self.renderer.render(self._fish_xy, self.group.heading)
         else:
