@@ -17,7 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 SRC = ROOT / 'ros_ws' / 'src'
 PYTHON_PACKAGES = ('fish_core', 'fish_node', 'fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display',
-                   'fish_sim', 'fish_foxglove')
+                   'fish_sim', 'fish_foxglove', 'fish_console')
 NODE_PACKAGES = ('fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display', 'fish_sim',
                  'fish_foxglove')
 PROJECT = {p.name for p in SRC.iterdir() if (p / 'package.xml').is_file()}
@@ -30,7 +30,8 @@ ROSDEP_KEYS = {'numpy': 'python3-numpy', 'cv2': 'python3-opencv', 'yaml': 'pytho
                'sklearn': 'python3-sklearn', 'scipy': 'python3-scipy', 'numba': 'python3-numba',
                'gymnasium': 'python3-gymnasium-pip', 'pygame': 'python3-pygame',
                'rosbags': 'python3-rosbags-pip', 'foxglove': 'python3-foxglove-sdk-pip',
-               'websockets': 'python3-websockets', 'gi': 'python3-gi', 'pypylon': 'python3-pypylon-pip'}
+               'websockets': 'python3-websockets', 'gi': 'python3-gi', 'pypylon': 'python3-pypylon-pip',
+               'starlette': 'python3-starlette-pip', 'uvicorn': 'python3-uvicorn-pip'}
 LOCAL_ROSDEP = ROOT / 'requirements' / 'rosdep.yaml'
 
 
@@ -123,7 +124,7 @@ def test_manifest_declares_every_import(package):
 def test_keys_missing_upstream_are_defined_locally():
     import yaml
     local = set(yaml.safe_load(LOCAL_ROSDEP.read_text()))
-    assert {'python3-foxglove-sdk-pip', 'gir1.2-aravis'} <= local
+    assert {'python3-foxglove-sdk-pip', 'gir1.2-aravis', 'python3-starlette-pip', 'python3-uvicorn-pip'} <= local
 
 
 def test_dependencies_point_one_way():
@@ -134,6 +135,11 @@ def test_dependencies_point_one_way():
         assert deps[pkg] <= {'fish_core', 'fish_node', 'fish_msgs'}, \
             f'{pkg} depends on another node package: {sorted(deps[pkg])}'
         assert 'fish_node' in deps[pkg], f'{pkg} is not built on the node skeleton'
+    # the console sits above the loop's nodes, as the tools do: it runs the tracker's own set-up code
+    # (background median, classifier training) and watches the rest over ROS; nothing depends on it
+    assert deps['fish_console'] <= {'fish_core', 'fish_node', 'fish_msgs', 'fish_tracker'}
+    assert 'fish_node' in deps['fish_console']
+    assert not [p for p in PYTHON_PACKAGES if 'fish_console' in deps[p]]
 
 
 README_TABLES = {
@@ -143,6 +149,7 @@ README_TABLES = {
     'fish_tracker': ['fish_tracker.tracker_node'],
     'fish_camera': ['fish_camera.camera_node'],
     'fish_foxglove': ['fish_foxglove.foxglove_node'],
+    'fish_console': ['fish_console.console_node'],
 }
 
 

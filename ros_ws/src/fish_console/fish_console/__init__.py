@@ -1,0 +1,1 @@
+"""fishrig rig console: watch, set up and steer a run live in a browser."""
