@@ -38,7 +38,8 @@ def test_bad_config_files(tmp_path):
     bad = tmp_path / 'bad.yaml'
     for text, msg in [('nodes: []', 'non-empty list'), ('nodes: [{package: x}]', 'executable'),
                       ('nodes: [{package: a, executable: b}, {package: a, executable: c}]', 'used twice'),
-                      ('nodez: 1', 'non-empty list'), ('nodes: [{package: a, executable: b, param: 1}]', 'unknown keys')]:
+                      ('nodez: 1', 'non-empty list'),
+                      ('nodes: [{package: a, executable: b, param: 1}]', 'unknown keys')]:
         bad.write_text(text)
         with pytest.raises(graph.GraphError, match=msg):
             graph.load_config(bad)
@@ -54,7 +55,8 @@ def test_api_reports_a_node_that_dies_at_start(tmp_path):
         assert set(g.processes) == {'sim'}
         dead = g.wait(timeout=30)
         assert [p.name for p in dead] == ['sim']
-        with pytest.raises(graph.GraphError, match=r'(?s)process sim died: exit code 2.*bad parameter p_ignore'):
+        with pytest.raises(graph.GraphError,
+                           match=r'(?s)process sim died: exit code 2.*bad parameter p_ignore'):
             g.check(raise_on_dead=True)
     assert any(line.startswith('[sim]') and 'p_ignore' in line for line in lines)
 
@@ -136,3 +138,80 @@ def test_supervision_restarts_a_killed_node_which_comes_back_where_it_was(proces
     t = [m.header.stamp.sec for m in steps]
     assert t == list(range(t[0], t[0] + len(t)))                # every boundary has its step
     assert sum(1 for m in steps if not m.learned) <= 2           # the first step, and the one after the gap
+
+
+def test_console_flag_adds_a_supervised_console_with_the_trackers_files(capsys):
+    cfg = graph.add_console(graph.load_config('sim-image'))
+    con = cfg['nodes'][-1]
+    assert (con['name'], con['package'], con['executable']) == \
+        ('fish_console', 'fish_console', 'console_node')
+    assert con['parameters'] == {'calibration_file': 'config/calibration.yaml',
+                                 'background_file': 'config/sim/background.png',
+                                 'lut_file': 'config/sim/classifier_lut.npz'}
+    assert con['supervision']['respawn'] is True and con['supervision']['required'] is False
+    graph.apply_overrides(cfg, ['fish_console.port=8099'])
+    assert con['parameters']['port'] == 8099
+    assert graph.add_console(cfg) is cfg and sum(n['name'] == 'fish_console' for n in cfg['nodes']) == 1
+    assert graph.add_console(graph.load_config('sim'))['nodes'][-1]['parameters'] == {}   # no tracker
+    assert graph.console_url({'port': 8099, 'host': '0.0.0.0'}, 'tok') == 'http://127.0.0.1:8099/#token=tok'
+    assert graph.main(['sim-image', '--console', '--namespace', 'tank3', '--print']) == 0
+    out = capsys.readouterr().out
+    assert 'ros2 run fish_console console_node' in out and '__ns:=/tank3' in out
+    assert 'token' not in out.split('fish_console console_node')[1]       # never a parameter
+    assert graph.main(['sim', '--print']) == 0 and 'fish_console' not in capsys.readouterr().out
+
+
+def _http(url, data=None, token=None):
+    import urllib.error
+    import urllib.request
+    headers = {'Content-Type': 'application/json', **({'X-Fishrig-Token': token} if token else {})}
+    req = urllib.request.Request(url, data=None if data is None else json.dumps(data).encode(),
+                                 headers=headers, method='GET' if data is None else 'POST')
+    try:
+        with urllib.request.urlopen(req, timeout=20) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as err:
+        return err.code, json.loads(err.read() or b'{}')
+    except OSError:
+        return None, {}
+
+
+def _wait_state(base, pred, timeout=60):
+    deadline = time.monotonic() + timeout
+    state = None
+    while time.monotonic() < deadline:
+        code, state = _http(base + '/api/state')
+        if code == 200 and pred(state):
+            return state
+        time.sleep(0.3)
+    raise AssertionError(f'console state never matched: {json.dumps(state)[:600]}')
+
+
+def test_cli_console_under_a_namespace_prints_its_url_and_respawns_with_it(processes):
+    import socket
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    proc = processes.start([TOOL, 'sim', '--namespace', 'tank7', '--console',
+                            '--set', f'fish_console.port={port}', '--set', 'fish_sim.speedup=10'],
+                           name='tools/graph')
+    _wait_ready(proc)
+    m = re.search(r'\[graph\] console: open (http://127\.0\.0\.1:(\d+)/#token=(\S+))', proc.output)
+    assert m and int(m.group(2)) == port, proc.output
+    base, token = f'http://127.0.0.1:{port}', m.group(3)
+    state = _wait_state(base, lambda s: s['step'] is not None and s['namespace'] == '/tank7')
+    assert state['tanks'] == ['/tank7'] or '/tank7' in state['tanks']
+    assert token not in proc.output.split('[graph] console: open')[0]    # nobody else printed it
+    # the console dies: the supervisor restarts it; the same URL (port, token) works again, the graph runs on
+    pids = _pids(proc.output.split('Ctrl-C stops')[0])
+    os.kill(pids['fish_console'], signal.SIGKILL)
+    proc.wait_for_output('fish_console restarted', timeout=30)
+    state = _wait_state(base, lambda s: s['step'] is not None)
+    n0 = state['step']['step']
+    assert _http(base + '/api/mode', {'mode': 'stay_at_edge'})[0] == 403          # read-only without it
+    code, body = _http(base + '/api/mode', {'mode': 'stay_at_edge'}, token)
+    assert code == 200, body
+    _wait_state(base, lambda s: s['step']['step'] > n0 and s['step']['mode'] == 'stay_at_edge')
+    assert proc.proc.poll() is None, proc.output
+    proc.send_signal(signal.SIGINT)
+    assert proc.proc.wait(40) == 0, proc.output

@@ -4,6 +4,7 @@
   tools/graph sim --set fish_sim.speedup=50 --set q_agent.mode=train
   tools/graph sim --record bags/run1 --duration 120
   tools/graph sim --namespace tank1 & tools/graph sim --namespace tank2   # two tanks, one ROS domain
+  tools/graph sim-image --console                   # + the rig console (fish_console; prints its URL)
   tools/graph path/to/my.yaml --print               # show the commands and parameters, run nothing
   tools/graph --list
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -490,8 +492,42 @@ def fill_state_paths(node, folder):
                                         else Path(folder) / name)
 
 
+CONSOLE_NAME = 'fish_console'
+CONSOLE_TOKEN_ENV = 'FISHRIG_CONSOLE_TOKEN'
+#: the console is supervised like the loop's nodes, but its loss never ends a run
+CONSOLE_SUPERVISION = {**SUPERVISION_DEFAULTS, 'respawn': True, 'respawn_delay': 1.0, 'required': False}
+
+
+def add_console(config, parameters=None):
+    """Add the rig console (fish_console console_node) to a loaded configuration: it may write the
+    calibration, background and classifier files the tracker reads (the tracker's parameters);
+    ``parameters`` (or --set fish_console.PARAM=VALUE) change the rest (host, port, ...). It respawns
+    and is not required (a console that dies is restarted; the run goes on meanwhile)."""
+    if any(n['name'] == CONSOLE_NAME for n in config['nodes']):
+        return config
+    params = {}
+    tracker = next((n for n in config['nodes'] if n['package'] == 'fish_tracker'), None)
+    if tracker is not None:
+        for key in ('calibration_file', 'background_file', 'lut_file'):
+            if tracker['parameters'].get(key):
+                params[key] = tracker['parameters'][key]
+    params.update(parameters or {})
+    config['nodes'].append(dict(name=CONSOLE_NAME, package='fish_console', executable='console_node',
+                                parameters=params, args=[], supervision=dict(CONSOLE_SUPERVISION)))
+    return config
+
+
+def console_url(params, token):
+    """The URL the console serves (its host and port parameters), with the access token."""
+    host = str(params.get('host', '127.0.0.1'))
+    host = '127.0.0.1' if host in ('0.0.0.0', '::') else host
+    if ':' in host and not host.startswith('['):
+        host = f'[{host}]'
+    return f"http://{host}:{params.get('port', 8080)}/#token={token}"
+
+
 def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_default_log, exclude=(),
-                record_args=(), env=None, namespace='', state_dir=None, respawn=True):
+                record_args=(), env=None, namespace='', state_dir=None, respawn=True, console=False):
     """Start a configuration; returns a GraphHandle (raises GraphError on a bad configuration).
 
     overrides: {'node.param': value} or ['node.param=value']; record_dir: start tools/record
@@ -499,12 +535,19 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     keep only the per-process tail); exclude: node names not to start; env: extra environment;
     namespace: run every node (and the recorder, and the sim clock) under it; state_dir: where nodes
     that respawn keep their state (default: the graph's temporary folder); respawn=False turns
-    supervision off (every process is required and never restarted)."""
+    supervision off (every process is required and never restarted); console: True (or a dict of its
+    parameters) adds the rig console under the graph's namespace, with an access token made here
+    ($FISHRIG_CONSOLE_TOKEN if set) and given to it in its environment, never as a parameter (the
+    recorder stores every node's parameters), so a respawned console keeps the same URL:
+    ``handle.console_url``."""
     try:
         namespace = normalize_namespace(namespace)
     except ValueError as err:
         raise GraphError(f'--namespace: {err}') from None
-    config = resolve_strict(apply_overrides(load_config(config_name_or_path), overrides))
+    config = load_config(config_name_or_path)
+    if console:
+        add_console(config, console if isinstance(console, dict) else None)
+    config = resolve_strict(apply_overrides(config, overrides))
     if not respawn:
         for entry in [*config['nodes'], config['record']]:
             entry['supervision'].update(respawn=False, required=True)
@@ -517,6 +560,13 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     env = {**config['env'], **(env or {})}
     handle = GraphHandle(config, log)
     handle.namespace = namespace
+    handle.console_url = None
+    console_env = {}
+    if any(n['name'] == CONSOLE_NAME for n in nodes):
+        token = os.environ.get(CONSOLE_TOKEN_ENV) or env.get(CONSOLE_TOKEN_ENV) or secrets.token_urlsafe(24)
+        console_env = {CONSOLE_TOKEN_ENV: token}
+        handle.console_url = console_url(next(n for n in nodes if n['name'] == CONSOLE_NAME)['parameters'],
+                                         token)
     width = max([len(n['name']) for n in nodes] + [len(RECORDER_NAME)])
     try:
         if record_dir is not None:
@@ -532,8 +582,9 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
         for node in nodes:
             fill_state_paths(node, state_dir or handle._tmp.name)
             params_file = write_params_file(handle._tmp.name, node, config['use_sim_time'])
+            node_env = {**env, **console_env} if node['name'] == CONSOLE_NAME else env
             handle.processes[node['name']] = GraphProcess(node['name'], node_command(node, params_file, namespace),
-                                                          log, width, env, node['supervision'])
+                                                          log, width, node_env, node['supervision'])
     except BaseException:
         handle.stop(timeout=5.0)
         raise
@@ -555,6 +606,10 @@ def main(argv=None):
                              'several tanks share one ROS domain')
     parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None, metavar='PORT',
                         help='also run fish_foxglove foxglove_node on ws://127.0.0.1:PORT (default 8765)')
+    parser.add_argument('--console', action='store_true',
+                        help='also run the rig console (fish_console) under the graph\'s namespace, supervised; '
+                             'it prints its URL with the access token (http://127.0.0.1:8080/#token=...; '
+                             '--set fish_console.port=N etc.)')
     parser.add_argument('--without', action='append', default=[], metavar='NODE', help='do not start NODE')
     parser.add_argument('--no-respawn', action='store_true',
                         help='supervision off: the first process to die ends the graph (as without respawn)')
@@ -580,12 +635,19 @@ def main(argv=None):
         return 2
     try:
         if args.dry_run:
-            config = resolve_strict(apply_overrides(load_config(args.config), args.overrides))
+            config = load_config(args.config)
+            if args.console:
+                add_console(config)
+            config = resolve_strict(apply_overrides(config, args.overrides))
+            try:
+                namespace = normalize_namespace(args.namespace)
+            except ValueError as err:
+                raise GraphError(f'--namespace: {err}') from None
             print(f"# {config['path']} (use_sim_time: {str(config['use_sim_time']).lower()})")
             for node in config['nodes']:
                 if node['name'] in args.without:
                     continue
-                print(' '.join(node_command(node, f"<{node['name']}.params.yaml>", args.namespace)))
+                print(' '.join(node_command(node, f"<{node['name']}.params.yaml>", namespace)))
                 print(yaml.safe_dump({'/**': {'ros__parameters': {**node['parameters'],
                                                                   'use_sim_time': config['use_sim_time']}}},
                                      sort_keys=False).rstrip())
@@ -594,7 +656,7 @@ def main(argv=None):
         signal.signal(signal.SIGINT, lambda *_: stop.set())
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
         handle = start_graph(args.config, args.overrides, args.record, exclude=args.without,
-                             namespace=args.namespace, respawn=not args.no_respawn)
+                             namespace=args.namespace, respawn=not args.no_respawn, console=args.console)
         events = _event_publisher(handle.namespace)
         if events is not None:
             handle.on_event = events
@@ -609,6 +671,8 @@ def main(argv=None):
         return 1
     names = ', '.join(f'{n} (pid {p.pid})' for n, p in handle.processes.items())
     _default_log(f"[graph] {Path(handle.config['path']).stem}: started {names}; Ctrl-C stops")
+    if handle.console_url:
+        _default_log(f'[graph] console: open {handle.console_url}')
     t0 = time.monotonic()
     dead = handle.wait(timeout=args.duration or None, stop_event=stop)
     for p in dead:
