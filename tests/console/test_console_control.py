@@ -61,6 +61,10 @@ class RigPort:
         if node == 'virtual_fish_display':
             self.display.update(values)
 
+    def send_params(self, node, values):
+        self.calls.append((node, dict(values)))
+        return node not in self.refuse
+
     def _frame(self):
         if self.blank:
             return np.full((540, 640, 3), 30, np.uint8)

@@ -162,7 +162,7 @@ class ConsoleNode(Node):
         self.get_logger().warning(text)
 
     def set_mode(self, mode, direction):
-        res = self.call('set_mode', SetMode.Request(mode=mode, direction=direction), timeout=6.0, retries=0)
+        res = self.call('set_mode', SetMode.Request(mode=mode, direction=direction), timeout=10.0, retries=0)
         if not res.success:
             raise ControlError(f'q_agent refused: {res.message}', 409)
         return res.message
@@ -175,6 +175,14 @@ class ConsoleNode(Node):
         bad = [r.reason for r in res.results if not r.successful]
         if bad:
             raise ControlError(f'{node} refused: {"; ".join(bad)}', 409)
+
+    def send_params(self, node, values):
+        client = self.srv[{TRACKER_NODE: 'tracker_set', DISPLAY_NODE: 'display_set'}[node]]
+        if not client.service_is_ready():
+            return False
+        client.call_async(SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                            for k, v in values.items()]))
+        return True
 
     def decode(self, raw):
         msg = deserialize_message(raw, Image)
@@ -276,9 +284,11 @@ class ConsoleNode(Node):
                   for n, v in zip(names, values) if v.type != 0})
         future.add_done_callback(finish)
 
-    def call(self, client_name, request, timeout=5.0, retries=1):
-        """A service call from a web-server thread (the executor completes it). Idempotent requests are
-        sent again once after half the timeout: Fast DDS can lose a response (ros2/ros2#1253)."""
+    def call(self, client_name, request, timeout=10.0, retries=2):
+        """A service call from a web-server thread (the executor completes it: never call this from a
+        callback, which would hold the executor until the timeout). Idempotent requests are
+        sent again after a share of the timeout: Fast DDS can lose a response (ros2/ros2#1253), and a
+        node busy drawing 50 frames a second (the display in sim-image) may answer late."""
         client = self.srv[client_name]
         if not client.wait_for_service(timeout_sec=2.0):
             raise ControlError(f'{client.srv_name} is not available (is that node running in tank '

@@ -14,7 +14,9 @@ The ROS side is a *port* (``console_node.ConsoleNode`` implements it; the unit t
 - ``tank`` (namespace, '' = the root) and ``tanks()``; ``switch_tank(ns)``
 - ``set_mode(mode, direction) -> message`` (the agent's ``q_agent/set_mode``)
 - ``set_params(node, values)`` for ``fish_tracker`` and ``virtual_fish_display`` (raises ControlError
-  with the node's reason when it refuses)
+  with the node's reason when it refuses); ``send_params(node, values) -> bool``, the same without
+  waiting for the answer (False: the node is not there), for :meth:`Controller.housekeeping`, which
+  runs in the node's executor and must never block it
 - ``camera_frame(after_wall, timeout) -> (bgr, stamp)``: a camera frame received after ``after_wall``
 - ``newest(channel) -> (bgr, stamp) | None``: the newest frame of ``camera``, ``mask`` or ``display``
 - ``decode(raw) -> (bgr, stamp)``: a serialized sensor_msgs/Image (what a capture collects)
@@ -133,12 +135,9 @@ class Controller:
         if 'mask' in self.wanted:
             self._mask_seen = now
         want = now - self._mask_seen < MASK_HOLD
-        if want != bool(self._debug_on) and (want or self._debug_on):
-            try:
-                self.port.set_params('fish_tracker', {'debug': want})
-                self._debug_on = want
-            except ControlError:
-                pass                         # no tracker (sim): asked again at the next round
+        if want != bool(self._debug_on) and (want or self._debug_on) and self.port.send_params(
+                'fish_tracker', {'debug': want}):
+            self._debug_on = want            # (no tracker, as in sim: asked again at the next round)
 
     def channels_changed(self, wanted):
         self.wanted = set(wanted)
