@@ -4,6 +4,7 @@
   tools/protocol --out /tmp/quick --steps-scale 0.1 --speedup 30  # a quick run
   tools/protocol --protocol my_protocol.yaml --out runs/mine      # your own phases (see config/protocol/)
   tools/protocol --namespace tank2 --out runs/tank2               # the whole graph under /tank2
+  tools/protocol --config sim-image --console --out runs/watched  # + the rig console: prints its URL
 
 Steps: (1) the protocol file (config/protocol/paper.yaml) gives the phases; (2) warm-start Q from the
 offline trainer (paper: p = 0.6, N = 1e6; trained on demand and cached); (3) start the graph (fish_sim
@@ -14,7 +15,7 @@ phase starts guiding right and the target flips every K steps; (5) one rosbag2 b
 DIR/<phase>/, holding exactly that phase's agent/step messages (and the other loop topics meanwhile);
 (6) tools/analyze into DIR/analysis/ and a summary table. DIR/protocol.json keeps the parameters,
 phase step ranges and timings; DIR/logs/ the nodes' output. The run's progress is published on
-protocol/status (the console shows it). Ctrl-C or a dying node stops everything cleanly (the report
+protocol/status (the console shows it; --console starts one with the graph and prints its URL). Ctrl-C or a dying node stops everything cleanly (the report
 names the process). Exit codes: 0 done, 1 a run failure (node died, stall, analysis problem), 2 bad
 arguments, 130 Ctrl-C.
 
@@ -109,10 +110,10 @@ def save_meta(out, meta, log=print):
 # graph
 # ------------------------------------------------------------------------------------------------
 
-def start_graph(config, overrides, log_dir, namespace='', run_dir=None):
-    """Start ``config`` with fishrig_tools.graph (each node a `ros2 run` process); nested
-    ``overrides`` {node: {param: value}}; every process's output goes to log_dir/graph.log (with the
-    process name in front), not to the terminal. Returns a GraphAdapter."""
+def start_graph(config, overrides, log_dir, namespace='', run_dir=None, console=False):
+    """Start ``config`` with fishrig_tools.graph (each node a `ros2 run` process; ``console``: the rig
+    console too); nested ``overrides`` {node: {param: value}}; every process's output goes to
+    log_dir/graph.log (with the process name in front), not to the terminal. Returns a GraphAdapter."""
     from fishrig_tools import graph as graph_mod
 
     log_dir = Path(log_dir)
@@ -130,7 +131,8 @@ def start_graph(config, overrides, log_dir, namespace='', run_dir=None):
     try:
         handle = graph_mod.start_graph(config, overrides=flat, log=log, namespace=namespace,
                                        state_dir=None if run_dir is None else Path(run_dir) / 'state',
-                                       env=None if run_dir is None else {RUN_ENV: str(Path(run_dir).resolve())})
+                                       env=None if run_dir is None else {RUN_ENV: str(Path(run_dir).resolve())},
+                                       console=console)
     except graph_mod.GraphError as err:
         logfile.close()
         raise UsageError(f'--config {config}: {err}') from None
@@ -210,6 +212,10 @@ def build_parser():
                    help='ROS_DOMAIN_ID of the run: auto (default) = $ROS_DOMAIN_ID if set, else a random '
                         'private id in 101..199 with localhost-only discovery, so concurrent runs never mix')
     p.add_argument('--namespace', default='', help='run the whole graph (and its clock) under this namespace')
+    p.add_argument('--console', action='store_true',
+                   help='also run the rig console (fish_console) with the graph and print its URL with the access '
+                        'token: the page shows the phase, step k of N and the time left from protocol/status '
+                        '(--set fish_console.port=N to change its port)')
     p.add_argument('--no-analysis', action='store_true', help='skip tools/analyze')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     return p
@@ -401,7 +407,11 @@ def run(args, log=print):
         log(f'protocol: starting graph {args.config!r} (speed-up '
             f'{"max: strict lockstep" if strict else f"{speedup:g}x"}, seed {args.seed}, '
             f'ROS_DOMAIN_ID={domain}{", namespace " + namespace if namespace else ""})')
-        graph = start_graph(args.config, overrides, out / 'logs', namespace, run_dir=out)
+        graph = start_graph(args.config, overrides, out / 'logs', namespace, run_dir=out,
+                            console=getattr(args, 'console', False))
+        if graph.h.console_url:
+            # the token is printed here only (not in protocol.json, not in the logs' parameters)
+            log(f'protocol: console: open {graph.h.console_url}')
         save_meta(out, meta)
         driver = protocol_driver.start(namespace, strict=strict)
         graph.h.on_event = driver.publish_event
