@@ -89,6 +89,32 @@ def test_jpeg_packet_round_trip_and_scaling():
         frames.unpack_frame(b'\x09\x00\x00\x00\x05\x00\x00\x00{}')
 
 
+def test_serialized_images_are_read_without_deserializing_them():
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+
+    from fish_core.image import FrameError, fill_image, image_to_bgr
+
+    rng = np.random.default_rng(1)
+    for frame_id, encoding, shape in (('', 'bgr8', (5, 7, 3)), ('cam', 'rgb8', (54, 64, 3)),
+                                      ('viewport_x', 'bgr8', (77, 137, 3))):   # every string alignment
+        img = rng.integers(0, 255, shape, dtype=np.uint8)
+        msg = fill_image(Image(), img, encoding)
+        msg.header.frame_id = frame_id
+        msg.header.stamp = Time(sec=12, nanosec=345)
+        raw = serialize_message(msg)
+        view = frames.parse_image_cdr(raw)
+        got = (view.width, view.height, view.step, view.encoding)
+        assert got == (msg.width, msg.height, msg.step, encoding)
+        assert (view.header.frame_id, view.header.stamp.sec, view.header.stamp.nanosec) == (frame_id, 12, 345)
+        np.testing.assert_array_equal(image_to_bgr(view), image_to_bgr(msg))
+        for cut in (3, 20, len(raw) - 1):
+            with pytest.raises(FrameError):
+                image_to_bgr(frames.parse_image_cdr(raw[:cut]))
+    with pytest.raises(FrameError, match='little-endian'):
+        frames.parse_image_cdr(b'\x00\x00\x00\x00' + raw[4:])        # big-endian CDR
+
+
 # --- overlays -----------------------------------------------------------------------------------
 def test_overlay_geometry_in_camera_and_display_pixels():
     cam = overlay.ViewMap.camera(CAL, (640, 540))

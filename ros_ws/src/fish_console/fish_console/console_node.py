@@ -24,7 +24,6 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, String
 
@@ -80,6 +79,7 @@ AGENT_PARAMS = ('checkpoint', 'q_table', 'step_period', 'num_cells')
 TRACKER_PARAMS = ('threshold', 'opening_iterations', 'kernel_size', 'background_file', 'calibration_file',
                   'lut_file', 'debug')
 POLL_PERIOD = 0.01      # s between takes of the busy topics: at most this much is added to a frame's way
+IDLE_POLL_PERIOD = 0.05  # s between takes while no page is open (DDS reception times keep every figure)
 HEALTH_PERIOD = 0.5     # s between takes of an image stream nobody looks at (its rate and liveness)
 
 
@@ -185,7 +185,7 @@ class ConsoleNode(Node):
         return True
 
     def decode(self, raw):
-        msg = deserialize_message(raw, Image)
+        msg = frames.parse_image_cdr(raw)
         return image_to_bgr(msg), stamp_to_seconds(msg.header.stamp)
 
     def camera_frame(self, after_wall=0.0, timeout=5.0):
@@ -333,7 +333,7 @@ class ConsoleNode(Node):
         widths = {'camera': self.p['preview_width'], 'mask': self.p['preview_width'],
                   'display': self.p['display_preview_width']}
         try:
-            msg = deserialize_message(data, Image)
+            msg = frames.parse_image_cdr(data)
             img = image_to_bgr(msg)
         except FrameError as err:      # a bad frame must not end the live view
             self.guard.reject(IMAGE_TOPICS[channel], err, 'frame not shown')
@@ -454,7 +454,8 @@ class TopicPoller(threading.Thread):
                 if self.c.stop_event.is_set() or not rclpy.ok():
                     break
                 self.c.guard.reject('console topics', err, 'message not used')
-            self.c.stop_event.wait(max(0.0, POLL_PERIOD - (time.monotonic() - t0)))
+            period = POLL_PERIOD if self.c.hub.n_clients() else IDLE_POLL_PERIOD
+            self.c.stop_event.wait(max(0.0, period - (time.monotonic() - t0)))
         try:
             self.node.destroy_node()
         except Exception:                # the context may be gone already

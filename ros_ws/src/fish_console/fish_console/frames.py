@@ -22,9 +22,12 @@ from __future__ import annotations
 import json
 import struct
 import time
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
+
+from fish_core.image import FrameError
 
 CHANNELS = {'camera': 1, 'mask': 2, 'display': 3}
 CHANNEL_NAMES = {v: k for k, v in CHANNELS.items()}
@@ -140,3 +143,50 @@ def make_packet(
         'seq': seq,
     }
     return pack_frame(channel, header, jpeg)
+
+
+def parse_image_cdr(raw) -> SimpleNamespace:
+    """A serialized sensor_msgs/Image (little-endian CDR, as DDS delivers it to a raw reader) as an
+    object with the Image fields the core's ``fish_core.image.image_to_bgr`` reads -- without
+    deserializing it: ``data`` is a view into ``raw``, so a 3 MB display frame is not copied into a
+    Python message (rclpy's deserialize_message was a tenth of the console's CPU). FrameError (kind
+    ``short`` or ``encoding``) when the bytes are not a whole little-endian Image."""
+    view = memoryview(raw).cast('B')
+    if len(view) < 4 or view[1] != 1:      # encapsulation: 0x00 0x01 = CDR little endian
+        raise FrameError('not a little-endian CDR message', 'encoding')
+    pos = 4
+
+    def u32():
+        nonlocal pos
+        pos += -(pos - 4) % 4                # 4-byte alignment, counted after the encapsulation
+        if pos + 4 > len(view):
+            raise FrameError(f'serialized image cut short at byte {pos} of {len(view)}', 'short')
+        value = int.from_bytes(view[pos:pos + 4], 'little')
+        pos += 4
+        return value
+
+    def string():
+        nonlocal pos
+        n = u32()
+        if pos + n > len(view):
+            raise FrameError(f'serialized image cut short in a string at byte {pos}', 'short')
+        text = bytes(view[pos:pos + n]).rstrip(b'\0').decode('utf-8', 'replace')
+        pos += n
+        return text
+
+    sec, nanosec = u32(), u32()
+    sec = sec - (1 << 32) if sec >= 1 << 31 else sec     # int32
+    frame_id = string()
+    height, width = u32(), u32()
+    encoding = string()
+    if pos + 1 > len(view):
+        raise FrameError('serialized image cut short before is_bigendian', 'short')
+    is_bigendian = view[pos]
+    pos += 1
+    step = u32()
+    n = u32()
+    if pos + n > len(view):
+        raise FrameError(f'serialized image data cut short: {len(view) - pos} of {n} bytes', 'short')
+    header = SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=frame_id)
+    return SimpleNamespace(header=header, height=height, width=width, encoding=encoding,
+                           is_bigendian=is_bigendian, step=step, data=view[pos:pos + n])

@@ -385,6 +385,8 @@ class ServerThread:
             log_level=log_level,
             access_log=False,
             ws='websockets-sansio',
+            # JPEG frames do not compress, and deflating them and the state was 7 % of the console's CPU
+            ws_per_message_deflate=False,
             lifespan='on',
             ws_max_size=1 << 20,
             timeout_graceful_shutdown=2,
