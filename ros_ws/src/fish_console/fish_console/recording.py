@@ -102,9 +102,12 @@ class Recorder:
             'log': list(self.lines)[-5:],
         }
 
-    def close(self):
+    def close(self, timeout=1.0):
+        """The console is stopping: SIGINT to a running recorder, which closes its bag by itself (its
+        own process and session); waited for ``timeout`` s only, so the console's stop stays quick."""
         if self.running():
+            self.proc.send_signal(signal.SIGINT)
             try:
-                self.stop(timeout=10.0)
-            except RecordingError:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
                 pass

@@ -389,7 +389,7 @@ class ServerThread:
             ws_per_message_deflate=False,
             lifespan='on',
             ws_max_size=1 << 20,
-            timeout_graceful_shutdown=2,
+            timeout_graceful_shutdown=0.5,      # a node's stop has 1.5 s (fish_node.stop): pages reconnect
         )
         self.server = uvicorn.Server(self.config)
         self.thread = threading.Thread(target=self._run, name='console-http', daemon=True)
@@ -412,6 +412,6 @@ class ServerThread:
                 + (f': {self.error}' if self.error else ' (port in use?)')
             )
 
-    def stop(self, timeout=5.0):
+    def stop(self, timeout=1.0):
         self.server.should_exit = True
         self.thread.join(timeout)
