@@ -109,6 +109,30 @@ def test_cli_reports_a_killed_process_with_its_exit_code(processes):
     assert all(_gone(pids[n]) for n in ('fish_sim', 'q_agent'))
 
 
+def test_strict_lockstep_recorder_misses_no_step_at_its_start_or_while_it_restarts(processes, tmp_path):
+    # strict lockstep: tools/graph makes the recorder a participant, so the clock waits for it
+    bag = tmp_path / 'bag'
+    proc = processes.start([TOOL, 'sim', '--record', str(bag), '--set', 'q_agent.mode=train'], name='tools/graph')
+    _wait_ready(proc)
+    proc.wait_for_output("participant 'record'", timeout=30)
+    pids = _pids(proc.output.split('Ctrl-C stops')[0])
+    time.sleep(2.0)
+    os.kill(pids['record'], signal.SIGKILL)
+    proc.wait_for_output('record restarted', timeout=30)
+    proc.wait_for_output('continuing', timeout=30)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGINT)
+    assert proc.proc.wait(40) == 0, proc.output
+
+    from fishrig_tools import bagio
+    b = bagio.read_bag(bag)
+    assert not b.truncated, b.note                              # the restarted recorder joined its part
+    steps = [m for _, m in b.deserialize('/agent/step')]
+    t = [m.header.stamp.sec for m in steps]
+    assert len(t) > 50 and t == list(range(1, 1 + len(t))), t     # from the first boundary, each once
+    assert [m.step for m in steps] == list(range(len(steps)))   # the agent ran on: nothing lost, none twice
+
+
 def test_supervision_restarts_a_killed_node_which_comes_back_where_it_was(processes, tmp_path):
     # strict lockstep (the sim default): the clock waits while the agent is down, so no boundary is lost
     bag = tmp_path / 'bag'
@@ -131,8 +155,12 @@ def test_supervision_restarts_a_killed_node_which_comes_back_where_it_was(proces
     events = [json.loads(m.data) for _, m in b.deserialize('/fishrig/events')]
     assert [e['kind'] for e in events if e['process'] == 'q_agent'][:3] == ['died', 'respawning', 'restarted']
     steps = [m for _, m in b.deserialize('/agent/step')]
-    idx = [m.step for m in steps]
-    assert idx == list(range(idx[0], idx[0] + len(idx)))        # one run of steps: nothing lost, none twice
     t = [m.header.stamp.sec for m in steps]
-    assert t == list(range(t[0], t[0] + len(t)))                # every boundary has its step
+    # the recorder is in the handshake: the bag has every boundary from the first, once
+    assert t == list(range(1, 1 + len(t))), t
+    idx = [m.step for m in steps]
+    gaps = [b - a for a, b in zip(idx, idx[1:])]
+    # step numbers never repeat; at most one is skipped: the agent saves its state before it announces
+    # a step, so one killed in between steps again on that boundary under the next number
+    assert all(g >= 1 for g in gaps) and sum(g - 1 for g in gaps) <= 1, idx
     assert sum(1 for m in steps if not m.learned) <= 2           # the first step, and the one after the gap

@@ -374,6 +374,22 @@ def repair_bag(path, log=print) -> dict:
     return {'files': listed_files(path), 'repaired': n, 'messages': None}
 
 
+def last_message(folder, topic):
+    """(timestamp_ns, raw) of the newest message of ``topic`` in a complete bag folder (after
+    repair_bag), or None: its files are read newest first, one at a time, so only the last files are
+    scanned (a restarted recorder asks this of the file its predecessor wrote)."""
+    folder = Path(folder)
+    for name in reversed(listed_files(folder)):
+        file = folder / name
+        if not file.is_file():
+            continue
+        part = _scan_mcap(file, {topic}) if file.suffix == '.mcap' else _scan_sqlite(file, {topic})
+        msgs = part.messages.get(topic)
+        if msgs:
+            return max(msgs, key=lambda m: m[0])
+    return None
+
+
 def _next_file_name(folder, suffix):
     k = 0
     while (Path(folder) / f'{Path(folder).name}_{k}{suffix}').exists():

@@ -206,6 +206,13 @@ def resolve_strict(config):
     return config
 
 
+def add_participant(config, name):
+    """Strict lockstep: fish_sim waits for ``name``'s lockstep/done at every boundary too."""
+    sim = next(n for n in config['nodes'] if n['package'] == 'fish_sim')
+    have = [p.strip() for p in str(sim['parameters'].get('lockstep_participants', '')).split(',') if p.strip()]
+    sim['parameters']['lockstep_participants'] = ','.join(have + ([name] if name not in have else []))
+
+
 def node_command(node, params_file, namespace=''):
     """`ros2 run PKG EXE ARGS --ros-args --params-file FILE` (+ the namespace and its clock)."""
     return ['ros2', 'run', node['package'], node['executable'], *node['args'],
@@ -526,6 +533,11 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
                 cmd.append('--use-sim-time')
             if namespace:
                 cmd += ['--namespace', namespace]
+            if config['strict']:
+                # the recorder is in the handshake: the clock never runs ahead of it (nothing lost to a
+                # slow recorder, to its start, or while it restarts)
+                cmd.append('--lockstep')
+                add_participant(config, 'record')
             cmd += config['record']['args'] + list(record_args)
             handle.processes[RECORDER_NAME] = GraphProcess(RECORDER_NAME, cmd, log, width, env,
                                                            config['record']['supervision'])

@@ -62,6 +62,8 @@ class RosDriver(Node):
             handshake = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.done_pub = self.create_publisher(LockstepDone, topics.LOCKSTEP_DONE, handshake)
+            # a boundary the agent could not step on (it said so on lockstep/done) is answered too
+            self.create_subscription(LockstepDone, topics.LOCKSTEP_DONE, self._on_done, handshake)
             # the boundary whose lockstep/done is held back (None: the clock's now)
             self._held = None
         from .events import EVENTS_QOS, event_text
@@ -144,6 +146,13 @@ class RosDriver(Node):
                 done = self._Done(participant='protocol')
                 done.header.stamp = m.header.stamp
                 self.done_pub.publish(done)
+
+
+    def _on_done(self, msg):
+        if msg.participant == 'agent':
+            done = self._Done(participant='protocol')
+            done.header.stamp = msg.header.stamp
+            self.done_pub.publish(done)
 
 
 def start(namespace='', strict=False):

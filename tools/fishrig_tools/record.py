@@ -167,6 +167,10 @@ def build_parser():
                         'continue it in a new file of the same bag (tools/graph restarts the recorder so)')
     p.add_argument('--repair', action='store_true',
                    help='make the bag at --out complete (after a kill or a full disk) and exit')
+    p.add_argument('--lockstep', action='store_true',
+                   help="strict lockstep participant 'record' (tools/graph sets it when fish_sim runs with "
+                        'speedup max): the sim clock passes a step boundary only once this recorder has '
+                        'the step, so nothing is lost to a slow recorder, to its start or to its restart')
     p.add_argument('--namespace', default='', metavar='NS',
                    help="record only NS's topics (one tank of several), on NS's clock with --use-sim-time")
     return p
@@ -177,6 +181,7 @@ def main(argv=None) -> int:
     import rclpy
     from rclpy.utilities import remove_ros_args
     args = build_parser().parse_args(remove_ros_args(['record'] + raw_argv)[1:])
+    args.recorded_until = None      # --append --lockstep: the last step already in the bag (ns)
     try:
         args.namespace = check_namespace(args.namespace)
     except UsageError as err:
@@ -207,6 +212,8 @@ def main(argv=None) -> int:
         except (bagio.BagError, OSError) as err:
             print(f'record: --append: cannot repair {out}: {err}', file=sys.stderr)
             return 1
+        if args.lockstep:
+            args.recorded_until = _last_step_stamp(out, args.namespace)
         k = 0
         while (out / f'{bagio.PART_PREFIX}{k}').exists():
             k += 1
@@ -277,6 +284,20 @@ def main(argv=None) -> int:
     elapsed = time.monotonic() - start_wall
     print_summary(out, args.storage, counts, writer.types, elapsed)
     return rc
+
+
+def _last_step_stamp(out, namespace):
+    """The header stamp (ns) of the last agent/step in the bag a killed recorder left (None: none):
+    a restarted lockstep recorder gets the agent's last steps again (transient local) and records only
+    those after it."""
+    last = bagio.last_message(out, topics.resolve(topics.AGENT_STEP, namespace))
+    if last is None:
+        return None
+    from rclpy.serialization import deserialize_message
+
+    from fish_core.timing import stamp_to_ns
+    from fish_msgs.msg import AgentStep
+    return stamp_to_ns(deserialize_message(last[1], AgentStep).header.stamp)
 
 
 def repair(out) -> int:

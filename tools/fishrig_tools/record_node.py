@@ -57,6 +57,8 @@ class RecorderNode(Node):
                     [{'history': 'keep_last', 'depth': 1, 'reliability': 'reliable',
                       'durability': 'transient_local'}])
         self._write_run_info('start')
+        if args.lockstep:
+            self._setup_lockstep()
         self.discover()
         # steady clock: with --use-sim-time a ROS-clock timer would not fire before the first
         # /clock, and the recorder would subscribe to nothing until then
@@ -75,6 +77,8 @@ class RecorderNode(Node):
                 'topics': {t: s['type'] for t, s in self.subs.items()},
                 'skipped_topics': self.skipped, 'type_hash_mismatches': self.mismatched,
                 'parameters': self.params}
+        if self.args.lockstep:
+            info['lockstep_steps_seen_twice'] = getattr(self, 'lockstep_duplicates', 0)
         if final:
             info['end_time'] = dt.datetime.now(dt.timezone.utc).isoformat()
         return info
@@ -116,6 +120,67 @@ class RecorderNode(Node):
         for topic, data in self.held:
             self.thread.queue.put((topic, ns, data))
         self.held = []
+
+    # ---------------------------------------------------------------- strict lockstep
+    def _setup_lockstep(self):
+        """Participant 'record' of fish_sim's strict lockstep: every agent/step (and every boundary the
+        agent answered with lockstep/done instead) is answered with lockstep/done from 'record' once
+        it is queued for the bag, so the clock never runs ahead of the recorder. agent/step is
+        subscribed at once (not at discovery: the first steps would be lost) and transient local: a
+        restarted recorder gets the step of the boundary the clock holds at, and answers it; steps
+        its predecessor recorded already (``args.recorded_until``), and a boundary stepped again by a
+        restarted agent, are recorded once."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.serialization import deserialize_message
+
+        from fish_core.timing import stamp_to_ns
+        from fish_msgs.msg import AgentStep, LockstepDone
+        self._deserialize, self._stamp_ns, self._AgentStep = deserialize_message, stamp_to_ns, AgentStep
+        self._Done = LockstepDone
+        reliable, latched = ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL
+        handshake = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=reliable,
+                               durability=latched)
+        self._done_pub = self.create_publisher(LockstepDone, topics.LOCKSTEP_DONE, handshake)
+        step_topic = self.resolve_topic_name(topics.AGENT_STEP)
+        offer = {'history': 'keep_last', 'depth': 10, 'reliability': 'reliable',
+                 'durability': 'transient_local'}       # what q_agent offers in strict lockstep
+        self.thread.call(self.writer.add_topic, step_topic, 'fish_msgs/msg/AgentStep', [offer])
+        qos = {**offer, 'depth': self.args.queue_depth}
+        profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos['depth'], reliability=reliable,
+                             durability=latched)
+        sub = self.create_subscription(AgentStep, step_topic, self._on_lockstep_step, profile, raw=True)
+        self.subs[step_topic] = {'type': 'fish_msgs/msg/AgentStep', 'sub': sub, 'qos': qos,
+                                 'publisher_hashes': []}
+        self.create_subscription(LockstepDone, topics.LOCKSTEP_DONE, self._on_lockstep_done, handshake)
+        self.lockstep_duplicates = 0
+        self._last_step_ns = self.args.recorded_until       # the last step in the bag (--append)
+        self._answer(0)                   # ready (a restarted recorder: harmless, the clock is further)
+        print(f'record: strict lockstep participant \'record\' on {step_topic}', flush=True)
+
+    def _answer(self, ns):
+        done = self._Done(participant='record')
+        done.header.stamp.sec, done.header.stamp.nanosec = divmod(int(ns), 1_000_000_000)
+        self._done_pub.publish(done)
+
+    def _on_lockstep_step(self, data):
+        try:
+            ns = self._stamp_ns(self._deserialize(data, self._AgentStep).header.stamp)
+        except Exception:   # undecodable: recorded as it came, the clock is not answered for it
+            self._put(self.resolve_topic_name(topics.AGENT_STEP), data)
+            return
+        # steps come in boundary order (the clock waits for this answer): one at a boundary already
+        # recorded is the agent's history sent again to a restarted recorder, or a restarted agent
+        # stepping again on the boundary it died at (the display kept its first answer)
+        if self._last_step_ns is not None and ns <= self._last_step_ns:
+            self.lockstep_duplicates += 1
+        else:
+            self._last_step_ns = ns
+            self._put(self.resolve_topic_name(topics.AGENT_STEP), data)
+        self._answer(ns)
+
+    def _on_lockstep_done(self, msg):
+        if msg.participant == 'agent':        # a boundary the agent could not step on: nothing to record
+            self._answer(self._stamp_ns(msg.header.stamp))
 
     # ---------------------------------------------------------------- discovery
     def discover(self):

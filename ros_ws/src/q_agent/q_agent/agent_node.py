@@ -132,15 +132,15 @@ class AgentNode(Node):
         self.guard = InputGuard(self.get_logger())     # throttled warnings about malformed input
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # a reliable keep-last writer drops what a reader has not acknowledged once its history is full:
-        # paced, the agent's outputs are kept for OUTPUT_DEPTH samples (fish_core.qos) so a recorder
-        # lagging on a loaded machine still gets them; in strict lockstep every reader that must not miss a step is in the
-        # handshake (display, protocol, recorder), so the clock never runs ahead of them, and the last
-        # steps are kept for late joiners (a restarted display or recorder answers the held boundary)
+        # the agent's outputs are kept for OUTPUT_DEPTH samples (fish_core.qos) so a recorder lagging on
+        # a loaded machine still gets them. In strict lockstep the steps are also kept for late joiners:
+        # a restarted display or recorder answers the boundary the clock holds at, and a restarted
+        # recorder takes the steps its killed predecessor had not written to disk yet
         output = QoSProfile(depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_action = self.create_publisher(Int8, topics.AGENT_ACTION, output)
         self.pub_reward = self.create_publisher(Float32, topics.AGENT_REWARD, output)
         step_qos = output if not values['strict_lockstep'] else QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, step_qos)
         self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)
         self._deferred = []         # strict lockstep: centroids waiting for the display's law, in order
@@ -221,6 +221,9 @@ class AgentNode(Node):
                     self.pub_done.publish(done)
         if rec is None:
             return
+        # the state first: killed between the two, the agent comes back knowing the step was taken
+        # (its number is never used twice); the boundary it did not announce is stepped again
+        self._save_state()
         if rec.publish_action:
             self.pub_action.publish(Int8(data=int(rec.action_absolute)))
         self.pub_reward.publish(Float32(data=float(rec.reward)))
@@ -295,7 +298,6 @@ class AgentNode(Node):
 
     def _after_step(self, rec):
         core = self.core
-        self._save_state()
         if core.lost_to_restart and not self._reported_restart:
             self._reported_restart = True
             self.get_logger().warning(f'resumed after a restart: {core.lost_to_restart} step boundary(ies) lost '

@@ -274,8 +274,10 @@ class DisplayNode(Node):
             # is, its law now counted from the new time
             self.lockstep.law = LagMotion(t, law.x0, law.y0, law.tx, law.ty, law.inv_tau, law.visible)
         elif 0.0 < t <= law.t0:
-            # a step answered already (kept for late joiners, or sent again): answer it again, unchanged
-            self._publish_motion(self.lockstep.law)
+            # a step answered already (the agent's history for late joiners, or sent again): the one of
+            # the boundary the clock may hold at is answered again, unchanged; older ones need nothing
+            if abs(t - law.t0) < 1e-6:
+                self._publish_motion(self.lockstep.law)
             return
         shown = msg.mode != NO_STIMULUS
         law = self.lockstep.on_step(t, shown, msg.x_target, msg.y_target)
