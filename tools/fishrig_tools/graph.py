@@ -38,6 +38,7 @@ import yaml
 from fish_core.topics import normalize_namespace
 
 from .cli import UsageError, namespace_ros_args, parse_set
+from .dds_cleanup import clean_quietly
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG_DIR = ROOT / 'config' / 'graph'
@@ -348,6 +349,8 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     if record_dir is not None and Path(record_dir).exists():
         raise GraphError(f'record folder {record_dir} already exists (the recorder never overwrites a bag)')
     env = {**config['env'], **(env or {})}
+    # stale Fast DDS shared memory of killed processes stalls start-up and Ctrl-C (dds_cleanup)
+    clean_quietly(log=log)
     handle = GraphHandle(config, log)
     handle.namespace = namespace
     width = max([len(n['name']) for n in nodes] + [len(RECORDER_NAME)])
