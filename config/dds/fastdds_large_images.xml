@@ -1,29 +1,47 @@
 <?xml version="1.0" encoding="UTF-8" ?>
-<!-- fishrig: Fast DDS with a 32 MB shared-memory segment so 4 MB camera frames (1280x1080 bgr8) go
-     through shared memory between processes on one host. With the default 512 KB segment they fall
-     back to UDP fragments, and best-effort (sensor-data) samples are lost whenever one fragment is:
-     measured 30-39 of 60 fps arriving. Use: export FASTRTPS_DEFAULT_PROFILES_FILE=<this file>
-     in every process of the graph (bench/bench_camera.py does so for its two processes). -->
+<!-- fishrig-dds-profile: written by fish_node.dds.profile_xml (python -m fish_node.dds), do not edit by hand.
+     Scope: this machine only. Shared memory between the processes of this machine plus UDPv4 on
+     127.0.0.1 only: every socket is bound to those addresses, never to 0.0.0.0.
+     Discovery: unicast to 127.0.0.1 (participant ports up to 32 per
+     host), no multicast. 32 MB shared-memory segment (camera-sized frames stay in shared memory; with the default 512 KB they go out as UDP fragments and best-effort frames are lost).
+     fishrig processes set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST to SYSTEM_DEFAULT when this profile
+     is in force (in LOCALHOST mode rmw_fastrtps adds its own UDP transport bound to all interfaces). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
     <transport_descriptor>
-      <transport_id>shm_large</transport_id>
+      <transport_id>fishrig_shm</transport_id>
       <type>SHM</type>
       <segment_size>33554432</segment_size>
       <maxMessageSize>16777216</maxMessageSize>
     </transport_descriptor>
     <transport_descriptor>
-      <transport_id>udp</transport_id>
+      <transport_id>fishrig_udp</transport_id>
       <type>UDPv4</type>
+      <maxInitialPeersRange>32</maxInitialPeersRange>
+      <interfaces>
+        <allowlist>
+          <interface name="127.0.0.1"/>
+        </allowlist>
+      </interfaces>
     </transport_descriptor>
   </transport_descriptors>
-  <participant profile_name="participant_profile" is_default_profile="true">
+  <participant profile_name="fishrig_participant" is_default_profile="true">
     <rtps>
       <userTransports>
-        <transport_id>shm_large</transport_id>
-        <transport_id>udp</transport_id>
+        <transport_id>fishrig_shm</transport_id>
+        <transport_id>fishrig_udp</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
+      <builtin>
+        <!-- a unicast locator of any address: no default multicast locator; Fast DDS puts the
+             allowed addresses in -->
+        <metatrafficUnicastLocatorList>
+          <locator><udpv4/></locator>
+        </metatrafficUnicastLocatorList>
+        <initialPeersList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </initialPeersList>
+      </builtin>
     </rtps>
   </participant>
 </profiles>
