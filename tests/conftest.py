@@ -2,7 +2,10 @@
 
 At import time (before any rclpy.init in this process or any node started by a test) we pick a
 ROS_DOMAIN_ID for this run and restrict discovery to localhost, so parallel runs, pytest-xdist workers
-and other machines on the network never see each other's topics. Child processes inherit both.
+and other machines on the network never see each other's topics. Child processes inherit both. The
+project's Fast DDS profile is put in force as in every fishrig process (fish_node.dds: sockets on the
+loopback interface only), and the stale shared-memory files of killed processes are removed
+(fishrig_tools.dds_cleanup: only groups no live process uses).
 """
 
 import os
@@ -33,6 +36,12 @@ os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
 os.environ.setdefault('SDL_VIDEODRIVER', 'dummy')
 os.environ.setdefault('MPLBACKEND', 'Agg')
+
+from fish_node.dds import apply_policy  # noqa: E402 - after the environment above
+from fishrig_tools.dds_cleanup import clean_quietly  # noqa: E402
+
+apply_policy()
+clean_quietly()
 
 
 # A test that starts ROS processes or talks DDS is a `graph` test (`scripts/test -m "not graph"` is the

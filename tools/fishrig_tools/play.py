@@ -23,6 +23,9 @@ import threading
 import time
 from pathlib import Path
 
+from fish_node.dds import DdsConfigError, apply_policy
+from fish_node.stop import StopGuard
+
 from . import bagio, playsched
 
 # topics no graph node subscribes to by itself: --wait-for-subscribers does not wait for them
@@ -159,7 +162,7 @@ class Player:
             if now >= due:
                 return
             wake = due if period is None else min(due, self._next_clock)
-            time.sleep(max(0.0, wake - now))
+            time.sleep(max(0.0, min(wake - now, 0.1)))      # ok() seen at least every 0.1 s
 
     def run(self, ok, progress=None):
         self.t0 = time.monotonic()
@@ -297,6 +300,8 @@ def print_summary(bag, plan, summary, interrupted, out=print):
 
 def main(argv=None) -> int:
     raw_argv = list(sys.argv[1:] if argv is None else argv)
+    # Ctrl-C / SIGTERM end the playback (summary printed); forced exit 1.5 s after the signal
+    guard = StopGuard('play').install()
     # only what follows --ros-args goes to ROS (a FROM:=TO of --remap is ours, not a legacy ROS remap)
     cut = raw_argv.index('--ros-args') if '--ros-args' in raw_argv else len(raw_argv)
     ros_argv = raw_argv[cut:]
@@ -327,8 +332,14 @@ def main(argv=None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=['play'] + ros_argv)
+    try:
+        apply_policy()
+    except DdsConfigError as e:
+        err(str(e))
+        return 2
+    rclpy.init(args=['play'] + ros_argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     player = None
     interrupted = False
@@ -352,7 +363,8 @@ def main(argv=None) -> int:
                     raise
         spinner = threading.Thread(target=spin, name='play-spin', daemon=True)
         spinner.start()
-        ok = rclpy.ok
+        def ok():
+            return rclpy.ok() and not guard.requested.is_set()
         print(f'play: playing {args.bag} ({stream.info.storage}, {len(plan)} topics, '
               f'{(sched.end_ns - sched.start_ns) * 1e-9:.1f} bag s at {args.rate:g}x'
               f'{", looping" if args.loop else ""}{", publishing /clock" if args.clock else ""})', flush=True)
@@ -368,7 +380,7 @@ def main(argv=None) -> int:
             progress = tqdm(total=total, desc='play', unit='msg', file=sys.stderr, dynamic_ncols=True,
                             mininterval=0.2 if sys.stderr.isatty() else 15.0)
         player.run(ok, progress)
-        interrupted = not rclpy.ok()
+        interrupted = not ok()
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     except Exception as e:   # noqa: BLE001 - a publish racing Ctrl-C is a stop, anything else a failure
@@ -393,6 +405,7 @@ def main(argv=None) -> int:
             summary.update({'bag': str(args.bag), 'interrupted': interrupted, 'truncated': stream.truncated,
                             'topics': {t: {k: v for k, v in p.items()} for t, p in plan.items()}})
             Path(args.summary_json).write_text(json.dumps(summary, indent=2))
+    guard.finished()
     return rc
 
 

@@ -44,6 +44,8 @@ from pathlib import Path
 
 from fish_core.paper import TABLE4
 from fish_core.provenance import git_revision
+from fish_node.dds import DdsConfigError, apply_policy
+from fish_node.stop import StopGuard, kill_children
 
 from .cli import UsageError, check_namespace, choose_domain, parse_sets
 from .protocol_plan import DEFAULT_PROTOCOL, load_protocol, make_plan, override, train_steps
@@ -375,12 +377,24 @@ def _external_shutdown():
 
 
 def main(argv=None) -> int:
+    # Ctrl-C / SIGTERM: KeyboardInterrupt unwinds the run (open bags closed, graph stopped); if that is
+    # not over 1.8 s after the signal, the graph's processes are killed and the protocol exits 130
+    guard = StopGuard('protocol', grace=1.8, exit_code=130, interrupt_main=True).install()
+    guard.on_force(kill_children)
+    try:
+        return _main(argv)
+    finally:
+        guard.finished()
+
+
+def _main(argv=None) -> int:
     raw = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(raw)
     args._argv = raw
     try:
+        apply_policy()          # this process's DDS participant and the graph's: loopback unless asked
         meta, results = run(args)
-    except UsageError as err:
+    except (UsageError, DdsConfigError) as err:
         print(f'protocol: {err}', file=sys.stderr)
         return 2
     except ProtocolError as err:

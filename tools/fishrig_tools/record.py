@@ -28,6 +28,8 @@ import time
 from pathlib import Path
 
 from fish_core import topics
+from fish_node.dds import DdsConfigError, apply_policy
+from fish_node.stop import StopGuard
 
 from . import bagio
 from .cli import UsageError, check_namespace, namespace_ros_args
@@ -168,6 +170,8 @@ def build_parser():
 
 def main(argv=None) -> int:
     raw_argv = list(sys.argv[1:] if argv is None else argv)
+    # Ctrl-C / SIGTERM end the loop below and the bag is closed; forced exit 1.5 s after the signal
+    guard = StopGuard('record').install()
     import rclpy
     from rclpy.utilities import remove_ros_args
     args = build_parser().parse_args(remove_ros_args(['record'] + raw_argv)[1:])
@@ -202,9 +206,16 @@ def main(argv=None) -> int:
     writer = thread.writer
 
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
+    try:
+        apply_policy()
+    except DdsConfigError as err:
+        print(f'record: {err}', file=sys.stderr)
+        return 2
     rclpy.init(args=['record'] + raw_argv + (['--ros-args', *namespace_ros_args(args.namespace)]
-                                             if args.namespace else []))
+                                             if args.namespace else []),
+               signal_handler_options=SignalHandlerOptions.NO)
     node = None
     start_wall = time.monotonic()
     rc = 0
@@ -214,7 +225,7 @@ def main(argv=None) -> int:
         node = RecorderNode(args, writer, thread, raw_argv)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not guard.requested.is_set():
             executor.spin_once(timeout_sec=0.1)
             if args.duration and time.monotonic() - start_wall >= args.duration:
                 break
@@ -241,6 +252,7 @@ def main(argv=None) -> int:
         rc = 1
     elapsed = time.monotonic() - start_wall
     print_summary(out, args.storage, counts, writer.types, elapsed)
+    guard.finished()
     return rc
 
 

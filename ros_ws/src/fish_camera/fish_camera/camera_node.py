@@ -1,6 +1,10 @@
 """Thin ROS wrapper of fish_camera.sources: a device, video file or image folder -> camera/image_raw;
 machine-vision cameras (aravis://, pylon://; fish_camera.genicam) -> camera/image_raw from a grab thread."""
 
+import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
+
+# isort: split
+
 import sys
 import threading
 import time

@@ -8,6 +8,10 @@ to it; images are throttled. See the package README for parameters and the token
 
 from __future__ import annotations
 
+import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
+
+# isort: split
+
 import importlib
 import queue
 import re

@@ -1,16 +1,23 @@
-"""One ``main()`` body for every fishrig node, as in ros2/demos (jazzy).
+"""One ``main()`` body for every fishrig node, as in ros2/demos (jazzy), with a Ctrl-C that always works.
 
-init, build the node, spin; Ctrl-C (KeyboardInterrupt) and an external shutdown (SIGTERM through
-rclpy's signal handler) are normal ways to stop, never a traceback; a :class:`StartupError` is one
-error line and exit code 2; ``node.close()`` (if the node has one: save a checkpoint, close a window)
-runs before ``destroy_node()``; ``rclpy.try_shutdown()`` always.
+init, build the node, spin; SIGINT and SIGTERM are normal ways to stop, never a traceback, in every
+state: while the node is being built, idle, busy in callbacks, with its peers gone. The signals go
+to a :class:`~fish_node.stop.StopGuard` (not to rclpy's handlers, ``SignalHandlerOptions.NO``): it
+wakes the executor, the spin loop ends, ``node.close()`` (save a checkpoint, close a window) and
+``destroy_node()`` run in the main thread, then ``rclpy.try_shutdown()``; if that is not over 1.5 s
+after the signal (a DDS teardown waiting on a dead process's shared-memory lock, a driver that
+blocks), the guard ends the process (one line on stderr, exit code 0). A :class:`StartupError` is
+one error line and exit code 2. Before ``rclpy.init`` the process's Fast DDS configuration is put
+in force (:mod:`fish_node.dds`: the graph's traffic stays on the loopback interface unless asked).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
 from .parameters import StartupError
+from .stop import StopGuard
 
 
 def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple = ()) -> int:
@@ -18,17 +25,33 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
 
     ``quiet_exceptions``: exceptions that end the node normally (logged at info level with their
     message, exit code 0), e.g. a window closed by the user or a video file that ended. An exception
-    raised while rclpy is already shutting down (a callback publishing as SIGINT invalidates the
-    context) is part of the normal stop too."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    raised once the stop was requested (a callback publishing as the node goes down) is part of the
+    normal stop too."""
+    guard = StopGuard(name).install()
+    from .dds import apply_policy
+    apply_policy(os.environ)
 
-    rclpy.init()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    guard.stage('initialising rclpy')
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
     try:
-        node = node_factory()
-        rclpy.spin(node)
+        if not guard.requested.is_set():
+            guard.stage('building the node')
+            node = _build(node_factory)
+        if not guard.requested.is_set():
+            guard.stage('spinning')
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            # a guard condition of the node: triggering it (thread-safe) makes spin_once return
+            wake = node.create_guard_condition(lambda: None)
+            guard.on_stop(lambda: _trigger(wake))
+            while not guard.requested.is_set() and rclpy.ok():
+                executor.spin_once()
     except StartupError as err:
         rclpy.logging.get_logger(name).error(str(err))
         code = 2
@@ -37,13 +60,46 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
     except quiet_exceptions as err:
         rclpy.logging.get_logger(name).info(str(err) or type(err).__name__)
     except Exception:
-        if rclpy.ok():
+        if not guard.requested.is_set() and rclpy.ok():
             raise
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
+                guard.stage('closing the node')
                 close()
+            guard.stage('destroying the node')
             node.destroy_node()
+        guard.stage('shutting rclpy down')
         rclpy.try_shutdown()
+        guard.finished()
     return code
+
+
+def _build(node_factory):
+    """``node_factory()``; a Node class is built in two steps, so a constructor that fails half-way
+    still has its DDS entities destroyed here, in order, rather than at interpreter exit."""
+    if not isinstance(node_factory, type):
+        return node_factory()
+    node = node_factory.__new__(node_factory)
+    try:
+        node.__init__()
+    except BaseException:
+        _destroy_quietly(node)
+        raise
+    return node
+
+
+def _trigger(guard_condition):
+    try:
+        guard_condition.trigger()
+    except Exception:   # already destroyed: the node is on its way out anyway
+        pass
+
+
+def _destroy_quietly(node):
+    if getattr(node, '_Node__handle', None) is not None:
+        try:
+            node.destroy_node()
+        except Exception:   # a half-built node; its process is ending anyway
+            pass

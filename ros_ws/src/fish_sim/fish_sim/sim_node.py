@@ -6,6 +6,10 @@ by 1/rate per tick at rate x speedup ticks per wall second and publishes /clock 
 outputs, so every node started with use_sim_time:=true runs speedup x faster than real time.
 """
 
+import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
+
+# isort: split
+
 import sys
 import time
 

@@ -1,5 +1,9 @@
 """Thin ROS wrapper of the tracker pipeline: camera/image_raw -> school/centroid (viewport frame)."""
 
+import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
+
+# isort: split
+
 import sys
 import time
 

@@ -9,6 +9,10 @@ from the next step. Topic names are relative (a namespace moves the whole node).
 README for parameters and choices.
 """
 
+import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
+
+# isort: split
+
 import os
 import sys
 import time

@@ -3,6 +3,10 @@
 Thin ROS wiring of ``group`` (motion) and ``renderer`` / ``window`` (pixels); see README.md.
 """
 
+import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
+
+# isort: split
+
 import os
 import sys
 
