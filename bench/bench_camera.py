@@ -155,7 +155,8 @@ def run():
     ap.add_argument('--seconds', type=float, default=8.0)
     ap.add_argument('--rates', type=float, nargs='+', default=[60.0, 120.0])
     ap.add_argument('--transports', nargs='+', default=['default', 'large'],
-                    help="'default' Fast DDS transports, 'large' = config/dds/fastdds_large_images.xml")
+                    help="'default' = config/dds/fastdds.xml (Fast DDS's 512 KB shared-memory segment), "
+                         "'large' = config/dds/fastdds_large_images.xml (32 MB)")
     ap.add_argument('--backends', nargs='*', default=['file', 'aravis', 'pylon'],
                     choices=['file', 'aravis', 'pylon'], help='machine-vision comparison (empty = skip)')
     ap.add_argument('--file-fps', type=float, default=30.0)
@@ -172,7 +173,7 @@ def run():
         if transport == 'large':
             os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')
         else:
-            os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+            os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(ROOT / 'config' / 'dds' / 'fastdds.xml')
         for fps in args.rates:
             n, rate = measure(video, fps, args.seconds)
             lines.append(f'camera node, 1280x1080 MJPG file, asked {fps:g} fps, {transport} DDS transport: received '

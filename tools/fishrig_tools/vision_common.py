@@ -96,8 +96,10 @@ def frames_from_topic(topic, count, every=1, timeout=30.0, progress=True):
     from tqdm import tqdm
 
     from fish_core.image import image_to_bgr
+    from fish_node.dds import apply_policy
     from fish_tracker.pipeline import FrameError
 
+    apply_policy()          # this process's DDS participant stays on loopback, as the graph's
     rclpy.init()
     node = rclpy.create_node('fishrig_capture')
     frames, seen = [], [0]

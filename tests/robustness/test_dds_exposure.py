@@ -1,0 +1,262 @@
+"""Nothing outside the machine reaches the graph unless asked to (issue 11, item 8).
+
+The project's Fast DDS profile (fish_node.dds, config/dds/) keeps every socket of every graph process
+on the loopback interface: a real tools/graph sim run (with the recorder and the Foxglove bridge) is
+checked socket by socket from /proc/<pid>/fd and /proc/<pid>/net/{udp,udp6,tcp,tcp6}. The same check
+finds the sockets on 0.0.0.0 that Fast DDS opens without the profile (rmw's LOCALHOST mode included),
+and an opted-in interface (a veth pair in a private network namespace) is the only other address used.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from fish_node import dds
+
+ROOT = Path(__file__).resolve().parents[2]
+NS = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+EMPTY_PROFILE = f'<?xml version="1.0"?><profiles xmlns="{NS["p"]}"/>'
+
+
+# --- the profile and the policy (no ROS) ------------------------------------------------------------
+def test_the_shipped_profiles_are_the_generated_ones():
+    for name, (segment, max_message) in dds.PROFILES.items():
+        assert (ROOT / 'config' / 'dds' / name).read_text() == dds.profile_xml(segment, max_message), \
+            f'config/dds/{name} differs from fish_node.dds.profile_xml: python -m fish_node.dds --write'
+    assert dds.profile_settings(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml') == \
+        (dds.LARGE_SEGMENT, dds.LARGE_MAX_MESSAGE)
+
+
+def test_the_profile_allows_loopback_only_and_no_multicast():
+    root = ET.fromstring(dds.profile_xml())
+    udp = [t for t in root.iterfind('.//p:transport_descriptor', NS)
+           if t.findtext('p:type', None, NS) == 'UDPv4']
+    assert len(udp) == 1
+    allowed = [i.get('name') for i in udp[0].iterfind('p:interfaces/p:allowlist/p:interface', NS)]
+    assert allowed == ['127.0.0.1']
+    assert udp[0].find('p:interfaceWhiteList', NS) is None        # deprecated in 2.14 (warns at start)
+    rtps = root.find('.//p:participant/p:rtps', NS)
+    assert rtps.findtext('p:useBuiltinTransports', None, NS) == 'false'
+    assert [t.text for t in rtps.iterfind('p:userTransports/p:transport_id', NS)] == \
+        ['fishrig_shm', 'fishrig_udp']
+    peers = [a.text for a in rtps.iterfind('p:builtin/p:initialPeersList/p:locator/p:udpv4/p:address', NS)]
+    assert peers == ['127.0.0.1']
+    # a unicast metatraffic locator is given, so Fast DDS adds no default multicast one
+    assert rtps.find('p:builtin/p:metatrafficUnicastLocatorList/p:locator/p:udpv4', NS) is not None
+    assert rtps.find('p:builtin/p:metatrafficMulticastLocatorList', NS) is None
+
+
+def test_the_policy_puts_the_profile_in_force_and_keeps_rmw_out():
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_LOCALHOST_ONLY': '1',
+           'FISHRIG_ROOT': str(ROOT)}
+    policy = dds.apply_policy(env)
+    assert policy.managed and policy.loopback_only
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(ROOT / 'config' / 'dds' / 'fastdds.xml')
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT' and 'ROS_LOCALHOST_ONLY' not in env
+    env = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml'),
+           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'OFF'}
+    dds.apply_policy(env)
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'OFF'          # no discovery at all: left alone
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'].endswith('fastdds_large_images.xml')
+
+
+def test_a_users_own_profile_is_left_alone(tmp_path):
+    own = tmp_path / 'mine.xml'
+    own.write_text(EMPTY_PROFILE)
+    env = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(own), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+           'FISHRIG_DDS_INTERFACES': 'no-such-interface'}
+    before = dict(env)
+    policy = dds.apply_policy(env)
+    assert not policy.managed and env == before
+
+
+def test_opting_in_names_interfaces_and_peers(tmp_path, monkeypatch):
+    monkeypatch.setattr(dds.tempfile, 'gettempdir', lambda: str(tmp_path))
+    env = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml'),
+           'FISHRIG_DDS_INTERFACES': 'lo', 'FISHRIG_DDS_PEERS': '127.0.0.2, localhost'}
+    policy = dds.apply_policy(env)
+    assert policy.managed and not policy.loopback_only
+    assert policy.interfaces == ['lo'] and policy.peers == ['127.0.0.2', '127.0.0.1']
+    path = Path(env['FASTRTPS_DEFAULT_PROFILES_FILE'])
+    assert path.parent == tmp_path / f'fishrig-dds-{os.getuid()}' and dds.is_fishrig_profile(path)
+    root = ET.parse(path).getroot()
+    assert [i.get('name') for i in root.iterfind('.//p:allowlist/p:interface', NS)] == ['127.0.0.1', 'lo']
+    assert [a.text for a in root.iterfind('.//p:initialPeersList/p:locator/p:udpv4/p:address', NS)] == \
+        ['127.0.0.1', '127.0.0.2']
+    assert dds.profile_settings(path) == (dds.LARGE_SEGMENT, dds.LARGE_MAX_MESSAGE)   # kept from the base
+    env2 = dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml'))
+    dds.apply_policy(env2)
+    assert env2['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(path)        # the same content, the same file
+
+
+@pytest.mark.parametrize('env,needle', [
+    ({'FISHRIG_DDS_INTERFACES': 'no-such-if0'},
+     "FISHRIG_DDS_INTERFACES: no network interface 'no-such-if0'"),
+    ({'FISHRIG_DDS_INTERFACES': '::1'}, 'FISHRIG_DDS_INTERFACES: ::1 is not IPv4'),
+    ({'FISHRIG_DDS_PEERS': '10.0.0.2'}, 'FISHRIG_DDS_PEERS needs FISHRIG_DDS_INTERFACES'),
+    ({'FISHRIG_DDS_INTERFACES': 'lo', 'FISHRIG_DDS_PEERS': 'no-such-host.invalid'},
+     "FISHRIG_DDS_PEERS: cannot resolve 'no-such-host.invalid'"),
+])
+def test_a_bad_opt_in_is_refused_naming_the_variable(env, needle):
+    with pytest.raises(dds.DdsConfigError, match=re.escape(needle)):
+        dds.apply_policy({'FISHRIG_ROOT': str(ROOT), **env})
+
+
+def test_show():
+    env = {k: v for k, v in os.environ.items() if not k.startswith(('FISHRIG_DDS', 'FASTRTPS'))}
+    out = subprocess.run([sys.executable, '-m', 'fish_node.dds', '--show'], capture_output=True,
+                         text=True, env={**env, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert 'scope: the loopback interface only' in out.stdout
+    assert 'sets ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT' in out.stdout
+
+
+# --- sockets of real processes -------------------------------------------------------------------------
+def _decode(hex_addr):
+    ip_hex, port_hex = hex_addr.split(':')
+    raw = bytes.fromhex(ip_hex)
+    if len(raw) == 4:
+        ip = ipaddress.IPv4Address(raw[::-1])
+    else:                          # four host-order 32-bit words
+        ip = ipaddress.IPv6Address(b''.join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+        if ip.ipv4_mapped:
+            ip = ip.ipv4_mapped
+    return ip, int(port_hex, 16)
+
+
+def inet_sockets(pid):
+    """[(protocol, local address, port)] of every IPv4/IPv6 socket process ``pid`` holds."""
+    inodes = set()
+    for fd in os.listdir(f'/proc/{pid}/fd'):
+        try:
+            m = re.fullmatch(r'socket:\[(\d+)\]', os.readlink(f'/proc/{pid}/fd/{fd}'))
+        except OSError:
+            continue
+        if m:
+            inodes.add(m.group(1))
+    out = []
+    for proto in ('udp', 'udp6', 'tcp', 'tcp6'):
+        with open(f'/proc/{pid}/net/{proto}') as fh:
+            for line in fh.readlines()[1:]:
+                fields = line.split()
+                if fields[9] in inodes:
+                    ip, port = _decode(fields[1])
+                    out.append((proto, ip, port))
+    return out
+
+
+def exposed(pids):
+    """{pid: [(protocol, address, port)]} of sockets bound to anything but a loopback address."""
+    bad = {}
+    for pid in pids:
+        wrong = [(p, str(ip), port) for p, ip, port in inet_sockets(pid) if not ip.is_loopback]
+        if wrong:
+            bad[pid] = wrong
+    return bad
+
+
+def children(pid):
+    out = []
+    for q in os.listdir('/proc'):
+        if q.isdigit():
+            try:
+                if int(Path(f'/proc/{q}/stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
+                    out.append(int(q))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.graph
+def test_the_sim_graph_binds_nothing_but_loopback(processes, tmp_path):
+    # ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST as the suite sets it and an engineer would: the policy
+    # turns it into SYSTEM_DEFAULT in every process, else rmw would add a UDP transport on 0.0.0.0
+    port = _free_port()
+    g = processes.start([str(ROOT / 'tools' / 'graph'), 'sim', '--namespace', '/exposure', '--record',
+                         str(tmp_path / 'bag'), '--foxglove', str(port)],
+                        env={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, name='tools/graph sim')
+    g.wait_for_output('steps=', timeout=90)
+    g.wait_for_output('foxglove: serving', timeout=30)
+    time.sleep(1.0)                                  # discovery done, data flowing
+    pids = children(g.proc.pid)
+    names = {p: Path(f'/proc/{p}/comm').read_text().strip() for p in pids}
+    assert len(pids) == 5, names                     # sim, display, agent, recorder, foxglove
+    sockets = {p: inet_sockets(p) for p in pids}
+    for p, socks in sockets.items():
+        assert any(proto == 'udp' for proto, _, _ in socks), f'{names[p]} holds no UDP socket: {socks}'
+    assert any(proto == 'tcp' and pt == port for socks in sockets.values() for proto, _, pt in socks)
+    bad = exposed(pids)
+    assert not bad, {names[p]: v for p, v in bad.items()}
+    if shutil.which('ss'):                           # the same seen by ss, for the record
+        ss = subprocess.run(['ss', '-ulpnH'], capture_output=True, text=True).stdout
+        ours = [line for line in ss.splitlines() if any(f'pid={p},' in line for p in pids)]
+        assert ours and all(re.search(r'\s127\.0\.0\.1:\d+\s', line) for line in ours), '\n'.join(ours)
+    g.stop()
+    assert g.proc.returncode == 0, g.output[-3000:]
+
+
+@pytest.mark.graph
+def test_without_the_profile_the_same_check_sees_the_network(processes, tmp_path):
+    # the situation before: a Fast DDS configuration of the user's own (here an empty profile), rmw's
+    # LOCALHOST mode: sockets on 0.0.0.0 (and the machine's address); the check above would fail
+    own = tmp_path / 'mine.xml'
+    own.write_text(EMPTY_PROFILE)
+    node = processes.ros2_run('fish_sim', 'sim_node', '--ros-args', '-r', '__ns:=/exposure_before',
+                              env={'FASTRTPS_DEFAULT_PROFILES_FILE': str(own),
+                                   'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
+    node.wait_for_output('fish_sim ready', timeout=60)
+    time.sleep(0.5)
+    bad = exposed([node.proc.pid])
+    assert bad and any(addr == '0.0.0.0' for _, addr, _ in bad[node.proc.pid]), inet_sockets(node.proc.pid)
+
+
+@pytest.fixture
+def veth_interface():
+    """A private network namespace (this thread and its children) with lo and a veth pair, fishrig0
+    at 10.254.0.1: the opt-in is tried without touching the machine's own network."""
+    from netns import loopback_netns
+    from sysdeps import ensure_debian
+    ensure_debian(['iproute2'], present=lambda: shutil.which('ip') is not None)
+    with loopback_netns():
+        for cmd in (['ip', 'link', 'add', 'fishrig0', 'type', 'veth', 'peer', 'name', 'fishrig1'],
+                    ['ip', 'addr', 'add', '10.254.0.1/24', 'dev', 'fishrig0'],
+                    ['ip', 'link', 'set', 'fishrig0', 'up'], ['ip', 'link', 'set', 'fishrig1', 'up']):
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            assert r.returncode == 0, f'{" ".join(cmd)}: {r.stderr}'
+        yield '10.254.0.1'
+
+
+@pytest.mark.graph
+def test_an_opted_in_interface_is_the_only_other_address(veth_interface, tmp_path):
+    from graph_helpers import NodeProcess
+    runs = {}
+    for label, extra in (('default', {}), ('opted in', {'FISHRIG_DDS_INTERFACES': 'fishrig0',
+                                                          'TMPDIR': str(tmp_path)})):
+        cmd = ['ros2', 'run', 'fish_sim', 'sim_node', '--ros-args', '-r', f'__ns:=/optin{len(runs)}']
+        node = NodeProcess(cmd, env=extra, name=f'sim ({label})')
+        try:
+            node.wait_for_output('fish_sim ready', timeout=60)
+            time.sleep(0.5)
+            runs[label] = {str(ip) for proto, ip, _ in inet_sockets(node.proc.pid) if proto == 'udp'}
+        finally:
+            node.stop(signal.SIGINT)
+    assert runs['default'] == {'127.0.0.1'}, runs
+    assert runs['opted in'] == {'127.0.0.1', veth_interface}, runs
