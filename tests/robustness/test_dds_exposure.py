@@ -5,6 +5,8 @@ on the loopback interface: a real tools/graph sim run (with the recorder and the
 checked socket by socket from /proc/<pid>/fd and /proc/<pid>/net/{udp,udp6,tcp,tcp6}. The same check
 finds the sockets on 0.0.0.0 that Fast DDS opens without the profile (rmw's LOCALHOST mode included),
 and an opted-in interface (a veth pair in a private network namespace) is the only other address used.
+Two "machines" (network namespaces joined by a veth pair) do not see each other's graph by default and
+do once both name the interface and the other as peer.
 """
 
 from __future__ import annotations
@@ -260,3 +262,75 @@ def test_an_opted_in_interface_is_the_only_other_address(veth_interface, tmp_pat
             node.stop(signal.SIGINT)
     assert runs['default'] == {'127.0.0.1'}, runs
     assert runs['opted in'] == {'127.0.0.1', veth_interface}, runs
+
+
+LISTENER = r'''
+import sys, time
+from fish_node.dds import apply_policy
+apply_policy()
+import rclpy
+from geometry_msgs.msg import PointStamped
+rclpy.init()
+node = rclpy.create_node('two_machines_listener')
+got = []
+node.create_subscription(PointStamped, '/two_machines/school/centroid', got.append, 10)
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end and len(got) < 20:
+    rclpy.spin_once(node, timeout_sec=0.1)
+print('received', len(got), flush=True)
+'''
+
+
+@pytest.fixture
+def two_machines():
+    """Two network namespaces joined by a veth pair, 10.253.0.1 and 10.253.0.2: two machines on one
+    lab network, as far as DDS can tell (each has its own loopback and interfaces)."""
+    from sysdeps import ensure_debian
+    ensure_debian(['iproute2'], present=lambda: shutil.which('ip') is not None)
+    if os.geteuid() != 0:
+        raise AssertionError('network namespaces need root (CI runs as root)')
+    tag = f'{os.getpid() % 100000}'
+    a, b = f'fra{tag}', f'frb{tag}'
+    cmds = [['ip', 'netns', 'add', a], ['ip', 'netns', 'add', b],
+            ['ip', 'link', 'add', f'fva{tag}', 'type', 'veth', 'peer', 'name', f'fvb{tag}'],
+            ['ip', 'link', 'set', f'fva{tag}', 'netns', a], ['ip', 'link', 'set', f'fvb{tag}', 'netns', b],
+            ['ip', '-n', a, 'addr', 'add', '10.253.0.1/24', 'dev', f'fva{tag}'],
+            ['ip', '-n', b, 'addr', 'add', '10.253.0.2/24', 'dev', f'fvb{tag}']]
+    for ns, dev in ((a, 'lo'), (a, f'fva{tag}'), (b, 'lo'), (b, f'fvb{tag}')):
+        cmds.append(['ip', '-n', ns, 'link', 'set', dev, 'up'])
+    try:
+        for cmd in cmds:
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            assert r.returncode == 0, f'{" ".join(cmd)}: {r.stderr}'
+        yield {'a': (a, f'fva{tag}', '10.253.0.1'), 'b': (b, f'fvb{tag}', '10.253.0.2')}
+    finally:
+        for ns in (a, b):
+            subprocess.run(['ip', 'netns', 'del', ns], capture_output=True)
+
+
+@pytest.mark.graph
+def test_two_machines_talk_only_when_they_opt_in(two_machines, tmp_path):
+    from graph_helpers import NodeProcess
+    (ns_a, if_a, ip_a), (ns_b, if_b, ip_b) = two_machines['a'], two_machines['b']
+    received = {}
+    for mode in ('default', 'opted in'):
+        env_a = {'TMPDIR': str(tmp_path)}
+        env_b = dict(env_a)
+        if mode == 'opted in':
+            env_a.update(FISHRIG_DDS_INTERFACES=if_a, FISHRIG_DDS_PEERS=ip_b)
+            env_b.update(FISHRIG_DDS_INTERFACES=if_b, FISHRIG_DDS_PEERS=ip_a)
+        talker = NodeProcess(['ip', 'netns', 'exec', ns_a, 'env', *[f'{k}={v}' for k, v in env_a.items()],
+                              'ros2', 'run', 'fish_sim', 'sim_node', '--ros-args',
+                              '-r', '__ns:=/two_machines'], name=f'sim on machine a ({mode})')
+        try:
+            talker.wait_for_output('fish_sim ready', timeout=60)
+            cmd = ['ip', 'netns', 'exec', ns_b, 'env', *[f'{k}={v}' for k, v in env_b.items()],
+                   sys.executable, '-c', LISTENER, '8' if mode == 'default' else '30']
+            listener = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+            m = re.search(r'received (\d+)', listener.stdout)
+            assert m, listener.stdout + listener.stderr
+            received[mode] = int(m.group(1))
+        finally:
+            talker.stop(signal.SIGINT)
+    assert received['default'] == 0, received           # each machine's graph stays on its loopback
+    assert received['opted in'] >= 20, received         # the named interface and peer carry it
