@@ -3,7 +3,8 @@
      Scope: this machine only. Shared memory between the processes of this machine plus UDPv4 on
      127.0.0.1 only: every socket is bound to those addresses, never to 0.0.0.0.
      Discovery: unicast to 127.0.0.1 (participant ports up to 32 per
-     host), no multicast. Fast DDS's default shared-memory segment.
+     host), no multicast.
+     Fast DDS's default shared-memory segment.
      fishrig processes set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST to SYSTEM_DEFAULT when this profile
      is in force (in LOCALHOST mode rmw_fastrtps adds its own UDP transport bound to all interfaces). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

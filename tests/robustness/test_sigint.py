@@ -41,7 +41,8 @@ rng = random.Random(11)
 
 VISION = ('camera', 'tracker')
 READY = {'camera': 'camera ready', 'tracker': 'tracker ready', 'sim': 'fish_sim ready',
-         'display': 'virtual_fish_display ready', 'agent': 'q_agent ready', 'foxglove': 'foxglove: serving ws://'}
+         'display': 'virtual_fish_display ready', 'agent': 'q_agent ready',
+         'foxglove': 'foxglove: serving ws://'}
 
 
 @pytest.fixture(scope='module')

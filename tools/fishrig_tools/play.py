@@ -405,7 +405,7 @@ def main(argv=None) -> int:
             summary.update({'bag': str(args.bag), 'interrupted': interrupted, 'truncated': stream.truncated,
                             'topics': {t: {k: v for k, v in p.items()} for t, p in plan.items()}})
             Path(args.summary_json).write_text(json.dumps(summary, indent=2))
-    guard.finished()
+    guard.stage('exiting')
     return rc
 
 

@@ -377,24 +377,12 @@ def _external_shutdown():
 
 
 def main(argv=None) -> int:
-    # Ctrl-C / SIGTERM: KeyboardInterrupt unwinds the run (open bags closed, graph stopped); if that is
-    # not over 1.8 s after the signal, the graph's processes are killed and the protocol exits 130
-    guard = StopGuard('protocol', grace=1.8, exit_code=130, interrupt_main=True).install()
-    guard.on_force(kill_children)
-    try:
-        return _main(argv)
-    finally:
-        guard.finished()
-
-
-def _main(argv=None) -> int:
     raw = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(raw)
     args._argv = raw
     try:
-        apply_policy()          # this process's DDS participant and the graph's: loopback unless asked
         meta, results = run(args)
-    except (UsageError, DdsConfigError) as err:
+    except UsageError as err:
         print(f'protocol: {err}', file=sys.stderr)
         return 2
     except ProtocolError as err:
@@ -418,5 +406,23 @@ def _main(argv=None) -> int:
     return 0
 
 
+def guarded_main(argv=None) -> int:
+    """:func:`main` with Ctrl-C that always works and the DDS policy in force (tools/protocol runs this).
+
+    Ctrl-C / SIGTERM: KeyboardInterrupt unwinds the run (open bags closed, graph stopped) as before;
+    if that is not over 1.8 s after the signal (or at a second signal), the graph's processes are
+    killed and the protocol exits 130. The protocol's own DDS participant and its graph's stay on
+    loopback unless opted in (fish_node.dds)."""
+    guard = StopGuard('protocol', grace=1.8, exit_code=130, interrupt_main=True,
+                      second_signal_exits=False).install()
+    guard.on_force(kill_children)
+    try:
+        apply_policy()
+    except DdsConfigError as err:
+        print(f'protocol: {err}', file=sys.stderr)
+        return 2
+    return main(argv)
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(guarded_main())

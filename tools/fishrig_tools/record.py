@@ -252,7 +252,7 @@ def main(argv=None) -> int:
         rc = 1
     elapsed = time.monotonic() - start_wall
     print_summary(out, args.storage, counts, writer.types, elapsed)
-    guard.finished()
+    guard.stage('exiting')
     return rc
 
 

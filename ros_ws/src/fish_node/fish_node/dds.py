@@ -111,15 +111,16 @@ def profile_xml(segment_size: int = DEFAULT_SEGMENT, max_message_size: int = 0,
     allow = '\n'.join(f'          <interface name="{_xml(i)}"/>' for i in allowed)
     peer_xml = '\n'.join(f'          <locator><udpv4><address>{_xml(p)}</address></udpv4></locator>'
                          for p in peer_list)
-    size_note = (f'{segment_size // (1024 * 1024)} MB shared-memory segment (camera-sized frames stay in '
-                 'shared memory; with the default 512 KB they go out as UDP fragments and best-effort '
-                 'frames are lost)' if segment_size else "Fast DDS's default shared-memory segment")
+    size_note = (f'{segment_size // (1024 * 1024)} MB shared-memory segment: camera-sized frames stay in\n'
+                 '     shared memory (with the default 512 KB they go out as UDP fragments and best-effort\n'
+                 '     frames are lost)' if segment_size else "Fast DDS's default shared-memory segment")
     return f'''<?xml version="1.0" encoding="UTF-8" ?>
 <!-- {MARKER}: written by fish_node.dds.profile_xml (python -m fish_node.dds), do not edit by hand.
      Scope: {scope}. Shared memory between the processes of this machine plus UDPv4 on
      {", ".join(allowed)} only: every socket is bound to those addresses, never to 0.0.0.0.
      Discovery: unicast to {", ".join(peer_list)} (participant ports up to {MAX_INITIAL_PEERS_RANGE} per
-     host), no multicast. {size_note}.
+     host), no multicast.
+     {size_note}.
      fishrig processes set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST to SYSTEM_DEFAULT when this profile
      is in force (in LOCALHOST mode rmw_fastrtps adds its own UDP transport bound to all interfaces). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

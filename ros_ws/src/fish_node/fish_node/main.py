@@ -72,7 +72,7 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
             node.destroy_node()
         guard.stage('shutting rclpy down')
         rclpy.try_shutdown()
-        guard.finished()
+        guard.stage('exiting')      # the deadline stays armed: an interpreter exit that hangs is cut too
     return code
 
 

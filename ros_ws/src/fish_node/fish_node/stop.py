@@ -64,7 +64,7 @@ def native_library():
         path = os.environ.get('FISHRIG_STOP_LIB') or str(Path(sys.prefix) / 'lib' / NATIVE_LIB)
         try:
             lib = ctypes.CDLL(path)
-            lib.fishrig_stop_install.argtypes = [ctypes.c_char_p, ctypes.c_double, ctypes.c_int]
+            lib.fishrig_stop_install.argtypes = [ctypes.c_char_p, ctypes.c_double, ctypes.c_int, ctypes.c_int]
             lib.fishrig_stop_install.restype = ctypes.c_int
             lib.fishrig_stop_stage.argtypes = [ctypes.c_char_p]
             _NATIVE = lib
@@ -82,16 +82,19 @@ class StopGuard:
     ``name`` prefixes the forced-exit line; ``grace`` is the deadline in seconds (``None``: none);
     ``exit_code`` is the code of a forced exit. ``interrupt_main``: also raise KeyboardInterrupt in
     the main thread, as Python's default handler does (a tool whose clean-up unwinds from it; the
-    guard then only adds the deadline). Install it from the main thread, as early as possible:
+    guard then only adds the deadline). ``second_signal_exits=False``: a second signal is handled in
+    Python, after the force callbacks (a supervisor that must kill its children first). Install it
+    from the main thread, as early as possible:
     ``guard = StopGuard('fish_tracker').install()``.
     """
 
     def __init__(self, name: str, grace: float | None = DEFAULT_GRACE, exit_code: int = 0,
-                 interrupt_main: bool = False, native: bool = True):
+                 interrupt_main: bool = False, native: bool = True, second_signal_exits: bool = True):
         self.name = name
         self.grace = grace
         self.exit_code = exit_code
         self.interrupt_main = interrupt_main
+        self.second_signal_exits = second_signal_exits
         self.native = None              # the C deadline, once installed
         self.requested = threading.Event()      # a stop signal arrived
         self.signal_name: str | None = None
@@ -122,8 +125,9 @@ class StopGuard:
         threading.Thread(target=self._watch, name=f'{self.name}-stop-guard', daemon=True).start()
         if self._want_native and self.grace is not None:
             lib = native_library()
+            second_exits = 1 if self.second_signal_exits else 0
             if lib is not None and lib.fishrig_stop_install(self.name.encode(), float(self.grace),
-                                                            int(self.exit_code)) == 0:
+                                                            int(self.exit_code), second_exits) == 0:
                 self.native = lib       # over Python's handler, which it calls in turn
         self._installed = True
         # `ros2 run` may have started us with the signals blocked (see EARLY_ENV): one that arrived

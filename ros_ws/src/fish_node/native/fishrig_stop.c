@@ -6,7 +6,8 @@
  * that a SIGKILLed process left locked. So the deadline lives here: the SIGINT/SIGTERM handler (async-
  * signal-safe: a semaphore post) wakes a watcher thread that sleeps `grace` seconds and, unless the
  * program said it finished, writes one line to stderr and calls _exit(code). A second signal exits at
- * once. The handler then calls the one it replaced (Python's, which wakes the StopGuard's thread
+ * once (unless the program handles that itself: a supervisor that must kill its children first). The
+ * handler then calls the one it replaced (Python's, which wakes the StopGuard's thread
  * through the wake-up fd), so nothing else changes. Loaded with ctypes; built by scripts/setup into
  * $VIRTUAL_ENV/lib/libfishrig_stop.so.
  */
@@ -29,6 +30,7 @@ static atomic_int g_signum = 0;
 static atomic_int g_installed = 0;
 static double g_grace = 1.5;
 static int g_code = 0;
+static int g_second_exits = 1;
 static char g_name[64] = "fishrig";
 static char g_stage[2][96];
 static atomic_int g_stage_index = 0;
@@ -68,7 +70,7 @@ static void on_signal(int sig, siginfo_t *info, void *context)
             atomic_store(&g_signum, sig);
             atomic_store(&g_state, SIGNALLED);
             sem_post(&g_wake);
-        } else {
+        } else if (g_second_exits) {
             say_exit(sig == SIGTERM ? "at a second SIGTERM" : "at a second SIGINT");
         }
     }
@@ -115,14 +117,16 @@ static void *watch(void *unused)
 }
 
 /* Install the handler for SIGINT and SIGTERM (over whatever is installed: call this after Python's
- * signal.signal) and start the watcher. Returns 0, or an errno value. */
-int fishrig_stop_install(const char *name, double grace, int code)
+ * signal.signal) and start the watcher; second_exits: a second signal exits at once. Returns 0, or
+ * an errno value. */
+int fishrig_stop_install(const char *name, double grace, int code, int second_exits)
 {
     if (atomic_exchange(&g_installed, 1)) return 0;
     strncpy(g_name, name, sizeof g_name - 1);
     strcpy(g_stage[0], "starting");
     g_grace = grace > 0 ? grace : 0.0;
     g_code = code;
+    g_second_exits = second_exits;
     if (sem_init(&g_wake, 0, 0) != 0) return errno;
     pthread_t thread;
     pthread_attr_t attr;
