@@ -300,6 +300,27 @@ def tool(name, *args, env=None):
                        name=f'tools/{name} {" ".join(args[:2])}')
 
 
+def test_tools_starting(tmp_path):
+    # the signal lands while the tool's interpreter loads its modules or it sets itself up
+    bag = tmp_path / 'bag'
+    rec = tool('record', '--out', str(bag), '--namespace', '/sigint_tstart', '--duration', '1')
+    rec.proc.wait(60)
+    assert rec.proc.returncode == 0, rec.output[-2000:]
+    cases = [(['graph', 'sim', '--namespace', '/sigint_tstart'], 0),
+             (['record', '--out', str(tmp_path / 'r{}'), '--namespace', '/sigint_tstart'], 0),
+             (['play', str(bag), '--no-progress', '--namespace', '/sigint_tstart'], 0),
+             (['protocol', '--out', str(tmp_path / 'p{}'), '--no-analysis', '--no-progress',
+               '--cache-dir', str(tmp_path / 'cache'), '--namespace', '/sigint_tstart'], 130)]
+    for rep in range(REPEAT):
+        for args, code in cases:
+            p = tool(args[0], *[a.format(rep) for a in args[1:]])
+            try:
+                time.sleep(rng.uniform(0.15, 0.6))
+                check([p], interrupt([p]), expected_code=code)
+            finally:
+                kill_all([p])
+
+
 def test_graph_tool(tmp_path):
     # starting (nodes still coming up), running; the recorder included (it closes its bag)
     for rep in range(REPEAT):

@@ -409,12 +409,13 @@ def main(argv=None) -> int:
 def guarded_main(argv=None) -> int:
     """:func:`main` with Ctrl-C that always works and the DDS policy in force (tools/protocol runs this).
 
-    Ctrl-C / SIGTERM: KeyboardInterrupt unwinds the run (open bags closed, graph stopped) as before;
-    if that is not over 1.8 s after the signal (or at a second signal), the graph's processes are
-    killed and the protocol exits 130. The protocol's own DDS participant and its graph's stay on
-    loopback unless opted in (fish_node.dds)."""
-    guard = StopGuard('protocol', grace=1.8, exit_code=130, interrupt_main=True,
-                      second_signal_exits=False).install()
+    Ctrl-C / SIGTERM: the driver's next spin raises KeyboardInterrupt, which unwinds the run as before
+    (open bags closed, graph stopped). Not at a random bytecode: one raised inside a callback from C
+    (numba's, during the warm start) is swallowed ("Exception ignored") and the run went on. Outside
+    the runner (preparing, warm start, analysis), or if the unwinding is not over 1.8 s after the
+    signal (or at a second signal), the graph's processes are killed and the protocol exits 130. The
+    protocol's own DDS participant and its graph's stay on loopback unless opted in (fish_node.dds)."""
+    guard = StopGuard('protocol', grace=1.8, exit_code=130, second_signal_exits=False).install()
     guard.on_force(kill_children)
     try:
         apply_policy()

@@ -25,6 +25,7 @@ from fish_core import topics
 from fish_core.timing import stamp_to_ns
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
+from fish_node.stop import take_stop
 
 from . import record as record_mod
 from .cli import namespace_ros_args
@@ -81,6 +82,8 @@ class RosDriver(Node):
     def spin(self, seconds):
         end = time.monotonic() + seconds
         while True:
+            if take_stop():         # Ctrl-C (fish_node.stop): unwind from here, a known point
+                raise KeyboardInterrupt
             self.executor_.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
             if time.monotonic() >= end:
                 return
@@ -140,7 +143,12 @@ class RosDriver(Node):
 
 def start(namespace='', strict=False):
     """rclpy.init for this process (on the namespace's clock) and the driver node."""
-    rclpy.init(args=['fishrig_protocol', '--ros-args', *namespace_ros_args(namespace)])
+    from rclpy.signals import SignalHandlerOptions
+
+    # no rclpy signal handlers: Ctrl-C is fish_node.stop's (spin() unwinds); rclpy's would shut the
+    # context down under a running phase (RCLError "context is invalid" instead of a clean stop)
+    rclpy.init(args=['fishrig_protocol', '--ros-args', *namespace_ros_args(namespace)],
+               signal_handler_options=SignalHandlerOptions.NO)
     return RosDriver(namespace, strict=strict)
 
 

@@ -74,6 +74,25 @@ def native_library():
 
 
 _NATIVE = None
+_GUARD = None               # the process's installed guard (stop_requested, take_stop)
+
+
+def stop_requested() -> bool:
+    """Whether the installed StopGuard has seen a stop signal (False without a guard)."""
+    return _GUARD is not None and _GUARD.requested.is_set()
+
+
+def take_stop() -> bool:
+    """True once, the first time it is called after a stop signal: a loop that can unwind safely
+    there (tools/protocol's driver) raises KeyboardInterrupt at that known point, not at a random one."""
+    global _TAKEN
+    if stop_requested() and not _TAKEN:
+        _TAKEN = True
+        return True
+    return False
+
+
+_TAKEN = False
 
 
 class StopGuard:
@@ -130,6 +149,8 @@ class StopGuard:
                                                             int(self.exit_code), second_exits) == 0:
                 self.native = lib       # over Python's handler, which it calls in turn
         self._installed = True
+        global _GUARD
+        _GUARD = self
         # `ros2 run` may have started us with the signals blocked (see EARLY_ENV): one that arrived
         # during the imports is pending and is delivered now, to the handler just installed
         if os.environ.pop(EARLY_ENV, None) is not None or _blocked():
