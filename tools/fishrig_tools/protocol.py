@@ -45,6 +45,8 @@ from pathlib import Path
 
 from fish_core.paper import TABLE4
 from fish_core.provenance import git_revision
+from fish_node.dds import DdsConfigError, apply_policy
+from fish_node.stop import StopGuard, kill_children
 
 from .cli import UsageError, check_namespace, choose_domain, parse_sets
 from .protocol_plan import DEFAULT_PROTOCOL, load_protocol, make_plan, override, train_steps
@@ -517,5 +519,24 @@ def main(argv=None) -> int:
     return 0
 
 
+def guarded_main(argv=None) -> int:
+    """:func:`main` with Ctrl-C that always works and the DDS policy in force (tools/protocol runs this).
+
+    Ctrl-C / SIGTERM: the driver's next spin raises KeyboardInterrupt, which unwinds the run as before
+    (open bags closed, graph stopped). Not at a random bytecode: one raised inside a callback from C
+    (numba's, during the warm start) is swallowed ("Exception ignored") and the run went on. Outside
+    the runner (preparing, warm start, analysis), or if the unwinding is not over 1.8 s after the
+    signal (or at a second signal), the graph's processes are killed and the protocol exits 130. The
+    protocol's own DDS participant and its graph's stay on loopback unless opted in (fish_node.dds)."""
+    guard = StopGuard('protocol', grace=1.8, exit_code=130, second_signal_exits=False).install()
+    guard.on_force(kill_children)
+    try:
+        apply_policy()
+    except DdsConfigError as err:
+        print(f'protocol: {err}', file=sys.stderr)
+        return 2
+    return main(argv)
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(guarded_main())
