@@ -40,6 +40,7 @@ import yaml
 from fish_core.topics import normalize_namespace
 
 from .cli import UsageError, namespace_ros_args, parse_set
+from .dds_cleanup import clean_quietly
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG_DIR = ROOT / 'config' / 'graph'
@@ -206,6 +207,13 @@ def resolve_strict(config):
     sim['parameters']['lockstep_step_period'] = float(step_period)
     sim['parameters'].setdefault('lockstep_participants', '')
     return config
+
+
+def add_participant(config, name):
+    """Strict lockstep: fish_sim waits for ``name``'s lockstep/done at every boundary too."""
+    sim = next(n for n in config['nodes'] if n['package'] == 'fish_sim')
+    have = [p.strip() for p in str(sim['parameters'].get('lockstep_participants', '')).split(',') if p.strip()]
+    sim['parameters']['lockstep_participants'] = ','.join(have + ([name] if name not in have else []))
 
 
 def node_command(node, params_file, namespace=''):
@@ -558,6 +566,8 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     if record_dir is not None and Path(record_dir).exists():
         raise GraphError(f'record folder {record_dir} already exists (the recorder never overwrites a bag)')
     env = {**config['env'], **(env or {})}
+    # stale Fast DDS shared memory of killed processes stalls start-up and Ctrl-C (dds_cleanup)
+    clean_quietly(log=log)
     handle = GraphHandle(config, log)
     handle.namespace = namespace
     handle.console_url = None
@@ -576,6 +586,11 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
                 cmd.append('--use-sim-time')
             if namespace:
                 cmd += ['--namespace', namespace]
+            if config['strict']:
+                # the recorder is in the handshake: the clock never runs ahead of it (nothing lost to a
+                # slow recorder, to its start, or while it restarts)
+                cmd.append('--lockstep')
+                add_participant(config, 'record')
             cmd += config['record']['args'] + list(record_args)
             handle.processes[RECORDER_NAME] = GraphProcess(RECORDER_NAME, cmd, log, width, env,
                                                            config['record']['supervision'])

@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 
 from fish_core import topics
+from fish_node.dds import DdsConfigError, apply_policy
+from fish_node.stop import StopGuard
 
 from . import bagio
 from .cli import UsageError, check_namespace, namespace_ros_args
@@ -167,6 +169,10 @@ def build_parser():
                         'continue it in a new file of the same bag (tools/graph restarts the recorder so)')
     p.add_argument('--repair', action='store_true',
                    help='make the bag at --out complete (after a kill or a full disk) and exit')
+    p.add_argument('--lockstep', action='store_true',
+                   help="strict lockstep participant 'record' (tools/graph sets it when fish_sim runs with "
+                        'speedup max): the sim clock passes a step boundary only once this recorder has '
+                        'the step, so nothing is lost to a slow recorder, to its start or to its restart')
     p.add_argument('--namespace', default='', metavar='NS',
                    help="record only NS's topics (one tank of several), on NS's clock with --use-sim-time")
     return p
@@ -174,9 +180,12 @@ def build_parser():
 
 def main(argv=None) -> int:
     raw_argv = list(sys.argv[1:] if argv is None else argv)
+    # Ctrl-C / SIGTERM end the loop below and the bag is closed; forced exit 1.5 s after the signal
+    guard = StopGuard('record').install()
     import rclpy
     from rclpy.utilities import remove_ros_args
     args = build_parser().parse_args(remove_ros_args(['record'] + raw_argv)[1:])
+    args.recorded_until = None      # --append --lockstep: the last step already in the bag (ns)
     try:
         args.namespace = check_namespace(args.namespace)
     except UsageError as err:
@@ -207,6 +216,8 @@ def main(argv=None) -> int:
         except (bagio.BagError, OSError) as err:
             print(f'record: --append: cannot repair {out}: {err}', file=sys.stderr)
             return 1
+        if args.lockstep:
+            args.recorded_until = _last_step_stamp(out, args.namespace)
         k = 0
         while (out / f'{bagio.PART_PREFIX}{k}').exists():
             k += 1
@@ -225,9 +236,16 @@ def main(argv=None) -> int:
     writer = thread.writer
 
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
+    try:
+        apply_policy()
+    except DdsConfigError as err:
+        print(f'record: {err}', file=sys.stderr)
+        return 2
     rclpy.init(args=['record'] + raw_argv + (['--ros-args', *namespace_ros_args(args.namespace)]
-                                             if args.namespace else []))
+                                             if args.namespace else []),
+               signal_handler_options=SignalHandlerOptions.NO)
     node = None
     start_wall = time.monotonic()
     rc = 0
@@ -237,7 +255,7 @@ def main(argv=None) -> int:
         node = RecorderNode(args, writer, thread, raw_argv)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not guard.requested.is_set():
             executor.spin_once(timeout_sec=0.1)
             if args.duration and time.monotonic() - start_wall >= args.duration:
                 break
@@ -276,7 +294,22 @@ def main(argv=None) -> int:
         rc = 1
     elapsed = time.monotonic() - start_wall
     print_summary(out, args.storage, counts, writer.types, elapsed)
+    guard.stage('exiting')
     return rc
+
+
+def _last_step_stamp(out, namespace):
+    """The header stamp (ns) of the last agent/step in the bag a killed recorder left (None: none):
+    a restarted lockstep recorder gets the agent's last steps again (transient local) and records only
+    those after it."""
+    last = bagio.last_message(out, topics.resolve(topics.AGENT_STEP, namespace))
+    if last is None:
+        return None
+    from rclpy.serialization import deserialize_message
+
+    from fish_core.timing import stamp_to_ns
+    from fish_msgs.msg import AgentStep
+    return stamp_to_ns(deserialize_message(last[1], AgentStep).header.stamp)
 
 
 def repair(out) -> int:

@@ -10,6 +10,10 @@ the web server's thread and the topic reader's thread.
 
 from __future__ import annotations
 
+import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
+
+# isort: split
+
 import json
 import os
 import sys
