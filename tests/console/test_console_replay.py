@@ -5,6 +5,7 @@ its live state, are the bag's steps: same step numbers in order, same modes and 
 no boundary counted as missed. (The bag has no images: camera overlays are not part of this.)"""
 
 import json
+import math
 import socket
 import threading
 import time
@@ -75,6 +76,13 @@ class Page:
         self.thread.join(5)
 
 
+def same_x(shown, recorded):
+    """JSON has no NaN: an x the step does not have (no virtual fish shown yet) reaches the page as null."""
+    if math.isnan(recorded):
+        return shown is None
+    return shown == pytest.approx(recorded, abs=1e-12)
+
+
 def test_the_console_shows_a_replayed_recording_as_it_was(processes, tmp_path):
     bag = tmp_path / 'bag'
     recorded = record_a_short_run(bag)
@@ -108,8 +116,7 @@ def _watch_the_replay(processes, bag, recorded, page):
     for s in got:
         m = by_step[s['step']]
         assert s['mode'] == m.mode and s['direction'] == m.direction
-        assert s['x_real'] == pytest.approx(m.x_real, abs=1e-12)
-        assert s['x_virtual'] == pytest.approx(m.x_virtual, abs=1e-12)
+        assert same_x(s['x_real'], m.x_real) and same_x(s['x_virtual'], m.x_virtual), (s, m)
     # the live state: the bag's last step, its values, nothing missed
     deadline = time.monotonic() + 10
     while not (page.states and (page.states[-1]['step'] or {}).get('step') == last):

@@ -442,3 +442,11 @@ def _alive(pid):
 
 if __name__ == '__main__':
     sys.exit(pytest.main([__file__, '-v', '-s']))
+
+
+def test_the_early_import_loads_nothing_heavy():
+    # what runs before the early handler is in place must be quick: fish_node/__init__ is lazy
+    code = ('import sys, fish_node.early; '
+            'print([m for m in ("rclpy", "numpy", "cv2", "fish_node.main") if m in sys.modules])')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == '[]', out

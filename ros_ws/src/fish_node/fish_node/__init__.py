@@ -11,8 +11,20 @@
 Dependencies point one way: node packages -> fish_node -> fish_core (which never imports rclpy).
 """
 
-from .guard import InputGuard
-from .main import run
-from .parameters import Param, StartupError, declare_table
+import importlib
 
-__all__ = ['InputGuard', 'Param', 'StartupError', 'declare_table', 'run']
+# Lazy (PEP 562): ``import fish_node.early``, the first line of every node module and tool, must not
+# pull in rclpy through .main before its signal handler is in place (a Ctrl-C landing in those
+# imports raised KeyboardInterrupt from fish_node/__init__).
+_EXPORTS = {'InputGuard': '.guard', 'run': '.main', 'Param': '.parameters',
+            'StartupError': '.parameters', 'declare_table': '.parameters'}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    if name not in _EXPORTS:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
+    globals()[name] = value
+    return value
