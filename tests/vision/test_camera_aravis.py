@@ -41,7 +41,7 @@ def test_aravis_node_streams_at_rate_and_size_with_camera_stamps(fake_camera, pr
     assert 'Aravis Fake' in node.output and '320x240+16+8 Mono8' in node.output
     assert '15 fps, exposure 4000 us, gain 3 dB' in node.output
     # the simulator has no BayerRG16: refused, logged with what it offers and runs
-    assert 'camera refused pixel_format=BayerRG16 (runs Mono8; offers' in node.output
+    node.wait_for_output('camera refused pixel_format=BayerRG16 (runs Mono8; offers', timeout=10)
     assert len(window) >= 10, f'{len(window)} frames in 3 s at 15 fps'
     assert {(w, h, enc) for _, _, w, h, enc in window} == {(320, 240, 'bgr8')}
     assert abs(median_interval(window) - 1 / 15) < 0.2 / 15        # stamps from the camera's clock

@@ -89,7 +89,9 @@ def test_pylon_node_software_and_hardware_trigger_and_a_wrong_serial(pylon_emula
         'source': 'pylon://', 'trigger_mode': 'software', 'fps': 8.0, 'width': 200, 'height': 100,
         'pixel_format': 'Mono14'})
     node.wait_for_output('camera open', timeout=30)
-    assert 'camera refused pixel_format=Mono14 (runs Mono8; offers Mono8, Mono10, Mono12' in node.output
+    # the notes are logged just after 'camera open': waited for, not looked up at once
+    node.wait_for_output('camera refused pixel_format=Mono14 (runs Mono8; offers Mono8, Mono10, Mono12',
+                         timeout=10)
     frames.wait(6, timeout=30, proc=node)
     window = frames.collect(2.0)
     assert window and {(w, h, enc) for _, _, w, h, enc in window} == {(200, 100, 'bgr8')}
