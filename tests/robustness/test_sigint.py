@@ -1,8 +1,8 @@
 """Ctrl-C always works (issue 11, item 7): every node and every long-running tool ends within 2 s of
 SIGINT, with exit code 0 (tools/protocol: 130, "interrupted") and no traceback, in every state:
 starting (signal during the imports or the node's construction), idle, busy (callbacks running: a
-tracker fed camera frames, an agent stepping on the sim's clock, a Foxglove client subscribed, the console), and
-with its peers gone (killed with SIGKILL). Each state is tried several times; the signal goes to the
+tracker fed camera frames, an agent stepping on the sim's clock, a Foxglove client subscribed, the
+console), and with its peers gone (killed with SIGKILL); and tools/graph itself killed: its nodes stop. Each state is tried several times; the signal goes to the
 process group, as a terminal's Ctrl-C and tools/graph do.
 
 Also the cause found for the hang of issue 11 (a tracker that ignored SIGINT for more than 5 s): a
@@ -30,6 +30,7 @@ import pytest
 from graph_helpers import NodeProcess
 
 from fish_node.stop import FORCED_TEXT
+from fishrig_tools import bagio
 from fishrig_tools.cli import namespace_ros_args
 
 pytestmark = pytest.mark.graph
@@ -384,8 +385,9 @@ def test_record_and_play(tmp_path):
             kill_all([pl])
 
 
-def kill_children_of(graph_proc):
-    """SIGKILL the node processes of a tools/graph run (not the tool itself)."""
+def children_of(graph_proc):
+    """The pids of the processes a tools/graph run started (its nodes, the recorder)."""
+    out = []
     for pid in os.listdir('/proc'):
         if pid.isdigit():
             try:
@@ -393,10 +395,53 @@ def kill_children_of(graph_proc):
             except OSError:
                 continue
             if int(fields[1]) == graph_proc.proc.pid:
-                try:
-                    os.killpg(int(pid), signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+                out.append(int(pid))
+    return out
+
+
+def kill_children_of(graph_proc):
+    """SIGKILL the node processes of a tools/graph run (not the tool itself)."""
+    for pid in children_of(graph_proc):
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def alive(pid):
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != 'Z'
+
+
+def test_nodes_stop_when_the_graph_is_killed(tmp_path):
+    # tools/graph SIGKILLed (nothing of it runs to stop its nodes, each in a session of its own):
+    # every node and the recorder notice their parent is gone and stop, closing the bag
+    g = tool('graph', 'sim', '--namespace', '/sigint_orphan', '--record', str(tmp_path / 'bag'))
+    try:
+        wait_for(g, r'steps=\d+ ')
+        wait_for(g, r'record: strict lockstep participant')
+        time.sleep(1.5)                 # some steps recorded
+        children = children_of(g)
+        assert len(children) >= 4, children
+        os.kill(g.proc.pid, signal.SIGKILL)
+        g.proc.wait(5)
+        deadline = time.monotonic() + 3 * LIMIT + 1.0
+        while any(alive(pid) for pid in children) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [pid for pid in children if alive(pid)], 'nodes left running after tools/graph was killed'
+    finally:
+        for pid in children_of(g):
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    bag = bagio.read_bag(tmp_path / 'bag')
+    # the recorder stopped normally: metadata written, nothing to salvage, steps in it
+    assert not bag.truncated and (tmp_path / 'bag' / 'metadata.yaml').exists(), bag.note
+    assert bag.message_count > 0
 
 
 def test_protocol(tmp_path):

@@ -38,6 +38,7 @@ from pathlib import Path
 import yaml
 
 from fish_core.topics import normalize_namespace
+from fish_node.stop import PARENT_ENV
 
 from .cli import UsageError, namespace_ros_args, parse_set
 from .dds_cleanup import clean_quietly
@@ -247,7 +248,8 @@ class GraphProcess:
         self.given_up = False            # down for good (no respawn, or too many restarts)
         self.starts = 0
         self._log = log
-        self._env = {**os.environ, **(env or {})}
+        # the node stops itself if this process is killed (fish_node.stop.watch_parent)
+        self._env = {**os.environ, **(env or {}), PARENT_ENV: str(os.getpid())}
         self._prefix = f'[{name}]'.ljust(width + 2) + ' '
         self._spawn()
 

@@ -53,6 +53,11 @@ DEFAULT_GRACE = 1.5
 #: imports ends the process quietly with that code (fish_node.early) instead of a KeyboardInterrupt
 EARLY_ENV = 'FISHRIG_STOP_EARLY'
 FORCED_TEXT = 'still stopping'
+#: FISHRIG_PARENT_PID=<pid>: set by tools/graph for the processes it starts: when that parent is gone
+#: (tools/graph or tools/protocol killed with SIGKILL: nothing of theirs runs to stop the nodes, which
+#: sit in sessions of their own), the process stops itself as on SIGTERM instead of running on orphaned
+PARENT_ENV = 'FISHRIG_PARENT_PID'
+PARENT_POLL = 0.5           # s between checks of the parent
 #: the native deadline (see the module docstring); FISHRIG_STOP_LIB overrides the path
 NATIVE_LIB = 'libfishrig_stop.so'
 
@@ -155,6 +160,7 @@ class StopGuard:
         # during the imports is pending and is delivered now, to the handler just installed
         if os.environ.pop(EARLY_ENV, None) is not None or _blocked():
             signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+        watch_parent(os.environ)
         return self
 
     def uninstall(self):
@@ -253,6 +259,29 @@ class StopGuard:
             _call(callback)
         _flush_briefly()
         os._exit(self.exit_code)
+
+
+def watch_parent(environ=os.environ) -> bool:
+    """With ``FISHRIG_PARENT_PID`` naming this process's parent: a daemon thread that sends the
+    process SIGTERM (a normal stop, with the guard's deadline) once the parent has gone (the process
+    is re-parented). The variable is taken out of the environment, so the process's own children do
+    not watch a grandparent. Returns whether a watch was started."""
+    value = environ.pop(PARENT_ENV, None)
+    if value is None or not value.isdigit() or int(value) != os.getppid():
+        return False
+    parent = int(value)
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL)
+        try:
+            os.write(2, f'parent process {parent} gone: stopping\n'.encode())
+        except OSError:
+            pass
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name='parent-watch', daemon=True).start()
+    return True
 
 
 def _ignore_in_main_thread(signum, frame):
