@@ -227,7 +227,7 @@ def prefetch(messages, ok, depth=64, max_bytes=256 << 20):
                         continue
                 else:
                     return
-        except Exception as err:   # noqa: BLE001 - handed to the caller
+        except Exception as err:   # handed to the caller
             error.append(err)
         finally:
             while True:
@@ -358,7 +358,7 @@ def main(argv=None) -> int:
                 executor.spin()
             except (ExternalShutdownException, KeyboardInterrupt):
                 pass
-            except Exception:   # noqa: BLE001 - the context went away under it at shutdown
+            except Exception:   # the context went away under it at shutdown
                 if rclpy.ok():
                     raise
         spinner = threading.Thread(target=spin, name='play-spin', daemon=True)
@@ -383,7 +383,7 @@ def main(argv=None) -> int:
         interrupted = not ok()
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
-    except Exception as e:   # noqa: BLE001 - a publish racing Ctrl-C is a stop, anything else a failure
+    except Exception as e:   # a publish racing Ctrl-C is a stop, anything else a failure
         if rclpy.ok():
             err(f'failed: {type(e).__name__}: {e}')
             rc = 1

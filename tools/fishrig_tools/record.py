@@ -17,8 +17,8 @@ Ctrl-C / SIGTERM / --duration close the bag; after SIGKILL the bag is readable u
 from __future__ import annotations
 
 import argparse
-import errno
 import datetime as dt
+import errno
 import importlib
 import json
 import queue
@@ -93,7 +93,7 @@ class WriterThread(threading.Thread):
     def run(self):
         try:
             self.writer = self.make_writer()
-        except BaseException as err:   # noqa: BLE001 - reported by main
+        except BaseException as err:   # reported by main
             self.error = err
             self.ready.set()
             return
@@ -116,7 +116,7 @@ class WriterThread(threading.Thread):
                         fn, args, future = item[1:]
                         try:
                             future.set_result(fn(*args))
-                        except BaseException as err:   # noqa: BLE001 - handed to the caller
+                        except BaseException as err:   # handed to the caller
                             future.set_exception(err)
                     else:
                         batch.append(item)
@@ -128,7 +128,7 @@ class WriterThread(threading.Thread):
                         break
                 if batch:
                     self.writer.write_many(batch)
-        except Exception as err:   # noqa: BLE001 - reported by main, recording stops
+        except Exception as err:   # reported by main, recording stops
             self.error = err
 
     def call(self, fn, *args, timeout=30.0):
@@ -270,7 +270,7 @@ def main(argv=None) -> int:
             if node is not None:
                 writer.set_custom_data(bagio.RUN_INFO_KEY, json.dumps(node.run_info(final=True)))
             counts = thread.call(writer.close) if thread.error is None else writer.close()
-        except Exception as err:   # noqa: BLE001
+        except Exception as err:
             print(f'record: error closing the bag: {err}', file=sys.stderr)
             counts, rc = writer.counts, 1
         thread.stop()

@@ -17,10 +17,11 @@ import queue
 import re
 import sys
 
+from rclpy.node import Node
+
 from fish_core.interfaces import ensure_type, msgdef_and_hash, project_typestore
 from fish_core.qos import adapt_qos
 from fish_node import Param, StartupError, declare_table, run
-from rclpy.node import Node
 
 from . import gate
 
@@ -197,7 +198,7 @@ def _sdk_version():
     try:
         from importlib.metadata import version
         return version('foxglove-sdk')
-    except Exception:   # noqa: BLE001
+    except Exception:
         return '?'
 
 
