@@ -114,7 +114,8 @@ def test_cli_reports_a_killed_process_with_its_exit_code(processes):
 def test_strict_lockstep_recorder_misses_no_step_at_its_start_or_while_it_restarts(processes, tmp_path):
     # strict lockstep: tools/graph makes the recorder a participant, so the clock waits for it
     bag = tmp_path / 'bag'
-    proc = processes.start([TOOL, 'sim', '--record', str(bag), '--set', 'q_agent.mode=train'], name='tools/graph')
+    proc = processes.start([TOOL, 'sim', '--record', str(bag), '--set', 'q_agent.mode=train'],
+                           name='tools/graph')
     _wait_ready(proc)
     proc.wait_for_output("participant 'record'", timeout=30)
     pids = _pids(proc.output.split('Ctrl-C stops')[0])

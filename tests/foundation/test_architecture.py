@@ -124,7 +124,8 @@ def test_manifest_declares_every_import(package):
 def test_keys_missing_upstream_are_defined_locally():
     import yaml
     local = set(yaml.safe_load(LOCAL_ROSDEP.read_text()))
-    assert {'python3-foxglove-sdk-pip', 'gir1.2-aravis', 'python3-starlette-pip', 'python3-uvicorn-pip'} <= local
+    assert {'python3-foxglove-sdk-pip', 'gir1.2-aravis', 'python3-starlette-pip',
+            'python3-uvicorn-pip'} <= local
 
 
 def test_dependencies_point_one_way():

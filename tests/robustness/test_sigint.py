@@ -1,9 +1,9 @@
 """Ctrl-C always works (issue 11, item 7): every node and every long-running tool ends within 2 s of
 SIGINT, with exit code 0 (tools/protocol: 130, "interrupted") and no traceback, in every state:
 starting (signal during the imports or the node's construction), idle, busy (callbacks running: a
-tracker fed camera frames, an agent stepping on the sim's clock, a Foxglove client subscribed, the console), and
-with its peers gone (killed with SIGKILL). Each state is tried several times; the signal goes to the
-process group, as a terminal's Ctrl-C and tools/graph do.
+tracker fed camera frames, an agent stepping on the sim's clock, a Foxglove client subscribed, the
+console), and with its peers gone (killed with SIGKILL). Each state is tried several times; the signal
+goes to the process group, as a terminal's Ctrl-C and tools/graph do.
 
 Also the cause found for the hang of issue 11 (a tracker that ignored SIGINT for more than 5 s): a
 Fast DDS port mutex left locked by a process killed while it held it (``/dev/shm/sem.fastrtps_port*``)

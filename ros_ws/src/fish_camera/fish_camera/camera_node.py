@@ -45,7 +45,8 @@ PARAMETERS = (
           "'' = leave"),
     Param('offset_x', -1, 'aravis/pylon: region of interest OffsetX; -1 = 0 when width/height are set, else '
           'leave', 'px', lo=-1, hi=16384),
-    Param('offset_y', -1, 'aravis/pylon: region of interest OffsetY; -1 = as offset_x', 'px', lo=-1, hi=16384),
+    Param('offset_y', -1, 'aravis/pylon: region of interest OffsetY; -1 = as offset_x', 'px',
+          lo=-1, hi=16384),
     Param('trigger_mode', 'free', 'aravis/pylon: free (camera runs at fps), software (node triggers at fps), '
           'hardware (trigger_source)', choices=genicam.TRIGGERS),
     Param('trigger_source', 'Line1', 'aravis/pylon: hardware trigger input'),

@@ -70,7 +70,8 @@ class Calibration:
             object.__setattr__(self, name, float(value))
         for name in 'aceg':
             if getattr(self, name) == 0:
-                raise CalibrationError(f'calibration constant {name} must be non-zero (the map would collapse)')
+                raise CalibrationError(f'calibration constant {name} must be non-zero '
+                                       '(the map would collapse)')
         for name in ('camera_size', 'display_size'):
             object.__setattr__(self, name, _size(name, getattr(self, name)))
         if self.notes is None:

@@ -44,7 +44,8 @@ PARAMETERS = (
     Param('exclude', '', "regular expression of topics not to serve ('' = none)"),
     Param('legacy_subprotocol', False, 'also accept clients that offer only the old subprotocol name '
           'foxglove.websocket.v1 (through the relay; foxglove-sdk itself speaks foxglove.sdk.v1)'),
-    Param('message_backlog', 256, 'messages buffered per client before the oldest is dropped', lo=16, hi=100_000),
+    Param('message_backlog', 256, 'messages buffered per client before the oldest is dropped',
+          lo=16, hi=100_000),
 )
 
 
@@ -98,7 +99,8 @@ class FoxgloveNode(Node):
         where = f'ws://{self.address}:{url_port}' + ('/?token=...' if token else '')
         # one line on stdout that scripts and tests wait for (the log line may be buffered elsewhere)
         print(f'foxglove: serving {where} (foxglove-sdk {_sdk_version()}, '
-              f'images at most {self.image_rate:g}/s, {"sim" if self.use_sim_time else "wall"} time)', flush=True)
+              f'images at most {self.image_rate:g}/s, {"sim" if self.use_sim_time else "wall"} time)',
+              flush=True)
         self.get_logger().info(f'serving {where}')
 
     # ------------------------------------------------------------------ discovery
@@ -162,14 +164,15 @@ class FoxgloveNode(Node):
 
     def _subscribe(self, topic, entry):
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-        offers = [{'reliability': _policy(p.qos_profile.reliability), 'durability': _policy(p.qos_profile.durability)}
+        offers = [{'reliability': _policy(p.qos_profile.reliability),
+                   'durability': _policy(p.qos_profile.durability)}
                   for p in self.get_publishers_info_by_topic(topic)]
         q = adapt_qos(offers, depth=10)
         profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=q['depth'],
                              reliability=ReliabilityPolicy.RELIABLE if q['reliability'] == 'reliable'
                              else ReliabilityPolicy.BEST_EFFORT,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL if q['durability'] == 'transient_local'
-                             else DurabilityPolicy.VOLATILE)
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL
+                             if q['durability'] == 'transient_local' else DurabilityPolicy.VOLATILE)
         channel = entry['channel']
         throttled = entry['type'] in gate.IMAGE_TYPES
 

@@ -90,7 +90,8 @@ class SimCore:
         """Continue from ``state()`` of a previous incarnation: the same school, the same draws to
         come, sim time going on from where it was. ParameterError if it is another sim's state."""
         if state.get('seed') != self.seed or state.get('rate') != self.rate:
-            raise ParameterError(f"the saved sim state has seed {state.get('seed')} at {state.get('rate')} Hz, "
+            raise ParameterError(f"the saved sim state has seed {state.get('seed')} "
+                                 f"at {state.get('rate')} Hz, "
                                  f'this sim seed {self.seed} at {self.rate:g} Hz')
         m = self.model
         self.ticks = int(state['ticks'])
@@ -284,7 +285,8 @@ class StrictLockstep:
         if self.boundary is None:
             if not self.motions:
                 missing.append('virtual/motion (is virtual_fish_display running with strict_lockstep?)')
-            missing += [f'lockstep/done from {p} (ready)' for p in self.participants if 0.0 not in self.done[p]]
+            missing += [f'lockstep/done from {p} (ready)' for p in self.participants
+                        if 0.0 not in self.done[p]]
             return missing
         key = round(self.boundary, 9)
         if key not in self.motions:

@@ -67,7 +67,8 @@ class ImageOutput:
         self.msg = Image()
         self.msg.header.frame_id = p['camera_frame_id']
         node.get_logger().info(f'image output: {self.view.size[0]}x{self.view.size[1]} camera view of '
-                               f'{cal.display_size[0]}x{cal.display_size[1]} display frames, calibration {path}')
+                               f'{cal.display_size[0]}x{cal.display_size[1]} display frames, '
+                               f'calibration {path}')
 
     def _on_display(self, msg):
         try:
@@ -94,7 +95,8 @@ class ImageOutput:
             return True
         if waited > FRAME_WAIT and self.display is not None:
             self.late_frames += 1
-            self.node.get_logger().warning(f'strict lockstep: no display/image for t={t:g} s after {waited:.1f} s; '
+            self.node.get_logger().warning(f'strict lockstep: no display/image for t={t:g} s '
+                                           f'after {waited:.1f} s; '
                                            f'the camera frame shows the latest ({self.late_frames} so far)',
                                            throttle_duration_sec=10.0)
             return True
@@ -104,7 +106,8 @@ class ImageOutput:
         if self.display is None:
             if not self._warned:
                 self._warned = True
-                self.node.get_logger().info('image output: waiting for display/image (display output:=headless)')
+                self.node.get_logger().info('image output: waiting for display/image '
+                                            '(display output:=headless)')
             return
         self.view.step_fish(core.dt)
         frame, self.truth = self.view.render(self.display, core.model.position)

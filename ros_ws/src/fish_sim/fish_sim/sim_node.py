@@ -145,7 +145,8 @@ class SimNode(Node):
             raise StartupError(f'bad parameter state_file: {self.state_file} is unreadable or not a fish_sim '
                                f'state ({err}); file left untouched') from None
         except ParameterError as err:
-            raise StartupError(f'bad parameter state_file: {self.state_file}: {err}; file left untouched') from None
+            raise StartupError(f'bad parameter state_file: {self.state_file}: {err}; '
+                               'file left untouched') from None
         return state
 
     def _save_state(self):
@@ -158,7 +159,8 @@ class SimNode(Node):
         try:
             atomic_write(self.state_file, lambda fh: fh.write(text), binary=False, durable=False)
         except OSError as err:
-            self.get_logger().error(f'sim state {self.state_file} not written: {err}', throttle_duration_sec=10.0)
+            self.get_logger().error(f'sim state {self.state_file} not written: {err}',
+                                    throttle_duration_sec=10.0)
 
     # --- strict lockstep ---------------------------------------------------------------------
     def _setup_strict(self, d):
@@ -254,7 +256,8 @@ class SimNode(Node):
         silent = time.monotonic() - self._waiting_since
         if silent > 5.0 and time.monotonic() - self._last_wait_log > 10.0:
             self._last_wait_log = time.monotonic()
-            self.get_logger().warning(f'strict lockstep: sim time {self.core.time:g} s held for {silent:.0f} s '
+            self.get_logger().warning(f'strict lockstep: sim time {self.core.time:g} s '
+                                      f'held for {silent:.0f} s '
                                       f'(wall), waiting for ' + '; '.join(waiting))
 
     # --- callbacks ---------------------------------------------------------------------------

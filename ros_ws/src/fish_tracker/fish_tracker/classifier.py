@@ -124,7 +124,8 @@ class PixelSvm:
 
     @classmethod
     def load(cls, path):
-        arrays = _load_npz(path, ['kind', 'support_vectors', 'dual_coef', 'intercept', 'gamma', 'mean', 'scale'])
+        arrays = _load_npz(path, ['kind', 'support_vectors', 'dual_coef', 'intercept', 'gamma', 'mean',
+                                  'scale'])
         if str(arrays['kind']) != MODEL_KIND:
             raise ModelError(f'{path} is not a fishrig pixel SVM (kind={arrays["kind"]!s})')
         try:
@@ -149,7 +150,8 @@ class PixelSvm:
         abs_a = np.abs(self.dual_coef)
         for i in range(0, len(centres_z), chunk):
             z = centres_z[i:i + chunk]
-            d2 = np.einsum('ij,ij->i', z, z)[:, None] + self._sv_sq[None, :] - 2.0 * (z @ self.support_vectors.T)
+            d2 = (np.einsum('ij,ij->i', z, z)[:, None] + self._sv_sq[None, :]
+                  - 2.0 * (z @ self.support_vectors.T))
             d = np.sqrt(np.maximum(d2, 0.0))
             lo = np.maximum(d - half_diag, 0.0)
             hi = d + half_diag
@@ -236,7 +238,8 @@ class ColourLut:
             raise ModelError(f'{path} is not a fishrig colour LUT (kind={arrays["kind"]!s})')
         bits = arrays['bits']
         if bits.dtype != np.uint8 or bits.size != N_COLOURS // 8:
-            raise ModelError(f'{path}: LUT bits must be {N_COLOURS // 8} bytes of uint8, got {bits.size} {bits.dtype}')
+            raise ModelError(f'{path}: LUT bits must be {N_COLOURS // 8} bytes of uint8, '
+                             f'got {bits.size} {bits.dtype}')
         digest = str(arrays['model_digest']) if 'model_digest' in arrays else ''
         return cls(np.unpackbits(bits).astype(bool), source=str(path), model_digest=digest)
 

@@ -145,7 +145,8 @@ class Tracker:
         if result.mask is not None:
             out[result.mask > 0] = (0, 0, 255)
         if result.centroid_camera is not None:
-            cv2.drawMarker(out, (int(round(result.centroid_camera[0])), int(round(result.centroid_camera[1]))),
+            cv2.drawMarker(out, (int(round(result.centroid_camera[0])),
+                                 int(round(result.centroid_camera[1]))),
                            (0, 255, 255), cv2.MARKER_CROSS, 21, 2)
         return out
 

@@ -93,7 +93,8 @@ class AgentConfig:
         if not isinstance(self.train_steps, int) or self.train_steps < 1:
             raise ParameterError(f'train_steps (N) must be an integer >= 1, got {self.train_steps!r}')
         if not isinstance(self.switch_every, int) or self.switch_every < 0:
-            raise ParameterError(f'switch_every (K) must be an integer >= 0 (0 = hold), got {self.switch_every!r}')
+            raise ParameterError(f'switch_every (K) must be an integer >= 0 (0 = hold), '
+                                 f'got {self.switch_every!r}')
         for name in ('step_period', 'stale_timeout', 'virtual_timeout'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

@@ -75,8 +75,8 @@ PARAMETERS = (
     Param('q_table', '', 'Q table (.npz from save_q / the offline trainer) to warm-start from; '
           "'' = zeros"),
     Param('checkpoint', '', "path the Q table is checkpointed to (atomic); '' = no checkpoints"),
-    Param('resume', True, 'when checkpoint holds a checkpoint of this schedule (train_steps), continue its run '
-          '(Q, epsilon schedule, mode, direction, phase, counters) instead of starting from q_table'),
+    Param('resume', True, 'when checkpoint holds a checkpoint of this schedule (train_steps), continue '
+          'its run (Q, epsilon schedule, mode, direction, phase, counters) instead of starting from q_table'),
     Param('checkpoint_every', 100, 'checkpoint every this many steps taken (0 = only on shutdown)',
           'steps', lo=0, hi=BIG, read_only=False),
     Param('seed', -1, 'seed of the agent RNG (exploration, tie-breaking); -1 = from the OS',
@@ -120,7 +120,8 @@ class AgentNode(Node):
             done = resume_count(meta, self.config.train_steps)
             source = values['q_table']
         if not values['resume'] and self.checkpoint_path and os.path.exists(self.checkpoint_path):
-            try:    # a checkpoint this agent cannot read is never replaced by its own tables (resume checked it)
+            # a checkpoint this agent cannot read is never replaced by its own tables (resume checked it)
+            try:
                 load_table(values['checkpoint'], self.config.agent_params())
             except QTableError as exc:
                 raise StartupError(f'bad parameter checkpoint: {exc} (file left untouched)') from None
@@ -144,7 +145,8 @@ class AgentNode(Node):
         self.pub_action = self.create_publisher(Int8, topics.AGENT_ACTION, output)
         self.pub_reward = self.create_publisher(Float32, topics.AGENT_REWARD, output)
         step_qos = output if not values['strict_lockstep'] else QoSProfile(
-            depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, step_qos)
         self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)
         self._deferred = []         # strict lockstep: centroids waiting for the display's law, in order
@@ -211,7 +213,8 @@ class AgentNode(Node):
     def _take_centroid(self, msg):
         self._last_centroid_wall = time.monotonic()
         resets = self.core.clock_resets
-        rec, missed = self.core.on_centroid(msg.point.x, msg.point.y, stamp_to_seconds(msg.header.stamp), self._now())
+        rec, missed = self.core.on_centroid(msg.point.x, msg.point.y, stamp_to_seconds(msg.header.stamp),
+                                            self._now())
         self._check_input(topics.SCHOOL_CENTROID)
         if self.core.clock_resets != resets:
             self.get_logger().warning('the clock went back (sim restarted?): step timing restarted, '
@@ -276,7 +279,8 @@ class AgentNode(Node):
         except QTableError as exc:
             raise StartupError(f'bad parameter checkpoint: {exc} (file left untouched; move it away or '
                                'give resume:=false and another checkpoint path)') from None
-        if meta.get('source') != 'q_agent' or meta.get('train_steps') != train_steps or 'run_state' not in meta:
+        if (meta.get('source') != 'q_agent' or meta.get('train_steps') != train_steps
+                or 'run_state' not in meta):
             return None, None
         state = meta['run_state']
         try:                          # the state of every step, newer than the table's (see _save_state)
@@ -298,14 +302,15 @@ class AgentNode(Node):
         try:
             atomic_write(self.state_path, lambda fh: fh.write(state), binary=False, durable=False)
         except OSError as exc:
-            self.get_logger().error(f'run state {self.state_path} not written: {exc}', throttle_duration_sec=10.0)
+            self.get_logger().error(f'run state {self.state_path} not written: {exc}',
+                                    throttle_duration_sec=10.0)
 
     def _after_step(self, rec):
         core = self.core
         if core.lost_to_restart and not self._reported_restart:
             self._reported_restart = True
-            self.get_logger().warning(f'resumed after a restart: {core.lost_to_restart} step boundary(ies) lost '
-                                      'to the gap (counted as missed); no learning across it')
+            self.get_logger().warning(f'resumed after a restart: {core.lost_to_restart} step boundary(ies) '
+                                      'lost to the gap (counted as missed); no learning across it')
         if self.log_every and core.step_count % self.log_every == 0:
             n = self.log_every
             self.get_logger().info(
@@ -399,7 +404,8 @@ class AgentNode(Node):
 
     def close(self):
         """On shutdown: write the checkpoint if the table or the run state changed (or none exists)."""
-        if self.checkpoint_path and (self.core.dirty or self._since_ckpt or not os.path.exists(self.checkpoint_path)):
+        if self.checkpoint_path and (self.core.dirty or self._since_ckpt
+                                     or not os.path.exists(self.checkpoint_path)):
             if self.save_checkpoint('shutdown'):
                 print(f'q_agent: checkpoint written on shutdown: {self.checkpoint_path} '
                       f'({self.core.step_count} steps, {self.core.updates} updates)', flush=True)
