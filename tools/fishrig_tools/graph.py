@@ -120,7 +120,8 @@ def load_config(name_or_path):
             raise GraphError(f'graph configuration {path}: node #{i + 1} needs `package` and `executable`')
         bad = set(node) - {'name', 'package', 'executable', 'parameters', 'args', *SUPERVISION_KEYS}
         if bad:
-            raise GraphError(f'graph configuration {path}: node #{i + 1} has unknown keys {", ".join(sorted(bad))}')
+            raise GraphError(f'graph configuration {path}: node #{i + 1} has unknown keys '
+                             f'{", ".join(sorted(bad))}')
         name = str(node.get('name') or node['package'])
         if name in names or name == RECORDER_NAME:
             raise GraphError(f'graph configuration {path}: node name {name!r} is used twice (or reserved)')
@@ -171,7 +172,8 @@ def apply_overrides(config, overrides):
             raise GraphError(f'--set {key}: expected NODE.PARAM with NODE one of {", ".join(by_name)}')
         params = by_name[node_name]['parameters']
         old = params.get(param)
-        if (isinstance(old, float) or old == STRICT) and isinstance(value, int) and not isinstance(value, bool):
+        if ((isinstance(old, float) or old == STRICT) and isinstance(value, int)
+                and not isinstance(value, bool)):
             value = float(value)        # (a speed-up given as 50 over the configuration's max: 50.0)
         params[param] = value
     return config
@@ -212,7 +214,8 @@ def resolve_strict(config):
 def add_participant(config, name):
     """Strict lockstep: fish_sim waits for ``name``'s lockstep/done at every boundary too."""
     sim = next(n for n in config['nodes'] if n['package'] == 'fish_sim')
-    have = [p.strip() for p in str(sim['parameters'].get('lockstep_participants', '')).split(',') if p.strip()]
+    have = [p.strip() for p in str(sim['parameters'].get('lockstep_participants', '')).split(',')
+            if p.strip()]
     sim['parameters']['lockstep_participants'] = ','.join(have + ([name] if name not in have else []))
 
 
@@ -351,14 +354,16 @@ class GraphHandle:
         return {k: p for k, p in self.processes.items() if k != RECORDER_NAME}
 
     def _event(self, kind, p, **extra):
-        ev = {'t_wall': time.time(), 'kind': kind, 'process': p.name, 'pid': p.pid, 'start': p.starts, **extra}
+        ev = {'t_wall': time.time(), 'kind': kind, 'process': p.name, 'pid': p.pid, 'start': p.starts,
+              **extra}
         self.events.append(ev)
         if self.log is not None:
             text = f"[graph] {time.strftime('%H:%M:%S')} {p.name} {kind}"
             if kind == 'died':
                 text += f" ({ev['exit']}); last lines:\n" + '\n'.join('    ' + t for t in ev['tail'])
             elif kind == 'respawning':
-                text += f" in {ev['delay']:g} s (restart {ev['restart']} of at most {p.sup['max_restarts']} " \
+                text += f" in {ev['delay']:g} s (restart {ev['restart']} " \
+                        f"of at most {p.sup['max_restarts']} " \
                         f"in {p.sup['restart_window']:g} s)"
             elif kind == 'gave_up':
                 text += f": {ev['why']}"
@@ -487,7 +492,8 @@ def _default_log(line, _lock=threading.Lock()):
 
 
 #: the parameter where a node that respawns keeps what it needs to come back where it was
-STATE_PARAMS = {'q_agent': ('checkpoint', 'q_checkpoint.npz'), 'fish_sim': ('state_file', 'fish_sim.state.json'),
+STATE_PARAMS = {'q_agent': ('checkpoint', 'q_checkpoint.npz'),
+                'fish_sim': ('state_file', 'fish_sim.state.json'),
                 'virtual_fish_display': ('state_file', 'display.state.json')}
 
 
@@ -496,8 +502,8 @@ def fill_state_paths(node, folder):
     continues the run (the agent's checkpoint, the sim's and the display's state)."""
     param, name = STATE_PARAMS.get(node['package'], (None, None))
     if param and node['supervision']['respawn'] and not node['parameters'].get(param):
-        node['parameters'][param] = str(Path(folder) / f"{node['name']}.{name}" if node['name'] != node['package']
-                                        else Path(folder) / name)
+        node['parameters'][param] = str(Path(folder) / f"{node['name']}.{name}"
+                                        if node['name'] != node['package'] else Path(folder) / name)
 
 
 CONSOLE_NAME = 'fish_console'
@@ -598,7 +604,8 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
             fill_state_paths(node, state_dir or handle._tmp.name)
             params_file = write_params_file(handle._tmp.name, node, config['use_sim_time'])
             node_env = {**env, **console_env} if node['name'] == CONSOLE_NAME else env
-            handle.processes[node['name']] = GraphProcess(node['name'], node_command(node, params_file, namespace),
+            handle.processes[node['name']] = GraphProcess(node['name'],
+                                                          node_command(node, params_file, namespace),
                                                           log, width, node_env, node['supervision'])
     except BaseException:
         handle.stop(timeout=5.0)
@@ -617,21 +624,23 @@ def main(argv=None):
                         help='override a node parameter (repeatable; VALUE read as YAML); use_sim_time=BOOL')
     parser.add_argument('--record', metavar='DIR', help='also run tools/record --out DIR')
     parser.add_argument('--namespace', default='', metavar='NS',
-                        help='run the whole graph under NS (topics /NS/agent/step ..., its own /NS/clock), so '
-                             'several tanks share one ROS domain')
+                        help='run the whole graph under NS (topics /NS/agent/step ..., its own /NS/clock), '
+                             'so several tanks share one ROS domain')
     parser.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None, metavar='PORT',
                         help='also run fish_foxglove foxglove_node on ws://127.0.0.1:PORT (default 8765)')
     parser.add_argument('--console', action='store_true',
-                        help='also run the rig console (fish_console) under the graph\'s namespace, supervised; '
-                             'it prints its URL with the access token (http://127.0.0.1:8080/#token=...; '
-                             '--set fish_console.port=N etc.)')
+                        help='also run the rig console (fish_console) under the graph\'s namespace, '
+                             'supervised; it prints its URL with the access token '
+                             '(http://127.0.0.1:8080/#token=...; --set fish_console.port=N etc.)')
     parser.add_argument('--without', action='append', default=[], metavar='NODE', help='do not start NODE')
     parser.add_argument('--no-respawn', action='store_true',
                         help='supervision off: the first process to die ends the graph (as without respawn)')
-    parser.add_argument('--duration', type=float, default=0.0, help='stop after this many wall seconds (0 = Ctrl-C)')
+    parser.add_argument('--duration', type=float, default=0.0,
+                        help='stop after this many wall seconds (0 = Ctrl-C)')
     parser.add_argument('--stop-timeout', type=float, default=10.0,
                         help='seconds to wait after SIGINT before SIGKILL (default 10)')
-    parser.add_argument('--print', dest='dry_run', action='store_true', help='print commands and parameters, run nothing')
+    parser.add_argument('--print', dest='dry_run', action='store_true',
+                        help='print commands and parameters, run nothing')
     parser.add_argument('--list', action='store_true', help='list the configurations')
     args = parser.parse_args(argv)
 
@@ -680,7 +689,8 @@ def main(argv=None):
                    'parameters': {'port': args.foxglove}}
             cmd = node_command(fox, write_params_file(handle._tmp.name, fox, handle.config['use_sim_time']),
                                handle.namespace)
-            handle.processes['foxglove'] = GraphProcess('foxglove', cmd, _default_log, 20, handle.config['env'])
+            handle.processes['foxglove'] = GraphProcess('foxglove', cmd, _default_log, 20,
+                                                        handle.config['env'])
     except GraphError as err:
         print(f'tools/graph: {err}', file=sys.stderr)
         return 1
@@ -702,7 +712,8 @@ def main(argv=None):
     _default_log(f'[graph] stopped after {time.monotonic() - t0:.1f} s: exit codes {codes}'
                  + (f'; killed: {", ".join(killed)}' if killed else ''))
     if dead:
-        print(f'tools/graph: {", ".join(p.name for p in dead)} died ({dead[0].describe_exit()})', file=sys.stderr)
+        print(f'tools/graph: {", ".join(p.name for p in dead)} died ({dead[0].describe_exit()})',
+              file=sys.stderr)
         return 1
     if killed:
         print(f'tools/graph: {", ".join(killed)} had to be killed', file=sys.stderr)

@@ -36,8 +36,10 @@ def build_parser():
     p = argparse.ArgumentParser(prog='tools/play', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('bag', metavar='BAG_DIR', help='bag folder (or a lone .mcap / .db3 file)')
-    p.add_argument('--rate', type=float, default=1.0, help='playback speed factor (default 1 = recorded speed)')
-    p.add_argument('--loop', action='store_true', help='start again from the beginning at the end (until Ctrl-C)')
+    p.add_argument('--rate', type=float, default=1.0,
+                   help='playback speed factor (default 1 = recorded speed)')
+    p.add_argument('--loop', action='store_true',
+                   help='start again from the beginning at the end (until Ctrl-C)')
     p.add_argument('--clock', type=float, nargs='?', const=100.0, default=None, metavar='HZ',
                    help='publish /clock from the bag stamps at HZ (default 100 when given); a /clock '
                         'recorded in the bag is then not played')
@@ -51,13 +53,15 @@ def build_parser():
                    help='start S bag seconds after the first message (default 0)')
     p.add_argument('--delay', type=float, default=0.0, metavar='S',
                    help='wall seconds between creating the publishers and the first message (default 0)')
-    p.add_argument('--wait-for-subscribers', type=float, default=None, nargs='?', const=30.0, metavar='TIMEOUT',
+    p.add_argument('--wait-for-subscribers', type=float, default=None, nargs='?', const=30.0,
+                   metavar='TIMEOUT',
                    help='before playing, wait (up to TIMEOUT s, default 30) until every played topic has a '
                         'subscriber (e.g. a recorder or the node under test); /fishrig/run_info, /rosout '
                         'and /parameter_events are not waited for')
     p.add_argument('--min-depth', type=int, default=100, metavar='N',
                    help='history depth of at least N for reliable volatile topics (default 100; depth is not '
-                        'matched in DDS, a deeper history lets a stalled reader catch up; 0 = recorded depth)')
+                        'matched in DDS, a deeper history lets a stalled reader catch up; '
+                        '0 = recorded depth)')
     p.add_argument('--summary-json', default=None, metavar='FILE', help='also write the summary as JSON')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
@@ -114,7 +118,8 @@ class Player:
     def create_publishers(self):
         for topic, p in self.plan.items():
             # relative names (resolved in the node's namespace: --namespace, or --ros-args -r __ns:=...)
-            self.pubs[topic] = self.node.create_publisher(message_class(p['type']), p['name'], qos_profile(p['qos']))
+            self.pubs[topic] = self.node.create_publisher(message_class(p['type']), p['name'],
+                                                          qos_profile(p['qos']))
         if self.clock_hz:
             from rosgraph_msgs.msg import Clock
             self._Clock = Clock
@@ -122,7 +127,8 @@ class Player:
 
     def publish_clock(self, ns):
         from builtin_interfaces.msg import Time
-        self.clock_pub.publish(self._Clock(clock=Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))))
+        self.clock_pub.publish(self._Clock(clock=Time(sec=int(ns // 1_000_000_000),
+                                                      nanosec=int(ns % 1_000_000_000))))
 
     def wait_for_subscribers(self, timeout, ok):
         deadline = time.monotonic() + timeout
@@ -273,7 +279,9 @@ def make_plan(stream, args, remaps, namespace, log):
         conn = next(c for c in info.connections if c.topic == topic)
         plan[topic] = {'out': playsched.output_name(topic, remaps, namespace), 'type': msgtype,
                        'name': playsched.publish_name(topic, remaps),
-                       'qos': playsched.replay_qos(bagio.qos_dicts(conn.offered_qos), min_depth=args.min_depth), 'count': conn.count}
+                       'qos': playsched.replay_qos(bagio.qos_dicts(conn.offered_qos),
+                                                   min_depth=args.min_depth),
+                       'count': conn.count}
     outs = [p['out'] for p in plan.values()]
     dup = sorted({o for o in outs if outs.count(o) > 1})
     if dup:
@@ -371,7 +379,8 @@ def main(argv=None) -> int:
         if args.wait_for_subscribers:
             missing = player.wait_for_subscribers(args.wait_for_subscribers, ok)
             if missing:
-                err(f'no subscriber within {args.wait_for_subscribers:g} s on: {", ".join(missing)}; playing anyway')
+                err(f'no subscriber within {args.wait_for_subscribers:g} s on: {", ".join(missing)}; '
+                    'playing anyway')
         if args.delay:
             player.hold(args.delay, ok)
         if not args.no_progress:
@@ -401,7 +410,8 @@ def main(argv=None) -> int:
         summary = player.summary()
         print_summary(args.bag, plan, summary, interrupted)
         if args.summary_json:
-            summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in summary.items()}
+            summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                       for k, v in summary.items()}
             summary.update({'bag': str(args.bag), 'interrupted': interrupted, 'truncated': stream.truncated,
                             'topics': {t: {k: v for k, v in p.items()} for t, p in plan.items()}})
             Path(args.summary_json).write_text(json.dumps(summary, indent=2))

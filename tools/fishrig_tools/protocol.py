@@ -15,7 +15,8 @@ phase starts guiding right and the target flips every K steps; (5) one rosbag2 b
 DIR/<phase>/, holding exactly that phase's agent/step messages (and the other loop topics meanwhile);
 (6) tools/analyze into DIR/analysis/ and a summary table. DIR/protocol.json keeps the parameters,
 phase step ranges and timings; DIR/logs/ the nodes' output. The run's progress is published on
-protocol/status (the console shows it; --console starts one with the graph and prints its URL). Ctrl-C or a dying node stops everything cleanly (the report
+protocol/status (the console shows it; --console starts one with the graph and prints its URL). \
+Ctrl-C or a dying node stops everything cleanly (the report
 names the process). Exit codes: 0 done, 1 a run failure (node died, stall, analysis problem), 2 bad
 arguments, 130 Ctrl-C.
 
@@ -133,7 +134,8 @@ def start_graph(config, overrides, log_dir, namespace='', run_dir=None, console=
     try:
         handle = graph_mod.start_graph(config, overrides=flat, log=log, namespace=namespace,
                                        state_dir=None if run_dir is None else Path(run_dir) / 'state',
-                                       env=None if run_dir is None else {RUN_ENV: str(Path(run_dir).resolve())},
+                                       env=None if run_dir is None
+                                       else {RUN_ENV: str(Path(run_dir).resolve())},
                                        console=console)
     except graph_mod.GraphError as err:
         logfile.close()
@@ -169,54 +171,71 @@ class GraphAdapter:
 def build_parser():
     p = argparse.ArgumentParser(prog='tools/protocol', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--config', default='sim', help='graph configuration (default sim; sim-image, rig with tools/graph)')
+    p.add_argument('--config', default='sim',
+                   help='graph configuration (default sim; sim-image, rig with tools/graph)')
     p.add_argument('--protocol', default=str(DEFAULT_PROTOCOL), metavar='FILE',
                    help='protocol file: phases, K, warm start (default config/protocol/paper.yaml)')
     p.add_argument('--out', default='runs/protocol', help='output folder (default runs/protocol)')
     p.add_argument('--resume', metavar='DIR', default=None,
-                   help='continue the run in DIR whose protocol process died (Ctrl-C, kill, power cut): its '
-                        'finished phases are kept, the interrupted one is run again (its partial bag goes to '
-                        'DIR/interrupted/), with the Q table, sim and display state the graph saved; every '
-                        'other option is the original run\'s')
-    p.add_argument('--force', action='store_true', help='replace the phase bags/analysis of an existing --out')
-    p.add_argument('--seed', type=int, default=0, help='seed of the sim, the agent and the warm start (default 0)')
+                   help='continue the run in DIR whose protocol process died (Ctrl-C, kill, power cut): '
+                        'its finished phases are kept, the interrupted one is run again (its partial '
+                        'bag goes to DIR/interrupted/), with the Q table, sim and display state the '
+                        'graph saved; every other option is the original run\'s')
+    p.add_argument('--force', action='store_true',
+                   help='replace the phase bags/analysis of an existing --out')
+    p.add_argument('--seed', type=int, default=0,
+                   help='seed of the sim, the agent and the warm start (default 0)')
     p.add_argument('--speedup', type=_speedup, default=None,
                    help="sim /clock speed-up over wall time, or 'max': strict lockstep, as fast as the graph "
-                        "can go and the same run for the same seed (default: the configuration's; sim: max)")
-    p.add_argument('--steps-scale', type=float, default=1.0, help='scale every phase length (e.g. 0.1 for a quick run)')
+                        "can go and the same run for the same seed (default: the configuration's; "
+                        "sim: max)")
+    p.add_argument('--steps-scale', type=float, default=1.0,
+                   help='scale every phase length (e.g. 0.1 for a quick run)')
     p.add_argument('--p-ignore', type=float, default=0.6, help='p of the simulated school (default 0.6)')
-    p.add_argument('--train-steps', type=int, default=None, help="steps of each train phase (default: the file's; paper 1800)")
+    p.add_argument('--train-steps', type=int, default=None,
+                   help="steps of each train phase (default: the file's; paper 1800)")
     p.add_argument('--eval-steps', type=int, default=None,
                    help="steps of each recorded evaluation phase (default: the file's; paper 900)")
     p.add_argument('--rest-steps', type=int, default=None,
-                   help="no-stimulus rest before each phase that has one (default: the file's; paper file 120)")
+                   help="no-stimulus rest before each phase that has one "
+                        "(default: the file's; paper file 120)")
     p.add_argument('--switch-every', type=int, default=None,
                    help="flip the target direction every K steps (default: the file's, 60; 0 = hold)")
     p.add_argument('--virtual-state-source', choices=('measured', 'commanded'), default='measured',
                    help="q_agent's w_virtual source (default measured)")
     p.add_argument('--warm-start', default=None, metavar='PATH',
-                   help='Q table to warm-start from (default: offline-trained as the protocol file says, cached)')
+                   help='Q table to warm-start from '
+                        '(default: offline-trained as the protocol file says, cached)')
     p.add_argument('--no-warm-start', action='store_true', help='start the rig training from Q = 0')
-    p.add_argument('--warm-start-steps', type=float, default=None, help="N of the offline warm start (file: 1e6)")
-    p.add_argument('--warm-start-p', type=float, default=None, help="p of the offline warm start (file: 0.6)")
+    p.add_argument('--warm-start-steps', type=float, default=None,
+                   help="N of the offline warm start (file: 1e6)")
+    p.add_argument('--warm-start-p', type=float, default=None,
+                   help="p of the offline warm start (file: 0.6)")
     p.add_argument('--warm-start-switch-every', type=int, default=None, metavar='K',
-                   help='the offline warm start switches the target every K steps (default: the protocol\'s '
-                        'own K); 0 = guide one way only, the table of the paper\'s simulation study')
-    p.add_argument('--cache-dir', default=str(ROOT / 'runs' / 'cache'), help='where warm-start tables are cached')
+                   help='the offline warm start switches the target every K steps (default: the '
+                        'protocol\'s own K); 0 = guide one way only, the table of the paper\'s '
+                        'simulation study')
+    p.add_argument('--cache-dir', default=str(ROOT / 'runs' / 'cache'),
+                   help='where warm-start tables are cached')
     p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                    help='extra node parameter (repeatable; VALUE read as YAML), e.g. --set '
                         'virtual_fish_display.inv_tau_virtual=3.0')
-    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap', help='bag storage (default mcap)')
+    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
+                   help='bag storage (default mcap)')
     p.add_argument('--stall-timeout', type=float, default=30.0,
                    help='wall seconds without an agent/step before the run is declared stalled (default 30)')
-    p.add_argument('--startup-timeout', type=float, default=60.0, help='wall seconds to wait for the first step')
+    p.add_argument('--startup-timeout', type=float, default=60.0,
+                   help='wall seconds to wait for the first step')
     p.add_argument('--domain-id', default='auto',
                    help='ROS_DOMAIN_ID of the run: auto (default) = $ROS_DOMAIN_ID if set, else a random '
-                        'private id in 101..199 with localhost-only discovery, so concurrent runs never mix')
-    p.add_argument('--namespace', default='', help='run the whole graph (and its clock) under this namespace')
+                        'private id in 101..199 with localhost-only discovery, '
+                        'so concurrent runs never mix')
+    p.add_argument('--namespace', default='',
+                   help='run the whole graph (and its clock) under this namespace')
     p.add_argument('--console', action='store_true',
-                   help='also run the rig console (fish_console) with the graph and print its URL with the access '
-                        'token: the page shows the phase, step k of N and the time left from protocol/status '
+                   help='also run the rig console (fish_console) with the graph and print its URL with '
+                        'the access token: the page shows the phase, step k of N and the time left from '
+                        'protocol/status '
                         '(--set fish_console.port=N to change its port)')
     p.add_argument('--no-analysis', action='store_true', help='skip tools/analyze')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
@@ -258,7 +277,8 @@ def prepare_out(out, force, names):
     leftovers = [out / n for n in (*names, 'analysis', 'protocol.json')] if out.exists() else []
     leftovers = [p for p in leftovers if p.exists()]
     if leftovers and not force:
-        raise UsageError(f'{out} already holds a protocol run ({leftovers[0].name}); use --force or another --out')
+        raise UsageError(f'{out} already holds a protocol run ({leftovers[0].name}); '
+                         'use --force or another --out')
     for p in leftovers:
         shutil.rmtree(p) if p.is_dir() else p.unlink()
     out.mkdir(parents=True, exist_ok=True)
@@ -324,7 +344,8 @@ def run(args, log=print):
             aside.mkdir(exist_ok=True)
             k = 1 + sum(1 for q in aside.iterdir() if q.name.startswith(interrupted.name + '-'))
             shutil.move(str(partial), str(aside / f'{interrupted.name}-{k}'))
-        log(f'protocol: resuming {out}: {len(done_phases)} phase(s) done, phase {interrupted.name} runs again')
+        log(f'protocol: resuming {out}: {len(done_phases)} phase(s) done, '
+            f'phase {interrupted.name} runs again')
     else:
         out = prepare_out(args.out, args.force, [p.name for p in plan if p.recorded])
         todo = plan
@@ -365,11 +386,13 @@ def run(args, log=print):
             'switch_every_requested': protocol.switch_every,
             'virtual_state_source': args.virtual_state_source,
             'warm_start': {'path': str(q_path) if q_path else None, **warm},
-            'plan': [p.as_dict() for p in plan], 'overrides': overrides, 'phases': [], 'events': [], 'gaps': []}
+            'plan': [p.as_dict() for p in plan], 'overrides': overrides,
+            'phases': [], 'events': [], 'gaps': []}
     if resume:
         meta.setdefault('resumed', []).append({'at': dt.datetime.now(dt.timezone.utc).isoformat(),
                                                'phases_done': sorted(done_phases), 'git': git_revision()})
-        meta.setdefault('gaps', []).append({'phase': interrupted.name, 'cause': 'the protocol process stopped; '
+        meta.setdefault('gaps', []).append({'phase': interrupted.name,
+                                            'cause': 'the protocol process stopped; '
                                             'resumed with --resume, the phase ran again from its start',
                                             'restarted_after_s': None, 'steps_lost': 0})
     run_context = {k: meta[k] for k in ('config', 'seed', 'speedup', 'p_ignore', 'switch_every',
@@ -419,14 +442,15 @@ def run(args, log=print):
         graph.h.on_event = driver.publish_event
         runner = ProtocolRunner(todo, driver, graph.dead, make_bag, step_period=step_period,
                                 stall_timeout=args.stall_timeout, startup_timeout=args.startup_timeout,
-                                progress=progress, log=log, context={'config': args.config, 'run_dir': str(out),
-                                                                     'namespace': namespace},
+                                progress=progress, log=log,
+                                context={'config': args.config, 'run_dir': str(out), 'namespace': namespace},
                                 events=graph.events, resuming=bool(resume))
         runner.run(on_phase_done=phase_done)
         meta['mode_answers_missing'] = runner.mode_answers_missing
         if runner.mode_answers_missing:
-            log(f'protocol: {runner.mode_answers_missing} mode switch answer(s) never arrived (a busy machine '
-                'delays or drops service responses); each phase\'s own steps show its mode was applied')
+            log(f'protocol: {runner.mode_answers_missing} mode switch answer(s) never arrived '
+                '(a busy machine delays or drops service responses); '
+                'each phase\'s own steps show its mode was applied')
         driver.request_rest()       # back to rest while we shut down
     finally:
         if runner is not None:
@@ -468,7 +492,8 @@ def summary_table(results, conditions=CONDITIONS):
         paper = TABLE4.get(name)
         ref = (f'   |        {paper.mean_left:.3f}  {paper.mean_right:.3f} {paper.difference:+.3f}  '
                f'{paper.welch_p:.2e}') if paper else ''
-        rows.append(f'{name:<15} {r.get("n_left", 0):>6} {r.get("n_right", 0):>7}  {f(r.get("mean_left"), ".3f"):>9} '
+        rows.append(f'{name:<15} {r.get("n_left", 0):>6} {r.get("n_right", 0):>7}  '
+                    f'{f(r.get("mean_left"), ".3f"):>9} '
                     f'{f(r.get("mean_right"), ".3f"):>10}  {f(r.get("difference"), "+.3f"):>10}  '
                     f'{f(r.get("welch_p"), ".2e"):>10}  {f(r.get("bhattacharyya"), ".4f"):>13}{ref}')
     return '\n'.join(rows)
@@ -480,9 +505,11 @@ def resume_args(run_dir):
     try:
         meta = json.loads(path.read_text())
     except (OSError, ValueError) as err:
-        raise UsageError(f'--resume {run_dir}: cannot read {path} ({err}); is it a tools/protocol run?') from None
+        raise UsageError(f'--resume {run_dir}: cannot read {path} ({err}); '
+                         'is it a tools/protocol run?') from None
     if 'argv' not in meta:
-        raise UsageError(f'--resume {run_dir}: {path} has no recorded command line (made by an older fishrig?)')
+        raise UsageError(f'--resume {run_dir}: {path} has no recorded command line '
+                         '(made by an older fishrig?)')
     args = build_parser().parse_args(meta['argv'])
     args._argv = meta['argv']
     args.out, args.force, args.resume, args.resume_meta = str(run_dir), False, str(run_dir), meta

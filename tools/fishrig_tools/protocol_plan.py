@@ -142,7 +142,8 @@ def parse_protocol(data, where='protocol') -> Protocol:
     warm = None
     if ws is not None:
         if not isinstance(ws, dict) or set(ws) - WARM_START_KEYS:
-            raise ProtocolFileError(f'{where}: warm_start must be a mapping of {", ".join(sorted(WARM_START_KEYS))}')
+            raise ProtocolFileError(f'{where}: warm_start must be a mapping of '
+                                    f'{", ".join(sorted(WARM_START_KEYS))}')
         p = ws.get('p_ignore', 0.6)
         if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
             raise ProtocolFileError(f'{where}: warm_start.p_ignore must be in [0, 1], got {p!r}')
@@ -151,7 +152,8 @@ def parse_protocol(data, where='protocol') -> Protocol:
             steps = int(steps)
         k = ws.get('switch_every', 'protocol')
         warm = WarmStart(p_ignore=float(p), steps=_int(where, 'warm_start.steps', steps, 1),
-                         switch_every=None if k == 'protocol' else _int(where, 'warm_start.switch_every', k, 0))
+                         switch_every=None if k == 'protocol'
+                         else _int(where, 'warm_start.switch_every', k, 0))
     return Protocol(name=str(data.get('name') or where), phases=phases,
                     switch_every=_int(where, 'switch_every', data.get('switch_every', 0), 0),
                     warm_start=warm, description=str(data.get('description', '')).strip())
@@ -169,7 +171,8 @@ def load_protocol(path=None) -> Protocol:
     return replace(parse_protocol(data, f'protocol file {path}'), path=str(path))
 
 
-def override(protocol: Protocol, train_steps=None, eval_steps=None, rest_steps=None, switch_every=None) -> Protocol:
+def override(protocol: Protocol, train_steps=None, eval_steps=None, rest_steps=None,
+             switch_every=None) -> Protocol:
     """The command line's shortcuts: every train phase's steps, every recorded evaluation phase's
     steps, every rest that the file has (> 0), the protocol's K (and each phase's own K)."""
     phases = []
@@ -204,7 +207,8 @@ def make_plan(protocol: Protocol, steps_scale=1.0) -> tuple[list[PlannedPhase], 
     plan = []
     for p in protocol.phases:
         if p.rest:
-            plan.append(PlannedPhase(f'rest_before_{p.name}', REST_MODE, scaled(p.rest, steps_scale), False, k))
+            plan.append(PlannedPhase(f'rest_before_{p.name}', REST_MODE, scaled(p.rest, steps_scale),
+                                     False, k))
         plan.append(PlannedPhase(p.name, p.mode, steps[p.name], p.recorded,
                                  k if p.switch_every is None else p.switch_every, p.direction))
     return plan, k

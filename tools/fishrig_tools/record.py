@@ -66,8 +66,9 @@ def qos_offers(endpoints):
             return (int(ns // 1_000_000_000), int(ns % 1_000_000_000))
 
         out.append({'history': name(q.history), 'depth': int(q.depth), 'reliability': name(q.reliability),
-                    'durability': name(q.durability), 'deadline': dur(q.deadline), 'lifespan': dur(q.lifespan),
-                    'liveliness': name(q.liveliness), 'liveliness_lease_duration': dur(q.liveliness_lease_duration),
+                    'durability': name(q.durability), 'deadline': dur(q.deadline),
+                    'lifespan': dur(q.lifespan), 'liveliness': name(q.liveliness),
+                    'liveliness_lease_duration': dur(q.liveliness_lease_duration),
                     'avoid_ros_namespace_conventions': bool(q.avoid_ros_namespace_conventions)})
     return out
 
@@ -150,19 +151,26 @@ def build_parser():
                    help='bag folder to create (default: ./rosbag2_YYYY_MM_DD-HH_MM_SS); must not exist')
     p.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
                    help='record only these topics (images included if listed)')
-    p.add_argument('--images', action='store_true', help='also record sensor_msgs/Image topics (default: not)')
+    p.add_argument('--images', action='store_true',
+                   help='also record sensor_msgs/Image topics (default: not)')
     p.add_argument('--exclude', default=None, metavar='REGEX', help='do not record topics matching REGEX')
-    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap', help='storage plugin (default mcap)')
+    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
+                   help='storage plugin (default mcap)')
     p.add_argument('--compression', choices=('none', 'zstd'), default='none',
-                   help='MCAP chunk compression (default none; zstd: smaller files, every MCAP reader opens them)')
-    p.add_argument('--duration', type=float, default=0.0, help='stop after this many seconds (wall clock; 0 = until Ctrl-C)')
+                   help='MCAP chunk compression (default none; zstd: smaller files, '
+                        'every MCAP reader opens them)')
+    p.add_argument('--duration', type=float, default=0.0,
+                   help='stop after this many seconds (wall clock; 0 = until Ctrl-C)')
     p.add_argument('--label', default='', help='free text stored with the run (e.g. tank, fish, operator)')
     p.add_argument('--use-sim-time', action='store_true', help='stamp messages with /clock time')
     p.add_argument('--flush-period', type=float, default=1.0,
                    help='seconds between flushes to disk; a hard kill loses at most this much (default 1)')
-    p.add_argument('--discovery-period', type=float, default=1.0, help='seconds between topic discovery passes')
-    p.add_argument('--queue-depth', type=int, default=1000, help='history depth of each subscription (default 1000)')
-    p.add_argument('--status-period', type=float, default=10.0, help='seconds between status lines (0 = none)')
+    p.add_argument('--discovery-period', type=float, default=1.0,
+                   help='seconds between topic discovery passes')
+    p.add_argument('--queue-depth', type=int, default=1000,
+                   help='history depth of each subscription (default 1000)')
+    p.add_argument('--status-period', type=float, default=10.0,
+                   help='seconds between status lines (0 = none)')
     p.add_argument('--no-params', action='store_true', help='do not read node parameters')
     p.add_argument('--append', action='store_true',
                    help='if --out is a bag already (a recorder before this one was killed), repair it and '
@@ -192,7 +200,8 @@ def main(argv=None) -> int:
         print(f'record: {err}', file=sys.stderr)
         return 2
     if args.flush_period <= 0 or args.discovery_period <= 0 or args.queue_depth < 1:
-        print('record: --flush-period and --discovery-period must be > 0, --queue-depth >= 1', file=sys.stderr)
+        print('record: --flush-period and --discovery-period must be > 0, --queue-depth >= 1',
+              file=sys.stderr)
         return 2
     if args.exclude:
         try:
@@ -226,7 +235,8 @@ def main(argv=None) -> int:
     if args.compression != 'none' and args.storage != 'mcap':
         print('record: --compression zstd needs --storage mcap', file=sys.stderr)
         return 2
-    thread = WriterThread(lambda: bagio.BagWriter(target, storage=args.storage, flush_period=args.flush_period,
+    thread = WriterThread(lambda: bagio.BagWriter(target, storage=args.storage,
+                                                  flush_period=args.flush_period,
                                                   compression=args.compression))
     thread.start()
     thread.ready.wait()
@@ -281,7 +291,8 @@ def main(argv=None) -> int:
         try:                             # the part joins the bag as one more file of it
             bagio.repair_bag(out, log=lambda m: None)
         except Exception as err:         # the part is kept as it is: --repair joins it later
-            print(f'record: could not join {target} to {out}: {err} (tools/record --repair {out})', file=sys.stderr)
+            print(f'record: could not join {target} to {out}: {err} (tools/record --repair {out})',
+                  file=sys.stderr)
             rc = 1
     if thread.error is not None:
         err = thread.error
