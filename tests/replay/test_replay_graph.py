@@ -104,9 +104,12 @@ def test_protocol_bags_played_with_clock_and_recorded_again_analyse_the_same(pro
     for phase in ('train', 'learned', 'stay_at_edge', 'no_stimulus'):
         rec = record(processes, again / phase, '--use-sim-time', '--topics', *PHASE_TOPICS,
                      '--status-period', '0.2')
-        out = play(run / phase, '--clock', '--rate', '10')
+        # the topics the recorder takes (+ the run info): with --wait-for-subscribers, a topic nobody
+        # subscribes to (fishrig/events) would hold the start for the whole wait
+        out = play(run / phase, '--clock', '--rate', '10', '--topics', *PHASE_TOPICS, '/fishrig/run_info')
         src = bagio.read_bag(run / phase)
-        assert f'play: done: {src.message_count} messages' in out, out
+        n_played = sum(len(v) for t, v in src.messages.items() if t in {*PHASE_TOPICS, '/fishrig/run_info'})
+        assert f'play: done: {n_played} messages' in out, out
         wait_recorded(rec, sum(len(src.messages.get(t, [])) for t in PHASE_TOPICS) + 1)   # + its run info
         assert rec.stop(signal.SIGINT) == 0, rec.output
         a, b = bagio.read_bag(run / phase), bagio.read_bag(again / phase)
