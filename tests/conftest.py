@@ -36,6 +36,9 @@ os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '0')
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
 os.environ.setdefault('SDL_VIDEODRIVER', 'dummy')
 os.environ.setdefault('MPLBACKEND', 'Agg')
+# every process a test starts inherits this: one left running after its test is found by it
+SESSION_ENV = 'FISHRIG_TEST_SESSION'
+os.environ.setdefault(SESSION_ENV, f'{os.getpid()}-{random.SystemRandom().randrange(1 << 30)}')
 
 from fish_node.dds import apply_policy  # noqa: E402 - after the environment above
 from fishrig_tools.dds_cleanup import clean_quietly  # noqa: E402
@@ -71,6 +74,55 @@ def _graph_marker_is_honest(request, monkeypatch):
                                  '@pytest.mark.graph')
         real_init(self, args, *a, **kw)
     monkeypatch.setattr(subprocess.Popen, '__init__', guarded)
+
+
+def _orphans():
+    """Processes of this test session whose parent is not (the parent died: a tools/graph killed
+    with its nodes still running, a node left behind by a test)."""
+    marker = f'{SESSION_ENV}={os.environ[SESSION_ENV]}'.encode()
+
+    def ours(pid):
+        try:
+            with open(f'/proc/{pid}/environ', 'rb') as fh:
+                return marker in fh.read().split(b'\0')
+        except OSError:
+            return False
+
+    out = []
+    for name in os.listdir('/proc'):
+        if name.isdigit() and int(name) != os.getpid() and ours(name):
+            try:
+                fields = Path(f'/proc/{name}/stat').read_text().rsplit(')', 1)[1].split()
+            except OSError:
+                continue
+            if fields[0] != 'Z' and not ours(fields[1]):
+                out.append(int(name))
+    return out
+
+
+@pytest.fixture(autouse=True)
+def _no_process_outlives_its_test(request):
+    """After a graph test: processes it left orphaned get 3 s to stop by themselves (a node whose
+    tools/graph is gone stops: fish_node.stop.watch_parent), then are killed and named in a warning,
+    so they cannot load the machine under the tests that follow."""
+    yield
+    if request.node.get_closest_marker('graph') is None:
+        return
+    import signal
+    import time
+    import warnings
+    left = _orphans()
+    deadline = time.monotonic() + 3.0
+    while left and time.monotonic() < deadline:
+        time.sleep(0.2)
+        left = _orphans()
+    for pid in left:
+        try:
+            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()[:160]
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            continue
+        warnings.warn(f'{request.node.nodeid} left process {pid} running: {cmd}', stacklevel=1)
 
 
 @pytest.fixture(scope='session')

@@ -141,6 +141,17 @@ def wait_for(p, pattern, timeout=60.0):
     raise AssertionError(f'{p.name}: no {pattern!r} within {timeout:g} s:\n{p.output[-3000:]}')
 
 
+def stop_graph(g):
+    """Ctrl-C to a tools/graph still running (it stops its nodes), SIGKILL if it hangs."""
+    if g.proc.poll() is None:
+        os.killpg(g.proc.pid, signal.SIGINT)
+        try:
+            g.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            pass
+    kill_all([g])
+
+
 def kill_all(procs):
     for p in procs:
         if p.proc.poll() is None:
@@ -346,7 +357,7 @@ def test_graph_tool(tmp_path):
             check([g], interrupt([g]))
             assert 'killed' not in g.output.split('[graph] stopping')[-1], g.output[-3000:]
         finally:
-            kill_all([g])
+            stop_graph(g)
 
 
 def test_record_and_play(tmp_path):
@@ -373,7 +384,9 @@ def test_record_and_play(tmp_path):
         time.sleep(0.5)
         check([rec2], interrupt([rec2]))
     finally:
-        kill_all([g, rec])
+        # the graph respawned the nodes killed above: stopped with Ctrl-C, so they stop with it
+        stop_graph(g)
+        kill_all([rec])
     # play: holding (--delay), busy (publishing), subscribers gone does not apply (it publishes)
     for args in (('--delay', '30'), ('--rate', '1', '--loop')):
         pl = tool('play', str(bag), '--no-progress', *args, '--namespace', '/sigint_play')
