@@ -95,9 +95,21 @@ def _orphans():
                 fields = Path(f'/proc/{name}/stat').read_text().rsplit(')', 1)[1].split()
             except OSError:
                 continue
-            if fields[0] != 'Z' and not ours(fields[1]):
+            # /proc/PID/environ is a process's environment at exec: this process (which set the
+            # marker itself) is told by its pid
+            parent = fields[1]
+            if fields[0] != 'Z' and int(parent) != os.getpid() and not ours(parent) and _python(name):
                 out.append(int(name))
     return out
+
+
+def _python(pid):
+    # the project's processes (nodes, tools); not helpers that daemonize by design (Chromium's
+    # crash handler of a module-scoped browser)
+    try:
+        return b'python' in Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')[0]
+    except OSError:
+        return False
 
 
 @pytest.fixture(autouse=True)

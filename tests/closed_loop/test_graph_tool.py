@@ -228,8 +228,9 @@ def test_cli_console_under_a_namespace_prints_its_url_and_respawns_with_it(proce
     m = re.search(r'\[graph\] console: open (http://127\.0\.0\.1:(\d+)/#token=(\S+))', proc.output)
     assert m and int(m.group(2)) == port, proc.output
     base, token = f'http://127.0.0.1:{port}', m.group(3)
-    state = _wait_state(base, lambda s: s['step'] is not None and s['namespace'] == '/tank7')
-    assert state['tanks'] == ['/tank7'] or '/tank7' in state['tanks']
+    # the tank list comes from the console's periodic graph discovery, maybe after the first step
+    _wait_state(base, lambda s: s['step'] is not None and s['namespace'] == '/tank7'
+                and '/tank7' in s['tanks'])
     assert token not in proc.output.split('[graph] console: open')[0]    # nobody else printed it
     # the console dies: the supervisor restarts it; the same URL (port, token) works again, the graph runs on
     pids = _pids(proc.output.split('Ctrl-C stops')[0])
