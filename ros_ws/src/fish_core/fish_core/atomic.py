@@ -49,3 +49,39 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[Any]], object
     except OSError:
         pass
     return path
+
+
+#: the largest record :func:`rewrite_small` overwrites in place (one page: see there)
+PAGE_SIZE = os.sysconf('SC_PAGE_SIZE') if hasattr(os, 'sysconf') else 4096
+
+
+def rewrite_small(path: str | os.PathLike[str], text: str) -> Path:
+    """Replace a small text state file that is rewritten at every step (a node's run state, JSON).
+
+    The file is overwritten in place with ONE ``pwrite`` at offset 0, padded with spaces to the
+    file's size (JSON readers ignore trailing whitespace), never truncated or renamed: a rename over
+    an existing file makes ext4 force the new data out first (its ``auto_da_alloc`` heuristic), about
+    a millisecond per write, which in strict lockstep was a third of each step. A process killed at
+    any moment leaves the old or the new record, never a mix: a write of at most one page into the
+    page cache is done whole or not at all (the kernel checks for a fatal signal between pages). A
+    power cut may lose the newest record, as with ``atomic_write(durable=False)``. A file that does
+    not exist yet, a record over one page or any failure goes through :func:`atomic_write`
+    (``durable=False``) instead."""
+    path = Path(path)
+    data = text.encode()
+    if len(data) <= PAGE_SIZE:
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+        except OSError:
+            fd = -1
+        if fd >= 0:
+            try:
+                size = os.fstat(fd).st_size
+                record = data.ljust(size, b' ')
+                if len(record) <= PAGE_SIZE and os.pwrite(fd, record, 0) == len(record):
+                    return path
+            except OSError:
+                pass
+            finally:
+                os.close(fd)
+    return atomic_write(path, lambda fh: fh.write(data), durable=False)

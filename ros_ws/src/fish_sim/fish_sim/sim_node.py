@@ -154,10 +154,10 @@ class SimNode(Node):
             return
         import json
 
-        from fish_core.atomic import atomic_write
+        from fish_core.atomic import rewrite_small
         text = json.dumps(self.core.state())
         try:
-            atomic_write(self.state_file, lambda fh: fh.write(text), binary=False, durable=False)
+            rewrite_small(self.state_file, text)
         except OSError as err:
             self.get_logger().error(f'sim state {self.state_file} not written: {err}',
                                     throttle_duration_sec=10.0)

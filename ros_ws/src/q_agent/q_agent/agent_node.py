@@ -27,7 +27,7 @@ from rclpy.time import Time
 from std_msgs.msg import Float32, Int8
 
 from fish_core import topics
-from fish_core.atomic import atomic_write
+from fish_core.atomic import rewrite_small
 from fish_core.learner import QTableError
 from fish_core.params import ParameterError
 from fish_core.policies import POLICIES
@@ -300,7 +300,7 @@ class AgentNode(Node):
         import json
         state = json.dumps(self.core.run_state())
         try:
-            atomic_write(self.state_path, lambda fh: fh.write(state), binary=False, durable=False)
+            rewrite_small(self.state_path, state)
         except OSError as exc:
             self.get_logger().error(f'run state {self.state_path} not written: {exc}',
                                     throttle_duration_sec=10.0)

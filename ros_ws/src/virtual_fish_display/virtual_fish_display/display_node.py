@@ -20,7 +20,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Int8, String
 
 from fish_core import topics, validate
-from fish_core.atomic import atomic_write
+from fish_core.atomic import rewrite_small
 from fish_core.calibration import CalibrationError, load_calibration
 from fish_core.paths import default_calibration_path
 from fish_core.qos import OUTPUT_DEPTH
@@ -286,7 +286,7 @@ class DisplayNode(Node):
         text = json.dumps({'t0': law.t0, 'x0': law.x0, 'y0': law.y0, 'tx': law.tx, 'ty': law.ty,
                            'inv_tau': law.inv_tau, 'visible': law.visible})
         try:
-            atomic_write(path, lambda fh: fh.write(text), binary=False, durable=False)
+            rewrite_small(path, text)
         except OSError as err:
             self.get_logger().error(f'display state {path} not written: {err}', throttle_duration_sec=10.0)
 
