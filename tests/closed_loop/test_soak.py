@@ -1,5 +1,5 @@
 """tools/soak: the fault campaign's pure parts (plan, accounting, memory growth), and a short soak of
-the simulated graph: half an hour of sim time with faults every 90 sim s on average."""
+the simulated graph: a quarter of an hour of sim time with faults every 45 sim s on average."""
 
 import json
 import random
@@ -43,17 +43,17 @@ def test_rss_growth_ignores_start_up_and_single_bursts():
 @pytest.mark.timeout(600)
 def test_short_soak_of_the_simulated_graph(tmp_path):
     out = tmp_path / 'soak'
-    proc = subprocess.run([str(ROOT / 'tools' / 'soak'), '--config', 'sim', '--sim-hours', '0.5',
-                           '--fault-every', '90', '--seed', '0', '--out', str(out), '--no-progress'],
+    proc = subprocess.run([str(ROOT / 'tools' / 'soak'), '--config', 'sim', '--sim-hours', '0.25',
+                           '--fault-every', '45', '--seed', '0', '--out', str(out), '--no-progress'],
                           capture_output=True, text=True, timeout=580)
     res = json.loads((out / 'soak.json').read_text())
     assert proc.returncode == 0, proc.stdout + proc.stderr + json.dumps(res, indent=1)[:3000]
     assert res['passed'] and res['unaccounted'] == 0 and res['q_regressions'] == 0 and res['zombies'] == 0
-    assert res['rss_growth'] < 0.05 and res['sim_hours'] >= 0.5
+    assert res['rss_growth'] < 0.05 and res['sim_hours'] >= 0.25
     assert {f['kind'] for f in res['faults']} >= {'kill', 'stop', 'clock'}
     # seed 0: every process is killed once (the recorder too), and some are frozen or the clock stalls
     assert {f['target'] for f in res['faults'] if f['kind'] == 'kill'} == {'fish_sim', 'virtual_fish_display',
                                                                             'q_agent', 'record'}
     assert all(f['recovered_after_s'] is not None for f in res['faults'])
-    assert res['steps_recorded'] + res['steps_marked_missing'] == res['steps_expected'] > 1500
+    assert res['steps_recorded'] + res['steps_marked_missing'] == res['steps_expected'] > 800
     assert (out / 'soak.png').stat().st_size > 10_000

@@ -54,7 +54,7 @@ def test_protocol_progress_on_the_console(rclpy_node, ros_domain_id, tmp_path):
                              latched)
     port = free_port()
     out = tmp_path / 'run'
-    cmd = [str(ROOT / 'tools' / 'protocol'), '--config', 'sim', '--speedup', '3', '--no-warm-start',
+    cmd = [str(ROOT / 'tools' / 'protocol'), '--config', 'sim', '--speedup', '6', '--no-warm-start',
            '--train-steps', '30', '--eval-steps', '16', '--rest-steps', '4', '--switch-every', '8',
            '--no-analysis', '--no-progress', '--console', '--set', f'fish_console.port={port}',
            '--domain-id', str(ros_domain_id), '--out', str(out)]
