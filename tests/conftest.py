@@ -88,9 +88,12 @@ def _orphans():
         except OSError:
             return False
 
+    # this process and the one that made the marker (the xdist controller of a worker) set it in
+    # os.environ: their children are ours whatever their own /proc environ says
+    own = {os.getpid(), int(os.environ[SESSION_ENV].split('-')[0])}
     out = []
     for name in os.listdir('/proc'):
-        if name.isdigit() and int(name) != os.getpid() and ours(name):
+        if name.isdigit() and int(name) not in own and ours(name):
             try:
                 fields = Path(f'/proc/{name}/stat').read_text().rsplit(')', 1)[1].split()
             except OSError:
@@ -98,7 +101,7 @@ def _orphans():
             # /proc/PID/environ is a process's environment at exec: this process (which set the
             # marker itself) is told by its pid
             parent = fields[1]
-            if fields[0] != 'Z' and int(parent) != os.getpid() and not ours(parent) and _python(name):
+            if fields[0] != 'Z' and int(parent) not in own and not ours(parent) and _python(name):
                 out.append(int(name))
     return out
 

@@ -9,24 +9,32 @@ after the signal (a DDS teardown waiting on a dead process's shared-memory lock,
 blocks), the guard ends the process (one line on stderr, exit code 0). A :class:`StartupError` is
 one error line and exit code 2. Before ``rclpy.init`` the process's Fast DDS configuration is put
 in force (:mod:`fish_node.dds`: the graph's traffic stays on the loopback interface unless asked).
+Once all that is done the process ends with ``os._exit`` (stdout and stderr flushed), skipping the
+interpreter's finalization: Fast DDS's static teardown there can crash (SIGSEGV, exit -11) after peers
+were killed, as in ros2/rmw_fastrtps#761, whose workaround this is; nothing of the node is left to
+save by then. ``faulthandler`` prints the Python stack of any crash on stderr.
 """
 
 from __future__ import annotations
 
+import faulthandler
 import os
+import sys
 from collections.abc import Callable
 
 from .parameters import StartupError
 from .stop import StopGuard
 
 
-def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple = ()) -> int:
+def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple = (),
+        quick_exit: bool = True) -> int:
     """Run the node made by ``node_factory`` until it is stopped; returns the process exit code.
 
     ``quiet_exceptions``: exceptions that end the node normally (logged at info level with their
     message, exit code 0), e.g. a window closed by the user or a video file that ended. An exception
     raised once the stop was requested (a callback publishing as the node goes down) is part of the
-    normal stop too."""
+    normal stop too. ``quick_exit=False``: return the code instead of ending the process."""
+    faulthandler.enable()
     guard = StopGuard(name).install()
     from .dds import apply_policy
     apply_policy(os.environ)
@@ -73,7 +81,18 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
         guard.stage('shutting rclpy down')
         rclpy.try_shutdown()
         guard.stage('exiting')      # the deadline stays armed: an interpreter exit that hangs is cut too
+    if quick_exit:
+        _quick_exit(code)
     return code
+
+
+def _quick_exit(code):
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:           # a closed pipe: nothing more can be said anyway
+            pass
+    os._exit(code)
 
 
 def _build(node_factory):
