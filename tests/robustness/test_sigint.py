@@ -1,9 +1,10 @@
 """Ctrl-C always works (issue 11, item 7): every node and every long-running tool ends within 2 s of
 SIGINT, with exit code 0 (tools/protocol: 130, "interrupted") and no traceback, in every state:
 starting (signal during the imports or the node's construction), idle, busy (callbacks running: a
-tracker fed camera frames, an agent stepping on the sim's clock, a Foxglove client subscribed), and
-with its peers gone (killed with SIGKILL). Each state is tried several times; the signal goes to the
-process group, as a terminal's Ctrl-C and tools/graph do.
+tracker fed camera frames, an agent stepping on the sim's clock, a Foxglove client subscribed, the
+console), and with its peers gone (killed with SIGKILL); and tools/graph itself killed: its nodes
+stop. Each state is tried several times; the signal goes to the process group, as a terminal's
+Ctrl-C and tools/graph do.
 
 Also the cause found for the hang of issue 11 (a tracker that ignored SIGINT for more than 5 s): a
 Fast DDS port mutex left locked by a process killed while it held it (``/dev/shm/sem.fastrtps_port*``)
@@ -18,6 +19,7 @@ import os
 import random
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -29,6 +31,7 @@ import pytest
 from graph_helpers import NodeProcess
 
 from fish_node.stop import FORCED_TEXT
+from fishrig_tools import bagio
 from fishrig_tools.cli import namespace_ros_args
 
 pytestmark = pytest.mark.graph
@@ -42,7 +45,7 @@ rng = random.Random(11)
 VISION = ('camera', 'tracker')
 READY = {'camera': 'camera ready', 'tracker': 'tracker ready', 'sim': 'fish_sim ready',
          'display': 'virtual_fish_display ready', 'agent': 'q_agent ready',
-         'foxglove': 'foxglove: serving ws://'}
+         'foxglove': 'foxglove: serving ws://', 'console': 'console ready'}
 
 
 @pytest.fixture(scope='module')
@@ -61,7 +64,7 @@ def images(tmp_path_factory):
 
 
 def node_specs(images):
-    """label -> (package, executable, parameters): the six node executables, wired as a small graph."""
+    """label -> (package, executable, parameters): the seven node executables, wired as a small graph."""
     return {
         'camera': ('fish_camera', 'camera_node', {'source': str(images / 'frames'), 'loop': True,
                                                   'fps': 30.0}),
@@ -71,7 +74,14 @@ def node_specs(images):
         'display': ('virtual_fish_display', 'display_node', {'output': 'none', 'use_sim_time': True}),
         'agent': ('q_agent', 'agent_node', {'use_sim_time': True, 'mode': 'train', 'log_every': 5}),
         'foxglove': ('fish_foxglove', 'foxglove_node', {'port': 0, 'discovery_period': 0.3}),
+        'console': ('fish_console', 'console_node', {'port': free_port()}),
     }
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
 
 
 def start_node(label, spec, namespace, env=None):
@@ -129,6 +139,17 @@ def wait_for(p, pattern, timeout=60.0):
                                  f'{p.output[-3000:]}')
         time.sleep(0.05)
     raise AssertionError(f'{p.name}: no {pattern!r} within {timeout:g} s:\n{p.output[-3000:]}')
+
+
+def stop_graph(g):
+    """Ctrl-C to a tools/graph still running (it stops its nodes), SIGKILL if it hangs."""
+    if g.proc.poll() is None:
+        os.killpg(g.proc.pid, signal.SIGINT)
+        try:
+            g.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            pass
+    kill_all([g])
 
 
 def kill_all(procs):
@@ -235,7 +256,7 @@ def test_nodes_with_their_peers_gone(images):
         finally:
             client.close()
             kill_all(procs.values())
-    print(f'peers gone: {forced} of {REPEAT * 3} forced out at the deadline')
+    print(f'peers gone: {forced} of {REPEAT * (len(specs) - 3)} forced out at the deadline')
 
 
 # --- the cause of the hang -----------------------------------------------------------------------
@@ -336,7 +357,7 @@ def test_graph_tool(tmp_path):
             check([g], interrupt([g]))
             assert 'killed' not in g.output.split('[graph] stopping')[-1], g.output[-3000:]
         finally:
-            kill_all([g])
+            stop_graph(g)
 
 
 def test_record_and_play(tmp_path):
@@ -363,7 +384,9 @@ def test_record_and_play(tmp_path):
         time.sleep(0.5)
         check([rec2], interrupt([rec2]))
     finally:
-        kill_all([g, rec])
+        # the graph respawned the nodes killed above: stopped with Ctrl-C, so they stop with it
+        stop_graph(g)
+        kill_all([rec])
     # play: holding (--delay), busy (publishing), subscribers gone does not apply (it publishes)
     for args in (('--delay', '30'), ('--rate', '1', '--loop')):
         pl = tool('play', str(bag), '--no-progress', *args, '--namespace', '/sigint_play')
@@ -376,8 +399,9 @@ def test_record_and_play(tmp_path):
             kill_all([pl])
 
 
-def kill_children_of(graph_proc):
-    """SIGKILL the node processes of a tools/graph run (not the tool itself)."""
+def children_of(graph_proc):
+    """The pids of the processes a tools/graph run started (its nodes, the recorder)."""
+    out = []
     for pid in os.listdir('/proc'):
         if pid.isdigit():
             try:
@@ -385,10 +409,53 @@ def kill_children_of(graph_proc):
             except OSError:
                 continue
             if int(fields[1]) == graph_proc.proc.pid:
-                try:
-                    os.killpg(int(pid), signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+                out.append(int(pid))
+    return out
+
+
+def kill_children_of(graph_proc):
+    """SIGKILL the node processes of a tools/graph run (not the tool itself)."""
+    for pid in children_of(graph_proc):
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def alive(pid):
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != 'Z'
+
+
+def test_nodes_stop_when_the_graph_is_killed(tmp_path):
+    # tools/graph SIGKILLed (nothing of it runs to stop its nodes, each in a session of its own):
+    # every node and the recorder notice their parent is gone and stop, closing the bag
+    g = tool('graph', 'sim', '--namespace', '/sigint_orphan', '--record', str(tmp_path / 'bag'))
+    try:
+        wait_for(g, r'steps=\d+ ')
+        wait_for(g, r'record: strict lockstep participant')
+        time.sleep(1.5)                 # some steps recorded
+        children = children_of(g)
+        assert len(children) >= 4, children
+        os.kill(g.proc.pid, signal.SIGKILL)
+        g.proc.wait(5)
+        deadline = time.monotonic() + 3 * LIMIT + 1.0
+        while any(alive(pid) for pid in children) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [pid for pid in children if alive(pid)], 'nodes left running after tools/graph was killed'
+    finally:
+        for pid in children_of(g):
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    bag = bagio.read_bag(tmp_path / 'bag')
+    # the recorder stopped normally: metadata written, nothing to salvage, steps in it
+    assert not bag.truncated and (tmp_path / 'bag' / 'metadata.yaml').exists(), bag.note
+    assert bag.message_count > 0
 
 
 def test_protocol(tmp_path):
@@ -434,3 +501,11 @@ def _alive(pid):
 
 if __name__ == '__main__':
     sys.exit(pytest.main([__file__, '-v', '-s']))
+
+
+def test_the_early_import_loads_nothing_heavy():
+    # what runs before the early handler is in place must be quick: fish_node/__init__ is lazy
+    code = ('import sys, fish_node.early; '
+            'print([m for m in ("rclpy", "numpy", "cv2", "fish_node.main") if m in sys.modules])')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == '[]', out
