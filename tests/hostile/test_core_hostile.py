@@ -221,6 +221,23 @@ def test_strict_lockstep_takes_only_usable_answers_and_the_school_stays_in_the_v
         assert 0.0 <= x <= 1.0 and 0.0 <= y <= 1.0
 
 
+def test_a_resumed_strict_sim_takes_answers_to_its_boundary_that_came_before_it_published_it():
+    # found by a 2 h soak: fish_sim killed right after boundary 164 s; the respawned sim got the
+    # recorder's lockstep/done for 164 s from the topic's history before publishing 164 s again, took
+    # it for a future stamp and waited for ever (the recorder answers each step once)
+    from fish_sim.core import SimCore, StrictLockstep
+
+    core = SimCore(SchoolParams(), 10.0, 0)
+    strict = StrictLockstep(core, 1.0, participants=('record',))
+    strict.resume(1640)
+    assert strict.on_done('record', 164.0) is None                 # early, from the history
+    assert strict.on_motion(LagMotion(164.0, 0.5, 0.5, 0.6, 0.5, 3.0, True)) is None
+    assert strict.on_done('record', 165.0) is not None             # a boundary it never reached
+    assert strict.next_ticks() == [(164.0, False)]                 # publishes 164 s again ...
+    ticks = strict.next_ticks()                                    # ... and moves on at once
+    assert [t for t, _ in ticks] == pytest.approx([164.1 + 0.1 * i for i in range(10)])
+
+
 # --- fish_core.reference ---------------------------------------------------------------------------------
 def test_empty_trajectory_as_arrays():
     # found in review: Trajectory().as_arrays() raised (reshape of an empty array with -1)

@@ -261,7 +261,15 @@ class StrictLockstep:
             known = ', '.join(self.participants) or 'none configured'
             return validate.Invalid('participant', f'lockstep/done from unknown participant {participant!r} '
                                                    f'(lockstep_participants: {known})')
-        limit = 0.0 if self.boundary is None else self.boundary
+        if self.boundary is not None:
+            limit = self.boundary
+        elif self.resume_ticks is not None:
+            # a restarted sim gets the answers its predecessor had for the boundary it stopped at from
+            # the topic's history, maybe before it publishes that boundary again: they count (the
+            # agent does not step twice on a boundary, so no participant would answer it again)
+            limit = self.resume_ticks / self.core.rate
+        else:
+            limit = 0.0
         if not math.isfinite(stamp) or stamp < 0.0 or stamp > limit + 1e-6:
             return validate.Invalid('stamp', f'lockstep/done from {participant} stamped {stamp:.9g} s, not a '
                                              f'boundary published so far (the clock holds at {limit:.9g} s)')
