@@ -16,7 +16,7 @@ import re
 import threading
 import time
 
-from .genicam import NO_FRAME, Grab, close_enough, raw_array, to_bgr
+from .genicam import NO_FRAME, Grab, TriggerPacer, close_enough, raw_array, to_bgr
 from .sources import SourceError
 
 _ARV = None
@@ -247,17 +247,13 @@ class AravisSource:
         cam.set_acquisition_mode(arv.AcquisitionMode.CONTINUOUS)
         cam.start_acquisition()
         self._acquiring = True
-        self._next_trigger = time.monotonic()
+        self._pacer = TriggerPacer(self.settings.fps)
 
     def _on_lost(self, *_):
         self.lost = True
 
     def _trigger(self):
-        period = 1.0 / self.settings.fps
-        now = time.monotonic()
-        if now < self._next_trigger:
-            time.sleep(self._next_trigger - now)
-        self._next_trigger = max(self._next_trigger + period, time.monotonic())
+        self._pacer.wait()
         with self._lock:
             self.cam.software_trigger()
 

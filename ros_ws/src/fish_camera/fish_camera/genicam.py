@@ -17,6 +17,7 @@ import collections
 import dataclasses
 import re
 import threading
+import time
 
 import cv2
 import numpy as np
@@ -299,6 +300,21 @@ class ClockMapper:
                 f'(fit over {len(self.samples)} frames{f", {self.resets} restarts" if self.resets else ""})')
 
 # --- opening and running a camera --------------------------------------------------------------------
+class TriggerPacer:
+    """Software-trigger timing of both GenICam sources: ``wait()`` returns when the next trigger at
+    ``fps`` is due; a trigger that comes late is not made up for (no burst after a stall)."""
+
+    def __init__(self, fps):
+        self.fps = fps
+        self.next = time.monotonic()
+
+    def wait(self):
+        now = time.monotonic()
+        if now < self.next:
+            time.sleep(self.next - now)
+        self.next = max(self.next + 1.0 / self.fps, time.monotonic())
+
+
 def open_camera(scheme, ident, settings, clock_ns):
     """AravisSource / PylonSource for a parsed ``aravis://`` / ``pylon://`` source (SourceError if not)."""
     settings = dataclasses.replace(settings)            # a source may change its copy (trigger fallback)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import threading
 import time
 
-from .genicam import NO_FRAME, Grab, close_enough, to_bgr
+from .genicam import NO_FRAME, Grab, TriggerPacer, close_enough, to_bgr
 from .sources import SourceError
 
 
@@ -260,14 +260,10 @@ class PylonSource:
         self.cam.MaxNumBuffer.Value = max(2, self.settings.buffers)
         # fallen behind: the newest frame is handed out, the older ones are counted as skipped
         self.cam.StartGrabbing(self.pylon.GrabStrategy_LatestImageOnly)
-        self._next_trigger = time.monotonic()
+        self._pacer = TriggerPacer(self.settings.fps)
 
     def _trigger(self):
-        period = 1.0 / self.settings.fps
-        now = time.monotonic()
-        if now < self._next_trigger:
-            time.sleep(self._next_trigger - now)
-        self._next_trigger = max(self._next_trigger + period, time.monotonic())
+        self._pacer.wait()
         with self._lock:
             self.cam.ExecuteSoftwareTrigger()
 
