@@ -7,6 +7,7 @@ import subprocess
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 
 class NodeProcess:
@@ -129,3 +130,25 @@ def wait_recorded(rec, at_least, timeout=30.0):
             return
         time.sleep(0.1)
     raise AssertionError(f'the recorder never held {at_least} messages:\n{rec.output[-2000:]}')
+
+
+def child_pids(pid):
+    """The pids of the processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for q in os.listdir('/proc'):
+        if q.isdigit():
+            try:
+                if int(Path(f'/proc/{q}/stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
+                    out.append(int(q))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def pid_alive(pid):
+    """Whether ``pid`` runs (a zombie does not)."""
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != 'Z'

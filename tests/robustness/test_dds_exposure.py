@@ -24,6 +24,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from graph_helpers import child_pids
 
 from fish_node import dds
 
@@ -169,16 +170,6 @@ def exposed(pids):
     return bad
 
 
-def children(pid):
-    out = []
-    for q in os.listdir('/proc'):
-        if q.isdigit():
-            try:
-                if int(Path(f'/proc/{q}/stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
-                    out.append(int(q))
-            except (OSError, IndexError, ValueError):
-                pass
-    return out
 
 
 def _free_port():
@@ -198,7 +189,7 @@ def test_the_sim_graph_binds_nothing_but_loopback(processes, tmp_path):
     g.wait_for_output('steps=', timeout=90)
     g.wait_for_output('foxglove: serving', timeout=30)
     time.sleep(1.0)                                  # discovery done, data flowing
-    pids = children(g.proc.pid)
+    pids = child_pids(g.proc.pid)
     names = {p: Path(f'/proc/{p}/comm').read_text().strip() for p in pids}
     assert len(pids) == 5, names                     # sim, display, agent, recorder, foxglove
     sockets = {p: inet_sockets(p) for p in pids}

@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from graph_helpers import NodeProcess
+from graph_helpers import NodeProcess, child_pids, pid_alive
 
 from fish_node.stop import FORCED_TEXT
 from fishrig_tools import bagio
@@ -399,35 +399,17 @@ def test_record_and_play(tmp_path):
             kill_all([pl])
 
 
-def children_of(graph_proc):
-    """The pids of the processes a tools/graph run started (its nodes, the recorder)."""
-    out = []
-    for pid in os.listdir('/proc'):
-        if pid.isdigit():
-            try:
-                fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == graph_proc.proc.pid:
-                out.append(int(pid))
-    return out
 
 
 def kill_children_of(graph_proc):
     """SIGKILL the node processes of a tools/graph run (not the tool itself)."""
-    for pid in children_of(graph_proc):
+    for pid in child_pids(graph_proc.proc.pid):
         try:
             os.killpg(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
 
 
-def alive(pid):
-    try:
-        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != 'Z'
 
 
 def test_nodes_stop_when_the_graph_is_killed(tmp_path):
@@ -438,16 +420,17 @@ def test_nodes_stop_when_the_graph_is_killed(tmp_path):
         wait_for(g, r'steps=\d+ ')
         wait_for(g, r'record: strict lockstep participant')
         time.sleep(1.5)                 # some steps recorded
-        children = children_of(g)
+        children = child_pids(g.proc.pid)
         assert len(children) >= 4, children
         os.kill(g.proc.pid, signal.SIGKILL)
         g.proc.wait(5)
         deadline = time.monotonic() + 3 * LIMIT + 1.0
-        while any(alive(pid) for pid in children) and time.monotonic() < deadline:
+        while any(pid_alive(pid) for pid in children) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert not [pid for pid in children if alive(pid)], 'nodes left running after tools/graph was killed'
+        assert not [pid for pid in children if pid_alive(pid)], \
+            'nodes left running after tools/graph was killed'
     finally:
-        for pid in children_of(g):
+        for pid in child_pids(g.proc.pid):
             try:
                 os.killpg(pid, signal.SIGKILL)
             except ProcessLookupError:
@@ -470,33 +453,17 @@ def test_protocol(tmp_path):
         try:
             wait_for(p, 'protocol: starting graph' if when == 'starting' else r'protocol: graph running')
             time.sleep(0.2 if when == 'starting' else rng.uniform(0.5, 1.5))
-            children = _children(p.proc.pid)
+            children = child_pids(p.proc.pid)
             check([p], interrupt([p]), expected_code=130)
             assert 'protocol: interrupted' in p.output, p.output[-2000:]
         finally:
             kill_all([p])
-        left = [c for c in children if _alive(c)]
+        left = [c for c in children if pid_alive(c)]
         assert not left, f'processes of the protocol run left behind: {left}'
 
 
-def _children(pid):
-    out = []
-    for q in os.listdir('/proc'):
-        if q.isdigit():
-            try:
-                if int(Path(f'/proc/{q}/stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
-                    out.append(int(q))
-            except (OSError, IndexError, ValueError):
-                pass
-    return out
 
 
-def _alive(pid):
-    try:
-        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != 'Z'
 
 
 if __name__ == '__main__':
