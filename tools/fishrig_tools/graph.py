@@ -543,7 +543,8 @@ def console_url(params, token):
 
 
 def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_default_log, exclude=(),
-                record_args=(), env=None, namespace='', state_dir=None, respawn=True, console=False):
+                record_args=(), env=None, namespace='', state_dir=None, respawn=True, console=False,
+                supervision_overrides=None):
     """Start a configuration; returns a GraphHandle (raises GraphError on a bad configuration).
 
     overrides: {'node.param': value} or ['node.param=value']; record_dir: start tools/record
@@ -551,7 +552,8 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     keep only the per-process tail); exclude: node names not to start; env: extra environment;
     namespace: run every node (and the recorder, and the sim clock) under it; state_dir: where nodes
     that respawn keep their state (default: the graph's temporary folder); respawn=False turns
-    supervision off (every process is required and never restarted); console: True (or a dict of its
+    supervision off (every process is required and never restarted); supervision_overrides: settings
+    (respawn_delay, max_restarts, ...) put over every process's own; console: True (or a dict of its
     parameters) adds the rig console under the graph's namespace, with an access token made here
     ($FISHRIG_CONSOLE_TOKEN if set) and given to it in its environment, never as a parameter (the
     recorder stores every node's parameters), so a respawned console keeps the same URL:
@@ -567,6 +569,11 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     if not respawn:
         for entry in [*config['nodes'], config['record']]:
             entry['supervision'].update(respawn=False, required=True)
+    elif supervision_overrides:
+        # e.g. tools/soak's fault campaign, whose planned kills must not make the supervisor give up
+        checked = supervision(supervision_overrides, 'supervision_overrides')
+        for entry in [*config['nodes'], config['record']]:
+            entry['supervision'].update({k: checked[k] for k in supervision_overrides})
     unknown = set(exclude) - {n['name'] for n in config['nodes']}
     if unknown:
         raise GraphError(f'cannot exclude unknown node(s) {", ".join(sorted(unknown))}')

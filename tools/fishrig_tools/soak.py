@@ -319,8 +319,11 @@ def run(args, log=print):
                  'q_agent.train_steps': max(2, int(sim_seconds)),
                  'q_agent.checkpoint_every': args.checkpoint_every,
                  'q_agent.log_every': 0}
+    # the campaign kills each process many times: at strict lockstep's pace a fault every 60 sim s is
+    # one every few wall seconds, so the rig's give-up rule (5 restarts in 300 s) would end the run
     handle = graph_mod.start_graph(args.config, overrides=overrides, record_dir=out / 'bag', log=glog,
-                                   state_dir=out / 'state', env={RUN_ENV: str(out.resolve())})
+                                   state_dir=out / 'state', env={RUN_ENV: str(out.resolve())},
+                                   supervision_overrides={'max_restarts': len(faults) + 5})
     soak = SoakNode(image=image)
     rss, recorder_down, agent_restarts, timeline = {}, [], [], []
     q_regressions, t_wall0 = 0, time.monotonic()
