@@ -43,7 +43,9 @@ def test_protocol_quick_run_leaves_bags_and_analysis(tmp_path):
             virt = bag.deserialize('/virtual/centroid') if '/virtual/centroid' in bag.topics() else []
             assert len(virt) <= 2, f'{len(virt)} /virtual/centroid messages during no_stimulus'
         else:
-            assert abs(len(actions) - n) <= 2
+            # paced 30x, the recorder is no lockstep participant: under load an action of the phase's
+            # first or last boundaries can land in the neighbouring bag
+            assert abs(len(actions) - n) <= 4
         assert bag.run_info().get('phase') == phase
     assert not (out / 'rest_before_learned').exists()
 
@@ -168,7 +170,11 @@ def test_protocol_resume_after_the_protocol_process_itself_is_killed(tmp_path):
     resumed = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--resume', str(out)], capture_output=True,
                              text=True, timeout=240)
     assert resumed.returncode == 0, ''.join(lines) + resumed.stdout + resumed.stderr
-    assert 'stopping' in resumed.stdout and 'process(es) left running' in resumed.stdout   # the old graph
+    # the killed protocol's graph stops by itself (its nodes watch their parent) or, if still there
+    # when --resume looks, is stopped by it; either way nothing of it is left
+    assert 'Traceback' not in resumed.stdout + resumed.stderr
+    from fishrig_tools.protocol import leftover_processes
+    assert leftover_processes(out) == [], resumed.stdout
     meta = json.loads((out / 'protocol.json').read_text())
     assert [p['phase'] for p in meta['phases']] == [p['phase'] for p in meta['plan']]
     assert meta['resumed'] and any('resumed with --resume' in g['cause'] for g in meta['gaps'])

@@ -143,7 +143,9 @@ def test_supervision_restarts_a_killed_node_which_comes_back_where_it_was(proces
                             '--set', 'q_agent.checkpoint_every=10'], name='tools/graph')
     _wait_ready(proc)
     pids = _pids(proc.output.split('Ctrl-C stops')[0])
-    time.sleep(3.0)
+    # killed once it has trained (and so checkpointed, every 10 updates): a loaded machine may take
+    # seconds to the first step
+    proc.wait_for_output('train_done=100 ', timeout=90)
     os.kill(pids['q_agent'], signal.SIGKILL)
     proc.wait_for_output('q_agent died (killed by SIGKILL (exit code -9))', timeout=30)
     proc.wait_for_output('q_agent restarted', timeout=30)
@@ -236,7 +238,8 @@ def test_cli_console_under_a_namespace_prints_its_url_and_respawns_with_it(proce
     pids = _pids(proc.output.split('Ctrl-C stops')[0])
     os.kill(pids['fish_console'], signal.SIGKILL)
     proc.wait_for_output('fish_console restarted', timeout=30)
-    state = _wait_state(base, lambda s: s['step'] is not None)
+    # the console runs at nice 10: on a loaded machine the restarted one is slow to see a step
+    state = _wait_state(base, lambda s: s['step'] is not None, timeout=150)
     n0 = state['step']['step']
     assert _http(base + '/api/mode', {'mode': 'stay_at_edge'})[0] == 403          # read-only without it
     code, body = _http(base + '/api/mode', {'mode': 'stay_at_edge'}, token)

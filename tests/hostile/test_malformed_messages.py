@@ -285,7 +285,13 @@ def test_display_ignores_malformed_actions_steps_and_centroids(processes, rclpy_
     spin(node, 0.3)
     n_images = len(images)
     run(5.0)
-    shown = [v for v in virtual if v[0] > hidden_from + 0.05]
+    # a loaded display may still be working through the clock messages just published: wait for it
+    deadline = time.monotonic() + 15.0
+    while time.monotonic() < deadline:
+        shown = [v for v in virtual if v[0] > hidden_from + 0.05]
+        if shown and abs(shown[-1][1] - 0.75) <= 0.01 and shown[-1][0] >= now[0] - 0.15:
+            break
+        spin(node, 0.2)
     assert shown, proc.output[-3000:]
     _, x, y = shown[-1]
     assert x == pytest.approx(0.75, abs=0.01) and y == pytest.approx(0.5, abs=0.01)
