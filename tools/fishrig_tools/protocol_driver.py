@@ -1,8 +1,9 @@
 """The protocol's thin ROS side: one rclpy node that implements the runner's driver API.
 
 It subscribes (raw) to the loop topics under the run's namespace, feeds them to the runner's
-``PhaseRouting``, calls the agent's ``q_agent/set_mode`` service and publishes ``protocol/status``
-(std_msgs/String, JSON; reliable, transient local, depth 1) for the console. Bag log time is the
+``PhaseRouting`` in the order they were published (whatever the executor's turn order), calls the
+agent's ``q_agent/set_mode`` service and publishes ``protocol/status`` (std_msgs/String, JSON;
+reliable, transient local, depth 1) for the console. Bag log time is the
 graph's sim time; the runner waits for this node's clock before the first phase, and wall time is
 never mixed in (it would sort ahead of every sim-time stamp of the same bag).
 """
@@ -46,14 +47,14 @@ class RosDriver(Node):
         self.steps_seen = 0
         self.last_ns = 0
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self._step_topic = self.resolve_topic_name(topics.AGENT_STEP)
+        self._loop_subs = []
         for topic, msgtype in topics.LOOP_TOPICS.items():
-            cls = record_mod.message_class(msgtype)
-            if topic == topics.AGENT_STEP:
-                self.create_subscription(cls, topic, self._on_step, qos, raw=True)
-            else:
-                resolved = self.resolve_topic_name(topic)
-                self.create_subscription(cls, topic, lambda d, t=resolved: self.routing.on_other(
-                    t, d, self.stamp_ns()), qos, raw=True)
+            resolved = self.resolve_topic_name(topic)
+            sub = self.create_subscription(record_mod.message_class(msgtype), topic,
+                                           lambda d, info, t=resolved: self._on_loop(t, d, info), qos,
+                                           raw=True)
+            self._loop_subs.append((resolved, sub))
         status_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.status_pub = self.create_publisher(String, topics.PROTOCOL_STATUS, status_qos)
@@ -133,6 +134,24 @@ class RosDriver(Node):
 
     def publish_event(self, ev):
         self.events_pub.publish(String(data=self._event_text(ev)))
+
+    def _on_loop(self, topic, data, info):
+        """A loop message: take every loop message waiting in DDS and route them all in the order
+        they were published (source timestamps: one machine, one clock). The executor takes one
+        message per topic per turn, so when this process fell behind, the 10 Hz centroids queued up
+        behind the 1 Hz steps and a phase's bag took centroids of the phase before it (seen on a
+        loaded CI machine: 40 virtual centroids of stay_at_edge in the no_stimulus bag)."""
+        batch = [(info['source_timestamp'], topic, data)]
+        for name, sub in self._loop_subs:
+            with sub.handle:
+                while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    batch.append((got[1]['source_timestamp'], name, got[0]))
+        batch.sort(key=lambda item: item[0])        # stable: each topic keeps its own order
+        for _, name, raw in batch:
+            if name == self._step_topic:
+                self._on_step(raw)
+            else:
+                self.routing.on_other(name, raw, self.stamp_ns())
 
     def _on_step(self, data):
         m = deserialize_message(data, AgentStep)
