@@ -34,6 +34,35 @@ def test_sim_config_and_overrides():
         graph.load_config('nope')
 
 
+def test_the_console_url_is_announced_once_the_console_accepts_connections():
+    import socket
+
+    lines = []
+    probe = socket.socket()
+    probe.bind(('127.0.0.1', 0))
+    port = probe.getsockname()[1]
+    probe.close()                                   # a port nobody listens on yet
+    url = f'http://127.0.0.1:{port}/#token=abc'
+    graph.announce_console(url, lines.append, '[graph] ', timeout=20.0)
+    time.sleep(1.0)
+    assert lines == []                              # not while the connection would be refused
+    server = socket.create_server(('127.0.0.1', port))
+    try:
+        deadline = time.monotonic() + 10
+        while not lines and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert lines == [f'[graph] console: open {url}']
+    finally:
+        server.close()
+
+    late = []
+    graph.announce_console(url, late.append, 'protocol: ', timeout=0.5)
+    deadline = time.monotonic() + 10
+    while not late and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert late == [f'protocol: console: not answering on 127.0.0.1:{port} after 0.5 s (see its log lines)']
+
+
 def test_bad_config_files(tmp_path):
     bad = tmp_path / 'bad.yaml'
     for text, msg in [('nodes: []', 'non-empty list'), ('nodes: [{package: x}]', 'executable'),
@@ -227,6 +256,7 @@ def test_cli_console_under_a_namespace_prints_its_url_and_respawns_with_it(proce
                             '--set', f'fish_console.port={port}', '--set', 'fish_sim.speedup=10'],
                            name='tools/graph')
     _wait_ready(proc)
+    proc.wait_for_output('[graph] console: open', timeout=60)       # printed once the console answers
     m = re.search(r'\[graph\] console: open (http://127\.0\.0\.1:(\d+)/#token=(\S+))', proc.output)
     assert m and int(m.group(2)) == port, proc.output
     base, token = f'http://127.0.0.1:{port}', m.group(3)

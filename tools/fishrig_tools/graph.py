@@ -27,6 +27,7 @@ import argparse
 import os
 import secrets
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -542,6 +543,31 @@ def console_url(params, token):
     return f"http://{host}:{params.get('port', 8080)}/#token={token}"
 
 
+def announce_console(url, log, prefix='', timeout=120.0):
+    """Log ``console: open URL`` once the console accepts connections (a thread; returns at once).
+
+    The URL is printed only when it works: a browser opened on it right away must not meet a refused
+    connection while the console (nice 10, web stack to import) is still starting. A console that
+    does not answer within ``timeout`` s is reported with its address instead."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url)
+    host, port = parts.hostname, parts.port
+
+    def wait():
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                with socket.create_connection((host, port), timeout=1.0):
+                    log(f'{prefix}console: open {url}')
+                    return
+            except OSError:
+                time.sleep(0.2)
+        log(f'{prefix}console: not answering on {host}:{port} after {timeout:g} s (see its log lines)')
+
+    threading.Thread(target=wait, name='console-announce', daemon=True).start()
+
+
 def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_default_log, exclude=(),
                 record_args=(), env=None, namespace='', state_dir=None, respawn=True, console=False,
                 supervision_overrides=None):
@@ -706,7 +732,7 @@ def main(argv=None):
     names = ', '.join(f'{n} (pid {p.pid})' for n, p in handle.processes.items())
     _default_log(f"[graph] {Path(handle.config['path']).stem}: started {names}; Ctrl-C stops")
     if handle.console_url:
-        _default_log(f'[graph] console: open {handle.console_url}')
+        announce_console(handle.console_url, _default_log, '[graph] ')
     t0 = time.monotonic()
     dead = handle.wait(timeout=args.duration or None, stop_event=stop)
     for p in dead:

@@ -436,7 +436,12 @@ def run(args, log=print):
                             console=getattr(args, 'console', False))
         if graph.h.console_url:
             # the token is printed here only (not in protocol.json, not in the logs' parameters)
-            log(f'protocol: console: open {graph.h.console_url}')
+            from .graph import announce_console
+
+            def announce(line):       # from the announcing thread, at once (stdout may be a pipe)
+                log(line)
+                sys.stdout.flush()
+            announce_console(graph.h.console_url, announce, 'protocol: ')
         save_meta(out, meta)
         driver = protocol_driver.start(namespace, strict=strict)
         graph.h.on_event = driver.publish_event
