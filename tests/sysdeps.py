@@ -6,7 +6,8 @@ elsewhere ``sudo -n`` is tried). When they cannot be installed the test FAILS wi
 never skips, because a skipped browser or camera test would stand in for a real one.
 
 One install at a time across pytest-xdist workers and parallel runs (a file lock), and ``apt-get
-update`` only when the package lists do not know a package yet.
+update`` only when an install failed (the package lists do not know a package yet, or the network
+failed for a moment: three more tries within about a minute).
 """
 
 from __future__ import annotations
@@ -15,9 +16,11 @@ import fcntl
 import os
 import shutil
 import subprocess
+import time
 from collections.abc import Callable, Sequence
 
 LOCK_PATH = '/tmp/fishrig-apt.lock'
+RETRY_PAUSES = (0.0, 10.0, 30.0)   # s before each further try
 
 
 class SystemDependencyError(RuntimeError):
@@ -52,10 +55,16 @@ def ensure_debian(packages: Sequence[str], present: Callable[[], bool]) -> None:
         if present():                      # another worker installed it while we waited
             return
         prefix = _apt_prefix()
-        args = ['install', '-y', '--no-install-recommends', *packages]
+        # apt retries each download itself; a failed install is tried again after refreshing the
+        # package lists (stale lists), and after a pause (a mirror or DNS that failed for a moment:
+        # CI once lost every camera test to one "Temporary failure resolving 'deb.debian.org'")
+        args = ['-o', 'Acquire::Retries=3', 'install', '-y', '--no-install-recommends', *packages]
         result = _apt(args, prefix)
-        if result.returncode != 0:        # stale or missing package lists: refresh once, retry
-            _apt(['update'], prefix)
+        for pause in RETRY_PAUSES:
+            if result.returncode == 0:
+                break
+            time.sleep(pause)
+            _apt(['-o', 'Acquire::Retries=3', 'update'], prefix)
             result = _apt(args, prefix)
         if result.returncode != 0 or not present():
             tail = '\n'.join((result.stdout + result.stderr).strip().splitlines()[-8:])
