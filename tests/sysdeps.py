@@ -7,7 +7,10 @@ never skips, because a skipped browser or camera test would stand in for a real 
 
 One install at a time across pytest-xdist workers and parallel runs (a file lock), and ``apt-get
 update`` only when an install failed (the package lists do not know a package yet, or the network
-failed for a moment: three more tries within about a minute).
+failed for a moment: four more tries within about 2.5 minutes).
+
+``python tests/sysdeps.py`` (scripts/test runs it first) installs every package of :data:`SUITE`
+at once, before the tests start: a network that fails later in the run then costs no test.
 """
 
 from __future__ import annotations
@@ -16,11 +19,12 @@ import fcntl
 import os
 import shutil
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 
 LOCK_PATH = '/tmp/fishrig-apt.lock'
-RETRY_PAUSES = (0.0, 10.0, 30.0)   # s before each further try
+RETRY_PAUSES = (0.0, 15.0, 45.0, 90.0)   # s before each further try
 
 
 class SystemDependencyError(RuntimeError):
@@ -57,7 +61,7 @@ def ensure_debian(packages: Sequence[str], present: Callable[[], bool]) -> None:
         prefix = _apt_prefix()
         # apt retries each download itself; a failed install is tried again after refreshing the
         # package lists (stale lists), and after a pause (a mirror or DNS that failed for a moment:
-        # CI once lost every camera test to one "Temporary failure resolving 'deb.debian.org'")
+        # CI twice lost every aravis test to "Temporary failure resolving 'deb.debian.org'")
         args = ['-o', 'Acquire::Retries=3', 'install', '-y', '--no-install-recommends', *packages]
         result = _apt(args, prefix)
         for pause in RETRY_PAUSES:
@@ -70,3 +74,37 @@ def ensure_debian(packages: Sequence[str], present: Callable[[], bool]) -> None:
             tail = '\n'.join((result.stdout + result.stderr).strip().splitlines()[-8:])
             raise SystemDependencyError(f'could not install {", ".join(packages)} with apt-get '
                                         f'(exit {result.returncode}):\n{tail}')
+
+
+def _which(name: str) -> Callable[[], bool]:
+    return lambda: shutil.which(name) is not None
+
+
+#: what the suite's tests need from Debian: packages and the check that they are there
+SUITE = {
+    'chromium': (['chromium'], _which('chromium')),                      # tests/console (browser)
+    'aravis-tools': (['aravis-tools'], _which('arv-fake-gv-camera-0.8')),  # tests/vision (GigE camera)
+    'iproute2': (['iproute2'], _which('ip')),                            # tests/robustness (veth)
+}
+
+
+def ensure(name: str) -> None:
+    """ensure_debian for one entry of :data:`SUITE`."""
+    packages, present = SUITE[name]
+    ensure_debian(packages, present)
+
+
+def main() -> int:
+    """Install what the suite needs now; a failure is reported (the tests that need it will fail)."""
+    missing = [name for name, (_, present) in SUITE.items() if not present()]
+    for name in missing:
+        try:
+            ensure(name)
+            print(f'sysdeps: installed {name}')
+        except SystemDependencyError as err:
+            print(f'sysdeps: {err}\nsysdeps: the tests that need {name} will fail', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

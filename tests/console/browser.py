@@ -5,7 +5,7 @@ import shutil
 import tempfile
 from contextlib import contextmanager
 
-from sysdeps import ensure_debian
+from sysdeps import ensure
 
 CHROMIUM = '/usr/bin/chromium'
 ARGS = [
@@ -21,7 +21,7 @@ ARGS = [
 
 
 def ensure_chromium():
-    ensure_debian(['chromium'], lambda: shutil.which('chromium') is not None)
+    ensure('chromium')
 
 
 def niced_chromium(folder, inc=10):

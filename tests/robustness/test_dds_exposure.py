@@ -226,8 +226,8 @@ def veth_interface():
     """A private network namespace (this thread and its children) with lo and a veth pair, fishrig0
     at 10.254.0.1: the opt-in is tried without touching the machine's own network."""
     from netns import loopback_netns
-    from sysdeps import ensure_debian
-    ensure_debian(['iproute2'], present=lambda: shutil.which('ip') is not None)
+    from sysdeps import ensure
+    ensure('iproute2')
     with loopback_netns():
         for cmd in (['ip', 'link', 'add', 'fishrig0', 'type', 'veth', 'peer', 'name', 'fishrig1'],
                     ['ip', 'addr', 'add', '10.254.0.1/24', 'dev', 'fishrig0'],
@@ -276,8 +276,8 @@ print('received', len(got), flush=True)
 def two_machines():
     """Two network namespaces joined by a veth pair, 10.253.0.1 and 10.253.0.2: two machines on one
     lab network, as far as DDS can tell (each has its own loopback and interfaces)."""
-    from sysdeps import ensure_debian
-    ensure_debian(['iproute2'], present=lambda: shutil.which('ip') is not None)
+    from sysdeps import ensure
+    ensure('iproute2')
     if os.geteuid() != 0:
         raise AssertionError('network namespaces need root (CI runs as root)')
     tag = f'{os.getpid() % 100000}'

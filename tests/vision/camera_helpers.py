@@ -9,7 +9,6 @@ does not join that graph (Fast DDS keeps process-wide state from the first names
 import errno
 import json
 import os
-import shutil
 import signal
 import socket
 import sys
@@ -18,7 +17,7 @@ from pathlib import Path
 
 import pytest
 from netns import interfaces, loopback_netns
-from sysdeps import ensure_debian
+from sysdeps import ensure
 
 FAKE_CAMERA = 'arv-fake-gv-camera-0.8'
 PYLON_ENV = {'PYLON_CAMEMU': '1'}
@@ -90,7 +89,7 @@ class FakeCamera:
 
 @pytest.fixture
 def fake_camera(netns, processes):
-    ensure_debian(['aravis-tools'], lambda: shutil.which(FAKE_CAMERA) is not None)
+    ensure('aravis-tools')
     require_aravis()
     return FakeCamera(processes)
 
