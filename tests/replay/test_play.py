@@ -91,7 +91,7 @@ def test_played_bag_is_recorded_again_intact_with_its_qos_and_names(processes, t
     assert qos['/raw/n'].reliability.name == 'BEST_EFFORT'
     assert qos['/tank1/latched'].durability.name == 'TRANSIENT_LOCAL'
     assert qos['/tank1/agent/step'].reliability.name == 'RELIABLE'   # (DDS discovery carries no depth)
-    assert 'fish_msgs/msg/AgentStep  [reliable/volatile/100] -> /tank1/agent/step' in out
+    assert 'fish_msgs/msg/AgentStep  [reliable/volatile/1000] -> /tank1/agent/step' in out
     assert 'play: done: 241 messages' in out
     # the recorder's receive stamps keep the bag's order between topics
     stamps = [ns for ns, _ in steps]

@@ -23,6 +23,7 @@ import threading
 import time
 from pathlib import Path
 
+from fish_core.qos import OUTPUT_DEPTH
 from fish_node.dds import DdsConfigError, apply_policy
 from fish_node.stop import StopGuard
 
@@ -58,10 +59,10 @@ def build_parser():
                    help='before playing, wait (up to TIMEOUT s, default 30) until every played topic has a '
                         'subscriber (e.g. a recorder or the node under test); /fishrig/run_info, /rosout '
                         'and /parameter_events are not waited for')
-    p.add_argument('--min-depth', type=int, default=100, metavar='N',
-                   help='history depth of at least N for reliable volatile topics (default 100; depth is not '
-                        'matched in DDS, a deeper history lets a stalled reader catch up; '
-                        '0 = recorded depth)')
+    p.add_argument('--min-depth', type=int, default=OUTPUT_DEPTH, metavar='N',
+                   help=f'history depth of at least N for reliable volatile topics (default '
+                        f"{OUTPUT_DEPTH}, as the live graph's writers; depth is not matched in DDS, a "
+                        'deeper history lets a stalled reader catch up; 0 = recorded depth)')
     p.add_argument('--summary-json', default=None, metavar='FILE', help='also write the summary as JSON')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
