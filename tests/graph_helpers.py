@@ -18,6 +18,7 @@ class NodeProcess:
         self.name = name or ' '.join(self.cmd[:3])
         self.lines = deque(maxlen=5000)
         self._lock = threading.Lock()
+        self._drained = False
         self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, text=True, bufsize=1,
                                      env={**os.environ, **(env or {})}, start_new_session=True)
@@ -31,6 +32,11 @@ class NodeProcess:
 
     @property
     def output(self):
+        # a process that has exited may have lines left in the pipe (a loaded machine: the exit code
+        # was there, the output not yet): read them before answering, once
+        if not self._drained and self.proc.poll() is not None:
+            self._reader.join(5)
+            self._drained = True
         with self._lock:
             return '\n'.join(self.lines)
 

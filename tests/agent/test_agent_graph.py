@@ -36,7 +36,7 @@ def test_each_mode_publishes_what_it_defines_and_switches_take_effect_next_step(
         res = env.set_mode(mode, direction)
         assert res.success, res.message
         a0 = len(env.actions)
-        steps = env.run(seconds)
+        steps = env.run(seconds, wall_per_frame=0.03)      # 3x: a loaded machine's agent keeps up
         assert len(steps) >= seconds - 1, f'{mode}: only {len(steps)} steps'
         return steps, env.actions[a0:]
 
@@ -87,7 +87,12 @@ def test_direction_parameter_and_auto_switch(processes, rclpy_node):
     start_agent(processes, mode='stay_at_edge', direction=1, switch_every=4)
     env = ScriptedEnv(rclpy_node)
     env.wait_connected()
-    steps = env.run(9.0)
+    # 3x sim time, and more of it until 8 steps came: a loaded machine's agent misses boundaries
+    steps = env.run(9.0, wall_per_frame=0.03)
+    for _ in range(10):
+        if len(steps) >= 8:
+            break
+        steps += env.run(1.0, wall_per_frame=0.03)
     dirs = [s.direction for s in steps]
     assert dirs[:8] == [1, 1, 1, 1, -1, -1, -1, -1]
     results = env.set_params(direction=0)

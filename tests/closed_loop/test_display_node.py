@@ -56,7 +56,7 @@ class Rig:
         assert spin_until(self.node, lambda: any(abs(s - t) < 1e-6 for s, _, _ in self.virtual), timeout), \
             f'no /virtual/centroid stamped {t}; got {self.virtual[-3:]}'
 
-    def image_after(self, t, timeout=15.0):
+    def image_after(self, t, timeout=40.0):
         """(stamp, frame) of a /display/image stamped after t. Images are best effort (sensor-data
         QoS), so a lost frame is normal: tick the clock on until one arrives."""
         deadline = time.monotonic() + timeout

@@ -29,6 +29,8 @@ from fish_node.stop import StopGuard
 
 from . import bagio, playsched
 
+MATCH_SETTLE = 1.0       # wall s after every played topic has a matched subscriber
+
 # topics no graph node subscribes to by itself: --wait-for-subscribers does not wait for them
 BOOKKEEPING_TOPICS = (bagio.RUN_INFO_TOPIC, '/rosout', '/parameter_events')
 
@@ -138,7 +140,9 @@ class Player:
             missing = [t for t, pub in self.pubs.items()
                        if t not in BOOKKEEPING_TOPICS and pub.get_subscription_count() < 1]
             if not missing:
-                time.sleep(0.3)            # let the readers' side of the match settle (as testpub)
+                # let the readers' side of the match settle: a volatile reader that has not matched
+                # the writer yet drops what it is sent (0.3 s lost a loaded machine 28 messages)
+                time.sleep(MATCH_SETTLE)
                 return []
             if time.monotonic() > deadline:
                 return missing
