@@ -139,8 +139,8 @@ class RosDriver(Node):
         """A loop message: take every loop message waiting in DDS and route them all in the order
         they were published (source timestamps: one machine, one clock). The executor takes one
         message per topic per turn, so when this process fell behind, the 10 Hz centroids queued up
-        behind the 1 Hz steps and a phase's bag took centroids of the phase before it (seen on a
-        loaded CI machine: 40 virtual centroids of stay_at_edge in the no_stimulus bag)."""
+        behind the 1 Hz steps and a phase's bag could take centroids of the phase before it (the
+        likely cause of 40 virtual centroids in a no_stimulus bag on a loaded CI machine)."""
         batch = [(info['source_timestamp'], topic, data)]
         for name, sub in self._loop_subs:
             with sub.handle:
