@@ -98,6 +98,27 @@ def test_played_bag_is_recorded_again_intact_with_its_qos_and_names(processes, t
     assert stamps == sorted(stamps)
 
 
+def test_play_waits_for_a_stalled_subscriber_to_acknowledge_the_last_messages(processes, tmp_path):
+    # a recorder frozen (SIGSTOP) while the bag plays, as one starved on a loaded machine: play does
+    # not exit with the reliable tail unsent; once the recorder runs again it gets every message
+    src = make_bag(tmp_path / 'src', n=900)
+    rec = start_recorder(processes, tmp_path / 'again', '--topics', '/agent/step', '--status-period', '0.2')
+    p = play(processes, src, '--rate', '10', '--topics', '/agent/step', '--wait-for-subscribers', '60',
+             '--wait-for-all-acked', '60')
+    wait_recorded(rec, 2)                                         # its run info + a first step
+    os.killpg(rec.proc.pid, signal.SIGSTOP)
+    try:
+        time.sleep(4.0)                                           # > the 2.25 s the bag plays for
+    finally:
+        os.killpg(rec.proc.pid, signal.SIGCONT)
+    assert finish(p) == 0, p.output
+    assert 'play: done: 900 messages' in p.output and 'not acknowledged' not in p.output
+    wait_recorded(rec, 900 + 1)
+    assert rec.stop(signal.SIGINT) == 0, rec.output
+    steps = bagio.read_bag(tmp_path / 'again').deserialize('/agent/step')
+    assert [m.step for _, m in steps] == list(range(900))
+
+
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_a_bag_cut_by_sigkill_plays_up_to_its_last_readable_message(processes, tmp_path, storage):
     rec = start_recorder(processes, tmp_path / 'cut', '--topics', '/agent/step', '--storage', storage,

@@ -65,6 +65,10 @@ def build_parser():
                    help=f'history depth of at least N for reliable volatile topics (default '
                         f"{OUTPUT_DEPTH}, as the live graph's writers; depth is not matched in DDS, a "
                         'deeper history lets a stalled reader catch up; 0 = recorded depth)')
+    p.add_argument('--wait-for-all-acked', type=float, default=10.0, metavar='S',
+                   help='at the end, wait up to S s until every subscriber acknowledged the reliable '
+                        "topics' messages (default 10; 0 = exit at once: a lagging subscriber may lose the "
+                        'last ones)')
     p.add_argument('--summary-json', default=None, metavar='FILE', help='also write the summary as JSON')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
@@ -77,6 +81,8 @@ def check_args(args):
         raise playsched.PlayUsageError(f'--clock HZ must be in (0, 10000], got {args.clock:g}')
     if args.delay < 0 or not math.isfinite(args.delay):
         raise playsched.PlayUsageError('--delay must be >= 0')
+    if not (args.wait_for_all_acked >= 0 and math.isfinite(args.wait_for_all_acked)):
+        raise playsched.PlayUsageError('--wait-for-all-acked S must be >= 0')
     if args.min_depth < 0:
         raise playsched.PlayUsageError('--min-depth must be >= 0')
     if args.wait_for_subscribers is not None and args.wait_for_subscribers <= 0:
@@ -207,6 +213,20 @@ class Player:
                     progress.reset()
                 continue
             return
+
+    def wait_for_acks(self, timeout):
+        """Until every subscriber acknowledged what the reliable publishers sent, up to `timeout` s in all
+        (best-effort publishers return at once). Without it, the last messages of a played bag are
+        lost to a subscriber that lags when play exits (a recorder on a loaded machine: the writer
+        and its unsent samples go with the process). Returns the topics still unacknowledged."""
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout
+        late = []
+        for topic, pub in self.pubs.items():
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                late.append(topic)
+        return late
 
     def summary(self):
         s = playsched.timing_summary(self.errors, self.played_ns, self.last_pub_wall)
@@ -395,6 +415,11 @@ def main(argv=None) -> int:
                             mininterval=0.2 if sys.stderr.isatty() else 15.0)
         player.run(ok, progress)
         interrupted = not ok()
+        if not interrupted and args.wait_for_all_acked:
+            late = player.wait_for_acks(args.wait_for_all_acked)
+            if late:
+                err(f'not acknowledged by every subscriber within {args.wait_for_all_acked:g} s: '
+                    f'{", ".join(late)} (a subscriber may miss the last messages)')
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     except Exception as e:   # a publish racing Ctrl-C is a stop, anything else a failure
