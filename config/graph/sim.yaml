@@ -2,6 +2,13 @@ description: >-
   Simulated school in the loop, centroid only (no camera, no tracker, no pixels): fish_sim is the
   clock (strict lockstep: as fast as the loop answers, the same run for the same seed), the display
   moves the virtual group without drawing it, the agent acts.
+# A process the supervisor restarts runs Fast DDS over UDP on 127.0.0.1 alone, without shared memory:
+# Fast DDS 2.14 can leave a process restarted on the shared-memory port of a SIGKILLed one deaf (it
+# re-creates the port while the others keep writing into the old one). A UDP port has no such
+# state; the first start keeps shared memory, which runs the loop faster (README.md, "Network exposure").
+respawn_env:
+  FASTRTPS_DEFAULT_PROFILES_FILE: $FISHRIG_ROOT/config/dds/fastdds_udp.xml
+
 # Every node runs on the sim's /clock.
 use_sim_time: true
 

@@ -63,12 +63,27 @@ def test_the_console_url_is_announced_once_the_console_accepts_connections():
     assert late == [f'protocol: console: not answering on 127.0.0.1:{port} after 0.5 s (see its log lines)']
 
 
+def test_respawn_env_is_the_sims_udp_profile_and_leaves_a_users_own_profile_alone(tmp_path):
+    udp = str(graph.ROOT / 'config' / 'dds' / 'fastdds_udp.xml')
+    assert graph.load_config('sim')['respawn_env'] == {'FASTRTPS_DEFAULT_PROFILES_FILE': udp}
+    assert graph.load_config('sim-image')['respawn_env'] == {}      # camera frames need shared memory
+    wanted = {'FASTRTPS_DEFAULT_PROFILES_FILE': udp, 'OTHER': '1'}
+    ours = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(graph.ROOT / 'config' / 'dds' / 'fastdds.xml')}
+    assert graph.respawn_env_for(ours, wanted) == wanted
+    assert graph.respawn_env_for({}, wanted) == wanted
+    own = tmp_path / 'mine.xml'
+    own.write_text('<profiles/>')
+    assert graph.respawn_env_for({'FASTRTPS_DEFAULT_PROFILES_FILE': str(own)}, wanted) == {'OTHER': '1'}
+
+
 def test_bad_config_files(tmp_path):
     bad = tmp_path / 'bad.yaml'
     for text, msg in [('nodes: []', 'non-empty list'), ('nodes: [{package: x}]', 'executable'),
                       ('nodes: [{package: a, executable: b}, {package: a, executable: c}]', 'used twice'),
                       ('nodez: 1', 'non-empty list'),
-                      ('nodes: [{package: a, executable: b, param: 1}]', 'unknown keys')]:
+                      ('nodes: [{package: a, executable: b, param: 1}]', 'unknown keys'),
+                      ('nodes: [{package: a, executable: b}]\nrespawn_env: [1]',
+                       'respawn_env must be a mapping')]:
         bad.write_text(text)
         with pytest.raises(graph.GraphError, match=msg):
             graph.load_config(bad)
@@ -92,6 +107,24 @@ def test_api_reports_a_node_that_dies_at_start(tmp_path):
 
 def _pids(output):
     return {name: int(pid) for name, pid in re.findall(r'(\w+) \(pid (\d+)\)', output)}
+
+
+def _dds_profile(pid):
+    env = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
+    return next(e.split(b'=', 1)[1].decode() for e in env if e.startswith(b'FASTRTPS_DEFAULT_PROFILES_FILE='))
+
+
+def _pids_of_command(*words):
+    """Live processes with all these words in their command line."""
+    out = []
+    for d in Path('/proc').iterdir():
+        try:
+            cmd = (d / 'cmdline').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if d.name.isdigit() and all(w.encode() in cmd for w in words):
+            out.append(int(d.name))
+    return out
 
 
 def _wait_ready(proc):
@@ -149,9 +182,16 @@ def test_strict_lockstep_recorder_misses_no_step_at_its_start_or_while_it_restar
     proc.wait_for_output("participant 'record'", timeout=30)
     pids = _pids(proc.output.split('Ctrl-C stops')[0])
     time.sleep(2.0)
+    assert _dds_profile(pids['record']).endswith('config/dds/fastdds.xml')    # first start: shared memory
     os.kill(pids['record'], signal.SIGKILL)
     proc.wait_for_output('record restarted', timeout=30)
     proc.wait_for_output('continuing', timeout=30)
+    # the restart runs on the sim configuration's respawn_env: UDP only (a stale shared-memory port of
+    # the killed one cannot leave it deaf); it still hears and answers the others, as the bag shows
+    assert 'record restarted (with the configuration\'s respawn_env: FASTRTPS_DEFAULT_PROFILES_FILE)' \
+        in proc.output
+    again = [pid for pid in _pids_of_command('fishrig_tools.record', str(bag)) if pid != pids['record']]
+    assert len(again) == 1 and _dds_profile(again[0]).endswith('config/dds/fastdds_udp.xml')
     time.sleep(3.0)
     proc.send_signal(signal.SIGINT)
     assert proc.proc.wait(40) == 0, proc.output

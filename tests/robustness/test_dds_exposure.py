@@ -35,11 +35,25 @@ EMPTY_PROFILE = f'<?xml version="1.0"?><profiles xmlns="{NS["p"]}"/>'
 
 # --- the profile and the policy (no ROS) ------------------------------------------------------------
 def test_the_shipped_profiles_are_the_generated_ones():
-    for name, (segment, max_message) in dds.PROFILES.items():
-        assert (ROOT / 'config' / 'dds' / name).read_text() == dds.profile_xml(segment, max_message), \
+    for name, (segment, max_message, shm) in dds.PROFILES.items():
+        assert (ROOT / 'config' / 'dds' / name).read_text() == \
+            dds.profile_xml(segment, max_message, shared_memory=shm), \
             f'config/dds/{name} differs from fish_node.dds.profile_xml: python -m fish_node.dds --write'
     assert dds.profile_settings(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml') == \
-        (dds.LARGE_SEGMENT, dds.LARGE_MAX_MESSAGE)
+        (dds.LARGE_SEGMENT, dds.LARGE_MAX_MESSAGE, True)
+    assert dds.profile_settings(ROOT / 'config' / 'dds' / 'fastdds_udp.xml') == \
+        (dds.DEFAULT_SEGMENT, 0, False)
+
+
+def test_the_udp_profile_has_no_shared_memory_and_the_same_confinement():
+    root = ET.fromstring(dds.profile_xml(shared_memory=False))
+    types = [t.findtext('p:type', None, NS) for t in root.iterfind('.//p:transport_descriptor', NS)]
+    assert types == ['UDPv4']
+    rtps = root.find('.//p:participant/p:rtps', NS)
+    assert [t.text for t in rtps.iterfind('p:userTransports/p:transport_id', NS)] == ['fishrig_udp']
+    assert rtps.findtext('p:useBuiltinTransports', None, NS) == 'false'   # rmw adds no SHM either
+    allowed = [i.get('name') for i in root.iterfind('.//p:allowlist/p:interface', NS)]
+    assert allowed == ['127.0.0.1']
 
 
 def test_the_profile_allows_loopback_only_and_no_multicast():
@@ -98,7 +112,7 @@ def test_opting_in_names_interfaces_and_peers(tmp_path, monkeypatch):
     assert [i.get('name') for i in root.iterfind('.//p:allowlist/p:interface', NS)] == ['127.0.0.1', 'lo']
     assert [a.text for a in root.iterfind('.//p:initialPeersList/p:locator/p:udpv4/p:address', NS)] == \
         ['127.0.0.1', '127.0.0.2']
-    assert dds.profile_settings(path) == (dds.LARGE_SEGMENT, dds.LARGE_MAX_MESSAGE)   # kept from the base
+    assert dds.profile_settings(path) == (dds.LARGE_SEGMENT, dds.LARGE_MAX_MESSAGE, True)   # from the base
     env2 = dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml'))
     dds.apply_policy(env2)
     assert env2['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(path)        # the same content, the same file

@@ -39,6 +39,7 @@ from pathlib import Path
 import yaml
 
 from fish_core.topics import normalize_namespace
+from fish_node import dds
 from fish_node.stop import PARENT_ENV
 
 from .cli import UsageError, namespace_ros_args, parse_set
@@ -113,7 +114,7 @@ def load_config(name_or_path):
         raise GraphError(f'cannot read graph configuration {path}: {err}') from None
     if not isinstance(data, dict) or not isinstance(data.get('nodes'), list) or not data['nodes']:
         raise GraphError(f'graph configuration {path} must be a mapping with a non-empty list `nodes`')
-    unknown = set(data) - {'description', 'use_sim_time', 'nodes', 'record', 'env'}
+    unknown = set(data) - {'description', 'use_sim_time', 'nodes', 'record', 'env', 'respawn_env'}
     if unknown:
         raise GraphError(f'graph configuration {path}: unknown keys {", ".join(sorted(unknown))}')
     nodes, names = [], set()
@@ -144,15 +145,19 @@ def load_config(name_or_path):
                          f'{", ".join(SUPERVISION_KEYS)}')
     if not isinstance(data.get('use_sim_time', False), bool):
         raise GraphError(f'graph configuration {path}: use_sim_time must be true or false')
-    env = data.get('env') or {}
-    if not isinstance(env, dict):
-        raise GraphError(f'graph configuration {path}: env must be a mapping NAME: value')
-    # $FISHRIG_ROOT (and other variables) expand, so configs can name files of the checkout
-    env = {str(k): os.path.expandvars(str(v).replace('$FISHRIG_ROOT', str(ROOT))) for k, v in env.items()}
+    envs = {}
+    for key in ('env', 'respawn_env'):
+        env = data.get(key) or {}
+        if not isinstance(env, dict):
+            raise GraphError(f'graph configuration {path}: {key} must be a mapping NAME: value')
+        # $FISHRIG_ROOT (and other variables) expand, so configs can name files of the checkout
+        envs[key] = {str(k): os.path.expandvars(str(v).replace('$FISHRIG_ROOT', str(ROOT)))
+                     for k, v in env.items()}
     return dict(path=str(path), description=data.get('description', ''),
                 use_sim_time=bool(data.get('use_sim_time', False)), nodes=nodes,
                 record=dict(args=[str(a) for a in (record.get('args') or [])],
-                            supervision=supervision(record, f'graph configuration {path}: record')), env=env)
+                            supervision=supervision(record, f'graph configuration {path}: record')),
+                env=envs['env'], respawn_env=envs['respawn_env'])
 
 
 def apply_overrides(config, overrides):
@@ -236,11 +241,21 @@ def write_params_file(folder, node, use_sim_time):
 
 
 # --- processes -------------------------------------------------------------------------------
+def respawn_env_for(env, respawn_env):
+    """What of a configuration's ``respawn_env`` a restarted process gets: all of it, except a Fast DDS
+    profile when the one in force is the user's own (no fishrig marker), which is left alone."""
+    out = dict(respawn_env)
+    current = env.get(dds.ENV_PROFILE)
+    if dds.ENV_PROFILE in out and current and not dds.is_fishrig_profile(current):
+        del out[dds.ENV_PROFILE]
+    return out
+
+
 class GraphProcess:
     """One process of the graph; its output lines go to `log` with the name in front. ``sup`` holds
     its supervision settings (see ``supervision``); ``restart()`` starts the same command again."""
 
-    def __init__(self, name, cmd, log, width, env=None, sup=None):
+    def __init__(self, name, cmd, log, width, env=None, sup=None, respawn_env=None):
         self.name = name
         self.cmd = list(cmd)
         self.tail = deque(maxlen=TAIL_LINES)
@@ -254,6 +269,7 @@ class GraphProcess:
         self._log = log
         # the node stops itself if this process is killed (fish_node.stop.watch_parent)
         self._env = {**os.environ, **(env or {}), PARENT_ENV: str(os.getpid())}
+        self._respawn_env = respawn_env_for(self._env, respawn_env or {})
         self._prefix = f'[{name}]'.ljust(width + 2) + ' '
         self._spawn()
 
@@ -270,6 +286,7 @@ class GraphProcess:
     def restart(self):
         self._reader.join(1.0)
         self.respawn_at = None
+        self._env.update(self._respawn_env)     # the configuration's respawn_env, from now on
         self._spawn()
 
     def _read(self):
@@ -370,6 +387,8 @@ class GraphHandle:
                         f"in {p.sup['restart_window']:g} s)"
             elif kind == 'gave_up':
                 text += f": {ev['why']}"
+            elif kind == 'restarted' and p._respawn_env:
+                text += f" (with the configuration's respawn_env: {', '.join(sorted(p._respawn_env))})"
             self.log(text)
         if self.on_event is not None:
             try:
@@ -634,14 +653,16 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
                 add_participant(config, 'record')
             cmd += config['record']['args'] + list(record_args)
             handle.processes[RECORDER_NAME] = GraphProcess(RECORDER_NAME, cmd, log, width, env,
-                                                           config['record']['supervision'])
+                                                           config['record']['supervision'],
+                                                           config.get('respawn_env'))
         for node in nodes:
             fill_state_paths(node, state_dir or handle._tmp.name)
             params_file = write_params_file(handle._tmp.name, node, config['use_sim_time'])
             node_env = {**env, **console_env} if node['name'] == CONSOLE_NAME else env
             handle.processes[node['name']] = GraphProcess(node['name'],
                                                           node_command(node, params_file, namespace),
-                                                          log, width, node_env, node['supervision'])
+                                                          log, width, node_env, node['supervision'],
+                                                          config.get('respawn_env'))
     except BaseException:
         handle.stop(timeout=5.0)
         raise

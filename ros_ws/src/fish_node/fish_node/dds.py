@@ -10,8 +10,13 @@ and the range is set so that rmw leaves the transports alone:
 - ``config/dds/fastdds.xml`` (the default) and ``config/dds/fastdds_large_images.xml`` (the same with a
   32 MB shared-memory segment for camera-sized frames; the image configurations use it): shared
   memory plus UDPv4 allowed on 127.0.0.1 only, discovery by unicast to 127.0.0.1 (no multicast),
-  ``maxInitialPeersRange`` 32 as rmw's LOCALHOST mode. Both are written by :func:`profile_xml`
-  (``python -m fish_node.dds --write`` regenerates them; a test keeps them equal).
+  ``maxInitialPeersRange`` 32 as rmw's LOCALHOST mode; ``config/dds/fastdds_udp.xml``, UDPv4 on
+  127.0.0.1 alone (no shared memory), for the centroid-only ``sim`` graph, whose processes are
+  restarted often by a soak: Fast DDS 2.14's shared memory can leave a participant that restarts
+  on the port of a SIGKILLed one deaf (it re-creates the port while the others keep writing into
+  the old one, eProsima/Fast-DDS#5053), a UDP port has no such state; small messages lose nothing
+  by it. All three are written by :func:`profile_xml` (``python -m fish_node.dds --write``
+  regenerates them; a test keeps them equal).
 - :func:`apply_policy` runs in every fishrig process before ``rclpy.init`` (``fish_node.run``, the
   tools, the test suite): no ``FASTRTPS_DEFAULT_PROFILES_FILE`` -> the default profile; a fishrig
   profile in force -> ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (and the deprecated
@@ -53,8 +58,10 @@ DEFAULT_SEGMENT = 0                     # 0: Fast DDS's default shared-memory se
 LARGE_SEGMENT = 32 * 1024 * 1024        # camera frames (1280x1080 bgr8, 4 MB) through shared memory
 LARGE_MAX_MESSAGE = 16 * 1024 * 1024
 MAX_INITIAL_PEERS_RANGE = 32            # participants per host reached by discovery (rmw LOCALHOST: 32)
-PROFILES = {'fastdds.xml': (DEFAULT_SEGMENT, 0),
-            'fastdds_large_images.xml': (LARGE_SEGMENT, LARGE_MAX_MESSAGE)}
+#: shipped profile -> (shared-memory segment size, maxMessageSize, shared memory on)
+PROFILES = {'fastdds.xml': (DEFAULT_SEGMENT, 0, True),
+            'fastdds_large_images.xml': (LARGE_SEGMENT, LARGE_MAX_MESSAGE, True),
+            'fastdds_udp.xml': (DEFAULT_SEGMENT, 0, False)}
 
 
 class DdsConfigError(ValueError):
@@ -95,11 +102,17 @@ def large_images_profile() -> Path:
     return profiles_dir() / 'fastdds_large_images.xml'
 
 
+def udp_profile() -> Path:
+    return profiles_dir() / 'fastdds_udp.xml'
+
+
 # --- the profile ---------------------------------------------------------------------------------
 def profile_xml(segment_size: int = DEFAULT_SEGMENT, max_message_size: int = 0,
-                interfaces: tuple[str, ...] | list[str] = (), peers: tuple[str, ...] | list[str] = ()) -> str:
-    """The Fast DDS XML profile: shared memory + UDPv4 allowed on loopback and ``interfaces`` only,
-    discovery by unicast to loopback and ``peers`` (addresses), no multicast."""
+                interfaces: tuple[str, ...] | list[str] = (), peers: tuple[str, ...] | list[str] = (),
+                shared_memory: bool = True) -> str:
+    """The Fast DDS XML profile: shared memory (unless ``shared_memory`` is False) + UDPv4 allowed on
+    loopback and ``interfaces`` only, discovery by unicast to loopback and ``peers`` (addresses), no
+    multicast."""
     allowed = [LOOPBACK] + [i for i in interfaces if i != LOOPBACK]
     peer_list = [LOOPBACK] + [p for p in peers if p != LOOPBACK]
     scope = 'this machine only' if not interfaces else 'loopback and ' + ', '.join(interfaces)
@@ -114,9 +127,18 @@ def profile_xml(segment_size: int = DEFAULT_SEGMENT, max_message_size: int = 0,
     size_note = (f'{segment_size // (1024 * 1024)} MB shared-memory segment: camera-sized frames stay in\n'
                  '     shared memory (with the default 512 KB they go out as UDP fragments and best-effort\n'
                  '     frames are lost)' if segment_size else "Fast DDS's default shared-memory segment")
+    if not shared_memory:
+        size_note = ('No shared memory: a participant restarted after a SIGKILL cannot be left deaf by\n'
+                     "     a stale shared-memory port (Fast DDS 2.14); for small messages, not camera frames")
+    transports = (['fishrig_shm'] if shared_memory else []) + ['fishrig_udp']
+    shm_descriptor = ('    <transport_descriptor>\n' + '\n'.join(shm) + '\n    </transport_descriptor>\n'
+                      if shared_memory else '')
+    channels = ('Shared memory between the processes of this machine plus UDPv4' if shared_memory
+                else 'UDPv4 only (no shared memory)')
+    user_transports = '\n'.join(f'        <transport_id>{t}</transport_id>' for t in transports)
     return f'''<?xml version="1.0" encoding="UTF-8" ?>
 <!-- {MARKER}: written by fish_node.dds.profile_xml (python -m fish_node.dds), do not edit by hand.
-     Scope: {scope}. Shared memory between the processes of this machine plus UDPv4 on
+     Scope: {scope}. {channels} on
      {", ".join(allowed)} only: every socket is bound to those addresses, never to 0.0.0.0.
      Discovery: unicast to {", ".join(peer_list)} (participant ports up to {MAX_INITIAL_PEERS_RANGE} per
      host), no multicast.
@@ -125,10 +147,7 @@ def profile_xml(segment_size: int = DEFAULT_SEGMENT, max_message_size: int = 0,
      is in force (in LOCALHOST mode rmw_fastrtps adds its own UDP transport bound to all interfaces). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
-    <transport_descriptor>
-{chr(10).join(shm)}
-    </transport_descriptor>
-    <transport_descriptor>
+{shm_descriptor}    <transport_descriptor>
       <transport_id>fishrig_udp</transport_id>
       <type>UDPv4</type>
       <maxInitialPeersRange>{MAX_INITIAL_PEERS_RANGE}</maxInitialPeersRange>
@@ -142,8 +161,7 @@ def profile_xml(segment_size: int = DEFAULT_SEGMENT, max_message_size: int = 0,
   <participant profile_name="fishrig_participant" is_default_profile="true">
     <rtps>
       <userTransports>
-        <transport_id>fishrig_shm</transport_id>
-        <transport_id>fishrig_udp</transport_id>
+{user_transports}
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
       <builtin>
@@ -174,17 +192,18 @@ def is_fishrig_profile(path: str | os.PathLike[str]) -> bool:
         return False
 
 
-def profile_settings(path: str | os.PathLike[str]) -> tuple[int, int]:
-    """(segment_size, maxMessageSize) of a fishrig profile's shared-memory transport (0: default)."""
+def profile_settings(path: str | os.PathLike[str]) -> tuple[int, int, bool]:
+    """(segment_size, maxMessageSize, shared memory on) of a fishrig profile (sizes 0: default)."""
     try:
         root = ET.parse(path).getroot()
     except (OSError, ET.ParseError):
-        return DEFAULT_SEGMENT, 0
+        return DEFAULT_SEGMENT, 0, True
     ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    shm = root.find('.//p:transport_descriptor[p:type="SHM"]', ns)
     seg = root.find('.//p:transport_descriptor[p:type="SHM"]/p:segment_size', ns)
     msg = root.find('.//p:transport_descriptor[p:type="SHM"]/p:maxMessageSize', ns)
     return (int(seg.text) if seg is not None and seg.text else DEFAULT_SEGMENT,
-            int(msg.text) if msg is not None and msg.text else 0)
+            int(msg.text) if msg is not None and msg.text else 0, shm is not None)
 
 
 # --- the opt-in --------------------------------------------------------------------------------
@@ -230,8 +249,8 @@ def resolve_peers(peers: list[str]) -> list[str]:
 
 def network_profile(base: str | os.PathLike[str], interfaces: list[str], peers: list[str]) -> Path:
     """Write (once per content) the opt-in profile derived from ``base`` and return its path."""
-    segment, max_message = profile_settings(base)
-    text = profile_xml(segment, max_message, interfaces, peers)
+    segment, max_message, shared_memory = profile_settings(base)
+    text = profile_xml(segment, max_message, interfaces, peers, shared_memory)
     folder = Path(tempfile.gettempdir()) / f'fishrig-dds-{os.getuid()}'
     folder.mkdir(mode=0o700, exist_ok=True)
     if folder.stat().st_uid != os.getuid():
@@ -283,9 +302,9 @@ def main(argv=None) -> int:
     the current environment puts in force."""
     args = sys.argv[1:] if argv is None else argv
     if args == ['--write']:
-        for name, (segment, max_message) in PROFILES.items():
+        for name, (segment, max_message, shared_memory) in PROFILES.items():
             path = profiles_dir() / name
-            path.write_text(profile_xml(segment, max_message))
+            path.write_text(profile_xml(segment, max_message, shared_memory=shared_memory))
             print(f'wrote {path}')
         return 0
     if args in ([], ['--show']):
