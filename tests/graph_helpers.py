@@ -9,6 +9,12 @@ import time
 from collections import deque
 from pathlib import Path
 
+#: environment of a node that publishes camera- or display-sized images (MBs): the large shared-memory
+#: segment keeps them in shared memory; with the default 512 KB one they go out as UDP fragments, and
+#: on a loaded machine a best-effort frame of 3 MB loses a fragment nearly every time
+LARGE_IMAGES_ENV = {'FASTRTPS_DEFAULT_PROFILES_FILE':
+                    str(Path(__file__).resolve().parents[1] / 'config' / 'dds' / 'fastdds_large_images.xml')}
+
 
 class NodeProcess:
     """One `ros2 run PKG EXE ...` child process with its output collected line by line."""

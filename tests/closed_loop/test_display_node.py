@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, PointStamped
-from graph_helpers import spin_until
+from graph_helpers import LARGE_IMAGES_ENV, spin_until
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
@@ -88,7 +88,7 @@ class Rig:
 def display(processes, rclpy_node):
     proc = processes.ros2_run('virtual_fish_display', 'display_node', params=dict(
         output='headless', frame_rate=10.0, use_sim_time='true', inv_tau_virtual=INV_TAU,
-        initial_x=0.5, initial_y=0.5))
+        initial_x=0.5, initial_y=0.5), env=LARGE_IMAGES_ENV)
     proc.wait_for_output('virtual_fish_display ready')
     rig = Rig(rclpy_node)
     # keep ticking until the display is connected and publishing on our clock

@@ -7,7 +7,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-from graph_helpers import call_service, spin_until
+from graph_helpers import LARGE_IMAGES_ENV, call_service, spin_until
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -34,6 +34,7 @@ def display(processes, rclpy_node):
         'virtual_fish_display',
         'display_node',
         params=dict(output='headless', frame_rate=10.0, use_sim_time='true'),
+        env=LARGE_IMAGES_ENV,
     )
     proc.wait_for_output('virtual_fish_display ready')
     rig = Rig(rclpy_node)

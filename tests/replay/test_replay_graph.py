@@ -9,13 +9,13 @@ import time
 from pathlib import Path
 
 import pytest
-from graph_helpers import wait_recorded
+from graph_helpers import LARGE_IMAGES_ENV, wait_recorded
 
 from fishrig_tools import bagio
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.graph, pytest.mark.timeout(420)]
-LARGE_IMAGES = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')}
+LARGE_IMAGES = LARGE_IMAGES_ENV
 PHASE_TOPICS = ['/agent/step', '/agent/action', '/agent/reward', '/school/centroid', '/virtual/centroid']
 
 
