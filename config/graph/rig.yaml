@@ -13,6 +13,10 @@ record:
   args: []
   respawn: true
   required: true      # at the rig a run without its recording is no run
+  # restarted on Fast DDS over UDP alone (no shared memory): a process restarted on the shared-memory
+  # port of a SIGKILLed one can be left deaf by Fast DDS 2.14; this one moves no images (remove the
+  # line if you add --images to args: camera frames need shared memory)
+  respawn_env: {FASTRTPS_DEFAULT_PROFILES_FILE: $FISHRIG_ROOT/config/dds/fastdds_udp.xml}
 
 nodes:
   - name: fish_camera
@@ -55,6 +59,8 @@ nodes:
   - name: q_agent
     respawn: true
     respawn_delay: 1.0
+    # restarted on Fast DDS over UDP alone (no shared memory; see record above): it moves no images
+    respawn_env: {FASTRTPS_DEFAULT_PROFILES_FILE: $FISHRIG_ROOT/config/dds/fastdds_udp.xml}
     package: q_agent
     executable: agent_node
     parameters:

@@ -66,7 +66,11 @@ def test_the_console_url_is_announced_once_the_console_accepts_connections():
 def test_respawn_env_is_the_sims_udp_profile_and_leaves_a_users_own_profile_alone(tmp_path):
     udp = str(graph.ROOT / 'config' / 'dds' / 'fastdds_udp.xml')
     assert graph.load_config('sim')['respawn_env'] == {'FASTRTPS_DEFAULT_PROFILES_FILE': udp}
-    assert graph.load_config('sim-image')['respawn_env'] == {}      # camera frames need shared memory
+    for name in ('sim-image', 'rig'):                              # camera frames need shared memory:
+        cfg = graph.load_config(name)                               # only the agent and the recorder
+        assert cfg['respawn_env'] == {}
+        assert cfg['record']['respawn_env'] == {'FASTRTPS_DEFAULT_PROFILES_FILE': udp}
+        assert [n['name'] for n in cfg['nodes'] if n['respawn_env']] == ['q_agent'], name
     wanted = {'FASTRTPS_DEFAULT_PROFILES_FILE': udp, 'OTHER': '1'}
     ours = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(graph.ROOT / 'config' / 'dds' / 'fastdds.xml')}
     assert graph.respawn_env_for(ours, wanted) == wanted
@@ -83,7 +87,8 @@ def test_bad_config_files(tmp_path):
                       ('nodez: 1', 'non-empty list'),
                       ('nodes: [{package: a, executable: b, param: 1}]', 'unknown keys'),
                       ('nodes: [{package: a, executable: b}]\nrespawn_env: [1]',
-                       'respawn_env must be a mapping')]:
+                       'respawn_env must be a mapping'),
+                      ('nodes: [{package: a, executable: b, respawn_env: x}]', 'respawn_env of a must be')]:
         bad.write_text(text)
         with pytest.raises(graph.GraphError, match=msg):
             graph.load_config(bad)
@@ -188,8 +193,7 @@ def test_strict_lockstep_recorder_misses_no_step_at_its_start_or_while_it_restar
     proc.wait_for_output('continuing', timeout=30)
     # the restart runs on the sim configuration's respawn_env: UDP only (a stale shared-memory port of
     # the killed one cannot leave it deaf); it still hears and answers the others, as the bag shows
-    assert 'record restarted (with the configuration\'s respawn_env: FASTRTPS_DEFAULT_PROFILES_FILE)' \
-        in proc.output
+    assert 'record restarted (with its respawn_env: FASTRTPS_DEFAULT_PROFILES_FILE)' in proc.output
     again = [pid for pid in _pids_of_command('fishrig_tools.record', str(bag)) if pid != pids['record']]
     assert len(again) == 1 and _dds_profile(again[0]).endswith('config/dds/fastdds_udp.xml')
     time.sleep(3.0)

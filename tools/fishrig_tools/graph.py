@@ -121,7 +121,8 @@ def load_config(name_or_path):
     for i, node in enumerate(data['nodes']):
         if not isinstance(node, dict) or not node.get('package') or not node.get('executable'):
             raise GraphError(f'graph configuration {path}: node #{i + 1} needs `package` and `executable`')
-        bad = set(node) - {'name', 'package', 'executable', 'parameters', 'args', *SUPERVISION_KEYS}
+        bad = set(node) - {'name', 'package', 'executable', 'parameters', 'args', 'respawn_env',
+                           *SUPERVISION_KEYS}
         if bad:
             raise GraphError(f'graph configuration {path}: node #{i + 1} has unknown keys '
                              f'{", ".join(sorted(bad))}')
@@ -137,27 +138,34 @@ def load_config(name_or_path):
             raise GraphError(f'graph configuration {path}: args of {name} must be a list')
         nodes.append(dict(name=name, package=str(node['package']), executable=str(node['executable']),
                           parameters=dict(params), args=[str(a) for a in args],
-                          supervision=supervision(node, f'graph configuration {path}: node {name}')))
+                          supervision=supervision(node, f'graph configuration {path}: node {name}'),
+                          respawn_env=env_mapping(node.get('respawn_env'),
+                                                  f'graph configuration {path}: respawn_env of {name}')))
     record = data.get('record') or {}
-    if not isinstance(record, dict) or set(record) - {'args', *SUPERVISION_KEYS} \
+    if not isinstance(record, dict) or set(record) - {'args', 'respawn_env', *SUPERVISION_KEYS} \
             or not isinstance(record.get('args') or [], list):
-        raise GraphError(f'graph configuration {path}: record must be a mapping of a list `args` and '
-                         f'{", ".join(SUPERVISION_KEYS)}')
+        raise GraphError(f'graph configuration {path}: record must be a mapping of a list `args`, '
+                         f'respawn_env and {", ".join(SUPERVISION_KEYS)}')
     if not isinstance(data.get('use_sim_time', False), bool):
         raise GraphError(f'graph configuration {path}: use_sim_time must be true or false')
-    envs = {}
-    for key in ('env', 'respawn_env'):
-        env = data.get(key) or {}
-        if not isinstance(env, dict):
-            raise GraphError(f'graph configuration {path}: {key} must be a mapping NAME: value')
-        # $FISHRIG_ROOT (and other variables) expand, so configs can name files of the checkout
-        envs[key] = {str(k): os.path.expandvars(str(v).replace('$FISHRIG_ROOT', str(ROOT)))
-                     for k, v in env.items()}
+    envs = {key: env_mapping(data.get(key), f'graph configuration {path}: {key}')
+            for key in ('env', 'respawn_env')}
     return dict(path=str(path), description=data.get('description', ''),
                 use_sim_time=bool(data.get('use_sim_time', False)), nodes=nodes,
                 record=dict(args=[str(a) for a in (record.get('args') or [])],
-                            supervision=supervision(record, f'graph configuration {path}: record')),
+                            supervision=supervision(record, f'graph configuration {path}: record'),
+                            respawn_env=env_mapping(record.get('respawn_env'),
+                                                    f'graph configuration {path}: respawn_env of record')),
                 env=envs['env'], respawn_env=envs['respawn_env'])
+
+
+def env_mapping(value, what):
+    """An `env` / `respawn_env` entry: NAME: value, with $FISHRIG_ROOT (and other variables) expanded,
+    so configurations can name files of the checkout."""
+    value = value or {}
+    if not isinstance(value, dict):
+        raise GraphError(f'{what} must be a mapping NAME: value')
+    return {str(k): os.path.expandvars(str(v).replace('$FISHRIG_ROOT', str(ROOT))) for k, v in value.items()}
 
 
 def apply_overrides(config, overrides):
@@ -242,7 +250,7 @@ def write_params_file(folder, node, use_sim_time):
 
 # --- processes -------------------------------------------------------------------------------
 def respawn_env_for(env, respawn_env):
-    """What of a configuration's ``respawn_env`` a restarted process gets: all of it, except a Fast DDS
+    """What of its ``respawn_env`` a restarted process gets: all of it, except a Fast DDS
     profile when the one in force is the user's own (no fishrig marker), which is left alone."""
     out = dict(respawn_env)
     current = env.get(dds.ENV_PROFILE)
@@ -286,7 +294,7 @@ class GraphProcess:
     def restart(self):
         self._reader.join(1.0)
         self.respawn_at = None
-        self._env.update(self._respawn_env)     # the configuration's respawn_env, from now on
+        self._env.update(self._respawn_env)     # its respawn_env (configuration, node), from now on
         self._spawn()
 
     def _read(self):
@@ -388,7 +396,7 @@ class GraphHandle:
             elif kind == 'gave_up':
                 text += f": {ev['why']}"
             elif kind == 'restarted' and p._respawn_env:
-                text += f" (with the configuration's respawn_env: {', '.join(sorted(p._respawn_env))})"
+                text += f" (with its respawn_env: {', '.join(sorted(p._respawn_env))})"
             self.log(text)
         if self.on_event is not None:
             try:
@@ -549,7 +557,8 @@ def add_console(config, parameters=None):
                 params[key] = tracker['parameters'][key]
     params.update(parameters or {})
     config['nodes'].append(dict(name=CONSOLE_NAME, package='fish_console', executable='console_node',
-                                parameters=params, args=[], supervision=dict(CONSOLE_SUPERVISION)))
+                                parameters=params, args=[], supervision=dict(CONSOLE_SUPERVISION),
+                                respawn_env={}))
     return config
 
 
@@ -652,9 +661,16 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
                 cmd.append('--lockstep')
                 add_participant(config, 'record')
             cmd += config['record']['args'] + list(record_args)
+            rec_respawn_env = {**config.get('respawn_env', {}), **config['record'].get('respawn_env', {})}
+            if '--images' in cmd and dds.ENV_PROFILE in rec_respawn_env:
+                # camera frames need shared memory: a recorder of images restarts on the profile it had
+                del rec_respawn_env[dds.ENV_PROFILE]
+                if log is not None:
+                    log('[graph] the recorder records images: a restart keeps its Fast DDS profile '
+                        '(respawn_env without FASTRTPS_DEFAULT_PROFILES_FILE)')
             handle.processes[RECORDER_NAME] = GraphProcess(RECORDER_NAME, cmd, log, width, env,
                                                            config['record']['supervision'],
-                                                           config.get('respawn_env'))
+                                                           rec_respawn_env)
         for node in nodes:
             fill_state_paths(node, state_dir or handle._tmp.name)
             params_file = write_params_file(handle._tmp.name, node, config['use_sim_time'])
@@ -662,7 +678,8 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
             handle.processes[node['name']] = GraphProcess(node['name'],
                                                           node_command(node, params_file, namespace),
                                                           log, width, node_env, node['supervision'],
-                                                          config.get('respawn_env'))
+                                                          {**config.get('respawn_env', {}),
+                                                           **node.get('respawn_env', {})})
     except BaseException:
         handle.stop(timeout=5.0)
         raise
