@@ -12,7 +12,9 @@ A configuration (config/graph/<name>.yaml) lists the nodes with package, executa
 and a global use_sim_time given to every node. Each process's output is printed line by line with
 its name in front. Ctrl-C (or SIGTERM) stops the graph: SIGINT to every node, wait, SIGINT to the
 recorder, wait, SIGKILL to stragglers. A process that exits on its own is reported with its exit
-code and last log lines, the others are stopped and the tool exits 1.
+code and last log lines and restarted as its supervision says (respawn, respawn_delay, max_restarts
+in restart_window; its respawn_env joins its environment from the first restart on); a required
+process down for good stops the others and the tool exits 1.
 
 Python API (used by tools/protocol):
 
