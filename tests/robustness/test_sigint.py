@@ -321,6 +321,31 @@ def tool(name, *args, env=None):
                        name=f'tools/{name} {" ".join(args[:2])}')
 
 
+def _blocked_signals(status):
+    mask = int(re.search(r'^SigBlk:\s*([0-9a-f]+)$', status, re.M).group(1), 16)
+    return {sig for sig in (signal.SIGINT, signal.SIGTERM) if mask & (1 << (sig - 1))}
+
+
+def test_a_tool_starts_its_interpreter_with_the_stop_signals_blocked():
+    # the tools' wrappers (FISHRIG_STOP_EARLY) go through scripts/with-env, which execs the tool with
+    # SIGINT and SIGTERM blocked: a Ctrl-C during the interpreter's start-up (site, .pth files, the
+    # first imports) stays pending until fish_node.early takes it (CI once got a KeyboardInterrupt
+    # traceback from importlib when it was not); the python here stands for the tool's
+    probe = [sys.executable, '-S', '-c', "print(open('/proc/self/status').read())"]
+    out = subprocess.run([str(ROOT / 'scripts' / 'with-env'), *probe], capture_output=True, text=True,
+                         timeout=60, env={**os.environ, 'FISHRIG_STOP_EARLY': '0'})
+    assert out.returncode == 0, out.stderr
+    assert _blocked_signals(out.stdout) == {signal.SIGINT, signal.SIGTERM}
+    env = {k: v for k, v in os.environ.items() if k != 'FISHRIG_STOP_EARLY'}
+    out = subprocess.run([str(ROOT / 'scripts' / 'with-env'), *probe], capture_output=True, text=True,
+                         timeout=60, env=env)
+    assert _blocked_signals(out.stdout) == set()                 # any other command: as usual
+    bad = subprocess.run([str(ROOT / 'scripts' / 'with-env'), 'no-such-command-x'], capture_output=True,
+                         text=True, timeout=60, env={**os.environ, 'FISHRIG_STOP_EARLY': '0'})
+    assert bad.returncode == 127 and 'cannot run no-such-command-x' in bad.stderr
+    assert 'Traceback' not in bad.stderr
+
+
 def test_tools_starting(tmp_path):
     # the signal lands while the tool's interpreter loads its modules or it sets itself up
     bag = tmp_path / 'bag'

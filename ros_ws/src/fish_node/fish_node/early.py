@@ -3,8 +3,9 @@
 `ros2 run` (scripts/ros2) starts a fish_node executable with SIGINT and SIGTERM blocked and
 ``FISHRIG_STOP_EARLY=0`` set, so a Ctrl-C that arrives while the interpreter loads the node's modules
 (numpy, OpenCV, rclpy: up to a second or two on a loaded machine) is kept pending instead of raising
-KeyboardInterrupt somewhere in an import; the tools/ wrappers set the variable too (bash cannot block
-signals: only the interpreter's own start-up is left uncovered there). Importing this module (the
+KeyboardInterrupt somewhere in an import; the tools/ wrappers set the variable too, and
+``scripts/with-env`` then execs the tool through ``scripts/exec-signals-blocked`` (bash cannot block
+signals), so the tool's interpreter also starts with them blocked. Importing this module (the
 first line of each node module; ``fishrig_tools/__init__``) puts a handler in place that ends the
 process at once, quietly, with the variable's value as exit code (nothing exists yet that needs
 cleaning up), and lets the signals through; ``fish_node.run`` or the tool then installs its
