@@ -5,7 +5,7 @@ description: >-
 # A process the supervisor restarts runs Fast DDS over UDP on 127.0.0.1 alone, without shared memory:
 # Fast DDS 2.14 can leave a process restarted on the shared-memory port of a SIGKILLed one deaf (it
 # re-creates the port while the others keep writing into the old one). A UDP port has no such
-# state; the first start keeps shared memory, which runs the loop faster (README.md, "Network exposure").
+# state. The first start keeps shared memory, as every other process (README.md, "Network exposure").
 respawn_env:
   FASTRTPS_DEFAULT_PROFILES_FILE: $FISHRIG_ROOT/config/dds/fastdds_udp.xml
 
