@@ -54,7 +54,9 @@ def test_clock_speedup_stamps_range_and_seeded_reproducibility(processes, rclpy_
     times = [s for _, s in a.clock]
     steps = [round((t1 - t0) * 10, 6) for t0, t1 in zip(times, times[1:])]
     assert all(k >= 1 and k == int(k) for k in steps), steps      # (this listener may miss a few)
-    assert steps.count(1.0) > 0.9 * len(steps)
+    # most gaps are one tick: a sim that skipped ticks would show none. Not 90 %: the clock's writer keeps
+    # 10 samples, and a listener busy with three sims' 1200 msg/s on a loaded machine lost 15 % (CI)
+    assert steps.count(1.0) > 0.5 * len(steps), steps
     assert all(abs(t * 10 - round(t * 10)) < 1e-6 for t in a.centroids)
 
     for lst in (a, b, c):
