@@ -90,7 +90,11 @@ class RosDriver(Node):
         while True:
             if take_stop():         # Ctrl-C (fish_node.stop): unwind from here, a known point
                 raise KeyboardInterrupt
-            self.executor_.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
+            # the same timeout every turn: rclpy's executor keeps its ready-callback generator (one wait,
+            # every ready callback) only while spin_once's arguments stay the same; a new timeout each
+            # turn rebuilt the wait set for every message (the protocol's heaviest cost in strict lockstep)
+            left = end - time.monotonic()
+            self.executor_.spin_once(timeout_sec=0.02 if left >= 0.02 else max(0.0, left))
             if time.monotonic() >= end:
                 return
 
