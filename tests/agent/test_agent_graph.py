@@ -175,6 +175,30 @@ def test_a_killed_agent_comes_back_where_it_was(processes, rclpy_node, tmp_path)
     assert meta['run_state']['restarts'] == 1 and meta['run_state']['mode'] == 'random'
 
 
+def test_an_agent_killed_after_a_mode_request_and_before_its_first_step_comes_back_with_it(
+        processes, rclpy_node, tmp_path):
+    # a protocol's first phase: the mode request is taken, the agent dies before it has stepped (no
+    # periodic checkpoint yet); the respawned agent must still start the phase, or the protocol waits
+    ck = tmp_path / 'ck.npz'
+    params = dict(mode='no_stimulus', train_steps=500, checkpoint=str(ck), checkpoint_every=100)
+    agent = start_agent(processes, **params)
+    env = ScriptedEnv(rclpy_node)
+    env.wait_connected()
+    assert env.set_mode('train', -1).success
+    agent.send_signal(signal.SIGKILL)
+    agent.proc.wait(10)
+    agent2 = start_agent(processes, **params)
+    assert 'resumed: run 1 of this checkpoint' in agent2.output
+    for _ in range(40):
+        after = env.run(1.0)
+        if after:
+            break
+    after += env.run(3.0)
+    assert after and after[0].mode == 'train' and after[0].direction == -1 and after[0].episode_step == 0
+    assert {s.mode for s in after} == {'train'}
+    assert agent2.stop() == 0
+
+
 def test_silent_centroid_source_pauses_and_resumes(processes, rclpy_node):
     agent = start_agent(processes, mode='train', train_steps=1000)
     env = ScriptedEnv(rclpy_node)

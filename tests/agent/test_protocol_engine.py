@@ -253,3 +253,44 @@ def test_runner_stops_on_refusal_stall_and_death_and_closes_the_open_bag():
     assert bags['a'].closed['phase_record']['steps'] == 3 and bags['b'].closed == {'interrupted': True}
     with pytest.raises(ProtocolError, match='q_agent died'):
         make_runner(FakeAgent(die_after=3), plan, {}).run()
+
+
+class ForgetfulAgent(FakeAgent):
+    """Takes the request for ``mode`` and then dies before its first step in it (the request lost with
+    it); ``restart_event``: the supervisor reports the restart, as tools/graph does."""
+
+    def __init__(self, mode, events, restart_event=True):
+        super().__init__()
+        self.forget_mode, self.events, self.restart_event = mode, events, restart_event
+
+    def send_mode(self, mode, direction, switch_every, timeout):
+        answer = super().send_mode(mode, direction, switch_every, timeout)
+        if mode == self.forget_mode:
+            self.forget_mode = None if self.restart_event else mode
+            self.pending = None                      # gone with the killed process
+            if self.restart_event:
+                self.events += [{'kind': 'died', 'process': 'q_agent', 'exit': 'killed by SIGKILL',
+                                 't_wall': self.now},
+                                {'kind': 'restarted', 'process': 'q_agent', 't_wall': self.now + 0.5}]
+        return answer
+
+
+def test_a_request_lost_with_a_restarted_agent_is_sent_again_before_the_phase_begins():
+    plan = [PlannedPhase('a', 'learned', 3, True, 0), PlannedPhase('b', 'random', 3, True, 0)]
+    events, logs = [], []
+    agent = ForgetfulAgent('random', events)
+    runner = ProtocolRunner(plan, agent, agent.dead, lambda phase: None, stall_timeout=5.0,
+                            answer_timeout=3.0, log=logs.append, clock=lambda: agent.now, status_period=0.0,
+                            events=events)
+    records = runner.run()
+    assert [r['steps'] for r in records] == [3, 3]
+    assert [m for m, _, _ in agent.requests] == ['learned', 'random', 'random']
+    assert any("restarted before phase b began: mode 'random' sent again" in line for line in logs)
+
+
+def test_a_phase_that_never_begins_while_steps_come_is_an_error_not_a_wait():
+    plan = [PlannedPhase('a', 'learned', 3, True, 0), PlannedPhase('b', 'random', 3, True, 0)]
+    agent = ForgetfulAgent('random', [], restart_event=False)
+    with pytest.raises(ProtocolError, match="phase b: no step in mode 'random' within 5 s of the switch "
+                                            "\\(the agent steps in mode 'learned'\\)"):
+        make_runner(agent, plan, {}).run()

@@ -36,6 +36,7 @@ class PhaseTracker:
     last_step: int | None = None
     t_start: float | None = None
     t_end: float | None = None
+    last_mode: str | None = None        # the mode of the newest step fed, counted or not
     _t_prev: float | None = None
 
     def on_step(self, step: int, episode_step: int, mode: str, t: float) -> str:
@@ -43,6 +44,7 @@ class PhaseTracker:
         this phase), COUNTED or LAST (the phase's n-th step: it is done)."""
         if self.done:
             return IGNORED
+        self.last_mode = mode
         if not self.started:
             if mode != self.mode or episode_step != 0 or step <= self.after_step:
                 return IGNORED

@@ -115,6 +115,7 @@ class ProtocolRunner:
         self.resuming = resuming
         self.open_bags: list = []
         self.mode_answers_missing = 0
+        self._agent_restarts = 0        # restarts of q_agent seen on the supervision events
         self._t0 = None
         self._last_status = -1e9
         self._phase_index = 0
@@ -151,6 +152,8 @@ class ProtocolRunner:
             elif ev['kind'] == 'restarted' and ev['process'] in self._open_gaps:
                 gap = self._open_gaps[ev['process']]
                 gap['restarted_after_s'] = round(ev['t_wall'] - gap['t_died'], 2)
+            if ev['kind'] == 'restarted' and ev['process'] == 'q_agent':
+                self._agent_restarts += 1
 
     def _close_gaps(self, phase_done=False):
         """A gap is over at the first step after its process came back (or at the end of its phase):
@@ -223,9 +226,21 @@ class ProtocolRunner:
         if getattr(d, 'strict', False):
             answer = self._strict_switch(phase, answer)
         t_sent = d.last_step_wall = self.clock()
+        restarts_seen = self._agent_restarts
         try:
             while not tracker.done:
                 self._check_health()
+                if not tracker.started and self._agent_restarts > restarts_seen:
+                    # the agent came back before the phase began: its request may have died with it (a
+                    # request in flight, or taken and not saved); before the phase's first step a second
+                    # request changes nothing else, so send it again
+                    restarts_seen = self._agent_restarts
+                    self.log(f'protocol: q_agent restarted before phase {phase.name} began: mode '
+                             f'{phase.mode!r} sent again')
+                    if answer is not None:
+                        d.forget(answer)
+                    answer = d.send_mode(phase.mode, phase.direction, phase.switch_every, self.answer_timeout)
+                    t_sent = self.clock()
                 if answer is not None and answer.done():
                     res, answer = answer.result(), None
                     if not res.success:
@@ -233,6 +248,11 @@ class ProtocolRunner:
                 if not tracker.started and answer is not None and self.clock() - t_sent > self.answer_timeout:
                     raise ProtocolError(f'phase {phase.name}: set_mode {phase.mode!r} got no answer and no '
                                         f'step in that mode within {self.answer_timeout:g} s')
+                if not tracker.started and self.clock() - t_sent > self.stall_timeout:
+                    # steps keep coming, none in the phase's mode: without this the run would wait for ever
+                    raise ProtocolError(f'phase {phase.name}: no step in mode {phase.mode!r} within '
+                                        f'{self.stall_timeout:g} s of the switch (the agent steps in mode '
+                                        f'{tracker.last_mode!r})')
                 if self.clock() - d.last_step_wall > self.stall_timeout:
                     raise ProtocolError(f'phase {phase.name}: no agent/step for {self.stall_timeout:g} s '
                                         f'({tracker.count}/{phase.steps} steps done)')

@@ -131,6 +131,11 @@ class AgentNode(Node):
             done = self.core.train_steps_done
         self.checkpoint_every = values['checkpoint_every']
         self.log_every = values['log_every']
+        if resumed is None and self.checkpoint_path:
+            # a new run has its checkpoint and run state from the start: an agent killed before its first
+            # periodic checkpoint (a mode request taken, no step yet) comes back with that request
+            self.save_checkpoint('start')
+            self._save_state()
 
         self.add_post_set_parameters_callback(self._apply_params)
 
