@@ -24,6 +24,7 @@ import signal
 import struct
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -66,9 +67,10 @@ def measure(video, fps, seconds, params=None, latencies=None):
     from sensor_msgs.msg import Image
 
     params = params or {'source': video, 'loop': 'true', 'fps': float(fps)}
+    log = tempfile.TemporaryFile(mode='w+')       # the node's own words, shown if no frame comes
     proc = subprocess.Popen(['ros2', 'run', 'fish_camera', 'camera_node', '--ros-args',
                              *[w for k, v in params.items() for w in ('-p', f'{k}:={v}')]],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     rclpy.init()
     node = rclpy.create_node('bench_camera')
     stamps = []
@@ -97,8 +99,17 @@ def measure(video, fps, seconds, params=None, latencies=None):
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+        except ProcessLookupError:      # it ended by itself (a source it could not open)
+            pass
         proc.wait(10)
+    if n == 0:
+        log.seek(0)
+        said = [line.strip() for line in log.read().splitlines() if line.strip()][-3:]
+        print(f"bench_camera: no frame from {params['source']}; the camera node said: " + ' | '.join(said),
+              file=sys.stderr)
+    log.close()
     return n, rate
 
 
