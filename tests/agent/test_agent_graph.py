@@ -21,6 +21,23 @@ def start_agent(processes, **params):
     return proc
 
 
+def kill_and_respawn(processes, agent, env, params, frames_while_down=0.0):
+    """SIGKILL the agent, start it again with the same parameters (a supervisor's respawn), and return
+    it with the steps of its first seconds (the killed agent's endpoints linger in discovery for a
+    while: frames are sent until the new one answers)."""
+    agent.send_signal(signal.SIGKILL)
+    agent.proc.wait(10)
+    if frames_while_down:
+        env.run(frames_while_down, centroid=True)       # frames nobody steps on
+    agent2 = start_agent(processes, **params)
+    assert 'resumed: run 1 of this checkpoint' in agent2.output
+    for _ in range(40):
+        after = env.run(1.0)
+        if after:
+            break
+    return agent2, after + env.run(3.0)
+
+
 def test_each_mode_publishes_what_it_defines_and_switches_take_effect_next_step(processes, rclpy_node,
                                                                                 tmp_path):
     from fish_core.learner import save_q
@@ -155,16 +172,7 @@ def test_a_killed_agent_comes_back_where_it_was(processes, rclpy_node, tmp_path)
     before = env.run(14.0)
     assert before and before[-1].mode == 'random'
     last = before[-1]
-    agent.send_signal(signal.SIGKILL)
-    agent.proc.wait(10)
-    env.run(3.0, centroid=True)                         # 3 s of frames nobody steps on
-    agent2 = start_agent(processes, **params)
-    assert 'resumed: run 1 of this checkpoint' in agent2.output
-    for _ in range(40):
-        after = env.run(1.0)
-        if after:
-            break
-    after += env.run(3.0)
+    agent2, after = kill_and_respawn(processes, agent, env, params, frames_while_down=3.0)
     first = after[0]
     assert first.mode == 'random' and first.step == last.step + 1            # the run goes on
     assert first.episode_step == last.episode_step + 1
@@ -185,15 +193,7 @@ def test_an_agent_killed_after_a_mode_request_and_before_its_first_step_comes_ba
     env = ScriptedEnv(rclpy_node)
     env.wait_connected()
     assert env.set_mode('train', -1).success
-    agent.send_signal(signal.SIGKILL)
-    agent.proc.wait(10)
-    agent2 = start_agent(processes, **params)
-    assert 'resumed: run 1 of this checkpoint' in agent2.output
-    for _ in range(40):
-        after = env.run(1.0)
-        if after:
-            break
-    after += env.run(3.0)
+    agent2, after = kill_and_respawn(processes, agent, env, params)
     assert after and after[0].mode == 'train' and after[0].direction == -1 and after[0].episode_step == 0
     assert {s.mode for s in after} == {'train'}
     assert agent2.stop() == 0
