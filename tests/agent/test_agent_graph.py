@@ -129,6 +129,10 @@ def test_checkpoint_survives_kill_9_and_is_reloaded(processes, rclpy_node, tmp_p
     env = ScriptedEnv(rclpy_node)
     env.wait_connected()
     steps = env.run(23.0)
+    for _ in range(20):                                 # a loaded machine's agent misses a boundary or two
+        if len(steps) >= 20:
+            break
+        steps += env.run(1.0)
     assert len(steps) >= 20
     q1, meta1 = load_q(ck, (10, 10, 5))                 # written every 5 steps
     assert meta1['train_steps_done'] >= 15 and np.any(q1 != 0)

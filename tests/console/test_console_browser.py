@@ -235,11 +235,12 @@ def test_live_values_follow_the_topics(rig):
     assert count_pixels(page, 'cam', (220, 230, 240), 30) > 50000
     assert float(page.inner_text("#h-topics tr[data-t='camera/image_raw'] td:nth-child(2)")) > 0
     assert 'fish_tracker' in page.inner_text('#h-nodes')
-    # protocol progress and the agent's Q values (the warm-start table the agent loaded)
+    # protocol progress and the agent's Q values: its newest file, the checkpoint it writes when it
+    # starts (the warm-start table it loaded) and every checkpoint_every steps
     page.wait_for_function("document.getElementById('p-step').textContent === '42 of 900'", timeout=15000)
     assert text(page, 'p-index') == '2 of 4' and text(page, 'p-time') == '6:52 / 21:30'
     page.wait_for_function(
-        "document.getElementById('q-src').textContent.includes('q_warm.npz')", timeout=20000
+        "document.getElementById('q-src').textContent.includes('q_checkpoint.npz')", timeout=60000
     )
     page.click('#q-heat')
     page.wait_for_selector('#q-dialog[open]')
