@@ -30,8 +30,10 @@ def test_no_orphan_noqa_pragmas():
 
 
 def test_mypy_on_the_core():
-    out = subprocess.run([_tool('mypy'), '--no-incremental'], cwd=ROOT, capture_output=True, text=True,
-                         timeout=600)
+    # incremental, its cache under runs/ (ignored by git): 12 s from nothing, about 2 s once cached, which
+    # keeps the quick loop (scripts/test -m "not graph") under a minute
+    out = subprocess.run([_tool('mypy'), '--cache-dir', str(ROOT / 'runs' / 'cache' / 'mypy')], cwd=ROOT,
+                         capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout + out.stderr
 
 
