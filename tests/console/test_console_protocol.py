@@ -55,7 +55,7 @@ def test_protocol_progress_on_the_console(rclpy_node, ros_domain_id, tmp_path):
     port = free_port()
     out = tmp_path / 'run'
     cmd = [str(ROOT / 'tools' / 'protocol'), '--config', 'sim', '--speedup', '6', '--no-warm-start',
-           '--train-steps', '30', '--eval-steps', '16', '--rest-steps', '4', '--switch-every', '8',
+           '--train-steps', '60', '--eval-steps', '16', '--rest-steps', '4', '--switch-every', '8',
            '--no-analysis', '--no-progress', '--console', '--set', f'fish_console.port={port}',
            '--domain-id', str(ros_domain_id), '--out', str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
@@ -74,14 +74,17 @@ def test_protocol_progress_on_the_console(rclpy_node, ros_domain_id, tmp_path):
         assert url and int(re.search(r':(\d+)/', url).group(1)) == port, ''.join(lines)
         reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
         reader.start()
-        assert spin_until(node, lambda: any(s.get('step', 0) > 0 for s in statuses), 90), statuses[-3:]
         seen = []
+        # the page opens as soon as the console answers, while the graph is still starting: on a loaded
+        # machine Chromium and the console (nice 10) took 23 s to be live, by then the short run was in
+        # its last phase
         with playwright() as pw, context(pw) as ctx:
             page = ctx.new_page()
             errors = []
             page.on('pageerror', lambda e: errors.append(str(e)))
             page.goto(url)
-            page.wait_for_function("document.getElementById('conn').textContent === 'live'", timeout=30000)
+            page.wait_for_function("document.getElementById('conn').textContent === 'live'", timeout=60000)
+            assert spin_until(node, lambda: any(s.get('step', 0) > 0 for s in statuses), 90), statuses[-3:]
             # look at the panel until it has shown two phases (or the run ends)
             deadline = time.monotonic() + 120
             while (len({s['p-phase'] for s in seen}) < 2 and proc.poll() is None
