@@ -14,7 +14,6 @@ condition's difference / Welch p / Bhattacharyya distance, and the comparison.
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -24,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tools'))
 from fishrig_tools import bagio
-from fishrig_tools.protocol import leftover_processes
+from fishrig_tools.protocol import kill_run_process
 
 PROTOCOL = str(ROOT / 'tools' / 'protocol')
 # each trigger is a line the protocol prints; the kill lands 3 s later, inside the next phase
@@ -36,20 +35,6 @@ PHASES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
 STEP_FIELDS = ('step', 'episode_step', 'mode', 'direction', 'num_cells', 'w_real', 'w_virtual', 'action',
                'action_absolute', 'w_target', 'x_target', 'y_target', 'reward', 'epsilon', 'learned',
                'x_real', 'y_real', 'x_virtual', 'y_virtual', 'q_max')
-
-
-def kill(run_dir, executable):
-    """SIGKILL the run's process(es) whose command line names ``executable``; how many."""
-    n = 0
-    for pid in leftover_processes(run_dir):
-        try:
-            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
-            if executable in cmd and 'ros2' not in cmd.split('\0')[0]:
-                os.kill(pid, signal.SIGKILL)
-                n += 1
-        except OSError:
-            pass
-    return n
 
 
 def steps(run):
@@ -82,7 +67,7 @@ def main():
             sys.stdout.write(line)
             if plan and plan[0][0] in line:
                 time.sleep(3.0)
-                print(f'faults: killed {plan[0][1]} ({kill(args.out, plan[0][1])}) at '
+                print(f'faults: killed {plan[0][1]} ({kill_run_process(args.out, plan[0][1])}) at '
                       f'{time.monotonic() - t0:.1f} s', flush=True)
                 plan.pop(0)
         rc = proc.wait(600)

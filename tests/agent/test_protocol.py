@@ -2,7 +2,6 @@
 phase-exact bags and the analysis report."""
 
 import json
-import os
 import subprocess
 import time
 from pathlib import Path
@@ -109,24 +108,8 @@ def test_a_user_written_protocol_file_under_a_namespace(tmp_path):
     assert set(res['conditions']) == {'edge_left_first', 'heuristic_k6'}
 
 
-def _kill(run_dir, executable):
-    """SIGKILL to the node process(es) of this run (found by the run folder in their environment)."""
-    import signal
-
-    from fishrig_tools.protocol import leftover_processes
-    killed = 0
-    for pid in leftover_processes(run_dir):
-        try:
-            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
-            if executable in cmd and 'ros2' not in cmd.split('\0')[0]:
-                os.kill(pid, signal.SIGKILL)
-                killed += 1
-        except (OSError, ProcessLookupError):
-            pass
-    return killed
-
-
 def test_protocol_survives_a_kill_9_of_each_node_and_lists_the_gaps(tmp_path):
+    from fishrig_tools.protocol import kill_run_process
     # strict lockstep: the clock waits while a node is down, so its restart loses no step
     out = tmp_path / 'run'
     cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max', '--steps-scale', '0.15',
@@ -140,7 +123,7 @@ def test_protocol_survives_a_kill_9_of_each_node_and_lists_the_gaps(tmp_path):
         if victims and ('phase train' in line or 'phase learned' in line or 'phase rest' in line
                         or 'graph running' in line):
             time.sleep(0.5)
-            assert _kill(out, victims.pop(0)) >= 1, ''.join(lines)
+            assert kill_run_process(out, victims.pop(0)) >= 1, ''.join(lines)
     assert proc.wait(60) == 0, ''.join(lines)
     meta = json.loads((out / 'protocol.json').read_text())
     gaps = meta['gaps']

@@ -76,6 +76,22 @@ def leftover_processes(run_dir):
     return pids
 
 
+def kill_run_process(run_dir, executable):
+    """SIGKILL to the run's process(es) whose command line names ``executable`` (not the ``ros2 run``
+    wrapper), for fault injection (tests, bench/faults_protocol.py); returns how many."""
+    import signal
+    killed = 0
+    for pid in leftover_processes(run_dir):
+        try:
+            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
+            if executable in cmd and 'ros2' not in cmd.split('\0')[0]:
+                os.kill(pid, signal.SIGKILL)
+                killed += 1
+        except OSError:               # gone meanwhile
+            pass
+    return killed
+
+
 def stop_leftovers(run_dir, log=print, timeout=10.0):
     """SIGINT, then SIGKILL, to the leftover graph of a run (nothing else is touched)."""
     import signal
