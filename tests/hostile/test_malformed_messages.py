@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped
-from graph_helpers import spin_until
+from graph_helpers import LARGE_IMAGES_ENV, spin_until
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
@@ -224,6 +224,9 @@ def test_display_ignores_malformed_actions_steps_and_centroids(processes, rclpy_
         params=dict(
             output='headless', frame_rate=10.0, use_sim_time='true', inv_tau_virtual=2.0, num_cells=10
         ),
+        # its 3 MB frames on the large shared-memory segment, as the image configurations: on the
+        # default one they go out as UDP fragments and, beside two busy loops, none arrived in 10 s
+        env=LARGE_IMAGES_ENV,
     )
     proc.wait_for_output('virtual_fish_display ready', timeout=30)
     node = rclpy_node
