@@ -1,12 +1,12 @@
 """The agent's Q table for the page (no rclpy): its values for the current state, and the whole table
 as a heat map.
 
-The agent keeps its table in memory and writes it atomically to its ``checkpoint`` file (when it
-starts and every ``checkpoint_every`` steps; tools/graph and the protocol set one) and starts from its
-``q_table`` file. The console
-reads the newer of the two that exists, with the core's loader ``fish_core.learner.load_q`` (.npz
-read with allow_pickle=False, headers checked before anything is allocated: no pickles), and says
-which file and how old it is. File names come from the agent's parameters, never from a request.
+The agent keeps its table in memory and writes it atomically to its ``checkpoint`` file (when it starts
+and every ``checkpoint_every`` steps; tools/graph and the protocol set one) and starts from its
+``q_table`` file. The console reads the newer of the two that exists, with the core's loader
+``fish_core.learner.load_q`` (.npz read with allow_pickle=False, headers checked before anything is
+allocated: no pickles), and says which file and how old it is. File names come from the agent's
+parameters, never from a request.
 """
 
 from __future__ import annotations
