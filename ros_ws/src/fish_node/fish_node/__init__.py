@@ -7,6 +7,8 @@
 - :mod:`fish_node.main`: one ``main()`` body for every node (init, spin, Ctrl-C as a normal stop).
 - :mod:`fish_node.guard`: :class:`InputGuard`, the throttled warning about malformed input (one per
   topic and kind of problem, with counts).
+- :mod:`fish_node.drain`: :func:`create_draining_subscription`, for topics that come in bursts (one
+  executor cycle per burst instead of one per message).
 
 Dependencies point one way: node packages -> fish_node -> fish_core (which never imports rclpy).
 """
@@ -16,7 +18,8 @@ import importlib
 # Lazy (PEP 562): ``import fish_node.early``, the first line of every node module and tool, must not
 # pull in rclpy through .main before its signal handler is in place (a Ctrl-C landing in those
 # imports raised KeyboardInterrupt from fish_node/__init__).
-_EXPORTS = {'InputGuard': '.guard', 'run': '.main', 'Param': '.parameters',
+_EXPORTS = {'InputGuard': '.guard', 'create_draining_subscription': '.drain', 'run': '.main',
+            'Param': '.parameters',
             'StartupError': '.parameters', 'declare_table': '.parameters'}
 
 __all__ = sorted(_EXPORTS)

@@ -17,6 +17,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fish_core import topics, validate
@@ -70,6 +71,10 @@ class SimNode(Node):
         super().__init__('fish_sim')
         d = declare_table(self, PARAMETERS)
         self.cfg = d
+        if d['publish_clock'] and self.get_parameter('use_sim_time').value:
+            # the clock's owner never listens to the /clock it makes (its timers run on steady time,
+            # its stamps on the model's time): one subscriber less for every tick it publishes
+            self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
         seed = d['seed']
         if seed < 0:
             import secrets

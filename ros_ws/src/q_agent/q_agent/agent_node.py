@@ -35,7 +35,7 @@ from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import stamp_to_seconds
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
-from fish_node import InputGuard, Param, StartupError, declare_table, run
+from fish_node import InputGuard, Param, StartupError, create_draining_subscription, declare_table, run
 from q_agent.agent_core import (
     STATE_SOURCES,
     AgentConfig,
@@ -153,7 +153,7 @@ class AgentNode(Node):
             depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, step_qos)
-        self.create_subscription(PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)
+        create_draining_subscription(self, PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)
         self._deferred = []         # strict lockstep: centroids waiting for the display's law, in order
         if self.config.strict_lockstep:
             self._setup_strict()

@@ -15,6 +15,7 @@ import sys
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import Int8, String
@@ -27,7 +28,7 @@ from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_core.virtual import LagMotion
 from fish_msgs.msg import AgentStep
-from fish_node import InputGuard, Param, StartupError, declare_table, run
+from fish_node import InputGuard, Param, StartupError, create_draining_subscription, declare_table, run
 
 from .group import DEFAULT_OFFSETS, LockstepMotion, VirtualGroup
 from .markers import DICTIONARY, PATTERNS, marker_layout, render_pattern
@@ -107,6 +108,7 @@ class DisplayNode(Node):
         except ValueError as err:
             raise StartupError(f'bad parameter: {err}') from None
         self._fish_xy = None
+        self.lockstep = None         # strict lockstep: the motion law of the last step (LockstepMotion)
         self.visible = True
         self._step_stamp = None      # sim/ROS time of the newest /agent/step: it decides visibility
         self.school_y = None
@@ -133,7 +135,6 @@ class DisplayNode(Node):
         self._msg.header.frame_id = 'viewport'
         self.pub = self.create_publisher(PointStamped, topics.VIRTUAL_CENTROID, OUTPUT_DEPTH)
         self.frames = 0
-        self.lockstep = None
         if p['strict_lockstep']:
             self._setup_strict()
         else:
@@ -229,6 +230,8 @@ class DisplayNode(Node):
 
     # --- callbacks (lean: they run hundreds of times per wall second in the fast sim) -----------
     def _now(self):
+        if self.lockstep is not None:
+            return self._clock_t or 0.0      # strict lockstep: the newest /clock (see _setup_strict)
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_action(self, msg):
@@ -298,6 +301,10 @@ class DisplayNode(Node):
         from fish_msgs.msg import LockstepDone, VirtualMotion
 
         self.lockstep = LockstepMotion(self.group)
+        if self.get_parameter('use_sim_time').value:
+            # every frame is drawn on its own /clock message (the subscription below, reliable, every
+            # tick); rclpy's time source would be a second subscriber to each tick, for nothing
+            self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
         saved = self._load_state()
         if saved is not None:
             self.lockstep.law = saved
@@ -309,7 +316,7 @@ class DisplayNode(Node):
         self.motion_pub = self.create_publisher(VirtualMotion, topics.VIRTUAL_MOTION, handshake)
         self.create_subscription(AgentStep, topics.AGENT_STEP, self._on_strict_step, handshake)
         self.create_subscription(LockstepDone, topics.LOCKSTEP_DONE, self._on_strict_done, handshake)
-        self.create_subscription(Clock, topics.CLOCK, self._on_clock, 100)
+        create_draining_subscription(self, Clock, topics.CLOCK, self._on_clock, 100)
         self._publish_motion(self.lockstep.law)          # the start: where the group is, shown
 
     def _publish_motion(self, law):
