@@ -63,6 +63,10 @@ def test_protocol_quick_run_leaves_bags_and_analysis(tmp_path):
     # missed step boundaries are counted per phase (0 on a quiet machine; a loaded one may miss a few)
     assert all(isinstance(p['missed_boundaries'], int) and 0 <= p['missed_boundaries'] < p['steps']
                for p in meta['phases'])
+    # the graph's throughput over all phases, as printed on the "done" line
+    rate = sum(p['steps'] for p in meta['phases']) / sum(p['wall_s'] for p in meta['phases'])
+    assert meta['steps_per_wall_s'] == pytest.approx(rate, abs=0.06)
+    assert f"{meta['steps_per_wall_s']} steps per wall second" in proc.stdout
 
 
 def test_protocol_refuses_bad_arguments(tmp_path):

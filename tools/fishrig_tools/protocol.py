@@ -481,6 +481,11 @@ def run(args, log=print):
             codes = graph.stop()
             meta['exit_codes'] = codes if isinstance(codes, dict) else None
         meta['wall_s'] = round(time.monotonic() - t_run, 1) + (resume.get('wall_s', 0) if resume else 0)
+        phase_wall = sum(ph.get('wall_s') or 0.0 for ph in meta.get('phases', []))
+        # the graph's throughput: every phase's steps over the phases' wall time (start-up, the
+        # warm start and shut-down excluded)
+        meta['steps_per_wall_s'] = (round(sum(ph['steps'] for ph in meta['phases']) / phase_wall, 1)
+                                    if phase_wall else None)
         if runner is not None:
             meta['events'] = prior_events + runner.events
             meta['gaps'] = prior_gaps + runner.gaps
@@ -562,7 +567,8 @@ def main(argv=None) -> int:
     except (KeyboardInterrupt, _external_shutdown()):
         print('protocol: interrupted (Ctrl-C); graph stopped, partial bags closed', file=sys.stderr)
         return 130
-    print(f'protocol: done in {meta["wall_s"]:.0f} s wall -> {args.out}')
+    rate = f', {meta["steps_per_wall_s"]} steps per wall second in the phases' if meta.get('steps_per_wall_s') else ''
+    print(f'protocol: done in {meta["wall_s"]:.0f} s wall{rate} -> {args.out}')
     for ph in meta['phases']:
         print(f'  {ph["phase"]:<26} {ph["steps"]:>5} steps  {ph["wall_s"]:>7.1f} s wall  '
               f'({ph["steps_per_wall_s"]} steps/s, {ph["missed_boundaries"]} missed)'
