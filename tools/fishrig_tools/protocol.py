@@ -567,7 +567,8 @@ def main(argv=None) -> int:
     except (KeyboardInterrupt, _external_shutdown()):
         print('protocol: interrupted (Ctrl-C); graph stopped, partial bags closed', file=sys.stderr)
         return 130
-    rate = f', {meta["steps_per_wall_s"]} steps per wall second in the phases' if meta.get('steps_per_wall_s') else ''
+    rate = meta.get('steps_per_wall_s')
+    rate = f', {rate} steps per wall second in the phases' if rate else ''
     print(f'protocol: done in {meta["wall_s"]:.0f} s wall{rate} -> {args.out}')
     for ph in meta['phases']:
         print(f'  {ph["phase"]:<26} {ph["steps"]:>5} steps  {ph["wall_s"]:>7.1f} s wall  '
