@@ -13,10 +13,9 @@ A camera that cannot be found raises SourceError naming the cameras that are the
 from __future__ import annotations
 
 import re
-import threading
 import time
 
-from .genicam import NO_FRAME, Grab, TriggerPacer, close_enough, raw_array, to_bgr
+from .genicam import NO_FRAME, GenICamSource, Grab, TriggerPacer, close_enough, raw_array, to_bgr
 from .sources import SourceError
 
 _ARV = None
@@ -77,22 +76,12 @@ def missing_message(ident, why):
     return f'parameter source: cannot open Aravis camera {ident or "(first found)"} ({why}); {there}'
 
 
-class AravisSource:
-    live = True
-    streaming = True           # frames arrive at the camera's pace: the node runs a grab thread
+class AravisSource(GenICamSource):
     kind = 'aravis'
-    rate = None
 
     def __init__(self, ident, settings, clock_ns=time.time_ns):
-        arv = load_aravis()
-        self.arv, self.ident, self.settings, self.clock_ns = arv, ident, settings, clock_ns
-        self.notes, self.refused, self.values = [], {}, {}
-        # a free-running / software-triggered camera that sends nothing for this long has failed
-        self.timeout = max(1.0, 3.0 / settings.fps) if settings.fps else 2.0
-        self.lost = False
-        self.incomplete = self.timeouts = self.missing = self.received = self.skipped = 0
-        self._last_id = None
-        self._lock = threading.Lock()
+        self.arv = arv = load_aravis()
+        self._init_source(ident, settings, clock_ns)
         GLibError = _glib_error()
         try:
             self.cam = arv.Camera.new(resolve(ident))
@@ -110,9 +99,6 @@ class AravisSource:
             raise SourceError(f'parameter source: Aravis camera {self.name}: {err.message}') from None
 
     # --- settings --------------------------------------------------------------------------------
-    def _note(self, text):
-        self.notes.append(text)
-
     def _try(self, what, fn, *args):
         try:
             fn(*args)
@@ -292,21 +278,12 @@ class AravisSource:
         finally:
             self.stream.push_buffer(buf)
         image = to_bgr(raw_array(data, w, h, self.pixel_format), self.pixel_format)
-        self.received += 1
-        if self._last_id is not None and frame_id > self._last_id + 1:
-            self.missing += frame_id - self._last_id - 1
-        self._last_id = frame_id
+        self._count_frame(frame_id)
         return Grab(image, int(camera_ns), host, int(frame_id))
-
-    def readback(self):
-        """What the camera read back at open and after each change: exposure (us), gain (dB), fps.
-        Cached: never a register read from the executor (an unresponsive camera would block it)."""
-        return dict(self.values)
 
     def counters(self):
         """This source's and the stream's own counters (Aravis stream infos, e.g. n_missing_packets)."""
-        out = {'received': self.received, 'incomplete': self.incomplete, 'missing': self.missing,
-               'skipped': self.skipped, 'timeouts': self.timeouts}
+        out = self._source_counters()
         stream = getattr(self, 'stream', None)
         if stream is not None:
             from gi.repository import GObject

@@ -7,6 +7,7 @@ library. Tested without hardware.
   BGRa8) -> HxWx3 uint8 BGR.
 - ``ClockMapper``: camera timestamps -> the host (ROS) clock, with offset and drift estimated from
   (camera timestamp, host receive time) pairs by a running lower-envelope fit.
+- ``GenICamSource``: what the two vendor sources share (counters, notes, read-back values).
 - ``Grab``: one frame as a source hands it out; ``NO_FRAME``: "nothing yet, nothing wrong" (a
   hardware-triggered camera waiting for its trigger), which a ``Reopener`` does not count as a failure.
 """
@@ -313,6 +314,44 @@ class TriggerPacer:
         if now < self.next:
             time.sleep(self.next - now)
         self.next = max(self.next + 1.0 / self.fps, time.monotonic())
+
+
+class GenICamSource:
+    """What the Aravis and the pylon sources share: a streaming live source (the node runs a grab
+    thread), its notes and read-back values, the frame counters and how a frame id gap counts."""
+    live = True
+    streaming = True           # frames arrive at the camera's pace: the node runs a grab thread
+    rate = None
+
+    def _init_source(self, ident, settings, clock_ns):
+        self.ident, self.settings, self.clock_ns = ident, settings, clock_ns
+        self.notes, self.refused, self.values = [], {}, {}
+        # a free-running / software-triggered camera that sends nothing for this long has failed
+        self.timeout = max(1.0, 3.0 / settings.fps) if settings.fps else 2.0
+        self.lost = False
+        self.incomplete = self.timeouts = self.missing = self.received = self.skipped = 0
+        self._last_id = None
+        self._lock = threading.Lock()    # the software trigger against a change of settings
+
+    def _note(self, text):
+        self.notes.append(text)
+
+    def _count_frame(self, frame_id, skipped=0):
+        """A frame handed out: frames between it and the last one, beyond the ``skipped`` ones this
+        source dropped itself, were lost on the way."""
+        self.received += 1
+        if self._last_id is not None and frame_id > self._last_id + 1 + skipped:
+            self.missing += frame_id - self._last_id - 1 - skipped
+        self._last_id = frame_id
+
+    def readback(self):
+        """What the camera read back at open and after each change: exposure (us), gain (dB), fps.
+        Cached: never a register read from the executor (an unresponsive camera would block it)."""
+        return dict(self.values)
+
+    def _source_counters(self):
+        return {'received': self.received, 'incomplete': self.incomplete, 'missing': self.missing,
+                'skipped': self.skipped, 'timeouts': self.timeouts}
 
 
 def open_camera(scheme, ident, settings, clock_ns):

@@ -12,10 +12,9 @@ aravis_source. Camera timestamps are the grab result's ``TimeStamp`` in ticks of
 
 from __future__ import annotations
 
-import threading
 import time
 
-from .genicam import NO_FRAME, Grab, TriggerPacer, close_enough, to_bgr
+from .genicam import NO_FRAME, GenICamSource, Grab, TriggerPacer, close_enough, to_bgr
 from .sources import SourceError
 
 
@@ -54,23 +53,13 @@ def _matches(d, ident):
     return ident in [n for n in names if n]
 
 
-class PylonSource:
-    live = True
-    streaming = True
+class PylonSource(GenICamSource):
     kind = 'pylon'
-    rate = None
 
     def __init__(self, ident, settings, clock_ns=time.time_ns):
         pylon, genicam = load_pylon()
         self.pylon, self.genicam = pylon, genicam
-        self.ident, self.settings, self.clock_ns = ident, settings, clock_ns
-        self.notes, self.refused, self.values = [], {}, {}
-        # a free-running / software-triggered camera that sends nothing for this long has failed
-        self.timeout = max(1.0, 3.0 / settings.fps) if settings.fps else 2.0
-        self.lost = False
-        self.incomplete = self.timeouts = self.missing = self.received = self.skipped = 0
-        self._last_id = None
-        self._lock = threading.Lock()
+        self._init_source(ident, settings, clock_ns)
         self.cam = None
         tlf = pylon.TlFactory.GetInstance()
         devices = list(tlf.EnumerateDevices())
@@ -126,9 +115,6 @@ class PylonSource:
         except self.genicam.GenericException as err:
             self._note(f'camera refused {what}: {str(err).splitlines()[0]}')
             return False
-
-    def _note(self, text):
-        self.notes.append(text)
 
     def _entries(self, name):
         node = self._node(name)
@@ -297,19 +283,12 @@ class PylonSource:
         finally:
             result.Release()
         image = to_bgr(raw, self.pixel_format)
-        self.received += 1
-        if self._last_id is not None and frame_id > self._last_id + 1 + skipped:
-            self.missing += frame_id - self._last_id - 1 - skipped      # skipped ones are not lost
-        self._last_id = frame_id
+        self._count_frame(frame_id, skipped)         # skipped ones are not lost
         return Grab(image, camera_ns, host, frame_id)
 
-    def readback(self):
-        """What the camera read back at open and after each change (cached, as in aravis_source)."""
-        return dict(self.values)
-
     def counters(self):
-        out = {'received': self.received, 'incomplete': self.incomplete, 'missing': self.missing,
-               'skipped': self.skipped, 'timeouts': self.timeouts}
+        """This source's and the stream grabber's own counters (pylon's Statistic_* nodes)."""
+        out = self._source_counters()
         if self.cam is not None:
             nodes = self.cam.GetStreamGrabberNodeMap()
             for name in ('Statistic_Total_Buffer_Count', 'Statistic_Failed_Buffer_Count',
