@@ -481,7 +481,7 @@ def run(args, log=print):
             codes = graph.stop()
             meta['exit_codes'] = codes if isinstance(codes, dict) else None
         meta['wall_s'] = round(time.monotonic() - t_run, 1) + (resume.get('wall_s', 0) if resume else 0)
-        phase_wall = sum(ph.get('wall_s') or 0.0 for ph in meta.get('phases', []))
+        phase_wall = sum(ph['wall_s'] for ph in meta['phases'])
         # the graph's throughput: every phase's steps over the phases' wall time (start-up, the
         # warm start and shut-down excluded)
         meta['steps_per_wall_s'] = (round(sum(ph['steps'] for ph in meta['phases']) / phase_wall, 1)
@@ -567,9 +567,9 @@ def main(argv=None) -> int:
     except (KeyboardInterrupt, _external_shutdown()):
         print('protocol: interrupted (Ctrl-C); graph stopped, partial bags closed', file=sys.stderr)
         return 130
-    rate = meta.get('steps_per_wall_s')
-    rate = f', {rate} steps per wall second in the phases' if rate else ''
-    print(f'protocol: done in {meta["wall_s"]:.0f} s wall{rate} -> {args.out}')
+    rate = meta['steps_per_wall_s']
+    in_phases = f', {rate} steps per wall second in the phases' if rate else ''
+    print(f'protocol: done in {meta["wall_s"]:.0f} s wall{in_phases} -> {args.out}')
     for ph in meta['phases']:
         print(f'  {ph["phase"]:<26} {ph["steps"]:>5} steps  {ph["wall_s"]:>7.1f} s wall  '
               f'({ph["steps_per_wall_s"]} steps/s, {ph["missed_boundaries"]} missed)'

@@ -25,6 +25,7 @@ from fish_core import topics
 from fish_core.timing import stamp_to_ns
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
+from fish_node.drain import take_waiting
 from fish_node.stop import take_stop
 
 from . import record as record_mod
@@ -147,9 +148,8 @@ class RosDriver(Node):
         likely cause of 40 virtual centroids in a no_stimulus bag on a loaded CI machine)."""
         batch = [(info['source_timestamp'], topic, data)]
         for name, sub in self._loop_subs:
-            with sub.handle:
-                while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
-                    batch.append((got[1]['source_timestamp'], name, got[0]))
+            while (got := take_waiting(sub)) is not None:
+                batch.append((got[1]['source_timestamp'], name, got[0]))
         batch.sort(key=lambda item: item[0])        # stable: each topic keeps its own order
         for _, name, raw in batch:
             if name == self._step_topic:

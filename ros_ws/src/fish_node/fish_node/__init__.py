@@ -19,8 +19,7 @@ import importlib
 # pull in rclpy through .main before its signal handler is in place (a Ctrl-C landing in those
 # imports raised KeyboardInterrupt from fish_node/__init__).
 _EXPORTS = {'InputGuard': '.guard', 'create_draining_subscription': '.drain', 'run': '.main',
-            'Param': '.parameters',
-            'StartupError': '.parameters', 'declare_table': '.parameters'}
+            'Param': '.parameters', 'StartupError': '.parameters', 'declare_table': '.parameters'}
 
 __all__ = sorted(_EXPORTS)
 

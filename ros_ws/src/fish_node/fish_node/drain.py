@@ -10,11 +10,10 @@ from __future__ import annotations
 
 
 def take_waiting(subscription):
-    """The next message already waiting in ``subscription``'s reader (raw bytes for a raw
-    subscription), or None when there is none. Never blocks."""
+    """(message, message info) of the next message already waiting in ``subscription``'s reader (raw
+    bytes for a raw subscription), or None when there is none. Never blocks."""
     with subscription.handle:
-        got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
-    return None if got is None else got[0]
+        return subscription.handle.take_message(subscription.msg_type, subscription.raw)
 
 
 def create_draining_subscription(node, msg_type, topic, callback, qos, **kwargs):
@@ -23,9 +22,12 @@ def create_draining_subscription(node, msg_type, topic, callback, qos, **kwargs)
     created = []
 
     def on_message(msg):
-        while msg is not None:
+        while True:
             callback(msg)
-            msg = take_waiting(created[0])
+            got = take_waiting(created[0])
+            if got is None:
+                return
+            msg = got[0]
 
     created.append(node.create_subscription(msg_type, topic, on_message, qos, **kwargs))
     return created[0]
