@@ -110,6 +110,66 @@ def test_api_reports_a_node_that_dies_at_start(tmp_path):
     assert any(line.startswith('[sim]') and 'p_ignore' in line for line in lines)
 
 
+def _supervised(name, script, **sup):
+    """A real process of the shell under the graph's supervision (fast: no ROS to start)."""
+    settings = {**graph.SUPERVISION_DEFAULTS, 'respawn': True, 'respawn_delay': 0.1, **sup}
+    return graph.GraphProcess(name, ['sh', '-c', script], None, 10, sup=settings)
+
+
+def _supervise_until(handle, done, timeout=10.0):
+    end = time.monotonic() + timeout
+    while not done() and time.monotonic() < end:
+        handle.supervise()
+        time.sleep(0.05)
+    assert done(), handle.events
+
+
+def test_a_configuration_error_is_not_respawned_a_crash_is():
+    handle = graph.GraphHandle({'path': 'test'}, log=None)
+    sent = []
+    handle.on_event = sent.append                      # what tools/graph publishes on fishrig/events
+    line = 'echo starting; echo "[ERROR] [1797860930.962] [bad]: bad parameter x: must be > 0"; exit 2'
+    handle.processes = {'bad': _supervised('bad', line, required=False),
+                        'worse': _supervised('worse', line),
+                        'crash': _supervised('crash', 'exit 1', max_restarts=2)}
+    try:
+        _supervise_until(handle, lambda: all(p.given_up for p in handle.processes.values()))
+        time.sleep(0.3)
+        handle.supervise()
+        for name in ('bad', 'worse'):
+            p = handle.processes[name]
+            assert p.starts == 1                                   # never restarted
+            evs = [e for e in handle.events if e['process'] == name]
+            assert [e['kind'] for e in evs] == ['died', 'gave_up']
+            assert evs[0]['code'] == 2 and evs[0]['exit'] == 'exit code 2: a configuration error'
+            assert evs[1]['error'] == '[bad]: bad parameter x: must be > 0'
+            assert evs[1]['why'].startswith('configuration error (exit code 2): [bad]: bad parameter x')
+        assert 'not required: the graph runs on' in [e for e in handle.events
+                                                     if e['process'] == 'bad'][1]['why']
+        assert [p.name for p in handle.check()] == ['worse', 'crash']   # the required ones end the run
+        crash = [e['kind'] for e in handle.events if e['process'] == 'crash']
+        assert crash == ['died', 'respawning', 'restarted'] * 2 + ['died', 'gave_up']   # exit 1: respawned
+        assert handle.processes['crash'].starts == 3
+        assert sent == handle.events
+    finally:
+        handle.stop(timeout=2.0)
+
+
+@pytest.mark.graph
+def test_cli_ends_the_run_on_a_required_nodes_configuration_error_without_respawning_it(processes, tmp_path):
+    cfg = tmp_path / 'g.yaml'
+    cfg.write_text('use_sim_time: false\nnodes:\n'
+                   '  - {name: sim, package: fish_sim, executable: sim_node, parameters: {p_ignore: 2.0},'
+                   ' respawn: true, respawn_delay: 0.1}\n')
+    proc = processes.start([TOOL, str(cfg)], name='tools/graph')
+    assert proc.proc.wait(60) == 1, proc.output
+    out = proc.output
+    assert 'sim gave_up: configuration error (exit code 2): [fish_sim]: bad parameter p_ignore' in out, out
+    assert 'sim respawning' not in out and 'sim restarted' not in out
+    assert re.search(r'tools/graph: sim died \(exit code 2: a configuration error\): '
+                     r'\[fish_sim\]: bad parameter p_ignore', out), out
+
+
 def _pids(output):
     return {name: int(pid) for name, pid in re.findall(r'(\w+) \(pid (\d+)\)', output)}
 

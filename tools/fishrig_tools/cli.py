@@ -1,18 +1,81 @@
-"""What every fishrig command line shares: `--set NODE.PARAM=VALUE` overrides, the run's ROS domain and
-namespace, and the one-line-error convention (tools exit non-zero with a reason, no traceback)."""
+"""What every fishrig command line shares: the harness that runs a tool (its errors -> one line and an
+exit code), `--set NODE.PARAM=VALUE` overrides, the run's ROS domain and namespace.
+
+A tool is a parser and a body; the harness maps what the body raises to the exit code, in one place::
+
+    from .cli import RunFailure, UsageError, run_tool
+
+    def body(args) -> int | None:           # None = 0
+        if args.hours <= 0:
+            raise UsageError('--hours must be > 0')             # 'soak: --hours must be > 0', exit 2
+        if not campaign_ok(args):
+            raise RunFailure('3 steps unaccounted for')         # 'soak: 3 steps unaccounted for', exit 1
+        return 0
+
+    def main(argv=None) -> int:
+        return run_tool('soak', build_parser(), body, argv)     # Ctrl-C: 'soak: interrupted', exit 130
+"""
 
 from __future__ import annotations
 
 import os
 import random
+import sys
 
 import yaml
 
 from fish_core.topics import normalize_namespace
+from fish_node.dds import DdsConfigError
+
+USAGE = 2          # bad arguments or input (a parameter, a file): nothing was run
+FAILURE = 1        # the run failed (a process died, a write failed, a criterion did not hold)
+INTERRUPTED = 130  # Ctrl-C (SIGINT) escaped the body
 
 
 class UsageError(Exception):
-    """Bad arguments; one line for the user (exit code 2)."""
+    """Bad arguments or input; one line for the user naming the option or file (exit code 2)."""
+
+
+class RunFailure(Exception):
+    """The run failed; one line for the user saying what (exit code 1)."""
+
+
+def run_tool(name, parser, body, argv=None, *, interrupted='interrupted', dds_policy=False) -> int:
+    """Parse ``argv`` (default: sys.argv[1:]) with ``parser``, run ``body(args)`` and return the exit code: the body's (None = 0),
+    2 with ``NAME: message`` for a UsageError (or a bad Fast DDS configuration), 1 with ``NAME: message``
+    for a RunFailure, 130 with ``NAME: <interrupted>`` for a Ctrl-C the body did not handle itself.
+    ``dds_policy``: put the Fast DDS policy in force first (fish_node.dds: loopback unless opted in),
+    for tools that join the ROS graph themselves."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # argparse's own errors exit 2 with its usage line; ``parser`` may also be a function argv -> args
+    args = (parser.parse_args if hasattr(parser, 'parse_args') else parser)(argv)
+    args._argv = argv
+    try:
+        if dds_policy:
+            from fish_node.dds import apply_policy
+            apply_policy()
+        code = body(args)
+    except (UsageError, DdsConfigError) as err:
+        return _say(name, err, USAGE)
+    except RunFailure as err:
+        return _say(name, err, FAILURE)
+    except (KeyboardInterrupt, _external_shutdown()):
+        return _say(name, interrupted, INTERRUPTED)
+    return 0 if code is None else int(code)
+
+
+def _say(name, message, code):
+    print(f'{name}: {message}', file=sys.stderr, flush=True)
+    return code
+
+
+def _external_shutdown():
+    """rclpy's ExternalShutdownException (a spin ended by a signal), or KeyboardInterrupt without rclpy."""
+    try:
+        from rclpy.executors import ExternalShutdownException
+        return ExternalShutdownException
+    except ImportError:
+        return KeyboardInterrupt
 
 
 def parse_set(text: str) -> tuple[str, object]:
