@@ -22,6 +22,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tools'))
+from fish_core import agent_step
 from fishrig_tools import bagio
 from fishrig_tools.protocol import kill_run_process
 
@@ -32,9 +33,6 @@ KILLS = [('protocol: graph running', 'lib/q_agent/agent_node'),
          ('protocol: phase learned:', 'lib/fish_sim/sim_node'),
          ('protocol: phase stay_at_edge:', 'lib/q_agent/agent_node')]
 PHASES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
-STEP_FIELDS = ('step', 'episode_step', 'mode', 'direction', 'num_cells', 'w_real', 'w_virtual', 'action',
-               'action_absolute', 'w_target', 'x_target', 'y_target', 'reward', 'epsilon', 'learned',
-               'x_real', 'y_real', 'x_virtual', 'y_virtual', 'q_max')
 
 
 def steps(run):
@@ -42,7 +40,7 @@ def steps(run):
     for phase in PHASES:
         for _, m in bagio.read_bag(run / phase).deserialize('/agent/step'):
             rows.append((phase, m.header.stamp.sec, m.header.stamp.nanosec,
-                         *[repr(getattr(m, f)) for f in STEP_FIELDS]))
+                         *[repr(v) for v in agent_step.from_message(m).values()]))
     return rows
 
 

@@ -29,6 +29,48 @@ def test_agent_step_message_definition_covers_every_field():
     assert set(AgentStep.get_fields_and_field_types()) == set(random_step(0))
 
 
+def test_the_step_record_table_is_the_message_definition():
+    """fish_core.agent_step's table, the generated class, AgentStep.msg and the agent's StepRecord agree."""
+    from dataclasses import fields
+    from pathlib import Path
+
+    from ament_index_python.packages import get_package_share_directory
+
+    from fish_core import agent_step
+    from fish_msgs.msg import AgentStep
+    from q_agent.agent_core import StepRecord
+
+    generated = list(AgentStep.get_fields_and_field_types().items())
+    assert generated[0] == ('header', 'std_msgs/Header')
+    assert list(agent_step.FIELD_TYPES) == generated[1:]
+    msg_file = Path(get_package_share_directory('fish_msgs')) / 'msg' / 'AgentStep.msg'
+    declared = [line.split('#', 1)[0].split()[1] for line in msg_file.read_text().splitlines()
+                if line.split('#', 1)[0].strip()]
+    assert declared == ['header', *agent_step.FIELDS]
+    assert set(agent_step.FIELDS) <= {f.name for f in fields(StepRecord)}
+
+
+def test_a_step_record_round_trips_through_the_message():
+    from types import SimpleNamespace
+
+    from fish_core import agent_step
+    from fish_msgs.msg import AgentStep
+
+    values = random_step(2)
+    del values['header']
+    record = SimpleNamespace(stamp=12.5, **values)
+    msg = agent_step.to_message(record, AgentStep())
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (12, 500_000_000, 'viewport')
+    got = agent_step.from_message(msg)
+    assert list(got) == list(agent_step.FIELDS)
+    for key, value in values.items():    # float32 fields carry float32 precision
+        assert got[key] == (pytest.approx(value, rel=1e-6) if isinstance(value, float) else value), key
+    centroid_stamp = AgentStep().header.stamp
+    centroid_stamp.sec, centroid_stamp.nanosec = 3, 7
+    msg = agent_step.to_message(record, AgentStep(), centroid_stamp)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (3, 7)
+
+
 def test_message_arrives_intact_between_two_ros2_run_processes(processes):
     sent = random_step(1)
     echo = processes.ros2_run('fish_msgs', 'msg_tool', 'echo', '/fishrig_test/step', STEP_TYPE,

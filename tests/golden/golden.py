@@ -18,15 +18,15 @@ import sys
 import tempfile
 from pathlib import Path
 
+from fish_core import agent_step
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 PROTOCOL = HERE / 'golden_protocol.yaml'
 EXPECTED = HERE / 'golden_steps.csv'
 SEED = 7
 PHASES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
-FIELDS = ('phase', 'stamp', 'step', 'episode_step', 'mode', 'direction', 'num_cells', 'w_real', 'w_virtual',
-          'action', 'action_absolute', 'w_target', 'x_target', 'y_target', 'reward', 'epsilon', 'learned',
-          'x_real', 'y_real', 'x_virtual', 'y_virtual', 'q_max')
+FIELDS = ('phase', 'stamp', *agent_step.FIELDS)   # the csv's columns
 
 
 def run_protocol(out: Path, cache: Path, extra=(), env=None) -> subprocess.CompletedProcess:
@@ -51,7 +51,7 @@ def step_rows(run_dir: Path) -> list[dict]:
         bag = bagio.read_bag(Path(run_dir) / phase)
         for _, m in bag.deserialize('/agent/step'):
             row = {'phase': phase, 'stamp': f'{m.header.stamp.sec}.{m.header.stamp.nanosec:09d}'}
-            row.update({f: _text(getattr(m, f)) for f in FIELDS[2:]})
+            row.update({f: _text(v) for f, v in agent_step.from_message(m).items()})
             rows.append(row)
     return rows
 

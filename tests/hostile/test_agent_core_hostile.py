@@ -12,6 +12,7 @@ import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
+from fish_core import agent_step
 from fish_core.params import ParameterError
 from fish_core.policies import POLICIES
 from q_agent.agent_core import AgentConfig, AgentCore, StepRecord
@@ -38,34 +39,7 @@ def to_message(rec: StepRecord):
     """The record as the node publishes it: every AgentStep field set from the record."""
     from fish_msgs.msg import AgentStep
 
-    m = AgentStep()
-    for name in (
-        'step',
-        'episode_step',
-        'mode',
-        'direction',
-        'num_cells',
-        'w_real',
-        'w_virtual',
-        'action',
-        'action_absolute',
-        'w_target',
-    ):
-        setattr(m, name, getattr(rec, name))
-    for name in (
-        'x_target',
-        'y_target',
-        'reward',
-        'epsilon',
-        'x_real',
-        'y_real',
-        'x_virtual',
-        'y_virtual',
-        'q_max',
-    ):
-        setattr(m, name, float(getattr(rec, name)))
-    m.learned = bool(rec.learned)
-    return m
+    return agent_step.to_message(rec, AgentStep())
 
 
 @given(

@@ -13,7 +13,7 @@ from collections import deque
 
 import numpy as np
 
-from fish_core import topics
+from fish_core import agent_step, topics
 from fish_core.policies import POLICIES
 from fish_core.timing import stamp_to_seconds
 from fish_core.validate import NO_STIMULUS
@@ -31,28 +31,6 @@ TOPICS = (
     topics.AGENT_REWARD,
     topics.DISPLAY_IMAGE,
     topics.PROTOCOL_STATUS,
-)
-STEP_FIELDS = (
-    'step',
-    'episode_step',
-    'mode',
-    'direction',
-    'num_cells',
-    'w_real',
-    'w_virtual',
-    'action',
-    'action_absolute',
-    'w_target',
-    'x_target',
-    'y_target',
-    'reward',
-    'epsilon',
-    'learned',
-    'x_real',
-    'y_real',
-    'x_virtual',
-    'y_virtual',
-    'q_max',
 )
 STIMULUS_MODES = tuple(m for m in POLICIES if m != NO_STIMULUS)
 # nodes a tank's graph is made of (one of the camera sources is enough)
@@ -72,7 +50,7 @@ def clean(v):
 
 def step_to_dict(msg) -> dict:
     """fish_msgs/AgentStep (any object with its fields) -> dict with 'stamp' in seconds."""
-    d = {k: clean(getattr(msg, k)) for k in STEP_FIELDS}
+    d = {k: clean(v) for k, v in agent_step.from_message(msg).items()}
     d['learned'] = bool(d['learned'])
     d['stamp'] = stamp_to_seconds(msg.header.stamp)
     return d

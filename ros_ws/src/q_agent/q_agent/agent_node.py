@@ -23,10 +23,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 from std_msgs.msg import Float32, Int8
 
-from fish_core import topics
+from fish_core import agent_step, topics
 from fish_core.atomic import rewrite_small
 from fish_core.learner import QTableError
 from fish_core.params import ParameterError
@@ -239,41 +238,13 @@ class AgentNode(Node):
         if rec.publish_action:
             self.pub_action.publish(Int8(data=int(rec.action_absolute)))
         self.pub_reward.publish(Float32(data=float(rec.reward)))
-        self.pub_step.publish(self._step_msg(rec, msg.header.stamp))
+        self.pub_step.publish(agent_step.to_message(rec, AgentStep(), msg.header.stamp))
         if self._paused:
             self._paused = False
             self.get_logger().info(f'/school/centroid fresh again: resuming at step {rec.step} '
                                    f'(t={rec.stamp:.2f} s) after {self._missed_run} missed step(s)')
             self._missed_run = 0
         self._after_step(rec)
-
-    def _step_msg(self, rec, stamp):
-        m = AgentStep()
-        if stamp.sec == 0 and stamp.nanosec == 0:
-            stamp = Time(nanoseconds=int(rec.stamp * 1e9)).to_msg()
-        m.header.stamp = stamp
-        m.header.frame_id = 'viewport'
-        m.step = rec.step
-        m.episode_step = rec.episode_step
-        m.mode = rec.mode
-        m.direction = rec.direction
-        m.num_cells = rec.num_cells
-        m.w_real = rec.w_real
-        m.w_virtual = rec.w_virtual
-        m.action = rec.action
-        m.action_absolute = rec.action_absolute
-        m.w_target = rec.w_target
-        m.x_target = float(rec.x_target)
-        m.y_target = float(rec.y_target)
-        m.reward = float(rec.reward)
-        m.epsilon = float(rec.epsilon)
-        m.learned = bool(rec.learned)
-        m.x_real = float(rec.x_real)
-        m.y_real = float(rec.y_real)
-        m.x_virtual = float(rec.x_virtual)
-        m.y_virtual = float(rec.y_virtual)
-        m.q_max = float(rec.q_max)
-        return m
 
     def _load_resume(self, train_steps):
         """(Q, run state) of the checkpoint if it is one of this schedule, else (None, None). A corrupt
