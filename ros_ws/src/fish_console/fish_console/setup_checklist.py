@@ -1,0 +1,65 @@
+"""The rig's set-up checklist on the Run tab (no rclpy): camera frames arriving, the tracker's
+background, classifier and calibration files, the display drawing, the agent stepping. Each item says
+what is missing and which Set-up panel (or tool) makes it; ``blocked`` is the reason the Run controls
+that need a set-up rig are disabled (None once everything is there)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+
+from fish_core import topics
+from fish_core.paths import resolve_path
+from fish_core.setup_files import SETUP_FILES, missing_message
+
+FRESH = 5.0     # s: a topic whose newest message is older is "not arriving"
+
+
+def _arriving(ages: dict, topic: str) -> float | None:
+    age = ages.get(topic)
+    return age if age is not None and age <= FRESH else None
+
+
+def _live_item(key: str, label: str, ages: dict, topic: str, missing: str) -> dict:
+    age = _arriving(ages, topic)
+    if age is not None:
+        return {'key': key, 'label': label, 'ok': True, 'detail': f'{topic}: newest {age:.1f} s ago'}
+    seen = ages.get(topic)
+    detail = f'{topic}: nothing for {seen:.0f} s; {missing}' if seen is not None else f'no {topic} yet; {missing}'
+    return {'key': key, 'label': label, 'ok': False, 'detail': detail}
+
+
+def _file_item(spec, path: str, exists: Callable[[str], bool]) -> dict:
+    item = {'key': spec.what, 'label': spec.what, 'panel': spec.panel}
+    if not path:
+        if spec.param == 'background_file':
+            return {**item, 'ok': False, 'detail': 'the tracker names no background_file'}
+        used = 'every foreground pixel is a real fish' if spec.param == 'lut_file' else \
+            'the camera frame is taken as the viewport'
+        return {**item, 'ok': True, 'detail': f'none configured: {used}'}
+    if exists(resolve_path(path)):
+        return {**item, 'ok': True, 'detail': path}
+    return {**item, 'ok': False, 'detail': missing_message(spec.param, path)}
+
+
+def checklist(ages: dict, files: dict, tracker_known: bool = True,
+              exists: Callable[[str], bool] = os.path.exists) -> dict:
+    """``ages``: topic -> seconds since its newest message (None = never); ``files``: the tracker's
+    file parameters (background_file, lut_file, calibration_file) as it reports them;
+    ``tracker_known`` False while the tracker has not answered (its files are then unknown)."""
+    items = [_live_item('camera', 'camera frames', ages, topics.CAMERA_IMAGE,
+                        'is the camera connected and fish_camera running?')]
+    for spec in SETUP_FILES:
+        if tracker_known:
+            items.append(_file_item(spec, files.get(spec.param) or '', exists))
+        else:
+            items.append({'key': spec.what, 'label': spec.what, 'panel': spec.panel, 'ok': False,
+                          'detail': 'fish_tracker has not answered yet (is it running?)'})
+    items.append(_live_item('tracking', 'tracker finding fish', ages, topics.SCHOOL_CENTROID,
+                            'the tracker publishes once its files are there and fish are in view'))
+    items.append(_live_item('display', 'display drawing', ages, topics.VIRTUAL_CENTROID,
+                            'is virtual_fish_display running?'))
+    items.append(_live_item('agent', 'agent stepping', ages, topics.AGENT_STEP, 'is q_agent running?'))
+    missing = [i['label'] for i in items if not i['ok'] and i['key'] != 'tracking']
+    blocked = ('set the rig up first: ' + ', '.join(missing)) if missing else None
+    return {'ready': not missing, 'items': items, 'blocked': blocked}

@@ -1,0 +1,49 @@
+"""The Run tab's set-up checklist (fish_console.setup_checklist, no ROS): what is missing, where it is
+made, and the reason the Run controls that need a set-up rig are disabled."""
+
+from fish_console.setup_checklist import checklist
+
+from fish_core import topics
+
+FILES = {'background_file': 'config/rig/background.png', 'lut_file': 'config/rig/classifier_lut.npz',
+         'calibration_file': 'config/rig/calibration.yaml'}
+LIVE = {topics.CAMERA_IMAGE: 0.1, topics.SCHOOL_CENTROID: 0.2, topics.VIRTUAL_CENTROID: 0.1,
+        topics.AGENT_STEP: 0.5}
+
+
+def by_key(result):
+    return {i['key']: i for i in result['items']}
+
+
+def test_a_rig_with_nothing_set_up_says_what_is_missing_and_where_it_is_made():
+    got = checklist({topics.CAMERA_IMAGE: 0.1}, FILES, exists=lambda p: False)
+    items = by_key(got)
+    assert list(items) == ['camera', 'background', 'classifier', 'calibration', 'tracking', 'display', 'agent']
+    assert items['camera']['ok'] and not got['ready']
+    bg = items['background']
+    assert not bg['ok'] and bg['panel'] == 'setup-bg'
+    assert 'config/rig/background.png' in bg['detail'] and 'tools/background' in bg['detail']
+    assert "console's Set-up tab" in bg['detail']
+    assert items['classifier']['panel'] == 'setup-cls' and 'tools/train_classifier' in items['classifier']['detail']
+    assert items['calibration']['panel'] == 'setup-cal' and 'tools/calibrate' in items['calibration']['detail']
+    assert 'no agent/step yet' in items['agent']['detail']
+    assert got['blocked'] == ('set the rig up first: background, classifier, calibration, display drawing, '
+                              'agent stepping')
+
+
+def test_a_set_up_rig_is_ready_even_before_fish_are_found():
+    got = checklist({**LIVE, topics.SCHOOL_CENTROID: None}, FILES, exists=lambda p: True)
+    assert got['ready'] and got['blocked'] is None
+    assert not by_key(got)['tracking']['ok']          # said, but no set-up problem: not blocking
+
+
+def test_stale_topics_unconfigured_files_and_a_silent_tracker():
+    got = checklist({**LIVE, topics.CAMERA_IMAGE: 42.0}, {'lut_file': '', 'calibration_file': ''},
+                    exists=lambda p: True)
+    items = by_key(got)
+    assert not items['camera']['ok'] and 'nothing for 42 s' in items['camera']['detail']
+    assert not items['background']['ok'] and 'names no background_file' in items['background']['detail']
+    assert items['classifier']['ok'] and 'every foreground pixel' in items['classifier']['detail']
+    assert items['calibration']['ok']
+    silent = by_key(checklist(LIVE, {}, tracker_known=False))
+    assert not silent['background']['ok'] and 'fish_tracker has not answered' in silent['background']['detail']
