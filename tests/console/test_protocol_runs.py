@@ -7,7 +7,7 @@ import sys
 import time
 
 import pytest
-from fish_console.protocol_runs import ProtocolRuns, RunError, check_request, command
+from fish_console.protocol_runs import ProtocolRuns, RunError, check_request, command, other_run
 
 # stands in for tools/protocol --attach: writes the analysis, then waits for SIGINT (exit 130)
 CHILD = r'''
@@ -86,3 +86,14 @@ def test_a_run_active_elsewhere_on_the_tank_refuses_a_start(dirs, tmp_path):
     with pytest.raises(RunError) as err:
         pr.start({'protocol': 'short.yaml', 'out': 'x'}, other_run='train (tools/protocol)')
     assert err.value.status == 409 and not (dirs[1] / 'x').exists()
+
+
+def test_a_rig_not_set_up_refuses_a_start_and_protocol_status_tells_of_other_runs(dirs, tmp_path):
+    pr = _runs(dirs, tmp_path)
+    with pytest.raises(RunError) as err:
+        pr.start({'protocol': 'short.yaml', 'out': 'x'}, blocked='set the rig up first: background')
+    assert err.value.status == 409 and 'background' in str(err.value) and not (dirs[1] / 'x').exists()
+    assert other_run({'phase': 'train', 'run_dir': 'runs/p1'}, 1.0) == 'runs/p1, phase train'
+    assert other_run({'phase': 'done'}, 1.0) is None
+    assert other_run({'phase': 'train'}, 60.0) is None          # stopped reporting long ago
+    assert other_run(None, None) is None

@@ -47,3 +47,11 @@ def test_stale_topics_unconfigured_files_and_a_silent_tracker():
     assert items['calibration']['ok']
     silent = by_key(checklist(LIVE, {}, tracker_known=False))
     assert not silent['background']['ok'] and 'fish_tracker has not answered' in silent['background']['detail']
+
+
+def test_a_calibration_of_another_frame_size_is_not_this_rigs():
+    got = by_key(checklist(LIVE, FILES, exists=lambda p: True, calibration_size=(640, 540),
+                           camera_size=(1280, 1080)))['calibration']
+    assert not got['ok'] and 'measured at 640x540, the camera gives 1280x1080' in got['detail']
+    assert by_key(checklist(LIVE, FILES, exists=lambda p: True, calibration_size=(640, 540),
+                            camera_size=(640, 540)))['calibration']['ok']

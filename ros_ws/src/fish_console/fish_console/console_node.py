@@ -33,6 +33,8 @@ from std_msgs.msg import Float32, String
 
 from fish_core import topics
 from fish_core.image import FrameError, image_to_bgr
+from fish_core.paths import project_root
+from fish_core.setup_files import BY_PARAM
 from fish_core.timing import stamp_to_seconds
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
@@ -40,6 +42,7 @@ from fish_node import InputGuard, Param, StartupError, declare_table, run
 
 from . import frames
 from .control import Controller
+from .protocol_runs import ProtocolRuns
 from .recording import Recorder
 from .security import AccessPolicy, SecurityConfigError, resolve_token
 from .server import ControlError, Hub, ServerThread, create_app
@@ -70,6 +73,12 @@ PARAMETERS = (
           "('' = the tracker's lut_file)"),
     Param('record_dir', 'runs/recordings', 'folder of recordings started from the page (relative: under '
           '$FISHRIG_ROOT)'),
+    Param('protocol_config', '', "graph configuration the protocol runs started from the page attach to "
+          "(tools/protocol --attach --config; tools/graph --console sets it); '' = no runs from the page"),
+    Param('protocol_dir', 'config/protocol', 'folder of the protocol files the page offers (relative: under '
+          '$FISHRIG_ROOT)'),
+    Param('runs_dir', 'runs/console', 'folder the runs started from the page go to, one folder each '
+          '(relative: under $FISHRIG_ROOT)'),
     Param('manage_tracker_debug', True, "switch the tracker's debug image on while a page shows the mask, "
           'off 5 s after'),
     Param('step_period', 0.0, "agent step period for the missed-boundary count (0 = the agent's "
@@ -129,6 +138,10 @@ class ConsoleNode(Node):
         self.next_tank = self.tank
         recorder = Recorder(p['record_dir'], use_sim_time=self.get_parameter('use_sim_time').value)
         self.controller = Controller(self.state, self, p, recorder)
+        if p['protocol_config']:
+            root = project_root()
+            self.state.runs = ProtocolRuns(str(root / 'tools' / 'protocol'), p['protocol_config'],
+                                           root / p['protocol_dir'], root / p['runs_dir'])
         self.create_subscription(Log, '/rosout', self._on_log, QoSProfile(depth=100))
         self._apply_tank()
         self.create_timer(0.2, self._housekeeping)
@@ -272,7 +285,8 @@ class ConsoleNode(Node):
     def _got_tracker_params(self, values):
         self.tracker_params = values
         self.state.set(tracker_params={k: values.get(k) for k in ('threshold', 'opening_iterations',
-                                                                   'kernel_size', 'debug')})
+                                                                   'kernel_size', 'debug')},
+                       tracker_files={k: values.get(k) or '' for k in BY_PARAM})
         if not self.p['calibration_file']:
             self.controller.load_calibration()
 

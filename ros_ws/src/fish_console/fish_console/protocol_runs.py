@@ -80,13 +80,17 @@ class ProtocolRuns:
     def active(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
-    def start(self, data: dict, namespace: str = '', other_run: str | None = None) -> dict:
+    def start(self, data: dict, namespace: str = '', other_run: str | None = None,
+              blocked: str | None = None) -> dict:
         """Start a run; RunError 409 while one is active on this tank (``other_run``: what the tank's
-        protocol/status says is running, e.g. a tools/protocol started in a terminal)."""
+        protocol/status says is running, e.g. a tools/protocol started in a terminal) or while the rig
+        is not set up (``blocked``: the set-up checklist's reason)."""
         if self.active():
             raise RunError(f'a protocol run is active on this tank ({self.run["name"]}): stop it first', 409)
         if other_run:
             raise RunError(f'a protocol run is active on this tank ({other_run}): stop it first', 409)
+        if blocked:
+            raise RunError(blocked, 409)
         protocol, out, label = check_request(data, self.protocol_dir, self.runs_root)
         out.mkdir(parents=True)
         record = {'name': out.name, 'out': str(out), 'protocol': protocol.name, 'label': label,
@@ -136,6 +140,15 @@ class ProtocolRuns:
             return path.read_bytes(), REPORT_FILES[which]
         except OSError:
             raise RunError(f'{name} has no {which} (yet)', 404) from None
+
+
+def other_run(protocol: dict | None, age: float | None, fresh: float = 10.0) -> str | None:
+    """What the tank's protocol/status says is running (a run in a phase, reported within ``fresh``
+    s), or None."""
+    if not protocol or age is None or age > fresh or protocol.get('phase') in (None, 'done', 'finished'):
+        return None
+    where = protocol.get('run_dir') or 'tools/protocol'
+    return f'{where}, phase {protocol.get("phase")}'
 
 
 def _state(code) -> str:

@@ -42,16 +42,31 @@ def _file_item(spec, path: str, exists: Callable[[str], bool]) -> dict:
     return {**item, 'ok': False, 'detail': missing_message(spec.param, path)}
 
 
+def _size_check(item: dict, calibration_size, camera_size) -> dict:
+    """A calibration measured at another frame size (e.g. the packaged one of the simulated rig on a
+    real camera) is not this rig's."""
+    if item['ok'] and calibration_size and camera_size and tuple(calibration_size) != tuple(camera_size):
+        cw, ch = calibration_size
+        w, h = camera_size
+        return {**item, 'ok': False, 'detail': f'{item["detail"]} was measured at {cw}x{ch}, the camera '
+                f'gives {w}x{h}: calibrate this rig (Set-up tab, calibration panel, or tools/calibrate)'}
+    return item
+
+
 def checklist(ages: dict, files: dict, tracker_known: bool = True,
-              exists: Callable[[str], bool] = os.path.exists) -> dict:
+              exists: Callable[[str], bool] = os.path.exists, calibration_size=None, camera_size=None) -> dict:
     """``ages``: topic -> seconds since its newest message (None = never); ``files``: the tracker's
     file parameters (background_file, lut_file, calibration_file) as it reports them;
-    ``tracker_known`` False while the tracker has not answered (its files are then unknown)."""
+    ``tracker_known`` False while the tracker has not answered (its files are then unknown);
+    ``calibration_size`` (the calibration's camera_size) and ``camera_size`` (the frames'), if known."""
     items = [_live_item('camera', 'camera frames', ages, topics.CAMERA_IMAGE,
                         'is the camera connected and fish_camera running?')]
     for spec in SETUP_FILES:
         if tracker_known:
-            items.append(_file_item(spec, files.get(spec.param) or '', exists))
+            item = _file_item(spec, files.get(spec.param) or '', exists)
+            if spec.param == 'calibration_file' and files.get(spec.param):
+                item = _size_check(item, calibration_size, camera_size)
+            items.append(item)
         else:
             items.append({'key': spec.what, 'label': spec.what, 'panel': spec.panel, 'ok': False,
                           'detail': 'fish_tracker has not answered yet (is it running?)'})

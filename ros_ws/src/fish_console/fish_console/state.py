@@ -20,6 +20,7 @@ from fish_core.validate import NO_STIMULUS
 
 from .health import RateMeter, StepHealth, parse_tracker_report
 from .overlay import ViewMap, primitives
+from .setup_checklist import checklist
 
 #: the topics whose rates and ages the page shows (relative names: the tank's namespace is put in front)
 TOPICS = (
@@ -65,6 +66,7 @@ class ConsoleState:
         self.history = deque(maxlen=history)
         self.reward_window = reward_window
         self.seq = 0
+        self.runs = None      # fish_console.protocol_runs.ProtocolRuns: protocol runs started from the page
         self.reset_tank('', step_period)
 
     def reset_tank(self, namespace: str, step_period: float | None = None):
@@ -84,6 +86,7 @@ class ConsoleState:
             self.tracker = None
             self.tracker_t = None
             self.tracker_params = {}
+            self.tracker_files = None   # the tracker's background_file, lut_file, calibration_file
             self.logs = deque(maxlen=80)
             self.nodes = {}
             self.nodes_seen = set()
@@ -340,6 +343,10 @@ class ConsoleState:
                 'display': {'paused': self.display_paused, 'pattern': self.pattern},
                 'recording': self.recording,
                 'setup': dict(self.setup),
+                'checklist': checklist(ages, self.tracker_files or {}, self.tracker_files is not None,
+                                       calibration_size=self.calibration and self.calibration.camera_size,
+                                       camera_size=self.frames.get('camera')),
+                'protocol_run': self.runs.status() if self.runs is not None else None,
                 'logs': list(self.logs)[-15:],
                 'seq': self.seq,
             }

@@ -619,10 +619,63 @@ function renderState(s) {
         : '',
   );
   // set-up
+  renderChecklist(s.checklist);
+  renderProtocolRun(s.protocol_run, s.checklist);
   renderSetup(s);
   if (!live.bitmaps.display || !$('disp-frames').checked) requestAnimationFrame(drawDisplay);
   if (!live.bitmaps.camera && !live.bitmaps.mask) requestAnimationFrame(drawCamera);
 }
+// the Run tab's set-up checklist; the Run controls that need a set-up rig say why they are disabled
+const NEEDS_SETUP = ['c-apply', 'c-left', 'c-right'];
+function renderChecklist(ck) {
+  if (!ck) return;
+  const html = ck.items
+    .map((i) => {
+      const link = i.panel && !i.ok ? ` <a href="#${i.panel}" data-panel="${i.panel}">open its Set-up panel</a>` : '';
+      return `<li class="${i.ok ? 'ok' : 'missing'}" data-key="${esc(i.key)}"><b>${esc(i.label)}</b>` +
+        `<small>${esc(i.detail)}</small>${link}</li>`;
+    })
+    .join('');
+  if ($('ck-items').dataset.html !== html) {
+    $('ck-items').innerHTML = html;
+    $('ck-items').dataset.html = html;
+  }
+  setText('ck-summary', ck.ready ? 'the rig is set up' : ck.blocked);
+  setText('c-blocked', ck.blocked ? `mode and guiding are off until then: ${ck.blocked}` : '');
+  for (const id of NEEDS_SETUP) {
+    $(id).disabled = !ck.ready;
+    $(id).title = ck.blocked || '';
+  }
+}
+function openSetupPanel(id) {
+  document.querySelector("header nav button[data-tab='setup']").click();
+  $(id).scrollIntoView({ block: 'start' });
+}
+
+// a protocol run started from this page (tools/protocol --attach, a child of the console)
+function renderProtocolRun(pr, ck) {
+  if (!pr) return;
+  const files = (pr.protocols || []).join('|');
+  if ($('p-file').dataset.files !== files) {
+    $('p-file').innerHTML = (pr.protocols || []).map((f) => `<option>${esc(f)}</option>`).join('');
+    $('p-file').dataset.files = files;
+  }
+  const r = pr.run;
+  const reason = pr.active ? 'a run is active on this tank' : pr.blocked || (ck && ck.blocked) || '';
+  $('p-start').disabled = !!reason;
+  $('p-start').title = reason;
+  $('p-stop').disabled = !pr.active;
+  let line = reason && !pr.active ? `start is off: ${reason}` : '';
+  if (r) line = `${r.name}: ${r.state}` + (r.label ? ` (${r.label})` : '') + ` — results in ${r.out}`;
+  setText('p-run', line);
+  const base = r ? `/api/protocol/report/${encodeURIComponent(r.name)}/` : '';
+  for (const [id, f] of [['p-report', 'report.md'], ['p-results', 'results.json']]) {
+    const has = !!(r && r.report && r.report.includes(f));
+    $(id).hidden = !has;
+    if (has && $(id).getAttribute('href') !== base + f) $(id).setAttribute('href', base + f);
+  }
+}
+
 function esc(t) {
   return String(t).replace(
     /[&<>"']/g,
@@ -909,6 +962,18 @@ function wire() {
     }
   });
   $('tank').addEventListener('change', (ev) => post('/api/tank', { namespace: ev.target.value }));
+  $('ck-items').addEventListener('click', (ev) => {
+    const a = ev.target.closest('a[data-panel]');
+    if (!a) return;
+    ev.preventDefault();
+    openSetupPanel(a.dataset.panel);
+  });
+  $('p-start').addEventListener('click', () =>
+    post('/api/protocol/start', { protocol: $('p-file').value, out: $('p-out').value.trim(), label: $('p-label').value }),
+  );
+  $('p-stop').addEventListener('click', () => {
+    if (confirm('Stop the protocol run? (its phase ends, the bags are closed)')) post('/api/protocol/stop', {});
+  });
   $('c-apply').addEventListener('click', () => post('/api/mode', { mode: $('c-mode').value, direction: 0 }));
   $('c-left').addEventListener('click', () => post('/api/mode', { mode: '', direction: -1 }));
   $('c-right').addEventListener('click', () => post('/api/mode', { mode: '', direction: 1 }));
