@@ -25,6 +25,7 @@ from pathlib import Path
 
 from fish_core.qos import OUTPUT_DEPTH
 from fish_node.dds import DdsConfigError, apply_policy
+from fish_node.messages import message_class
 from fish_node.stop import StopGuard
 
 from . import bagio, playsched
@@ -87,11 +88,6 @@ def check_args(args):
         raise playsched.PlayUsageError('--min-depth must be >= 0')
     if args.wait_for_subscribers is not None and args.wait_for_subscribers <= 0:
         raise playsched.PlayUsageError('--wait-for-subscribers TIMEOUT must be > 0')
-
-
-def message_class(msgtype):
-    from .record import message_class as load
-    return load(msgtype)
 
 
 def qos_profile(q):

@@ -26,9 +26,9 @@ from fish_core.timing import stamp_to_ns
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
 from fish_node.drain import take_waiting
+from fish_node.messages import message_class
 from fish_node.stop import take_stop
 
-from . import record as record_mod
 from .cli import namespace_ros_args
 from .phase_tracker import LAST
 from .protocol_runner import PhaseRouting, ProtocolError
@@ -52,7 +52,7 @@ class RosDriver(Node):
         self._loop_subs = []
         for topic, msgtype in topics.LOOP_TOPICS.items():
             resolved = self.resolve_topic_name(topic)
-            sub = self.create_subscription(record_mod.message_class(msgtype), topic,
+            sub = self.create_subscription(message_class(msgtype), topic,
                                            lambda d, info, t=resolved: self._on_loop(t, d, info), qos,
                                            raw=True)
             self._loop_subs.append((resolved, sub))

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import errno
-import importlib
 import json
 import queue
 import re
@@ -71,11 +70,6 @@ def qos_offers(endpoints):
                     'liveliness_lease_duration': dur(q.liveliness_lease_duration),
                     'avoid_ros_namespace_conventions': bool(q.avoid_ros_namespace_conventions)})
     return out
-
-
-def message_class(msgtype):
-    pkg, kind, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
 
 class WriterThread(threading.Thread):

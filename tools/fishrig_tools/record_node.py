@@ -20,9 +20,10 @@ from rclpy.parameter import Parameter
 
 from fish_core import topics
 from fish_core.provenance import git_revision
+from fish_node.messages import message_class
 
 from . import bagio
-from .record import _plain, message_class, qos_offers, select_topic
+from .record import _plain, qos_offers, select_topic
 
 
 class RecorderNode(Node):

@@ -12,7 +12,6 @@ import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below 
 
 # isort: split
 
-import importlib
 import queue
 import re
 import sys
@@ -22,15 +21,11 @@ from rclpy.node import Node
 from fish_core.interfaces import ensure_type, msgdef_and_hash, project_typestore
 from fish_core.qos import adapt_qos
 from fish_node import Param, StartupError, declare_table, run
+from fish_node.messages import message_class
 
 from . import gate
 
 CDR = 'cdr'
-
-
-def message_class(msgtype):
-    pkg, kind, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
 
 PARAMETERS = (
