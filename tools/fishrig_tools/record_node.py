@@ -20,6 +20,7 @@ from rclpy.parameter import Parameter
 
 from fish_core import topics
 from fish_core.provenance import git_revision
+from fish_node.killpoint import kill_point
 from fish_node.messages import message_class
 
 from . import bagio
@@ -176,8 +177,11 @@ class RecorderNode(Node):
             self.lockstep_duplicates += 1
         else:
             self._last_step_ns = ns
+            kill_point('record', 'saving', ns * 1e-9)
             self._put(self.resolve_topic_name(topics.AGENT_STEP), data)
+            kill_point('record', 'saved', ns * 1e-9)
         self._answer(ns)
+        kill_point('record', 'published', ns * 1e-9)
 
     def _on_lockstep_done(self, msg):
         if msg.participant == 'agent':        # a boundary the agent could not step on: nothing to record

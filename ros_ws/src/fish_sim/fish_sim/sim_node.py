@@ -25,6 +25,7 @@ from fish_core.params import ParameterError, SchoolParams
 from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_node import InputGuard, Param, StartupError, declare_table, run
+from fish_node.killpoint import kill_point
 
 from .core import SimCore, StepGate, StrictLockstep, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
@@ -222,14 +223,23 @@ class SimNode(Node):
         each camera frame waits for the display's frame of the same tick)."""
         while True:
             if not self._queue:
+                answered = self.strict.boundary
                 self._queue = self.strict.next_ticks()
                 if not self._queue:
                     return
+                if answered is not None:
+                    kill_point('fish_sim', 'answered', answered)
                 self._waiting_since = time.monotonic()
             t, advance = self._queue[0]
             if self._head_stamp is None:
                 if advance:
                     self.core.tick(self.strict.tick_motion())
+                if len(self._queue) == 1:
+                    # a boundary is saved before anyone can see it: a restarted sim never stands behind
+                    # a boundary the others have answered already (their answers would be thrown away)
+                    kill_point('fish_sim', 'saving', t)
+                    self._save_state()
+                    kill_point('fish_sim', 'saved', t)
                 self._head_stamp = fill_stamp(Time(), t)
                 self._clock_msg.clock = self._head_stamp
                 self._clock_pub.publish(self._clock_msg)
@@ -241,7 +251,7 @@ class SimNode(Node):
             self._head_stamp = None
             self._last_sent = time.monotonic()
             if not self._queue:
-                self._save_state()      # at a boundary: a restarted sim starts again from here
+                kill_point('fish_sim', 'published', t)
 
     def _on_strict_watchdog(self):
         if self._head_stamp is not None:

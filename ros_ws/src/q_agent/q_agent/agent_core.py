@@ -345,6 +345,11 @@ class AgentCore:
             self._prev = None
         if self._checked_boundary is not None and k <= self._checked_boundary:
             return None, []                       # this boundary already has its step (or was missed)
+        if self.config.strict_lockstep and t - k * self.config.step_period > 1e-6:
+            # strict lockstep steps on a boundary's own tick, which always comes first: a restarted agent
+            # that sees the ticks after a boundary the display has answered already must not step on
+            # that boundary a second time (the display would move the group again in mid-step)
+            return None, []
         if self._checked_boundary is not None and k - self._checked_boundary > MAX_GAP:
             # a jump ahead no run makes (a clock that was not running yet, then a stamp from far away):
             # restart the step timing rather than list every boundary in between

@@ -35,6 +35,7 @@ from fish_core.timing import stamp_to_seconds
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
 from fish_node import InputGuard, Param, StartupError, create_draining_subscription, declare_table, run
+from fish_node.killpoint import kill_point
 from q_agent.agent_core import (
     STATE_SOURCES,
     AgentConfig,
@@ -202,8 +203,10 @@ class AgentNode(Node):
         self.pub_done = self.create_publisher(LockstepDone, topics.LOCKSTEP_DONE, handshake)
 
     def _on_motion(self, msg):
-        self.core.on_motion(self._LagMotion(stamp_to_seconds(msg.header.stamp), msg.x0, msg.y0, msg.x_target,
-                                            msg.y_target, msg.inv_tau, msg.visible), self._now())
+        t0 = stamp_to_seconds(msg.header.stamp)
+        self.core.on_motion(self._LagMotion(t0, msg.x0, msg.y0, msg.x_target, msg.y_target, msg.inv_tau,
+                                            msg.visible), self._now())
+        kill_point('q_agent', 'answered', t0)      # the display answered this agent's step
         self._check_input(topics.VIRTUAL_MOTION)
         while self._deferred and self.core.strict_ready():
             self._take_centroid(self._deferred.pop(0))
@@ -234,11 +237,14 @@ class AgentNode(Node):
             return
         # the state first: killed between the two, the agent comes back knowing the step was taken
         # (its number is never used twice); the boundary it did not announce is stepped again
+        kill_point('q_agent', 'saving', rec.stamp)
         self._save_state()
+        kill_point('q_agent', 'saved', rec.stamp)
         if rec.publish_action:
             self.pub_action.publish(Int8(data=int(rec.action_absolute)))
         self.pub_reward.publish(Float32(data=float(rec.reward)))
         self.pub_step.publish(agent_step.to_message(rec, AgentStep(), msg.header.stamp))
+        kill_point('q_agent', 'published', rec.stamp)
         if self._paused:
             self._paused = False
             self.get_logger().info(f'/school/centroid fresh again: resuming at step {rec.step} '

@@ -29,6 +29,7 @@ from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_core.virtual import LagMotion
 from fish_msgs.msg import AgentStep
 from fish_node import InputGuard, Param, StartupError, create_draining_subscription, declare_table, run
+from fish_node.killpoint import kill_point
 
 from .group import DEFAULT_OFFSETS, LockstepMotion, VirtualGroup
 from .markers import DICTIONARY, PATTERNS, marker_layout, render_pattern
@@ -320,12 +321,15 @@ class DisplayNode(Node):
         self._publish_motion(self.lockstep.law)          # the start: where the group is, shown
 
     def _publish_motion(self, law):
-        self._save_state(law)
+        kill_point('virtual_fish_display', 'saving', law.t0)
+        self._save_state(law)           # first: a display killed before publishing still answers b
+        kill_point('virtual_fish_display', 'saved', law.t0)
         m = self._motion_msg
         fill_stamp(m.header.stamp, law.t0)
         m.visible = law.visible
         m.x0, m.y0, m.x_target, m.y_target, m.inv_tau = law.x0, law.y0, law.tx, law.ty, law.inv_tau
         self.motion_pub.publish(m)
+        kill_point('virtual_fish_display', 'published', law.t0)
 
     def _strict_stamp(self, msg, topic):
         """The stamp of a strict-lockstep message (s), or None (warned) if it is negative or far
@@ -375,6 +379,8 @@ class DisplayNode(Node):
             self.guard.reject(topics.CLOCK, validate.Invalid('stamp', f'/clock is negative ({t} s)'))
             return
         self._clock_t = t
+        if t > self.lockstep.law.t0:     # the sim moved on: the display's answer was taken
+            kill_point('virtual_fish_display', 'answered', self.lockstep.law.t0)
         self._draw(self.lockstep.position(t), msg.clock)
 
     # --- frames -----------------------------------------------------------------------------
