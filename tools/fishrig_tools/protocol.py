@@ -30,159 +30,32 @@ the rest (config/graph/sim.yaml: 1/tau_virtual = 3 1/s, the simulation study's v
 3 value is --set virtual_fish_display.inv_tau_virtual=1.0); each run gets its own ROS_DOMAIN_ID
 (--domain-id) so concurrent graphs on one machine never mix, and --namespace puts the whole graph,
 its clock and its bags under one namespace so several tanks can share a domain.
+
+Modules: this file is the CLI; protocol_run.py one run (folder, warm start, graph, phases, analysis);
+protocol_graph.py its graph; run_leftovers.py the run's processes found by their environment;
+protocol_plan.py, protocol_runner.py (the phase loop), protocol_driver.py, phase_bag.py, warm_start.py.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import math
-import os
-import shutil
 import sys
-import threading
-import time
 from pathlib import Path
 
 from fish_core.paper import TABLE4
-from fish_core.provenance import git_revision
-from fish_node.dds import DdsConfigError, apply_policy
 from fish_node.stop import StopGuard, kill_children
 
-from .cli import UsageError, check_namespace, choose_domain, parse_sets
-from .protocol_plan import DEFAULT_PROTOCOL, load_protocol, make_plan, override, train_steps
-from .protocol_runner import ProtocolError, ProtocolRunner
-from .warm_start import ensure_warm_start, warm_start_path
+from .cli import RunFailure, UsageError, run_tool
+from .protocol_graph import GraphAdapter, start_graph  # noqa: F401  (the API: bench/bench_graph.py)
+from .protocol_plan import DEFAULT_PROTOCOL
+from .protocol_run import run
+from .run_leftovers import kill_run_process, leftover_processes, stop_leftovers  # noqa: F401
 
 ROOT = Path(__file__).resolve().parents[2]
 CONDITIONS = ('learned', 'stay_at_edge', 'no_stimulus')
-RUN_ENV = 'FISHRIG_RUN'         # every graph process of a run carries its folder (to find leftovers)
 
-
-def leftover_processes(run_dir):
-    """PIDs of processes still running from an earlier incarnation of the run in ``run_dir`` (their
-    environment names it): after the protocol process itself was killed, its graph went on."""
-    want = f'{RUN_ENV}={Path(run_dir).resolve()}'.encode()
-    pids = []
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            if want in (entry / 'environ').read_bytes().split(b'\0'):
-                pids.append(int(entry.name))
-        except OSError:
-            continue
-    return pids
-
-
-def kill_run_process(run_dir, executable):
-    """SIGKILL to the run's process(es) whose command line names ``executable`` (not the ``ros2 run``
-    wrapper), for fault injection (tests, bench/faults_protocol.py); returns how many."""
-    import signal
-    killed = 0
-    for pid in leftover_processes(run_dir):
-        try:
-            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().decode(errors='replace')
-            if executable in cmd and 'ros2' not in cmd.split('\0')[0]:
-                os.kill(pid, signal.SIGKILL)
-                killed += 1
-        except OSError:               # gone meanwhile
-            pass
-    return killed
-
-
-def stop_leftovers(run_dir, log=print, timeout=10.0):
-    """SIGINT, then SIGKILL, to the leftover graph of a run (nothing else is touched)."""
-    import signal
-    pids = leftover_processes(run_dir)
-    if not pids:
-        return 0
-    log(f'protocol: stopping {len(pids)} process(es) left running by the previous incarnation')
-    for sig in (signal.SIGINT, signal.SIGKILL):
-        for pid in pids:
-            try:
-                os.kill(pid, sig)
-            except ProcessLookupError:
-                pass
-        end = time.monotonic() + timeout
-        while time.monotonic() < end and leftover_processes(run_dir):
-            time.sleep(0.1)
-        pids = leftover_processes(run_dir)
-        if not pids:
-            break
-    return len(pids)
-
-
-def save_meta(out, meta, log=print):
-    """protocol.json, atomically: --resume reads it after a crash at any moment. A failure (a full
-    disk) is said and leaves the previous version."""
-    from fish_core.atomic import atomic_write
-    text = json.dumps(meta, indent=2, default=str)
-    try:
-        atomic_write(Path(out) / 'protocol.json', lambda fh: fh.write(text), binary=False)
-    except OSError as err:
-        log(f'protocol: could not write {Path(out) / "protocol.json"}: {err} (the previous version is kept)')
-
-
-# ------------------------------------------------------------------------------------------------
-# graph
-# ------------------------------------------------------------------------------------------------
-
-def start_graph(config, overrides, log_dir, namespace='', run_dir=None, console=False):
-    """Start ``config`` with fishrig_tools.graph (each node a `ros2 run` process; ``console``: the rig
-    console too); nested ``overrides`` {node: {param: value}}; every process's output goes to
-    log_dir/graph.log (with the process name in front), not to the terminal. Returns a GraphAdapter."""
-    from fishrig_tools import graph as graph_mod
-
-    log_dir = Path(log_dir)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    flat = {f'{node}.{k}': v for node, params in overrides.items() for k, v in params.items()}
-    logfile = open(log_dir / 'graph.log', 'a', buffering=1)
-    lock = threading.Lock()
-
-    def log(line):
-        with lock:
-            try:
-                logfile.write(line + '\n')
-            except (ValueError, OSError):   # closed, or a full disk: the run's own checks say so
-                pass
-    try:
-        handle = graph_mod.start_graph(config, overrides=flat, log=log, namespace=namespace,
-                                       state_dir=None if run_dir is None else Path(run_dir) / 'state',
-                                       env=None if run_dir is None
-                                       else {RUN_ENV: str(Path(run_dir).resolve())},
-                                       console=console)
-    except graph_mod.GraphError as err:
-        logfile.close()
-        raise UsageError(f'--config {config}: {err}') from None
-    return GraphAdapter(handle, logfile)
-
-
-class GraphAdapter:
-    """.dead() -> [report text of each required process down for good], .events (the supervision
-    events, a growing list), .stop() -> {name: (code, killed)}."""
-
-    def __init__(self, handle, logfile=None):
-        self.h = handle
-        self.logfile = logfile
-        self.events = handle.events
-
-    def dead(self):
-        return [p.report() for p in self.h.check()]
-
-    def stop(self):
-        try:
-            return self.h.stop()
-        finally:
-            if self.logfile is not None:
-                self.logfile.close()
-                self.logfile = None
-
-
-# ------------------------------------------------------------------------------------------------
-# command line
-# ------------------------------------------------------------------------------------------------
 
 def build_parser():
     p = argparse.ArgumentParser(prog='tools/protocol', description=__doc__,
@@ -288,222 +161,6 @@ def check_args(args):
         raise UsageError('--warm-start and --no-warm-start exclude each other')
 
 
-def prepare_out(out, force, names):
-    out = Path(out)
-    leftovers = [out / n for n in (*names, 'analysis', 'protocol.json')] if out.exists() else []
-    leftovers = [p for p in leftovers if p.exists()]
-    if leftovers and not force:
-        raise UsageError(f'{out} already holds a protocol run ({leftovers[0].name}); '
-                         'use --force or another --out')
-    for p in leftovers:
-        shutil.rmtree(p) if p.is_dir() else p.unlink()
-    out.mkdir(parents=True, exist_ok=True)
-    return out
-
-
-def resolve_warm_start(args, protocol, k_used, log):
-    """(path or None, {'how', 'p_ignore', 'N', 'switch_every'}) of the run's warm start."""
-    if args.no_warm_start or (protocol.warm_start is None and not args.warm_start
-                              and args.warm_start_steps is None):
-        return None, {'how': 'none (Q = 0)', 'p_ignore': None, 'N': None, 'switch_every': None}
-    if args.warm_start:
-        from fish_core.learner import QTableError, load_q
-        from fish_core.params import AgentParams
-        try:
-            load_q(args.warm_start, AgentParams().q_shape)
-        except QTableError as err:
-            raise UsageError(f'--warm-start: {err}') from None
-        return Path(args.warm_start), {'how': 'given', 'p_ignore': None, 'N': None, 'switch_every': None}
-    ws = protocol.warm_start
-    p = args.warm_start_p if args.warm_start_p is not None else (ws.p_ignore if ws else 0.6)
-    n = int(args.warm_start_steps if args.warm_start_steps is not None else (ws.steps if ws else 1_000_000))
-    k = args.warm_start_switch_every
-    if k is None:
-        k = k_used if ws is None or ws.switch_every is None else ws.switch_every
-    cache = warm_start_path(args.cache_dir, p, n, args.seed, k)
-    path, how = ensure_warm_start(cache, p, n, args.seed, log, switch_every=k)
-    return path, {'how': how, 'p_ignore': p, 'N': n, 'switch_every': k}
-
-
-def run(args, log=print):
-    check_args(args)
-    from fishrig_tools.graph import GraphError, load_config
-    try:
-        config_nodes = {n['name']: n for n in load_config(args.config)['nodes']}
-    except GraphError as err:
-        raise UsageError(f'--config {args.config}: {err}') from None
-    namespace = check_namespace(args.namespace)
-    protocol = override(load_protocol(args.protocol), args.train_steps, args.eval_steps, args.rest_steps,
-                        args.switch_every)
-    plan, k_used = make_plan(protocol, args.steps_scale)
-    sim_params = config_nodes.get('fish_sim', {}).get('parameters', {})
-    # the speed-up in force: --speedup, else the configuration's own (image mode runs slower)
-    speedup = args.speedup if args.speedup is not None else sim_params.get('speedup', 1.0)
-    strict = speedup == 'max'
-    if strict and 'fish_sim' not in config_nodes:
-        raise UsageError(f"--speedup max: configuration {args.config} has no simulated school (fish_sim)")
-    resume = getattr(args, 'resume_meta', None)
-    domain = choose_domain(str(resume['ros_domain_id']) if resume else args.domain_id)
-    overrides_extra = parse_sets(args.set)
-    t_run = time.monotonic()
-    if resume:
-        out = Path(args.out)
-        done_phases = {rec['phase'] for rec in resume['phases']}
-        todo = [p for p in plan if p.name not in done_phases]
-        if not todo:
-            raise UsageError(f'--resume {out}: every phase is done already')
-        stop_leftovers(out, log)
-        interrupted = todo[0]
-        partial = out / interrupted.name
-        if partial.exists():            # run again from its start: the partial bag is kept aside
-            aside = out / 'interrupted'
-            aside.mkdir(exist_ok=True)
-            k = 1 + sum(1 for q in aside.iterdir() if q.name.startswith(interrupted.name + '-'))
-            shutil.move(str(partial), str(aside / f'{interrupted.name}-{k}'))
-        log(f'protocol: resuming {out}: {len(done_phases)} phase(s) done, '
-            f'phase {interrupted.name} runs again')
-    else:
-        out = prepare_out(args.out, args.force, [p.name for p in plan if p.recorded])
-        todo = plan
-
-    q_path, warm = (Path(resume['warm_start']['path']) if resume and resume['warm_start']['path'] else None,
-                    {k: v for k, v in resume['warm_start'].items() if k != 'path'}) if resume else \
-        resolve_warm_start(args, protocol, k_used, log)
-    log(f'protocol: {protocol.name} ({protocol.path}); warm start: {q_path or "-"} ({warm["how"]})')
-
-    overrides = {
-        'fish_sim': {**({} if args.speedup is None else {'speedup': args.speedup}),
-                     'seed': args.seed, 'p_ignore': args.p_ignore, 'publish_clock': True,
-                     **({'lockstep_participants': 'protocol'} if strict else {})},
-        'virtual_fish_display': {'use_sim_time': True},
-        'q_agent': {'use_sim_time': True, 'mode': 'no_stimulus', 'direction': 1,
-                    'train_steps': train_steps(plan), 'switch_every': k_used, 'seed': args.seed,
-                    'checkpoint': str(out / 'q_checkpoint.npz'),
-                    'virtual_state_source': args.virtual_state_source, 'log_every': 300},
-    }
-    step_period = float(overrides_extra.get('q_agent', {}).get(
-        'step_period', config_nodes.get('q_agent', {}).get('parameters', {}).get('step_period', 1.0)))
-    if sim_params.get('lockstep') or strict:
-        overrides['fish_sim']['lockstep_step_period'] = step_period
-    if q_path:
-        overrides['q_agent']['q_table'] = str(Path(q_path).resolve())
-    for node in list(overrides):
-        if node not in config_nodes:
-            overrides.pop(node)         # e.g. the rig has no fish_sim: no seed/p/speed-up to set
-    for node, params in overrides_extra.items():
-        overrides.setdefault(node, {}).update(params)
-
-    meta = resume or {'tool': 'fishrig protocol', 'created': dt.datetime.now(dt.timezone.utc).isoformat(),
-            'command': ['tools/protocol'] + list(args._argv), 'argv': list(args._argv), 'git': git_revision(),
-            'config': args.config, 'protocol': {'name': protocol.name, 'file': protocol.path,
-                                                'description': protocol.description},
-            'namespace': namespace, 'ros_domain_id': domain, 'seed': args.seed, 'speedup': speedup,
-            'steps_scale': args.steps_scale, 'p_ignore': args.p_ignore, 'switch_every': k_used,
-            'switch_every_requested': protocol.switch_every,
-            'virtual_state_source': args.virtual_state_source,
-            'warm_start': {'path': str(q_path) if q_path else None, **warm},
-            'plan': [p.as_dict() for p in plan], 'overrides': overrides,
-            'phases': [], 'events': [], 'gaps': []}
-    if resume:
-        meta.setdefault('resumed', []).append({'at': dt.datetime.now(dt.timezone.utc).isoformat(),
-                                               'phases_done': sorted(done_phases), 'git': git_revision()})
-        meta.setdefault('gaps', []).append({'phase': interrupted.name,
-                                            'cause': 'the protocol process stopped; '
-                                            'resumed with --resume, the phase ran again from its start',
-                                            'restarted_after_s': None, 'steps_lost': 0})
-    run_context = {k: meta[k] for k in ('config', 'seed', 'speedup', 'p_ignore', 'switch_every',
-                                        'virtual_state_source', 'warm_start', 'namespace')}
-    run_context['protocol'] = protocol.name
-
-    def make_bag(phase):
-        from .phase_bag import PhaseBag
-        info = {'tool': 'fishrig protocol', 'phase': phase.name, 'mode': phase.mode, 'steps': phase.steps,
-                'label': f'protocol {args.config} phase {phase.name}', 'git': meta['git'],
-                'start_time': dt.datetime.now(dt.timezone.utc).isoformat(), 'command': meta['command'],
-                'protocol': run_context}
-        return PhaseBag(out / phase.name, args.storage, info, namespace)
-
-    def progress(phase):
-        if args.no_progress:
-            return None
-        from tqdm import tqdm
-        # a log file (CI, nohup) gets a line every 15 s, not one per redraw
-        return tqdm(total=phase.steps, desc=f'{phase.name:<24}', unit='step', file=sys.stderr, leave=True,
-                    dynamic_ncols=True, mininterval=0.1 if sys.stderr.isatty() else 15.0)
-
-    def phase_done(rec):
-        meta['phases'].append(rec)
-        meta['events'] = prior_events + runner.events
-        meta['gaps'] = prior_gaps + runner.gaps
-        save_meta(out, meta)            # a later --resume starts after this phase
-        if args.no_progress:
-            log(f'protocol: phase {rec["phase"]}: {rec["steps"]} steps in {rec["wall_s"]:.1f} s, '
-                f'{rec["missed_boundaries"]} boundaries missed')
-
-    from . import protocol_driver
-
-    prior_events, prior_gaps = list(meta.get('events', [])), list(meta.get('gaps', []))
-    graph = driver = runner = None
-    try:
-        log(f'protocol: starting graph {args.config!r} (speed-up '
-            f'{"max: strict lockstep" if strict else f"{speedup:g}x"}, seed {args.seed}, '
-            f'ROS_DOMAIN_ID={domain}{", namespace " + namespace if namespace else ""})')
-        graph = start_graph(args.config, overrides, out / 'logs', namespace, run_dir=out,
-                            console=getattr(args, 'console', False))
-        if graph.h.console_url:
-            # the token is printed here only (not in protocol.json, not in the logs' parameters)
-            from .graph import announce_console
-
-            def announce(line):       # from the announcing thread, at once (stdout may be a pipe)
-                log(line)
-                sys.stdout.flush()
-            announce_console(graph.h.console_url, announce, 'protocol: ')
-        save_meta(out, meta)
-        driver = protocol_driver.start(namespace, strict=strict)
-        graph.h.on_event = driver.publish_event
-        runner = ProtocolRunner(todo, driver, graph.dead, make_bag, step_period=step_period,
-                                stall_timeout=args.stall_timeout, startup_timeout=args.startup_timeout,
-                                progress=progress, log=log,
-                                context={'config': args.config, 'run_dir': str(out), 'namespace': namespace},
-                                events=graph.events, resuming=bool(resume))
-        runner.run(on_phase_done=phase_done)
-        meta['mode_answers_missing'] = runner.mode_answers_missing
-        if runner.mode_answers_missing:
-            log(f'protocol: {runner.mode_answers_missing} mode switch answer(s) never arrived '
-                '(a busy machine delays or drops service responses); '
-                'each phase\'s own steps show its mode was applied')
-        driver.request_rest()       # back to rest while we shut down
-    finally:
-        if runner is not None:
-            runner.close_open_bags()
-        protocol_driver.stop(driver)
-        if graph is not None:
-            codes = graph.stop()
-            meta['exit_codes'] = codes if isinstance(codes, dict) else None
-        meta['wall_s'] = round(time.monotonic() - t_run, 1) + (resume.get('wall_s', 0) if resume else 0)
-        phase_wall = sum(ph['wall_s'] for ph in meta['phases'])
-        # the graph's throughput: every phase's steps over the phases' wall time (start-up, the
-        # warm start and shut-down excluded)
-        meta['steps_per_wall_s'] = (round(sum(ph['steps'] for ph in meta['phases']) / phase_wall, 1)
-                                    if phase_wall else None)
-        if runner is not None:
-            meta['events'] = prior_events + runner.events
-            meta['gaps'] = prior_gaps + runner.gaps
-        save_meta(out, meta)
-
-    results = None
-    if not args.no_analysis:
-        from fishrig_tools.analyze import AnalyzeError, analyze_paths
-        log('protocol: analysing the bags ...')
-        try:
-            results = analyze_paths([str(out)], str(out / 'analysis'), progress=not args.no_progress)
-        except AnalyzeError as err:
-            raise ProtocolError(f'analysis failed: {err}') from None
-        meta['analysis'] = str(out / 'analysis')
-        save_meta(out, meta)
-    return meta, results
-
-
 def summary_table(results, conditions=CONDITIONS):
     rows = ['condition       n_left n_right  mean_left mean_right  difference     Welch p  Bhattacharyya'
             '   | paper: left  right   diff   Welch p']
@@ -542,31 +199,8 @@ def resume_args(run_dir):
     return args
 
 
-def _external_shutdown():
-    try:
-        from rclpy.executors import ExternalShutdownException
-        return ExternalShutdownException
-    except ImportError:
-        return KeyboardInterrupt
-
-
-def main(argv=None) -> int:
-    raw = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(raw)
-    args._argv = raw
-    try:
-        if args.resume:
-            args = resume_args(args.resume)
-        meta, results = run(args)
-    except UsageError as err:
-        print(f'protocol: {err}', file=sys.stderr)
-        return 2
-    except ProtocolError as err:
-        print(f'protocol: failed: {err}', file=sys.stderr)
-        return 1
-    except (KeyboardInterrupt, _external_shutdown()):
-        print('protocol: interrupted (Ctrl-C); graph stopped, partial bags closed', file=sys.stderr)
-        return 130
+def print_done(args, meta, results):
+    """The run's summary: timings per phase, the conditions against the paper's Table 4."""
     rate = meta['steps_per_wall_s']
     in_phases = f', {rate} steps per wall second in the phases' if rate else ''
     print(f'protocol: done in {meta["wall_s"]:.0f} s wall{in_phases} -> {args.out}')
@@ -578,28 +212,37 @@ def main(argv=None) -> int:
         conditions = [p['phase'] for p in meta['plan'] if p['recorded'] and p['mode'] != 'train']
         print(summary_table(results, conditions))
         print(f'report: {Path(args.out) / "analysis" / "report.md"}')
-        if results.get('problems'):
-            print('protocol: analysis problems: ' + '; '.join(results['problems']), file=sys.stderr)
-            return 1
-    return 0
+
+
+def body(args):
+    if args.resume:
+        args = resume_args(args.resume)
+    check_args(args)
+    meta, results = run(args)
+    print_done(args, meta, results)
+    if results is not None and results.get('problems'):
+        raise RunFailure('analysis problems: ' + '; '.join(results['problems']))
+
+
+def main(argv=None) -> int:
+    """Exit codes: 0 done, 2 bad arguments (UsageError, a bad protocol file), 1 a run failure
+    (ProtocolError: a node died, a stall, the analysis), 130 Ctrl-C (the run unwound: bags closed)."""
+    return run_tool('protocol', build_parser(), body, argv, dds_policy=True,
+                    interrupted='interrupted (Ctrl-C); graph stopped, partial bags closed')
 
 
 def guarded_main(argv=None) -> int:
-    """:func:`main` with Ctrl-C that always works and the DDS policy in force (tools/protocol runs this).
+    """:func:`main` with Ctrl-C that always works (tools/protocol runs this).
 
     Ctrl-C / SIGTERM: the driver's next spin raises KeyboardInterrupt, which unwinds the run as before
     (open bags closed, graph stopped). Not at a random bytecode: one raised inside a callback from C
     (numba's, during the warm start) is swallowed ("Exception ignored") and the run went on. Outside
     the runner (preparing, warm start, analysis), or if the unwinding is not over 1.8 s after the
     signal (or at a second signal), the graph's processes are killed and the protocol exits 130. The
-    protocol's own DDS participant and its graph's stay on loopback unless opted in (fish_node.dds)."""
+    protocol's own DDS participant and its graph's stay on loopback unless opted in (fish_node.dds,
+    put in force by the harness: ``dds_policy``)."""
     guard = StopGuard('protocol', grace=1.8, exit_code=130, second_signal_exits=False).install()
     guard.on_force(kill_children)
-    try:
-        apply_policy()
-    except DdsConfigError as err:
-        print(f'protocol: {err}', file=sys.stderr)
-        return 2
     return main(argv)
 
 

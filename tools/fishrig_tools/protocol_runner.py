@@ -27,10 +27,11 @@ from collections.abc import Callable
 
 from fish_core.timing import stamp_to_seconds
 
+from .cli import RunFailure
 from .phase_tracker import IGNORED, LAST, PhaseTracker
 
 
-class ProtocolError(Exception):
+class ProtocolError(RunFailure):
     """A failure of the run (a node died, the graph stalled, the agent refused); one line for the user."""
 
 
