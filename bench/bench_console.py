@@ -280,7 +280,7 @@ def publisher_main(fps, seconds):
 
     from fish_core.calibration import Calibration
     from fish_core.image import fill_image
-    from fish_sim.camera_view import CameraView, synthetic_display_frame
+    from fish_vision.camera_view import CameraView, synthetic_display_frame
 
     cal = Calibration.for_sizes((1280, 1080))
     view = CameraView(cal, seed=0)

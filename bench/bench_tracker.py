@@ -1,5 +1,5 @@
 """Tracker per-frame time, one core: all four steps + camera -> viewport mapping, at 1280x1080 and
-640x540 on rendered rig frames (fish_sim.camera_view: 3 real fish + 4 virtual sprites), against
+640x540 on rendered rig frames (fish_vision.camera_view: 3 real fish + 4 virtual sprites), against
 evaluating the trained SVM on every foreground pixel instead of the LUT (same frames, same run), and
 on the idtracker.ai footage (test_A.avi, 1160x938, fetched into .cache/ if missing).
 
@@ -22,8 +22,8 @@ sys.path.insert(0, str(ROOT / 'tests'))
 
 def rig(size):
     from fish_core.calibration import Calibration
-    from fish_sim.camera_view import CameraView, synthetic_display_frame
-    from fish_tracker.pipeline import median_background
+    from fish_vision.background import median_background
+    from fish_vision.camera_view import CameraView, synthetic_display_frame
 
     w, h = size
     cal = Calibration(**Calibration.camera_from_boundaries(0.02 * w, 0.98 * w, 0.02 * h, 0.98 * h),
@@ -36,7 +36,7 @@ def rig(size):
 
 
 def train(view, bg, display):
-    from fish_tracker.classifier import ColourLut, train_svm
+    from fish_vision.classifier import ColourLut, train_svm
     real, virt = [], []
     for k in range(6):
         school = (0.2 + 0.12 * k, 0.5)
@@ -63,7 +63,7 @@ def time_frames(fn, frames, repeat=1):
 
 
 def main():
-    from fish_tracker.pipeline import Tracker
+    from fish_vision.pipeline import Tracker
     ap = argparse.ArgumentParser()
     ap.add_argument('--frames', type=int, default=60)
     ap.add_argument('--no-footage', action='store_true')
@@ -95,7 +95,7 @@ def main():
         same = all(slow.process(f).centroid == tracker.process(f).centroid for f in few)
         sim_model_path = ROOT / 'config' / 'sim' / 'classifier_model.npz'
         if sim_model_path.exists():      # a harder classifier (virtual sprites with black bars): more SVs
-            from fish_tracker.classifier import PixelSvm
+            from fish_vision.classifier import PixelSvm
             sim_model = PixelSvm.load(sim_model_path)
 
             class SimSvm:
@@ -114,7 +114,7 @@ def main():
         import footage
 
         from fish_core.calibration import Calibration
-        from fish_tracker.pipeline import median_background
+        from fish_vision.background import median_background
         try:
             path = footage.fetch()
             bg = median_background(list(footage.frames(path, every=10)))

@@ -8,9 +8,9 @@ import pytest
 
 from fish_core.calibration import Calibration
 from fish_core.params import ParameterError
-from virtual_fish_display.display_node import default_sprite_path
-from virtual_fish_display.group import DEFAULT_OFFSETS, VirtualGroup, parse_offsets
-from virtual_fish_display.renderer import Renderer, RenderError, blend, load_sprite
+from fish_vision.renderer import DEFAULT_OFFSETS, Renderer, RenderError, blend, load_sprite
+from fish_vision.sprite import default_sprite_path
+from virtual_fish_display.group import VirtualGroup, parse_offsets
 
 BG = (220, 230, 240)            # RGB
 BG_BGR = np.array(BG[::-1], np.uint8)

@@ -462,7 +462,7 @@ def test_classifier_from_clicks_on_a_frozen_frame(rig):
     assert 'the tracker re-read the LUT' in text(page, 'toast')
     assert rig['lut_file'].read_bytes() != before
     assert (rig['lut_file'].parent / 'classifier_model.npz').is_file()
-    from fish_tracker.classifier import ColourLut
+    from fish_vision.classifier import ColourLut
 
     lut = ColourLut.load(rig['lut_file'])
     assert lut.is_real_bgr(np.array([[30, 30, 30]], np.uint8))[0]  # a dark fish colour is real

@@ -4,7 +4,7 @@ paths) and the tracker asked to re-read them, the display paused and the pattern
 whatever happens, pending results expiring, the tracker's debug image following the mask view.
 
 The port here is an in-process simulated rig: the camera frames are fish_sim's real rendering
-(CameraView) of what the display shows (virtual_fish_display's markers and renderer), and the
+(CameraView) of what the display shows (fish_vision's markers and renderer), and the
 parameter calls are applied to it as the nodes would apply them."""
 
 import threading
@@ -19,9 +19,9 @@ from fish_console.server import ControlError
 from fish_console.state import ConsoleState
 from fish_core.calibration import load_calibration
 from fish_core.learner import save_q
-from fish_sim.camera_view import CameraView
-from fish_tracker.pipeline import load_background, median_background, save_background
-from virtual_fish_display.markers import DICTIONARY, marker_layout, render_pattern
+from fish_vision.background import load_background, median_background, save_background
+from fish_vision.camera_view import CameraView
+from fish_vision.markers import DICTIONARY, marker_layout, render_pattern
 
 ROOT = Path(__file__).resolve().parents[2]
 CAL = load_calibration(ROOT / 'config' / 'calibration.yaml')

@@ -14,8 +14,8 @@ from fish_console import calib, classify, frames, health, overlay, qtable, secur
 from fish_console.state import ConsoleState, step_to_dict
 from fish_core.calibration import Calibration, CalibrationError, load_calibration
 from fish_msgs.msg import AgentStep
-from fish_sim.camera_view import CameraView
-from virtual_fish_display.markers import marker_layout, render_pattern
+from fish_vision.camera_view import CameraView
+from fish_vision.markers import average_detections, detect_markers, marker_layout, render_pattern
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -155,7 +155,7 @@ def camera_frame_of_pattern(cal, truth_cal=None, rotate_deg=0.0, seed=3):
 
 def test_aruco_calibration_recovers_the_simulated_rigs_maps():
     img, layout = camera_frame_of_pattern(CAL)
-    found = calib.detect_markers(img)
+    found = detect_markers(img)
     assert len(found) >= 10
     cal, report = calib.fit_maps(found, layout, (640, 540), CAL.display_size)
     assert cal.a == pytest.approx(CAL.a, rel=2e-3) and cal.c == pytest.approx(CAL.c, rel=2e-3)
@@ -177,7 +177,7 @@ def test_aruco_calibration_recovers_the_simulated_rigs_maps():
         display_size=(1366, 768),
     )
     img, layout = camera_frame_of_pattern(CAL, truth)
-    cal, _ = calib.fit_maps(calib.detect_markers(img), layout, (640, 540), CAL.display_size)
+    cal, _ = calib.fit_maps(detect_markers(img), layout, (640, 540), CAL.display_size)
     assert cal.a == pytest.approx(truth.a, rel=3e-3) and cal.b == pytest.approx(truth.b, abs=2e-3)
     assert cal.c == pytest.approx(truth.c, rel=3e-3) and cal.d == pytest.approx(truth.d, abs=2e-3)
     # keep a..d (clicked boundaries), fit e..h: the display's own map comes out
@@ -185,7 +185,7 @@ def test_aruco_calibration_recovers_the_simulated_rigs_maps():
         **{k: getattr(truth, k) for k in 'abcd'}, camera_size=(640, 540), display_size=(1366, 768)
     )
     cal, _ = calib.fit_maps(
-        calib.detect_markers(img), layout, (640, 540), CAL.display_size, 'keep_camera_map', base
+        detect_markers(img), layout, (640, 540), CAL.display_size, 'keep_camera_map', base
     )
     assert cal.e == pytest.approx(1366, rel=3e-3) and abs(cal.f) < 3 and cal.g == pytest.approx(768, rel=3e-3)
     comp = calib.compare(cal, CAL)
@@ -194,17 +194,17 @@ def test_aruco_calibration_recovers_the_simulated_rigs_maps():
 
 def test_aruco_calibration_says_what_is_wrong():
     img, layout = camera_frame_of_pattern(CAL, rotate_deg=4.0)
-    cal, report = calib.fit_maps(calib.detect_markers(img), layout, (640, 540), CAL.display_size)
+    cal, report = calib.fit_maps(detect_markers(img), layout, (640, 540), CAL.display_size)
     # cv2 turns +4 deg counter-clockwise; the report counts clockwise on screen (y down) as positive
     assert report['rotation_deg'] == pytest.approx(-4.0, abs=0.3) and any(
         'turned' in w for w in report['warnings']
     )
     blank = np.full((540, 640, 3), 200, np.uint8)
     with pytest.raises(CalibrationError, match='found 0 of the 12 markers'):
-        calib.fit_maps(calib.detect_markers(blank), layout, (640, 540), CAL.display_size)
+        calib.fit_maps(detect_markers(blank), layout, (640, 540), CAL.display_size)
     with pytest.raises(CalibrationError, match='mode'):
         calib.fit_maps({}, layout, (640, 540), CAL.display_size, mode='guess')
-    avg = calib.average_detections([{1: np.zeros((4, 2))}, {1: np.ones((4, 2)), 2: np.ones((4, 2))}], 2)
+    avg = average_detections([{1: np.zeros((4, 2))}, {1: np.ones((4, 2)), 2: np.ones((4, 2))}], 2)
     assert list(avg) == [1] and avg[1] == pytest.approx(np.full((4, 2), 0.5))
 
 
@@ -341,8 +341,8 @@ def test_q_table_view(tmp_path):
 
 # --- classifier from clicks -------------------------------------------------------------------------
 def test_classifier_from_clicks_separates_real_from_virtual_fish():
-    from virtual_fish_display.display_node import default_sprite_path
-    from virtual_fish_display.renderer import Renderer, load_sprite
+    from fish_vision.renderer import Renderer, load_sprite
+    from fish_vision.sprite import default_sprite_path
 
     renderer = Renderer(CAL, 'fish', load_sprite(default_sprite_path()))
     view = CameraView(CAL, seed=2)

@@ -1,6 +1,7 @@
-"""The layers hold: the core never imports rclpy, its public API is annotated, every package's
-manifest declares what its code imports (rosdep keys as ROS expects them), dependencies point one way
-(nodes -> fish_node -> fish_core), and each README's parameter table matches the node's own table."""
+"""The layers hold: the core and the vision library never import rclpy, the core's public API is
+annotated, every package's manifest declares what its code imports (rosdep keys as ROS expects them),
+dependencies point one way (nodes -> fish_node, fish_vision -> fish_core; the console and the tools
+on no node package), and each README's parameter table matches the node's own table."""
 
 import ast
 import importlib
@@ -16,10 +17,15 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SRC = ROOT / 'ros_ws' / 'src'
-PYTHON_PACKAGES = ('fish_core', 'fish_node', 'fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display',
-                   'fish_sim', 'fish_foxglove', 'fish_console')
+PYTHON_PACKAGES = ('fish_core', 'fish_node', 'fish_vision', 'fish_camera', 'fish_tracker', 'q_agent',
+                   'virtual_fish_display', 'fish_sim', 'fish_foxglove', 'fish_console')
+# the pure packages: importing every module of them pulls in no ROS client library
+PURE_PACKAGES = ('fish_core', 'fish_vision')
 NODE_PACKAGES = ('fish_camera', 'fish_tracker', 'q_agent', 'virtual_fish_display', 'fish_sim',
                  'fish_foxglove')
+# what a node package, the console and the tools may build on
+FOUNDATION = {'fish_core', 'fish_node', 'fish_vision', 'fish_msgs'}
+TOOLS = ROOT / 'tools' / 'fishrig_tools'
 PROJECT = {p.name for p in SRC.iterdir() if (p / 'package.xml').is_file()}
 # ROS packages a node may import, declared under their own name
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_msgs', 'geometry_msgs', 'sensor_msgs', 'builtin_interfaces',
@@ -56,17 +62,18 @@ def _exec_depends(package):
     return [(e.tag, (e.text or '').strip()) for e in root if e.tag in ('depend', 'exec_depend')]
 
 
-def test_core_never_imports_rclpy():
-    names = ['fish_core'] + [f'fish_core.{m.name}'
-                             for m in pkgutil.iter_modules([str(SRC / 'fish_core' / 'fish_core')])]
+@pytest.mark.parametrize('package', PURE_PACKAGES)
+def test_pure_package_never_imports_rclpy(package):
+    names = [package] + [f'{package}.{m.name}'
+                         for m in pkgutil.iter_modules([str(SRC / package / package)])]
     code = ('import importlib, sys\n'
             f'for name in {names!r}: importlib.import_module(name)\n'
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py', "
             "'rcl_interfaces', 'fish_node')))")
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == '[]', f'the core pulled in ROS: {out.stdout}'
-    assert len(names) > 15      # every module was imported (the listing is not empty by accident)
+    assert out.stdout.strip() == '[]', f'{package} pulled in ROS: {out.stdout}'
+    assert len(names) > 8       # every module was imported (the listing is not empty by accident)
 
 
 def test_core_public_api_is_annotated():
@@ -132,15 +139,24 @@ def test_dependencies_point_one_way():
     deps = {p: {t for _, t in _exec_depends(p)} & PROJECT for p in PYTHON_PACKAGES}
     assert deps['fish_core'] == set(), 'the core depends on no other project package'
     assert deps['fish_node'] <= {'fish_core'}
-    for pkg in NODE_PACKAGES:
-        assert deps[pkg] <= {'fish_core', 'fish_node', 'fish_msgs'}, \
-            f'{pkg} depends on another node package: {sorted(deps[pkg])}'
+    assert deps['fish_vision'] <= {'fish_core'}, 'the vision library builds on the core only'
+    for pkg in NODE_PACKAGES + ('fish_console',):
+        assert deps[pkg] <= FOUNDATION, f'{pkg} depends on a node package: {sorted(deps[pkg] - FOUNDATION)}'
         assert 'fish_node' in deps[pkg], f'{pkg} is not built on the node skeleton'
-    # the console sits above the loop's nodes, as the tools do: it runs the tracker's own set-up code
-    # (background median, classifier training) and watches the rest over ROS; nothing depends on it
-    assert deps['fish_console'] <= {'fish_core', 'fish_node', 'fish_msgs', 'fish_tracker'}
-    assert 'fish_node' in deps['fish_console']
+    # the console sits above the loop's nodes, as the tools do: it runs the vision library's set-up
+    # code (background median, classifier training, ArUco) and watches the rest over ROS
     assert not [p for p in PYTHON_PACKAGES if 'fish_console' in deps[p]]
+
+
+def test_tools_import_no_node_package():
+    # the tools talk to nodes over ROS and share code through the foundation packages only
+    node_packages = set(NODE_PACKAGES) | {'fish_console'}
+    found = []
+    for path in sorted(TOOLS.glob('*.py')):
+        for name in sorted(_imports(path) & node_packages):
+            found.append(f'{path.relative_to(ROOT)} imports {name}')
+    assert not found, '\n'.join(found)
+    assert len(list(TOOLS.glob('*.py'))) > 20   # the glob found the tools
 
 
 README_TABLES = {

@@ -326,7 +326,7 @@ def test_npz_bomb_is_refused_from_its_header(tmp_path):
 # --- the tracker's LUT and background ------------------------------------------------------------------
 @pytest.fixture(scope='module')
 def lut_bytes(tmp_path_factory):
-    from fish_tracker.classifier import N_COLOURS, ColourLut
+    from fish_vision.classifier import N_COLOURS, ColourLut
 
     table = np.zeros(N_COLOURS, bool)
     table[::7] = True
@@ -340,7 +340,7 @@ def lut_bytes(tmp_path_factory):
 def test_colour_lut_load_gives_the_table_or_a_model_error_naming_the_file(
     tmp_path_factory, lut_bytes, edits, other
 ):
-    from fish_tracker.classifier import ColourLut, ModelError
+    from fish_vision.classifier import ColourLut, ModelError
 
     good, table = lut_bytes
     content = mutate(good, edits) if other is None else other
@@ -356,7 +356,7 @@ def test_colour_lut_load_gives_the_table_or_a_model_error_naming_the_file(
 
 
 def test_colour_lut_of_the_wrong_kind_or_size(tmp_path):
-    from fish_tracker.classifier import LUT_KIND, ColourLut, ModelError
+    from fish_vision.classifier import LUT_KIND, ColourLut, ModelError
 
     for name, contents, needle in [
         ('kind.npz', dict(kind=np.array('other'), bits=np.zeros(2**21, np.uint8)), 'kind'),
@@ -410,7 +410,7 @@ def test_load_background_gives_an_image_or_a_frame_error_naming_the_file(
     tmp_path_factory, background_png, content
 ):
     from fish_core.image import FrameError
-    from fish_tracker.pipeline import load_background
+    from fish_vision.background import load_background
 
     good, img = background_png
     raw, edits = content
@@ -433,7 +433,7 @@ def test_load_background_gives_an_image_or_a_frame_error_naming_the_file(
 
 def test_background_claiming_gigapixels_is_refused_before_decoding(tmp_path):
     from fish_core.image import FrameError
-    from fish_tracker.pipeline import load_background
+    from fish_vision.background import load_background
 
     path = tmp_path / 'bomb.png'
     path.write_bytes(png(40000, 40000, bytes(40001)))

@@ -95,7 +95,7 @@ def image(width, height, step, encoding, data, sec=5):
 
 def test_tracker_survives_malformed_images_and_still_tracks(processes, rclpy_node, tmp_path):
     from fish_core.image import fill_image
-    from fish_tracker.pipeline import save_background
+    from fish_vision.background import save_background
 
     w, h = 64, 54
     background = np.full((h, w, 3), 200, np.uint8)

@@ -21,8 +21,8 @@ def good_files(tmp_path_factory):
     from fish_core.calibration import Calibration, save_calibration
     from fish_core.learner import save_q
     from fish_core.params import AgentParams
-    from fish_tracker.classifier import ColourLut
-    from fish_tracker.pipeline import save_background
+    from fish_vision.background import save_background
+    from fish_vision.classifier import ColourLut
 
     d = tmp_path_factory.mktemp('good')
     save_background(d / 'background.png', np.full((54, 64, 3), 200, np.uint8))

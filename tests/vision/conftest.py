@@ -7,9 +7,9 @@ import pytest
 from camera_helpers import fake_camera, netns, pylon_emulation  # noqa: F401 - machine-vision fixtures
 
 from fish_core.calibration import Calibration
-from fish_sim.camera_view import CameraView, synthetic_display_frame
-from fish_tracker.classifier import ColourLut, train_svm
-from fish_tracker.pipeline import median_background
+from fish_vision.background import median_background
+from fish_vision.camera_view import CameraView, synthetic_display_frame
+from fish_vision.classifier import ColourLut, train_svm
 
 
 class SimRig:

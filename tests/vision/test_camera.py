@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from graph_helpers import spin_until
 
-from fish_camera.sources import (
+from fish_vision.sources import (
     EndOfSource,
     FolderSource,
     Reopener,

@@ -17,7 +17,7 @@ from fish_camera.genicam import (
     raw_array,
     to_bgr,
 )
-from fish_camera.sources import Reopener, SourceError
+from fish_vision.sources import Reopener, SourceError
 
 
 def test_camera_uris():

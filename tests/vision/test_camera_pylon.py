@@ -8,7 +8,7 @@ import pytest
 from camera_helpers import Probe, check_stamps, median_interval
 
 from fish_camera.genicam import NO_FRAME, Grab, GrabLoop, camera_settings
-from fish_camera.sources import Reopener
+from fish_vision.sources import Reopener
 
 SERIAL = '0815-0000'          # the emulated camera's serial number
 
@@ -119,7 +119,7 @@ def test_tracker_in_the_loop_on_emulated_camera_frames(pylon_emulation, processe
     """The emulated camera serves rendered tank frames (ImageFileMode) through the camera node to the
     real tracker node, which finds the school in them."""
     from fish_core.calibration import save_calibration
-    from fish_tracker.pipeline import save_background
+    from fish_vision.background import save_background
 
     folder = tmp_path / 'frames'
     folder.mkdir()

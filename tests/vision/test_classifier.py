@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fish_core.calibration import Calibration, CalibrationError, load_calibration, save_calibration
-from fish_tracker.classifier import ColourLut, ModelError, PixelSvm, index_to_rgb, train_svm
+from fish_vision.classifier import ColourLut, ModelError, PixelSvm, index_to_rgb, train_svm
 
 
 def test_svm_separates_held_out_pixels(trained):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from fish_core.calibration import Calibration
-from fish_tracker.pipeline import Tracker, median_background
+from fish_vision.background import median_background
+from fish_vision.pipeline import Tracker
 
 THETA = 40.0
 ITER = 2

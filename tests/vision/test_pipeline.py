@@ -6,8 +6,9 @@ import pytest
 
 from fish_core.calibration import Calibration
 from fish_core.image import fill_image, image_to_bgr
-from fish_tracker.classifier import N_COLOURS, ColourLut
-from fish_tracker.pipeline import FrameError, Tracker, median_background
+from fish_vision.background import median_background
+from fish_vision.classifier import N_COLOURS, ColourLut
+from fish_vision.pipeline import FrameError, Tracker
 
 H, W = 60, 80
 

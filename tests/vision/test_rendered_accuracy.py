@@ -1,9 +1,9 @@
-"""Tracker accuracy on frames rendered by fish_sim.camera_view, whose ground truth is known."""
+"""Tracker accuracy on frames rendered by fish_vision.camera_view, whose ground truth is known."""
 
 import numpy as np
 import pytest
 
-from fish_tracker.pipeline import Tracker
+from fish_vision.pipeline import Tracker
 
 
 @pytest.fixture(scope='module')

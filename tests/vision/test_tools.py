@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from fish_core.calibration import load_calibration
-from fish_tracker.classifier import ColourLut, PixelSvm
-from fish_tracker.pipeline import Tracker, load_background
+from fish_vision.background import load_background
+from fish_vision.classifier import ColourLut, PixelSvm
+from fish_vision.pipeline import Tracker
 from fishrig_tools import background, calibrate, train_classifier
 
 

@@ -6,7 +6,7 @@ from graph_helpers import spin_until
 
 from fish_core.calibration import save_calibration
 from fish_core.image import fill_image
-from fish_tracker.pipeline import save_background
+from fish_vision.background import save_background
 
 
 @pytest.fixture

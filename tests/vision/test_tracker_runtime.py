@@ -82,7 +82,7 @@ def test_tuning_and_rereading_at_runtime(processes, rclpy_node, rig_files, small
     x1, y1 = centroid()
     assert x1 == pytest.approx(x0 + 0.1, abs=0.01) and y1 == pytest.approx(y0, abs=0.01)
     # the background re-read: an all-black background makes the whole frame foreground
-    from fish_tracker.pipeline import save_background
+    from fish_vision.background import save_background
 
     save_background(tmp_path / 'black.png', np.zeros_like(small_rig.background))
     assert set_params(rclpy_node, background_file=str(tmp_path / 'black.png')).successful

@@ -7,7 +7,7 @@ display shows its background only (no virtual fish) and, ideally, while the fish
   tools/background --render-sim config/calibration.yaml --out config/sim/background.png
 
 --render-sim renders the simulated rig's camera view of the display's background-only frame
-(fish_sim.camera_view, noise included) instead of capturing, for the sim-image graph.
+(fish_vision.camera_view, noise included) instead of capturing, for the sim-image graph.
 Writes a PNG atomically; prints size, frames used and the per-pixel spread of the frames.
 """
 
@@ -41,7 +41,8 @@ def build_parser():
 
 
 def body(args):
-    from fish_tracker.pipeline import FrameError, median_background, save_background
+    from fish_vision.background import median_background, save_background
+    from fish_vision.pipeline import FrameError
 
     if args.frames < 1 or args.every < 1:
         raise ToolError('--frames and --every must be >= 1')

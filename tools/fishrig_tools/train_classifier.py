@@ -10,7 +10,7 @@ the exact 2^24-colour lookup table (.npz) the tracker loads.
       --out-dir config/rig
   # clicking in an OpenCV window (left = real fish, right = virtual fish, n = next frame, q = done)
   tools/train_classifier --frames f1.png f2.png --interactive --out-dir config/rig
-  # the simulated rig (fish_sim.camera_view + the display's renderer; masks are known)
+  # the simulated rig (fish_vision.camera_view + fish_vision.renderer; masks are known)
   tools/train_classifier --render-sim config/calibration.yaml --background config/sim/background.png \
       --out-dir config/sim
 
@@ -115,9 +115,8 @@ def sim_training_set(args):
     """Rendered frames of the simulated rig with exact labels (real = drawn fish mask)."""
     import cv2
 
-    from virtual_fish_display.display_node import default_sprite_path
-    from virtual_fish_display.group import DEFAULT_OFFSETS
-    from virtual_fish_display.renderer import load_sprite
+    from fish_vision.renderer import DEFAULT_OFFSETS, load_sprite
+    from fish_vision.sprite import default_sprite_path
 
     cal, view, renderer = sim_rig(args.render_sim, display_params=dict(
         stimulus='fish', sprite=load_sprite(default_sprite_path())))
@@ -138,8 +137,9 @@ def sim_training_set(args):
 
 
 def body(args):
-    from fish_tracker.classifier import ColourLut, train_svm
-    from fish_tracker.pipeline import FrameError, Tracker, load_background
+    from fish_vision.background import load_background
+    from fish_vision.classifier import ColourLut, train_svm
+    from fish_vision.pipeline import FrameError, Tracker
 
     gamma = args.gamma if args.gamma in ('scale', 'auto') else _positive(args.gamma, '--gamma')
     if args.render_sim:

@@ -55,7 +55,7 @@ def frames_from_source(spec, count, every=1, progress=True):
     import cv2
     from tqdm import tqdm
 
-    from fish_camera.sources import EndOfSource, SourceError, as_bgr, open_source
+    from fish_vision.sources import EndOfSource, SourceError, as_bgr, open_source
 
     if os.path.isfile(spec) and spec.lower().endswith(('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff')):
         img = cv2.imread(spec, cv2.IMREAD_UNCHANGED)
@@ -97,7 +97,7 @@ def frames_from_topic(topic, count, every=1, timeout=30.0, progress=True):
 
     from fish_core.image import image_to_bgr
     from fish_node.dds import apply_policy
-    from fish_tracker.pipeline import FrameError
+    from fish_vision.pipeline import FrameError
 
     apply_policy()          # this process's DDS participant stays on loopback, as the graph's
     rclpy.init()
@@ -151,8 +151,8 @@ def have_gui():
 def sim_rig(calibration_path, camera_size=None, seed=0, display_params=None):
     """(calibration, CameraView, display Renderer) of the simulated rig, from its calibration file."""
     from fish_core.calibration import CalibrationError, load_calibration
-    from fish_sim.camera_view import CameraView
-    from virtual_fish_display.renderer import Renderer
+    from fish_vision.camera_view import CameraView
+    from fish_vision.renderer import Renderer
 
     try:
         cal = load_calibration(calibration_path)

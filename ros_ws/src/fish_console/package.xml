@@ -17,9 +17,9 @@
   <exec_depend>fish_msgs</exec_depend>
   <exec_depend>fish_core</exec_depend>
   <exec_depend>fish_node</exec_depend>
-  <!-- the tracker's own set-up code (background median, classifier training and its LUT), as
-       tools/background and tools/train_classifier use it: one definition, never a copy -->
-  <exec_depend>fish_tracker</exec_depend>
+  <!-- the tracker's own code (background median, classifier training and its LUT, ArUco
+       detection), as tools/background and tools/train_classifier use it: one definition, never a copy -->
+  <exec_depend>fish_vision</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <!-- from PyPI (requirements/rosdep.yaml defines the keys) -->

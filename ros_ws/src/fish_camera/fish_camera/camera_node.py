@@ -18,9 +18,9 @@ from sensor_msgs.msg import Image
 from fish_core import topics
 from fish_core.image import fill_image
 from fish_node import Param, StartupError, declare_table, run
+from fish_vision.sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, next_delay, open_source
 
 from . import genicam
-from .sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, next_delay, open_source
 
 PARAMETERS = (
     Param('source', '/dev/video0', '/dev/videoN or a camera index (V4L2/UVC), a video file, a folder of '

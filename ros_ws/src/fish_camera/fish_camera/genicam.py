@@ -23,7 +23,7 @@ import time
 import cv2
 import numpy as np
 
-from .sources import SourceError
+from fish_vision.sources import SourceError
 
 SCHEMES = ('aravis', 'pylon')
 TRIGGERS = ('free', 'software', 'hardware')

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import time
 
+from fish_vision.sources import SourceError
+
 from .genicam import NO_FRAME, GenICamSource, Grab, TriggerPacer, close_enough, to_bgr
-from .sources import SourceError
 
 
 def load_pylon():

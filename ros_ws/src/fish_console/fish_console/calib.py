@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 
 from fish_core.calibration import Calibration, CalibrationError
@@ -62,37 +61,6 @@ def manual(camera_size, display_size, bounds, display_points=None, camera_points
 
 
 # --- ArUco --------------------------------------------------------------------------------------
-def detect_markers(frame: np.ndarray, dictionary: str = 'DICT_4X4_50') -> dict[int, np.ndarray]:
-    """{marker id: (4, 2) corners in frame pixels (TL, TR, BR, BL)} found in a BGR or grey frame."""
-    if frame.ndim == 3:
-        frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    detector = cv2.aruco.ArucoDetector(
-        cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)), params
-    )
-    corners, ids, _ = detector.detectMarkers(frame)
-    if ids is None:
-        return {}
-    found = {}
-    for c, i in zip(corners, ids.ravel()):
-        if int(i) in found:  # the same id twice: neither can be trusted
-            found[int(i)] = None
-        else:
-            found[int(i)] = c.reshape(4, 2).astype(float)
-    return {k: v for k, v in found.items() if v is not None}
-
-
-def average_detections(detections: list[dict[int, np.ndarray]], min_frames: int = 1) -> dict[int, np.ndarray]:
-    """Mean corners of each marker over several frames (noise averages out); markers seen in fewer
-    than ``min_frames`` frames are left out."""
-    ids = {}
-    for det in detections:
-        for k, v in det.items():
-            ids.setdefault(k, []).append(v)
-    return {k: np.mean(v, axis=0) for k, v in ids.items() if len(v) >= min_frames}
-
-
 def fit_maps(
     detected: dict[int, np.ndarray],
     layout: list[dict],

@@ -1,7 +1,7 @@
 """The real-vs-virtual pixel classifier from clicks on a camera frame (no rclpy): tools/train_classifier's
 procedure in the page. Pixels within ``radius`` of a click are labelled (real fish / virtual fish);
 with the background, only labelled pixels that pass background subtraction are kept (the tracker only
-ever classifies those); the RBF SVM (fish_tracker.classifier.train_svm) is trained and compiled into
+ever classifies those); the RBF SVM (fish_vision.classifier.train_svm) is trained and compiled into
 the exact colour LUT the tracker reads. Nothing is written here."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from fish_tracker.classifier import ColourLut, ModelError, train_svm
-from fish_tracker.pipeline import Tracker
+from fish_vision.classifier import ColourLut, ModelError, train_svm
+from fish_vision.pipeline import Tracker
 
 
 def disc_mask(shape, points, radius):

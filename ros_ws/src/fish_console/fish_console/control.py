@@ -40,6 +40,7 @@ from fish_core.image import FrameError
 from fish_core.paths import project_root
 from fish_core.policies import POLICIES
 from fish_core.topics import normalize_namespace
+from fish_vision import markers
 
 from . import calib, frames, overlay
 from .qtable import QTableError, read_table
@@ -286,7 +287,7 @@ class Controller:
 
     # background ---------------------------------------------------------------------------------
     def background_capture(self, data: dict) -> dict:
-        from fish_tracker.pipeline import median_background
+        from fish_vision.background import median_background
 
         n, every = data.get('frames', 30), data.get('every', 5)
         pause = data.get('pause_display', True)
@@ -323,7 +324,7 @@ class Controller:
         return {'id': pid, 'path': path, 'size': size, 'frames': n}
 
     def background_confirm(self, data: dict) -> dict:
-        from fish_tracker.pipeline import save_background
+        from fish_vision.background import save_background
 
         item = self._take_pending(data, 'background')
         save_background(item['path'], item['image'])
@@ -373,7 +374,7 @@ class Controller:
                     break
                 frame, _ = self._camera(after_wall=t0)
                 t0 = self.wall()
-                det = calib.detect_markers(frame, info.get('dictionary', 'DICT_4X4_50'))
+                det = markers.detect_markers(frame, info.get('dictionary', 'DICT_4X4_50'))
                 if len(det) >= 2:
                     detections.append(det)
         finally:
@@ -383,7 +384,7 @@ class Controller:
                 self.port.warning(f'could not switch the calibration pattern off: {err}')
         if not detections:
             raise ControlError('no ArUco markers found in the camera frames: is the display in view?', 422)
-        found = calib.average_detections(detections, min_frames=max(1, len(detections) // 2))
+        found = markers.average_detections(detections, min_frames=max(1, len(detections) // 2))
         size = (frame.shape[1], frame.shape[0])
         try:
             cal, report = calib.fit_maps(found, info['markers'], size, info['display_size'], mode, base=old)
@@ -443,8 +444,8 @@ class Controller:
         return {'id': pid, 'size': [int(frame.shape[1]), int(frame.shape[0])], 'stamp': stamp}
 
     def classifier_train(self, data: dict) -> dict:
-        from fish_tracker.classifier import ModelError
-        from fish_tracker.pipeline import load_background
+        from fish_vision.background import load_background
+        from fish_vision.classifier import ModelError
 
         from . import classify
 

@@ -18,8 +18,7 @@ from fish_core.image import FrameError, fill_image, image_to_bgr
 from fish_core.paths import default_calibration_path
 from fish_core.timing import stamp_to_seconds
 from fish_node import Param, StartupError, declare_table
-
-from .camera_view import CameraView
+from fish_vision.camera_view import CameraView
 
 FRAME_WAIT = 2.0      # s (wall): strict lockstep's longest wait for the display's frame of a tick
 

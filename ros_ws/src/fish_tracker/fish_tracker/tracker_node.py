@@ -19,9 +19,9 @@ from fish_core.image import FrameError, fill_image, image_to_bgr
 from fish_core.paths import resolve_path
 from fish_core.qos import OUTPUT_DEPTH
 from fish_node import InputGuard, Param, StartupError, declare_table, run
-
-from .classifier import ColourLut, ModelError
-from .pipeline import Tracker, load_background
+from fish_vision.background import load_background
+from fish_vision.classifier import ColourLut, ModelError
+from fish_vision.pipeline import Tracker
 
 # read_only=False: tuned while the tracker runs (the console's set-up page); setting a file parameter
 # (even to the same path) re-reads that file (_check_runtime / _apply_runtime)

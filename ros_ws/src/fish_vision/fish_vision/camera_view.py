@@ -147,7 +147,7 @@ class CameraView:
 
 def synthetic_display_frame(display_size, virtual_xy, calibration, background=(225, 230, 235), n_fish=3,
                             fish_length=0.06, spread=0.05, seed=0):
-    """A stand-in for virtual_fish_display's frame (tests, tools): uniform background and `n_fish`
+    """A stand-in for the display's frame (tests, tools): uniform background and `n_fish`
     tetra-like sprites (silver body, red head, grey tail stripe) around virtual_xy (viewport)."""
     dw, dh = (int(s) for s in display_size)
     img = np.full((dh, dw, 3), background, np.uint8)

@@ -1,8 +1,9 @@
-"""ArUco calibration pattern for the display (no rclpy): markers at known display pixels.
+"""ArUco calibration pattern (no rclpy): markers at known display pixels, drawn and found again.
 
 The console's automatic calibration asks the display to show this pattern (runtime parameter
-``calibration_pattern:=aruco``), looks for the markers in a camera frame and fits the maps of the
-paper's section 2.3 from where each known corner is seen. The layout is published with the pattern
+``calibration_pattern:=aruco``), finds the markers in camera frames (``detect_markers``,
+``average_detections``) and fits the maps of the paper's section 2.3 from where each known corner is
+seen (fish_console.calib). The layout is published with the pattern
 (``display/calibration_pattern``, JSON), so the console never has to guess it.
 
 Coordinates are OpenCV's pixel-centre convention (pixel i covers [i - 0.5, i + 0.5]): a marker drawn on
@@ -65,3 +66,32 @@ def render_pattern(display_size, layout, background=(255, 255, 255), name=DICTIO
         img = cv2.aruco.generateImageMarker(d, int(m['id']), side)
         frame[y0 : y0 + side, x0 : x0 + side] = img[:, :, None]
     return frame
+
+
+def detect_markers(frame: np.ndarray, name: str = DICTIONARY) -> dict[int, np.ndarray]:
+    """{marker id: (4, 2) corners in frame pixels (TL, TR, BR, BL)} found in a BGR or grey frame."""
+    if frame.ndim == 3:
+        frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    detector = cv2.aruco.ArucoDetector(dictionary(name), params)
+    corners, ids, _ = detector.detectMarkers(frame)
+    if ids is None:
+        return {}
+    found = {}
+    for c, i in zip(corners, ids.ravel()):
+        if int(i) in found:  # the same id twice: neither can be trusted
+            found[int(i)] = None
+        else:
+            found[int(i)] = c.reshape(4, 2).astype(float)
+    return {k: v for k, v in found.items() if v is not None}
+
+
+def average_detections(detections: list[dict[int, np.ndarray]], min_frames: int = 1) -> dict[int, np.ndarray]:
+    """Mean corners of each marker over several frames (noise averages out); markers seen in fewer
+    than ``min_frames`` frames are left out."""
+    ids = {}
+    for det in detections:
+        for k, v in det.items():
+            ids.setdefault(k, []).append(v)
+    return {k: np.mean(v, axis=0) for k, v in ids.items() if len(v) >= min_frames}

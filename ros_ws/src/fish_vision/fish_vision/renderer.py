@@ -21,6 +21,14 @@ import numpy as np
 
 STIMULI = ('fish', 'silhouette', 'dots', 'stripes')
 
+#: Default arrangement of the 4 fish (viewport units: x in widths, y in heights) around the centroid,
+#: facing right: a loose diamond with a leader ahead, two flankers and one trailing fish, as in the
+#: paper's Fig. 2. Flattened [x0, y0, x1, y1, ...] (ROS parameters have no nested lists).
+DEFAULT_OFFSETS = (0.075, 0.005,     # leader
+                   0.005, -0.075,    # upper flanker
+                   -0.005, 0.07,     # lower flanker
+                   -0.07, 0.0)       # trailing fish
+
 
 class RenderError(ValueError):
     """A rendering set-up that cannot work (message names the parameter or the file)."""

@@ -1,17 +1,32 @@
 """The default virtual-fish texture: a rummy-nose-tetra-like sprite drawn procedurally (no rclpy).
 
-The committed ``data/fish_sprite.png`` was made once with ``python -m virtual_fish_display.sprite
-OUT.png``; it is a BGRA image of a fish facing RIGHT (head at +x): silver body, red head and snout,
-black/white horizontally striped tail fin, smooth alpha edges. The paper used a photograph of a real
-fish (its Fig. 2); any PNG with an alpha channel can replace it (display parameter ``sprite``).
+The committed ``data/fish_sprite.png`` (installed to share/fish_vision, ``default_sprite_path``) was
+made once with ``python -m fish_vision.sprite OUT.png``; it is a BGRA image of a fish facing RIGHT
+(head at +x): silver body, red head and snout, black/white horizontally striped tail fin, smooth
+alpha edges. The paper used a photograph of a real fish (its Fig. 2); any PNG with an alpha channel
+can replace it (display parameter ``sprite``).
 """
 
+import os
 import sys
 
 import cv2
 import numpy as np
 
 WIDTH, HEIGHT = 400, 130     # pixels of the committed sprite (scaled to `fish_length` at start-up)
+
+
+def default_sprite_path():
+    """share/fish_vision/fish_sprite.png, or the source tree's data/ copy."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        path = os.path.join(get_package_share_directory('fish_vision'), 'fish_sprite.png')
+        if os.path.isfile(path):
+            return path
+    except (ImportError, LookupError, ValueError):   # not installed: fall back to the source tree
+        pass
+    package_dir = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return os.path.join(package_dir, 'data', 'fish_sprite.png')
 
 
 def draw_fish(width=WIDTH, height=HEIGHT, supersample=4):
@@ -74,7 +89,7 @@ def draw_fish(width=WIDTH, height=HEIGHT, supersample=4):
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
-        print('usage: python -m virtual_fish_display.sprite OUT.png', file=sys.stderr)
+        print('usage: python -m fish_vision.sprite OUT.png', file=sys.stderr)
         return 2
     if not cv2.imwrite(argv[0], draw_fish()):
         print(f'cannot write {argv[0]}', file=sys.stderr)

@@ -30,10 +30,11 @@ from fish_core.virtual import LagMotion
 from fish_msgs.msg import AgentStep
 from fish_node import InputGuard, Param, StartupError, create_draining_subscription, declare_table, run
 from fish_node.killpoint import kill_point
+from fish_vision.markers import DICTIONARY, PATTERNS, marker_layout, render_pattern
+from fish_vision.renderer import DEFAULT_OFFSETS, STIMULI, Renderer, RenderError, load_sprite
+from fish_vision.sprite import default_sprite_path
 
-from .group import DEFAULT_OFFSETS, LockstepMotion, VirtualGroup
-from .markers import DICTIONARY, PATTERNS, marker_layout, render_pattern
-from .renderer import STIMULI, Renderer, RenderError, load_sprite
+from .group import LockstepMotion, VirtualGroup
 
 OUTPUTS = ('window', 'headless', 'none')
 CLOCK_RESTART = 5.0     # s: a step this far before the law's start means the sim clock started again
@@ -82,19 +83,6 @@ RUNTIME = {p.name: p for p in PARAMETERS if not p.read_only}
 
 class QuitRequested(Exception):
     """The user closed the window (Esc / q)."""
-
-
-def default_sprite_path():
-    """share/virtual_fish_display/fish_sprite.png, or the source tree's data/ copy."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        path = os.path.join(get_package_share_directory('virtual_fish_display'), 'fish_sprite.png')
-        if os.path.isfile(path):
-            return path
-    except (ImportError, LookupError, ValueError):   # not installed: fall back to the source tree
-        pass
-    package_dir = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    return os.path.join(package_dir, 'data', 'fish_sprite.png')
 
 
 class DisplayNode(Node):

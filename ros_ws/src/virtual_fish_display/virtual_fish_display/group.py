@@ -20,14 +20,7 @@ from fish_core.cells import cell_centre_x, cell_of, target_cell
 from fish_core.lag import lag_factor
 from fish_core.params import ParameterError, check_int, check_positive
 from fish_core.virtual import LagMotion
-
-#: Default arrangement of the 4 fish (viewport units: x in widths, y in heights) around the centroid,
-#: facing right: a loose diamond with a leader ahead, two flankers and one trailing fish, as in the
-#: paper's Fig. 2. Flattened [x0, y0, x1, y1, ...] (ROS parameters have no nested lists).
-DEFAULT_OFFSETS = (0.075, 0.005,     # leader
-                   0.005, -0.075,    # upper flanker
-                   -0.005, 0.07,     # lower flanker
-                   -0.07, 0.0)       # trailing fish
+from fish_vision.renderer import DEFAULT_OFFSETS
 
 
 def parse_offsets(flat):
