@@ -28,11 +28,11 @@ import time
 from pathlib import Path
 
 from fish_core import topics
-from fish_node.dds import DdsConfigError, apply_policy
+from fish_node.dds import apply_policy
 from fish_node.stop import StopGuard
 
 from . import bagio
-from .cli import UsageError, check_namespace, namespace_ros_args
+from .cli import RunFailure, UsageError, check_namespace, namespace_ros_args, run_tool
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 
@@ -180,83 +180,97 @@ def build_parser():
     return p
 
 
-def main(argv=None) -> int:
-    raw_argv = list(sys.argv[1:] if argv is None else argv)
-    # Ctrl-C / SIGTERM end the loop below and the bag is closed; forced exit 1.5 s after the signal
-    guard = StopGuard('record').install()
-    import rclpy
+def parse_args(argv):
+    """The recorder's options (ROS arguments removed; rclpy gets them)."""
     from rclpy.utilities import remove_ros_args
-    args = build_parser().parse_args(remove_ros_args(['record'] + raw_argv)[1:])
+    args = build_parser().parse_args(remove_ros_args(['record'] + list(argv))[1:])
     args.recorded_until = None      # --append --lockstep: the last step already in the bag (ns)
-    try:
-        args.namespace = check_namespace(args.namespace)
-    except UsageError as err:
-        print(f'record: {err}', file=sys.stderr)
-        return 2
+    return args
+
+
+def check_options(args):
+    args.namespace = check_namespace(args.namespace)
     if args.flush_period <= 0 or args.discovery_period <= 0 or args.queue_depth < 1:
-        print('record: --flush-period and --discovery-period must be > 0, --queue-depth >= 1',
-              file=sys.stderr)
-        return 2
+        raise UsageError('--flush-period and --discovery-period must be > 0, --queue-depth >= 1')
     if args.exclude:
         try:
             re.compile(args.exclude)
         except re.error as err:
-            print(f'record: bad --exclude regex: {err}', file=sys.stderr)
-            return 2
+            raise UsageError(f'bad --exclude regex: {err}') from None
+    if args.compression != 'none' and args.storage != 'mcap':
+        raise UsageError('--compression zstd needs --storage mcap')
+
+
+def bag_target(out, args):
+    """Where rosbags writes: the bag ``out``, or (--append on a bag a killed recorder left) a new
+    part of it, after the bag is repaired."""
+    if not out.exists():
+        return out
+    if not args.append:
+        raise UsageError(f'{out} exists already, not overwriting (--append continues it)')
+    if not bagio.is_bag_dir(out):
+        raise UsageError(f'--append: {out} exists and is not a bag')
+    try:
+        bagio.repair_bag(out, log=lambda m: print(f'record: {m}', flush=True))
+    except (bagio.BagError, OSError) as err:
+        raise RunFailure(f'--append: cannot repair {out}: {err}') from None
+    if args.lockstep:
+        args.recorded_until = _last_step_stamp(out, args.namespace)
+    k = 0
+    while (out / f'{bagio.PART_PREFIX}{k}').exists():
+        k += 1
+    print(f'record: continuing {out} in a new file', flush=True)
+    return out / f'{bagio.PART_PREFIX}{k}'
+
+
+def body(args, guard):
+    check_options(args)
     out = Path(args.out or dt.datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S'))
     if args.repair:
         return repair(out)
-    target = out                         # where rosbags writes: the bag, or a new part of it (--append)
-    if out.exists():
-        if not args.append:
-            print(f'record: {out} exists already, not overwriting (--append continues it)', file=sys.stderr)
-            return 2
-        if not bagio.is_bag_dir(out):
-            print(f'record: --append: {out} exists and is not a bag', file=sys.stderr)
-            return 2
-        try:
-            bagio.repair_bag(out, log=lambda m: print(f'record: {m}', flush=True))
-        except (bagio.BagError, OSError) as err:
-            print(f'record: --append: cannot repair {out}: {err}', file=sys.stderr)
-            return 1
-        if args.lockstep:
-            args.recorded_until = _last_step_stamp(out, args.namespace)
-        k = 0
-        while (out / f'{bagio.PART_PREFIX}{k}').exists():
-            k += 1
-        target = out / f'{bagio.PART_PREFIX}{k}'
-        print(f'record: continuing {out} in a new file', flush=True)
-    if args.compression != 'none' and args.storage != 'mcap':
-        print('record: --compression zstd needs --storage mcap', file=sys.stderr)
-        return 2
+    target = bag_target(out, args)
     thread = WriterThread(lambda: bagio.BagWriter(target, storage=args.storage,
                                                   flush_period=args.flush_period,
                                                   compression=args.compression))
     thread.start()
     thread.ready.wait()
     if thread.error is not None:
-        print(f'record: cannot create bag {out}: {thread.error}', file=sys.stderr)
-        return 2
-    writer = thread.writer
+        raise UsageError(f'cannot create bag {out}: {thread.error}')
+    apply_policy()
+    start_wall = time.monotonic()
+    counts, failures = record(args, guard, out, thread)
+    if target != out and not failures:
+        try:                             # the part joins the bag as one more file of it
+            bagio.repair_bag(out, log=lambda m: None)
+        except Exception as err:         # the part is kept as it is: --repair joins it later
+            failures.append(f'could not join {target} to {out}: {err} (tools/record --repair {out})')
+    if thread.error is not None:
+        failures.append(write_failure(out, thread.error, thread.writer))
+    for line in failures[:-1]:
+        print(f'record: {line}', file=sys.stderr)
+    print_summary(out, args.storage, counts, thread.writer.types, time.monotonic() - start_wall)
+    guard.stage('exiting')
+    if failures:
+        raise RunFailure(failures[-1])
 
+
+def record(args, guard, out, thread):
+    """Record until Ctrl-C / SIGTERM, --duration or a failed write; the bag closed whatever happens.
+    Returns (messages per topic, failures: lines for the user)."""
+    import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    try:
-        apply_policy()
-    except DdsConfigError as err:
-        print(f'record: {err}', file=sys.stderr)
-        return 2
-    rclpy.init(args=['record'] + raw_argv + (['--ros-args', *namespace_ros_args(args.namespace)]
-                                             if args.namespace else []),
+    writer, failures = thread.writer, []
+    rclpy.init(args=['record'] + args._argv + (['--ros-args', *namespace_ros_args(args.namespace)]
+                                               if args.namespace else []),
                signal_handler_options=SignalHandlerOptions.NO)
     node = None
     start_wall = time.monotonic()
-    rc = 0
     try:
         print(f'record: recording to {out} ({args.storage})', flush=True)
         from .record_node import RecorderNode
-        node = RecorderNode(args, writer, thread, raw_argv)
+        node = RecorderNode(args, writer, thread, args._argv)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok() and not guard.requested.is_set():
@@ -275,32 +289,27 @@ def main(argv=None) -> int:
                 writer.set_custom_data(bagio.RUN_INFO_KEY, json.dumps(node.run_info(final=True)))
             counts = thread.call(writer.close) if thread.error is None else writer.close()
         except Exception as err:
-            print(f'record: error closing the bag: {err}', file=sys.stderr)
-            counts, rc = writer.counts, 1
+            failures.append(f'error closing the bag: {err}')
+            counts = writer.counts
         thread.stop()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    if target != out and rc == 0:
-        try:                             # the part joins the bag as one more file of it
-            bagio.repair_bag(out, log=lambda m: None)
-        except Exception as err:         # the part is kept as it is: --repair joins it later
-            print(f'record: could not join {target} to {out}: {err} (tools/record --repair {out})',
-                  file=sys.stderr)
-            rc = 1
-    if thread.error is not None:
-        err = thread.error
-        if isinstance(err, OSError) and err.errno == errno.ENOSPC:
-            print(f'record: the disk is full ({out}): recording stopped after {sum(writer.counts.values())} '
-                  f'messages; the bag is readable up to its last flush (tools/analyze reads it; '
-                  f'tools/record --repair {out} makes it a complete bag)', file=sys.stderr)
-        else:
-            print(f'record: writing failed: {err}', file=sys.stderr)
-        rc = 1
-    elapsed = time.monotonic() - start_wall
-    print_summary(out, args.storage, counts, writer.types, elapsed)
-    guard.stage('exiting')
-    return rc
+    return counts, failures
+
+
+def write_failure(out, err, writer):
+    if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+        return (f'the disk is full ({out}): recording stopped after {sum(writer.counts.values())} '
+                f'messages; the bag is readable up to its last flush (tools/analyze reads it; '
+                f'tools/record --repair {out} makes it a complete bag)')
+    return f'writing failed: {err}'
+
+
+def main(argv=None) -> int:
+    # Ctrl-C / SIGTERM end the loop in record() and the bag is closed; forced exit 1.5 s after the signal
+    guard = StopGuard('record').install()
+    return run_tool('record', parse_args, lambda args: body(args, guard), argv)
 
 
 def _last_step_stamp(out, namespace):
@@ -320,13 +329,11 @@ def _last_step_stamp(out, namespace):
 def repair(out) -> int:
     """tools/record --repair BAG: a bag cut by a kill (or a full disk) made complete in place."""
     if not bagio.is_bag_dir(out):
-        print(f'record: --repair: {out} is not a bag folder', file=sys.stderr)
-        return 2
+        raise UsageError(f'--repair: {out} is not a bag folder')
     try:
         res = bagio.repair_bag(out, log=lambda m: print(f'record: {m}', flush=True))
     except (bagio.BagError, OSError) as err:
-        print(f'record: --repair {out}: {err}', file=sys.stderr)
-        return 1
+        raise RunFailure(f'--repair {out}: {err}') from None
     print(f'record: {out}: {res["repaired"]} file(s) repaired; complete bag of {len(res["files"])} file(s)')
     return 0
 
