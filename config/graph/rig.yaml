@@ -1,7 +1,8 @@
 description: >-
   The real rig: camera (V4L2/UVC) -> tracker -> agent -> display window behind the tank, on the
-  wall clock. Needs tools/calibrate, tools/background and tools/train_classifier run first (files
-  under config/rig/ and config/calibration.yaml).
+  wall clock. On a rig not set up yet the tracker waits (no centroids) until its background,
+  classifier and calibration exist: make them in the console's Set-up tab (--console) or with
+  tools/background, tools/train_classifier and tools/calibrate while the graph runs.
 # Camera-sized images between processes: Fast DDS with a large shared-memory segment (without it,
 # best-effort frames of several MB go out as UDP fragments and many are lost).
 env:
@@ -42,6 +43,9 @@ nodes:
       background_file: config/rig/background.png
       lut_file: config/rig/classifier_lut.npz
       calibration_file: config/calibration.yaml
+      # a missing file = a rig not set up yet: run without tracking, say what is missing and how to
+      # make it, track once it is there (a bad file still ends the tracker: exit 2, not respawned)
+      wait_for_files: true
       threshold: 40.0
       opening_iterations: 2
       kernel_size: 3

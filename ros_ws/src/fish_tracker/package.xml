@@ -10,6 +10,7 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>fish_core</exec_depend>
   <exec_depend>fish_node</exec_depend>
   <exec_depend>fish_vision</exec_depend>

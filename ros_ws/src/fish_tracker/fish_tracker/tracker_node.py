@@ -7,6 +7,7 @@ import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below 
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -18,10 +19,13 @@ from fish_core.calibration import Calibration, CalibrationError, load_calibratio
 from fish_core.image import FrameError, fill_image, image_to_bgr
 from fish_core.paths import resolve_path
 from fish_core.qos import OUTPUT_DEPTH
+from fish_core.setup_files import BY_PARAM, missing_message
 from fish_node import InputGuard, Param, StartupError, declare_table, run
 from fish_vision.background import load_background
 from fish_vision.classifier import ColourLut, ModelError
 from fish_vision.pipeline import Tracker
+
+from .setup_state import FILE_PARAMS, BadSetupFile, missing_files, read_setup_files, signature
 
 # read_only=False: tuned while the tracker runs (the console's set-up page); setting a file parameter
 # (even to the same path) re-reads that file (_check_runtime / _apply_runtime)
@@ -44,69 +48,121 @@ PARAMETERS = (
           'lockstep: the agent learns at once that the boundary has no observation); else nothing'),
     Param('diagnostics_period', 10.0, 'time between diagnostic summaries and between repeated frame '
           'errors', 's', lo=0.1, hi=3600.0),
+    Param('wait_for_files', False, 'a set-up file named but not there yet (a rig not set up): run without '
+          'tracking, say what is missing, track once it appears; false = exit 2 as for a bad file'),
 )
 RUNTIME = {p.name: p for p in PARAMETERS if not p.read_only}
+TUNING = ('threshold', 'opening_iterations', 'kernel_size')
+POLL_PERIOD = 2.0      # s between looks for the missing set-up files (a stat each)
 
 
 class TrackerNode(Node):
     def __init__(self):
         super().__init__('fish_tracker')
         p = declare_table(self, PARAMETERS)
-        bg_path = resolve_path(p['background_file'])
-        if not bg_path:
-            raise StartupError('bad parameter background_file: required (a PNG written by tools/background)')
-        try:
-            background = load_background(bg_path)
-        except FrameError as err:
-            raise StartupError(f'bad parameter background_file: {err}') from None
-        lut = None
-        if p['lut_file']:
-            try:
-                lut = ColourLut.load(resolve_path(p['lut_file']))
-            except ModelError as err:
-                raise StartupError(f'bad parameter lut_file: {err}') from None
-        calibration = None
-        if p['calibration_file']:
-            try:
-                calibration = load_calibration(resolve_path(p['calibration_file']))
-            except CalibrationError as err:
-                raise StartupError(f'bad parameter calibration_file: {err}') from None
-        else:
-            calibration = Calibration.for_sizes((background.shape[1], background.shape[0]))
-        try:
-            self.tracker = Tracker(background, lut, threshold=p['threshold'],
-                                   opening_iterations=p['opening_iterations'], kernel_size=p['kernel_size'],
-                                   calibration=calibration)
-        except ValueError as err:
-            raise StartupError(f'bad parameter {err}') from None
-        if tuple(calibration.camera_size) != (background.shape[1], background.shape[0]):
-            cw, ch = calibration.camera_size
-            self.get_logger().warning(
-                f'calibration was measured at {cw}x{ch}, frames are {background.shape[1]}x'
-                f'{background.shape[0]}: pixel coordinates are rescaled before mapping')
+        self.wait = bool(p['wait_for_files'])
+        self.files = {k: p[k] for k in FILE_PARAMS}        # the set-up files named (re-read on change)
+        self.tuning = {k: p[k] for k in TUNING}             # in force once there is a tracker
+        files = self._read_or_refuse()
         self.frame_id = p['frame_id']
         self.debug = bool(p['debug'])
         self.publish_empty = bool(p['publish_empty'])
         self.period = float(p['diagnostics_period'])
         self.guard = InputGuard(self.get_logger(), self.period)
         self.pub = self.create_publisher(PointStamped, topics.SCHOOL_CENTROID, OUTPUT_DEPTH)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.debug_pub = None
         if self.debug:
             self._debug_publisher()
-        self.lut = lut
+        self.tracker, self.lut = None, None
+        self.missing = {}              # parameter -> path of the set-up files not there yet
+        self._failed = None            # signature of the files a read last failed on (retried on change)
         self._next = None             # the tracker a checked parameter change will put in force
+        if files.missing:
+            self._wait_for(files.missing)
+        else:
+            try:
+                self._start(files)
+            except ValueError as err:
+                raise StartupError(f'bad parameter {err}') from None
         self.add_on_set_parameters_callback(self._check_runtime)
         self.add_post_set_parameters_callback(self._apply_runtime)
         self.sub = self.create_subscription(Image, topics.CAMERA_IMAGE, self.on_image,
                                             qos_profile_sensor_data)
-        self.counts = dict(frames=0, published=0, no_fish=0, skipped=0)
+        self.counts = dict(frames=0, published=0, no_fish=0, skipped=0, waiting=0)
         self.busy = 0.0
         self.create_timer(self.period, self.report)
+        if self.wait:
+            self.create_timer(POLL_PERIOD, self._poll)
+
+    def _read_or_refuse(self):
+        try:
+            return read_setup_files(self.files, self.wait)
+        except BadSetupFile as err:
+            raise StartupError(str(err)) from None
+
+    # --- set-up files: start tracking once they are all there ----------------------------------------
+    def _start(self, files):
+        """Track with these files from the next frame (ValueError on a tuning value Tracker refuses)."""
+        background, lut = files.background, files.lut
+        calibration = files.calibration
+        self.tracker = Tracker(background, lut, calibration=calibration, **self.tuning)
+        self.lut, self.missing = lut, {}
+        if tuple(calibration.camera_size) != (background.shape[1], background.shape[0]):
+            cw, ch = calibration.camera_size
+            self.get_logger().warning(
+                f'calibration was measured at {cw}x{ch}, frames are {background.shape[1]}x'
+                f'{background.shape[0]}: pixel coordinates are rescaled before mapping')
         self.get_logger().info(
-            f'tracker ready: background {bg_path} ({self.tracker.width}x{self.tracker.height}), '
+            f'tracker ready: background {resolve_path(self.files["background_file"])} '
+            f'({self.tracker.width}x{self.tracker.height}), '
             f'classifier {lut.source if lut else "none (all foreground real)"}, '
             f'threshold {self.tracker.threshold}, opening {self.tracker.opening_iterations}x '
             f'kernel {self.tracker.kernel_size}')
+        self._publish_diagnostics()
+
+    def _wait_for(self, missing):
+        """Say once (log and /diagnostics) which files are missing and how to make them."""
+        if missing == self.missing:
+            return
+        self.missing = dict(missing)
+        lines = [missing_message(k, v) for k, v in missing.items()]
+        self.get_logger().warning('waiting for set-up, no centroids until then: ' + '; '.join(lines))
+        self._publish_diagnostics()
+
+    def _poll(self):
+        """While waiting: a stat per named file every POLL_PERIOD; all there -> read them and track
+        (a file a tool or the console has just written is picked up without a restart)."""
+        if self.tracker is not None:
+            return
+        missing = missing_files(self.files, self.wait)
+        if missing:
+            self._wait_for(missing)
+            return
+        sig = signature(self.files)
+        if sig == self._failed:
+            return
+        try:
+            self._start(read_setup_files(self.files, self.wait))
+        except (BadSetupFile, ValueError) as err:
+            self._failed = sig
+            self.get_logger().error(f'still not tracking: {err}')
+            self._publish_diagnostics(str(err))
+
+    def _publish_diagnostics(self, error=None):
+        st = DiagnosticStatus(name=f'{self.get_name()}: tracker')
+        if error or self.missing:
+            st.level = DiagnosticStatus.ERROR if error else DiagnosticStatus.WARN
+            st.message = error or ('waiting for set-up: ' + ', '.join(
+                BY_PARAM[k].what for k in self.missing) + ' missing')
+            st.values = [KeyValue(key=k, value=missing_message(k, v)) for k, v in self.missing.items()]
+        else:
+            c = getattr(self, 'counts', {})
+            st.level, st.message = DiagnosticStatus.OK, 'tracking'
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
 
     def _debug_publisher(self):
         self.debug_pub = self.create_publisher(Image, topics.TRACKER_DEBUG_IMAGE, qos_profile_sensor_data)
@@ -119,6 +175,8 @@ class TrackerNode(Node):
         new = {p.name: p.value for p in params if p.name in RUNTIME}
         if not new:
             return SetParametersResult(successful=True)
+        if self.tracker is None:
+            return self._check_waiting(new)
         t = self.tracker
         background, calibration, lut = t.background, t.calibration, self.lut
         name = None
@@ -156,24 +214,55 @@ class TrackerNode(Node):
         self.guard.reject('set_parameters', validate.Invalid(name or 'parameter', reason), 'change refused')
         return SetParametersResult(successful=False, reason=reason)
 
+    def _check_waiting(self, new):
+        """Not tracking yet: the values against their rows, and each file named that exists read (a
+        bad one is refused); a file still missing is accepted (the tracker keeps waiting for it)."""
+        name = None
+        try:
+            for name, value in new.items():
+                RUNTIME[name].check(value)
+            read_setup_files({**self.files, **{k: v for k, v in new.items() if k in FILE_PARAMS}}, True)
+        except BadSetupFile as err:
+            reason = str(err)
+        except (ValueError, TypeError) as err:
+            reason = f'bad parameter {name}: {err}'
+        else:
+            self._next = None
+            return SetParametersResult(successful=True)
+        self.guard.reject('set_parameters', validate.Invalid(name or 'parameter', reason), 'change refused')
+        return SetParametersResult(successful=False, reason=reason)
+
     def _apply_runtime(self, params):
         """The checked change in force at once: a frame sees the old or the new tracker, never a mix."""
         new = {p.name: p.value for p in params if p.name in RUNTIME}
+        self.files.update({k: v for k, v in new.items() if k in FILE_PARAMS})
+        if new and self.tracker is None:          # waiting: keep the values, try to start at once
+            self.tuning.update({k: v for k, v in new.items() if k in TUNING})
+            self._set_debug(new)
+            self._failed = None
+            self._poll()
+            return
         if not new or self._next is None:
             return
         self.tracker, self.lut = self._next
         self._next = None
-        if 'debug' in new:
-            self.debug = bool(new['debug'])
-            if self.debug and self.debug_pub is None:
-                self._debug_publisher()
+        self._set_debug(new)
         t = self.tracker
         self.get_logger().info(
             'tracker parameters now: ' + ', '.join(f'{k}={v}' for k, v in new.items())
             + f' (threshold {t.threshold}, opening {t.opening_iterations}x kernel {t.kernel_size})')
 
+    def _set_debug(self, new):
+        if 'debug' in new:
+            self.debug = bool(new['debug'])
+            if self.debug and self.debug_pub is None:
+                self._debug_publisher()
+
     def on_image(self, msg):
         self.counts['frames'] += 1
+        if self.tracker is None:       # waiting for set-up files: no centroid (said once, and in diagnostics)
+            self.counts['waiting'] += 1
+            return
         t0 = time.perf_counter()
         try:
             frame = image_to_bgr(msg)
@@ -208,7 +297,8 @@ class TrackerNode(Node):
 
     def report(self):
         c = self.counts
-        if c['frames']:
+        self._publish_diagnostics()
+        if c['frames'] and self.tracker is not None:
             self.get_logger().info(
                 f'{c["frames"]} frames, {c["published"]} centroids, {c["no_fish"]} without real fish, '
                 f'{c["skipped"]} skipped; {1e3 * self.busy / c["frames"]:.2f} ms per frame')
