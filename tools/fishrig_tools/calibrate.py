@@ -68,16 +68,8 @@ def click(frame, prompts):
     return points
 
 
-def body(args):
-    from fish_core.calibration import Calibration, CalibrationError, load_calibration, save_calibration
-
-    base = None
-    if args.keep:
-        try:
-            base = load_calibration(args.keep)
-        except CalibrationError as err:
-            raise ToolError(str(err)) from None
-    frame = read_image(args.frame, '--frame') if args.frame else None
+def _sizes(args, frame, base):
+    """(camera_size, display_size): the frame's, the options' or the kept calibration's."""
     if frame is not None:
         camera_size = (frame.shape[1], frame.shape[0])
         if args.camera_size and tuple(args.camera_size) != camera_size:
@@ -91,19 +83,27 @@ def body(args):
         raise ToolError('give --frame or --camera-size (the size a..d are measured at)')
     display_size = tuple(args.display_size) if args.display_size else (
         tuple(base.display_size) if base is not None else (1366, 768))
-    bounds = [getattr(args, s) for s in ('left', 'right', 'top', 'bottom')]
-    cam_pts = [parse_xy(p, '--camera-points') for p in args.camera_points] if args.camera_points else None
-    if args.interactive:
-        if frame is None:
-            raise ToolError('--interactive needs --frame')
-        prompts = ['left boundary', 'right boundary', 'top boundary', 'bottom boundary']
-        if args.display_points:
-            prompts += ['shown point 1', 'shown point 2']
-        pts = click(frame, prompts)
-        bounds = [pts[0][0], pts[1][0], pts[2][1], pts[3][1]]
-        if args.display_points:
-            cam_pts = pts[4:6]
-    constants = {}
+    return camera_size, display_size
+
+
+def _clicked(args, frame, bounds, cam_pts):
+    """(bounds, camera points) from the window with --interactive, else as given."""
+    if not args.interactive:
+        return bounds, cam_pts
+    if frame is None:
+        raise ToolError('--interactive needs --frame')
+    prompts = ['left boundary', 'right boundary', 'top boundary', 'bottom boundary']
+    if args.display_points:
+        prompts += ['shown point 1', 'shown point 2']
+    pts = click(frame, prompts)
+    bounds = [pts[0][0], pts[1][0], pts[2][1], pts[3][1]]
+    return bounds, (pts[4:6] if args.display_points else cam_pts)
+
+
+def _camera_constants(bounds, camera_size, base):
+    """a..d from the four boundaries, or kept from ``base``."""
+    from fish_core.calibration import Calibration, CalibrationError
+
     if any(b is not None for b in bounds):
         if any(b is None for b in bounds):
             raise ToolError('give all four of --left --right --top --bottom')
@@ -112,41 +112,38 @@ def body(args):
             if not -lim <= b <= 2 * lim:
                 raise ToolError(f'--{name} {b:g} is far outside the {camera_size[0]}x{camera_size[1]} frame')
         try:
-            constants.update(Calibration.camera_from_boundaries(*bounds))
+            return Calibration.camera_from_boundaries(*bounds)
         except CalibrationError as err:
             raise ToolError(str(err)) from None
-    elif base is not None:
-        constants.update({k: getattr(base, k) for k in 'abcd'})
-    else:
-        raise ToolError('give the four viewport boundaries (--left --right --top --bottom), '
-                        '--interactive or --keep')
-    cam = Calibration(**constants, camera_size=camera_size, display_size=display_size)
+    if base is not None:
+        return {k: getattr(base, k) for k in 'abcd'}
+    raise ToolError('give the four viewport boundaries (--left --right --top --bottom), '
+                    '--interactive or --keep')
+
+
+def _display_constants(args, cam, cam_pts, base):
+    """e..h from the two shown points and where the camera saw them, kept from ``base``, or the
+    display covering the viewport exactly."""
+    from fish_core.calibration import Calibration, CalibrationError
+
     if args.display_points or cam_pts:
         if not (args.display_points and cam_pts):
             raise ToolError('--display-points and --camera-points go together (two each)')
         disp_pts = [parse_xy(p, '--display-points') for p in args.display_points]
         vp = [cam.camera_to_viewport(u, v) for u, v in cam_pts]
         try:
-            constants.update(Calibration.display_from_points(disp_pts, vp))
+            return Calibration.display_from_points(disp_pts, vp)
         except CalibrationError as err:
             raise ToolError(str(err)) from None
-    elif base is not None:
-        constants.update({k: getattr(base, k) for k in 'efgh'})
-    else:
-        dw, dh = display_size
-        constants.update(e=float(dw), f=0.0, g=float(dh), h=0.0)
-        print('note: no --display-points: display assumed to cover the viewport exactly (e=W, g=H, f=h=0)')
-    notes = {'tool': 'tools/calibrate',
-             'boundaries': [float(b) for b in bounds] if bounds[0] is not None else None}
-    if cam_pts:
-        notes['camera_points'] = [list(map(float, p)) for p in cam_pts]
-        notes['display_points'] = [list(parse_xy(p)) for p in args.display_points]
-    try:
-        cal = Calibration(**{k: float(v) for k, v in constants.items()}, camera_size=camera_size,
-                          display_size=display_size, notes=notes)
-        save_calibration(args.out, cal)
-    except CalibrationError as err:
-        raise ToolError(str(err)) from None
+    if base is not None:
+        return {k: getattr(base, k) for k in 'efgh'}
+    dw, dh = cam.display_size
+    print('note: no --display-points: display assumed to cover the viewport exactly (e=W, g=H, f=h=0)')
+    return dict(e=float(dw), f=0.0, g=float(dh), h=0.0)
+
+
+def _summary(args, cal, cam_pts):
+    camera_size, display_size = cal.camera_size, cal.display_size
     print(f'camera -> viewport: a={cal.a:.6g} b={cal.b:.6g} c={cal.c:.6g} d={cal.d:.6g} '
           f'(camera {camera_size[0]}x{camera_size[1]})')
     print(f'viewport -> display: e={cal.e:.6g} f={cal.f:.6g} g={cal.g:.6g} h={cal.h:.6g} '
@@ -160,6 +157,37 @@ def body(args):
             px, py = cal.viewport_to_display(x, y)
             print(f'  camera ({u:g}, {v:g}) -> viewport ({x:.4f}, {y:.4f}) '
                   f'-> display ({px:.1f}, {py:.1f}) [shown at {p}]')
+
+
+def body(args):
+    from fish_core.calibration import Calibration, CalibrationError, load_calibration, save_calibration
+
+    base = None
+    if args.keep:
+        try:
+            base = load_calibration(args.keep)
+        except CalibrationError as err:
+            raise ToolError(str(err)) from None
+    frame = read_image(args.frame, '--frame') if args.frame else None
+    camera_size, display_size = _sizes(args, frame, base)
+    bounds = [getattr(args, s) for s in ('left', 'right', 'top', 'bottom')]
+    cam_pts = [parse_xy(p, '--camera-points') for p in args.camera_points] if args.camera_points else None
+    bounds, cam_pts = _clicked(args, frame, bounds, cam_pts)
+    constants = dict(_camera_constants(bounds, camera_size, base))
+    cam = Calibration(**constants, camera_size=camera_size, display_size=display_size)
+    constants.update(_display_constants(args, cam, cam_pts, base))
+    notes = {'tool': 'tools/calibrate',
+             'boundaries': [float(b) for b in bounds] if bounds[0] is not None else None}
+    if cam_pts:
+        notes['camera_points'] = [list(map(float, p)) for p in cam_pts]
+        notes['display_points'] = [list(parse_xy(p)) for p in args.display_points]
+    try:
+        cal = Calibration(**{k: float(v) for k, v in constants.items()}, camera_size=camera_size,
+                          display_size=display_size, notes=notes)
+        save_calibration(args.out, cal)
+    except CalibrationError as err:
+        raise ToolError(str(err)) from None
+    _summary(args, cal, cam_pts)
     print(f'wrote {args.out}')
     return 0
 
