@@ -115,6 +115,20 @@ def test_not_a_bag_and_empty_mcap_are_clear_errors(tmp_path):
         bagio.read_bag(tmp_path / 'missing')
 
 
+def test_repair_drops_the_empty_part_a_recorder_killed_at_its_start_left(tmp_path):
+    # found by a dense soak (issue 23): the recorder was killed right after its restart, before its new
+    # part had its MCAP header; every later restart refused the bag ('cannot repair ... empty') for good
+    store = bagio.project_typestore()
+    msgs = [('/agent/step', STEP, 10**9 * (i + 1), build(store, expected_agent_step(i))) for i in range(5)]
+    bag = bagio.write_synthetic_bag(tmp_path / 'bag', msgs)
+    (bag / f'{bagio.PART_PREFIX}0').mkdir()
+    (bag / f'{bagio.PART_PREFIX}0' / f'{bagio.PART_PREFIX}0.mcap').write_bytes(b'')
+    said = []
+    bagio.repair_bag(bag, log=said.append)
+    assert not (bag / f'{bagio.PART_PREFIX}0').exists() and any('empty' in line for line in said)
+    assert bagio.read_bag(bag).message_count == 5
+
+
 def test_adapt_qos_like_rosbag2():
     rel_tl = {'reliability': 'reliable', 'durability': 'transient_local'}
     be_vol = {'reliability': 'best_effort', 'durability': 'volatile'}

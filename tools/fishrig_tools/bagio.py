@@ -342,6 +342,13 @@ def repair_bag(path, log=print) -> dict:
             _merge_metadata(path, file.parent / 'metadata.yaml', name)
             shutil.rmtree(file.parent)
             continue
+        if file.suffix == '.mcap' and file.stat().st_size < len(MCAP_MAGIC):
+            # its recorder was killed before it wrote the header: nothing was recorded in it
+            file.unlink()
+            if file.parent != path:
+                shutil.rmtree(file.parent, ignore_errors=True)
+            log(f'removed {file}: empty (its recorder was killed before it wrote anything)')
+            continue
         contents = _scan_mcap(file, None) if file.suffix == '.mcap' else _scan_sqlite(file, None)
         tmp = path / f'.repair-{file.stem}'
         if tmp.exists():
