@@ -410,12 +410,56 @@ class AgentCore:
         return cells.cell_of(0.5, d, W), xv, yv, False
 
     def _step(self, k, x, y, t):
-        cfg, p = self.config, self.params
+        """The step at boundary k on the centroid (x, y) observed at t: requests applied, state, learning
+        of the previous transition, the policy's action and its target; returns the StepRecord."""
+        self._count_restart_gap(t)
+        switched = self._apply_requests()
+        mode, d, W = self.mode, self.direction, self.params.num_cells
+
+        w_real = cells.cell_of(x, d, W)
+        r = cells.reward(x, d)
+        prev = self._prev
+        after_gap = prev is None or prev.boundary != k - 1
+        if mode == 'no_stimulus':
+            w_virtual, xv, yv, state_valid = -1, NAN, NAN, False
+            self._virtual = None
+        else:
+            w_virtual, xv, yv, state_valid = self._virtual_state(t)
+        state = self._state(w_real, w_virtual, x, prev, after_gap)
+        learned = self._learn(prev, after_gap, state_valid, r, state)
+        ai, eps = self._choose(state, w_real, w_virtual)
+        dw, dw_abs, w_t, x_t, y_t, q_max = self._target(ai, w_virtual, y, state)
+
+        rec = StepRecord(
+            stamp=t, step=self.step_count, episode_step=self.episode_step, mode=mode, direction=d,
+            num_cells=W, w_real=w_real, w_virtual=w_virtual, action=dw, action_absolute=dw_abs,
+            w_target=w_t, x_target=x_t, y_target=y_t, reward=r, epsilon=eps, learned=learned,
+            x_real=x, y_real=y, x_virtual=xv, y_virtual=yv, q_max=q_max, boundary=k,
+            publish_action=ai is not None, after_gap=after_gap, direction_switched=switched,
+            state_valid=state_valid)
+        self._prev = _Prev(k, mode, d, state, ai, state_valid, x)
+        self._last_boundary = k
+        self._judged_stamp = t
+        self._last_stamp = t
+        self.step_count += 1
+        self.episode_step += 1
+        self.steps_since_switch += 1
+        self.recent_rewards.append(r)
+        return rec
+
+    def _count_restart_gap(self, t):
+        """The first step after restore(): the boundaries since the previous incarnation's last step
+        count as missed (``lost_to_restart``)."""
         if self._resume_stamp is not None:
-            lost = boundaries_skipped(self._resume_stamp, t, cfg.step_period) if t > self._resume_stamp else 0
+            period = self.config.step_period
+            lost = boundaries_skipped(self._resume_stamp, t, period) if t > self._resume_stamp else 0
             self.lost_to_restart += lost
             self.missed_total += lost
             self._resume_stamp = None
+
+    def _apply_requests(self):
+        """Pending mode and direction requests, then the automatic switch every ``switch_every``
+        steps; returns whether the direction changed."""
         switched = False
         if self._pending_mode is not None:
             # a mode request starts a new phase even when the mode is unchanged (e.g. a no_stimulus
@@ -434,29 +478,23 @@ class AgentCore:
             self.direction = -self.direction
             self.steps_since_switch = 0
             switched = True
-        mode, d, W = self.mode, self.direction, p.num_cells
+        return switched
 
-        w_real = cells.cell_of(x, d, W)
-        r = cells.reward(x, d)
-        prev = self._prev
-        after_gap = prev is None or prev.boundary != k - 1
-        no_stim = mode == 'no_stimulus'
-        if no_stim:
-            w_virtual, xv, yv, state_valid = -1, NAN, NAN, False
-            self._virtual = None
-        else:
-            w_virtual, xv, yv, state_valid = self._virtual_state(t)
-        state = self._state(w_real, w_virtual, x, prev, after_gap)
-
-        learned = False
-        if (mode == 'train' and prev is not None and not after_gap and prev.mode == 'train'
-                and prev.direction == d and prev.state_valid and state_valid
+    def _learn(self, prev, after_gap, state_valid, r, state):
+        """The Q update of the transition from the previous step into this one, when it is one of the
+        MDP (see the module docstring); returns whether it was made."""
+        if not (self.mode == 'train' and prev is not None and not after_gap and prev.mode == 'train'
+                and prev.direction == self.direction and prev.state_valid and state_valid
                 and prev.action_index is not None):
-            self.learner.update(prev.state, prev.action_index, r, state)
-            learned = True
-            self.updates += 1
-            self.dirty = True
+            return False
+        self.learner.update(prev.state, prev.action_index, r, state)
+        self.updates += 1
+        self.dirty = True
+        return True
 
+    def _choose(self, state, w_real, w_virtual):
+        """(action index or None when the mode shows nothing, epsilon) of the mode's policy."""
+        cfg, p, mode = self.config, self.params, self.mode
         eps = 0.0
         ai = None
         if mode == 'train':
@@ -471,36 +509,22 @@ class AgentCore:
             ai = action_index(heuristic_action(w_real, w_virtual, p, cfg.heuristic_lead), p)
         elif mode == 'random':
             ai = int(self.rng.random() * p.num_actions)
+        return ai, eps
 
+    def _target(self, ai, w_virtual, y, state):
+        """(dw, dw absolute, w_target, x_target, y_target, q_max) of action index ``ai`` (None: no
+        target, NaN point); remembers the commanded x for the ``commanded`` state source."""
+        p, d = self.params, self.direction
         if ai is None:
-            dw = dw_abs = 0
-            w_t, x_t, y_t = -1, NAN, NAN
             self._commanded_x = None
-            q_max = 0.0
-        else:
-            dw = displacement(ai, p)
-            dw_abs = cells.absolute_action(dw, d)
-            # the target's y is the school's, kept on the display (a centroid may lie a little outside)
-            x_t, y_t, w_t = cells.target_point(w_virtual, dw, min(max(y, 0.0), 1.0), d, W)
-            self._commanded_x = x_t
-            q_max = float(self.learner.q[tuple(state)].max()) if mode in ('train', 'learned') else 0.0
-
-        rec = StepRecord(
-            stamp=t, step=self.step_count, episode_step=self.episode_step, mode=mode, direction=d,
-            num_cells=W, w_real=w_real, w_virtual=w_virtual, action=dw, action_absolute=dw_abs,
-            w_target=w_t, x_target=x_t, y_target=y_t, reward=r, epsilon=eps, learned=learned,
-            x_real=x, y_real=y, x_virtual=xv, y_virtual=yv, q_max=q_max, boundary=k,
-            publish_action=ai is not None, after_gap=after_gap, direction_switched=switched,
-            state_valid=state_valid)
-        self._prev = _Prev(k, mode, d, state, ai, state_valid, x)
-        self._last_boundary = k
-        self._judged_stamp = t
-        self._last_stamp = t
-        self.step_count += 1
-        self.episode_step += 1
-        self.steps_since_switch += 1
-        self.recent_rewards.append(r)
-        return rec
+            return 0, 0, -1, NAN, NAN, 0.0
+        dw = displacement(ai, p)
+        dw_abs = cells.absolute_action(dw, d)
+        # the target's y is the school's, kept on the display (a centroid may lie a little outside)
+        x_t, y_t, w_t = cells.target_point(w_virtual, dw, min(max(y, 0.0), 1.0), d, p.num_cells)
+        self._commanded_x = x_t
+        q_max = float(self.learner.q[tuple(state)].max()) if self.mode in ('train', 'learned') else 0.0
+        return dw, dw_abs, w_t, x_t, y_t, q_max
 
     def _state(self, w_real, w_virtual, x, prev, after_gap):
         if self.params.state_variant == 'heading':

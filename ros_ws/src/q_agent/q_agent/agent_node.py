@@ -13,6 +13,7 @@ import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below 
 
 # isort: split
 
+import dataclasses
 import os
 import sys
 import time
@@ -94,20 +95,49 @@ class AgentNode(Node):
         super().__init__('q_agent')
         values = declare_table(self, PARAMETERS)
         try:
-            self.config = AgentConfig(
-                mode=values['mode'], direction=values['direction'], train_steps=values['train_steps'],
-                switch_every=values['switch_every'], step_period=values['step_period'],
-                stale_timeout=values['stale_timeout'], virtual_timeout=values['virtual_timeout'],
-                virtual_state_source=values['virtual_state_source'], gamma=values['gamma'],
-                alpha=values['alpha'], num_cells=values['num_cells'], dw_max=values['dw_max'],
-                heuristic_lead=values['heuristic_lead'], state_variant=values['state_variant'],
-                strict_lockstep=values['strict_lockstep'])
+            # every field of the core's config is a parameter of the same name (the others are the
+            # node's own: files, seed, logging)
+            self.config = AgentConfig(**{f.name: values[f.name] for f in dataclasses.fields(AgentConfig)})
         except ParameterError as exc:
             raise StartupError(f'bad parameter {exc}') from None
         rng = np.random.default_rng(None if values['seed'] < 0 else values['seed'])
-        q, done, source, resumed = None, 0, 'zeros', None
         self.checkpoint_path = values['checkpoint']
         self.state_path = self.checkpoint_path + '.state.json' if self.checkpoint_path else ''
+        q, done, source, resumed = self._initial_table(values)
+        self.core = AgentCore(self.config, rng, q, train_steps_done=done)
+        if resumed is not None:
+            self.core.restore(resumed)
+            done = self.core.train_steps_done
+        self.checkpoint_every = values['checkpoint_every']
+        self.log_every = values['log_every']
+        if resumed is None and self.checkpoint_path:
+            # a new run has its checkpoint and run state from the start: an agent killed before its first
+            # periodic checkpoint (a mode request taken, no step yet) comes back with that request
+            self.save_checkpoint('start')
+            self._save_state()
+
+        self.add_post_set_parameters_callback(self._apply_params)
+        self._create_interfaces(values['strict_lockstep'])
+        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._on_watchdog, clock=self._wall)
+        self._last_centroid_wall = time.monotonic()
+        self._started_wall = time.monotonic()
+        self._paused = False
+        self._missed_run = 0
+        self._since_ckpt = 0
+        self._reported_restart = False
+        self.get_logger().info(
+            f'q_agent ready: mode={self.core.mode} direction={self.core.direction:+d} '
+            f'train_steps={self.config.train_steps} (done {done}) switch_every={self.config.switch_every} '
+            f'step_period={self.config.step_period} s state={self.config.virtual_state_source} '
+            f'Q from {source} checkpoint={self.checkpoint_path or "-"} '
+            f'{"resumed: run " + str(self.core.restarts) + " of this checkpoint, " if resumed else ""}'
+            f'use_sim_time={self.get_parameter("use_sim_time").value}')
+
+    def _initial_table(self, values):
+        """(Q or None for zeros, train steps done, where Q came from, run state to resume or None): the
+        checkpoint's run when resume is on and it is one of this schedule, else the q_table file."""
+        q, done, source, resumed = None, 0, 'zeros', None
         if values['resume'] and self.checkpoint_path and os.path.exists(self.checkpoint_path):
             q, resumed = self._load_resume(values['train_steps'])
             if resumed is not None:
@@ -125,20 +155,10 @@ class AgentNode(Node):
                 load_table(values['checkpoint'], self.config.agent_params())
             except QTableError as exc:
                 raise StartupError(f'bad parameter checkpoint: {exc} (file left untouched)') from None
-        self.core = AgentCore(self.config, rng, q, train_steps_done=done)
-        if resumed is not None:
-            self.core.restore(resumed)
-            done = self.core.train_steps_done
-        self.checkpoint_every = values['checkpoint_every']
-        self.log_every = values['log_every']
-        if resumed is None and self.checkpoint_path:
-            # a new run has its checkpoint and run state from the start: an agent killed before its first
-            # periodic checkpoint (a mode request taken, no step yet) comes back with that request
-            self.save_checkpoint('start')
-            self._save_state()
+        return q, done, source, resumed
 
-        self.add_post_set_parameters_callback(self._apply_params)
-
+    def _create_interfaces(self, strict_lockstep):
+        """Publishers, subscriptions, the set_mode service and the step timer."""
         self.guard = InputGuard(self.get_logger())     # throttled warnings about malformed input
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # a reliable keep-last writer drops what a reader has not acknowledged once its history is full:
@@ -149,7 +169,7 @@ class AgentNode(Node):
         output = QoSProfile(depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_action = self.create_publisher(Int8, topics.AGENT_ACTION, output)
         self.pub_reward = self.create_publisher(Float32, topics.AGENT_REWARD, output)
-        step_qos = output if not values['strict_lockstep'] else QoSProfile(
+        step_qos = output if not strict_lockstep else QoSProfile(
             depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, step_qos)
@@ -161,21 +181,6 @@ class AgentNode(Node):
             self.create_subscription(PointStamped, topics.VIRTUAL_CENTROID, self._on_virtual, reliable)
         self.create_service(SetMode, '~/set_mode', self._on_set_mode)
         self.create_timer(self.config.step_period / 4.0, self._on_tick)      # ROS clock (sim time aware)
-        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0, self._on_watchdog, clock=self._wall)
-        self._last_centroid_wall = time.monotonic()
-        self._started_wall = time.monotonic()
-        self._paused = False
-        self._missed_run = 0
-        self._since_ckpt = 0
-        self._reported_restart = False
-        self.get_logger().info(
-            f'q_agent ready: mode={self.core.mode} direction={self.core.direction:+d} '
-            f'train_steps={self.config.train_steps} (done {done}) switch_every={self.config.switch_every} '
-            f'step_period={self.config.step_period} s state={self.config.virtual_state_source} '
-            f'Q from {source} checkpoint={self.checkpoint_path or "-"} '
-            f'{"resumed: run " + str(self.core.restarts) + " of this checkpoint, " if resumed else ""}'
-            f'use_sim_time={self.get_parameter("use_sim_time").value}')
 
     # -- time ---------------------------------------------------------------------------------------
     def _now(self):
