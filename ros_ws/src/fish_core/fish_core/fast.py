@@ -148,6 +148,17 @@ def _nth_max(q, s, A, best, j):
     return A - 1   # unreachable
 
 
+@nb.njit(cache=True, inline='always', error_model='numpy')
+def _q_update(q, s, a, r, s2, A, alpha, gamma):
+    """Q(s, a) += alpha (r + gamma max_b Q(s2, b) - Q(s, a)) (learner.QLearner.update)."""
+    m = q[s2, 0]
+    for b in range(1, A):
+        if q[s2, b] > m:
+            m = q[s2, b]
+    q_sa = q[s, a]
+    q[s, a] = q_sa + alpha * (r + gamma * m - q_sa)
+
+
 @nb.njit(cache=True, error_model='numpy')
 def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, buf, ctl, st,
          rec_s, rec_a, rec_r, switch_every):
@@ -296,12 +307,7 @@ def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, bu
         wv = _cell_right(xv, W, bounds)
         s2 = (wr * W + wv) * H + (head if heading_state else 0)
         if mode == 0:
-            m = q[s2, 0]
-            for b in range(1, A):
-                if q[s2, b] > m:
-                    m = q[s2, b]
-            q_sa = q[s, a]
-            q[s, a] = q_sa + alpha * (r + gamma * m - q_sa)
+            _q_update(q, s, a, r, s2, A, alpha, gamma)
         if record:
             rec_s[i, 0] = s // H // W
             rec_s[i, 1] = (s // H) % W

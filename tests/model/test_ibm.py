@@ -1,0 +1,80 @@
+"""The individual-based school: the compiled school (ibm_fast) gives the reference's trajectories
+for the same draws; the agent's loop on it matches reference.run_policy on IBMReferenceSim; the
+arena holds its fish; the core's copy of the display's virtual group is the display's."""
+
+import numpy as np
+import pytest
+
+from fish_core import AgentParams, ParameterError
+from fish_core.fast import FastRNG
+from fish_core.ibm import VIRTUAL_OFFSETS, IBMParams
+from fish_core.ibm_fast import FastIBM
+from fish_core.ibm_reference import IBMReferenceSim, ReferenceIBM
+from fish_core.learner import QLearner
+from fish_core.reference import UniformStream, run_policy
+
+
+def _stream(n, seed=3):
+    return np.random.default_rng(seed).random(n)
+
+
+@pytest.mark.parametrize('geometry,n_fish,k', [('circle', 2, 1), ('tank', 3, 2), ('tank', 1, 1)])
+def test_school_trajectory_identical(geometry, n_fish, k):
+    params = IBMParams(n_fish=n_fish, k_neighbours=k, geometry=geometry)
+    u = _stream(200_000)
+    ref = ReferenceIBM(params, UniformStream(u))
+    fast = FastIBM(params, rng=FastRNG.from_stream(u))
+    times = np.arange(1, 41) * 0.25
+    got = fast.sample(times)
+    for t, row in zip(times, got):
+        ref.advance_to(float(t))
+        assert np.array_equal(ref.positions(t), row[:, :2])
+        assert np.array_equal(ref.swim, row[:, 2])
+    assert ref.rng.pos == fast.rng.consumed
+    assert ref.kicks == fast.kicks > 10 * n_fish
+
+
+@pytest.mark.parametrize('policy', ['train', 'stay_at_edge', 'no_stimulus', 'random'])
+def test_agent_loop_identical(policy):
+    agent = AgentParams()
+    params = IBMParams(n_fish=3, k_neighbours=2)
+    u = _stream(400_000, seed=5)
+    ref = IBMReferenceSim(agent, params, rng=UniformStream(u))
+    learner = QLearner(agent, ref.rng)
+    from fish_core.reference import Trajectory
+    rec = Trajectory()
+    R_ref = run_policy(ref, policy, 60, learner if policy == 'train' else None, record=rec)
+    fast = FastIBM(params, agent, rng=FastRNG.from_stream(u))
+    q = fast.new_q()
+    R_fast, (s, a, r, m) = fast.run(policy, 60, q, record=True)
+    states, actions, rewards = rec.as_arrays()
+    assert np.array_equal(states, s) and np.array_equal(rewards, r)
+    if policy != 'no_stimulus':
+        assert np.array_equal(actions, a)
+    assert R_ref == R_fast
+    assert np.array_equal(learner.q, q)
+    assert tuple(m[-1]) == ref.measured
+
+
+def test_fish_stay_in_the_tank_and_the_centroid_is_measured():
+    params = IBMParams(n_fish=8)
+    sim = FastIBM(params, rng=FastRNG.from_seed(1))
+    _, (_, _, _, m) = sim.run('stay_at_edge', 2000, record=True)
+    xy = sim.sample(np.arange(1, 2001) * 0.04 + 2000.0)
+    assert (xy[..., 0] > 0).all() and (xy[..., 0] < params.width).all()
+    assert (xy[..., 1] > 0).all() and (xy[..., 1] < params.height).all()
+    assert np.isfinite(m).all() and (m[:, 0] > 0).all() and (m[:, 0] < 1).all()
+    assert (m[:, 2] >= 0).all() and (m[:, 3] >= 0).all()
+    assert sim.fallbacks < 0.05 * sim.kicks
+
+
+def test_virtual_offsets_are_the_displays():
+    renderer = pytest.importorskip('fish_vision.renderer')
+    assert tuple(renderer.DEFAULT_OFFSETS) == VIRTUAL_OFFSETS
+
+
+@pytest.mark.parametrize('kwargs', [dict(n_fish=0), dict(k_neighbours=0), dict(geometry='sphere'),
+                                    dict(p_ignore=1.5), dict(width=0.05), dict(virtual_offsets=(0.1,))])
+def test_bad_parameters_named(kwargs):
+    with pytest.raises(ParameterError, match=next(iter(kwargs)).split('_')[0]):
+        IBMParams(**kwargs)
