@@ -125,6 +125,28 @@ class PylonSource(GenICamSource):
 
     # --- settings --------------------------------------------------------------------------------
     def _configure(self, s):
+        """Apply the settings in this order (format and ROI, trigger, rate: the rate depends on both;
+        exposure, gain, transport, raw features), noting what the camera refused; read back what it runs."""
+        self._configure_format(s)
+        self._configure_trigger(s)
+        self._configure_rate(s)
+        if s.auto_exposure is not None:
+            self._set(f'auto_exposure={s.auto_exposure}', ('ExposureAuto',),
+                      'Off' if s.auto_exposure == 1 else 'Continuous')
+        if s.exposure is not None:
+            self.set_exposure(s.exposure)
+        if s.gain is not None:
+            self.set_gain(s.gain)
+        if s.packet_size:
+            if self._set(f'packet_size={s.packet_size}', ('GevSCPSPacketSize',), s.packet_size):
+                got = self._get('GevSCPSPacketSize')
+                if got != s.packet_size:
+                    self._note(f'camera refused packet_size={s.packet_size} (runs {got})')
+        self._apply_features(s.features)
+        self._read_back(s)
+
+    def _configure_format(self, s):
+        """Pixel format, then the ROI (offsets to 0 first, so any width and height fit)."""
         if s.pixel_format:
             self._set(f'pixel_format={s.pixel_format}', ('PixelFormat',), s.pixel_format)
             got = self._get('PixelFormat')
@@ -146,6 +168,9 @@ class PylonSource(GenICamSource):
                     node = self._node(*names)
                     self._note(f'camera refused {what}={v} (runs {got}; {node.GetMin()}..{node.GetMax()} '
                                f'step {node.GetInc()})')
+
+    def _configure_trigger(self, s):
+        """Free run, or a software / hardware trigger when the camera offers it (else free, noted)."""
         selector = next((t for t in ('FrameStart', 'FrameBurstStart', 'AcquisitionStart')
                          if t in self._entries('TriggerSelector')), None)
         if selector is not None:
@@ -163,6 +188,9 @@ class PylonSource(GenICamSource):
             else:
                 self._set('TriggerMode', ('TriggerMode',), 'On')
                 self._set(f'trigger_source={source}', ('TriggerSource',), source)
+
+    def _configure_rate(self, s):
+        """The frame rate of a free-running camera, and a note when it runs slower."""
         if s.fps and s.trigger == 'free':
             if self._node('AcquisitionFrameRateEnable') is not None:
                 self._set('AcquisitionFrameRateEnable', ('AcquisitionFrameRateEnable',), True)
@@ -174,19 +202,10 @@ class PylonSource(GenICamSource):
                 result = self._get('ResultingFrameRate', 'ResultingFrameRateAbs')
                 if result is not None and result < 0.99 * s.fps:
                     self._note(f'camera runs at {result:g} fps, below fps={s.fps:g} (exposure or bandwidth)')
-        if s.auto_exposure is not None:
-            self._set(f'auto_exposure={s.auto_exposure}', ('ExposureAuto',),
-                      'Off' if s.auto_exposure == 1 else 'Continuous')
-        if s.exposure is not None:
-            self.set_exposure(s.exposure)
-        if s.gain is not None:
-            self.set_gain(s.gain)
-        if s.packet_size:
-            if self._set(f'packet_size={s.packet_size}', ('GevSCPSPacketSize',), s.packet_size):
-                got = self._get('GevSCPSPacketSize')
-                if got != s.packet_size:
-                    self._note(f'camera refused packet_size={s.packet_size} (runs {got})')
-        for name, value in s.features:
+
+    def _apply_features(self, features):
+        """Raw GenICam features (name, value as text), each read back."""
+        for name, value in features:
             node = self._node(name)
             if node is None or not hasattr(node, 'FromString'):
                 self._note(f'camera refused feature {name}={value}: no such feature with a value')
@@ -199,6 +218,9 @@ class PylonSource(GenICamSource):
                 got = node.ToString()
                 if got != value:
                     self._note(f'camera changed feature {name}={value} (reads back {got})')
+
+    def _read_back(self, s):
+        """What the camera runs: format, tick length, size, the values the node reports, its description."""
         self.pixel_format = self._get('PixelFormat')
         freq = self._get('GevTimestampTickFrequency')
         self.tick_ns = 1e9 / freq if freq else 1.0
