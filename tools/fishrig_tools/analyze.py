@@ -27,6 +27,7 @@ from fish_core.paper import TABLE4 as PAPER_TABLE4
 
 from . import bagio, stats
 from . import samples as smp
+from .cli import RunFailure, UsageError, run_tool
 
 STEP_TYPE = 'fish_msgs/msg/AgentStep'
 ORDER = ('learned', 'stay_at_edge', 'no_stimulus', 'heuristic', 'random')
@@ -34,8 +35,8 @@ JSON_ENCODING = ('non-finite numbers: NaN (undefined, e.g. a test with too few s
                  '+/-infinity (a Bhattacharyya distance of disjoint histograms) is the string "inf"/"-inf"')
 
 
-class AnalyzeError(Exception):
-    """Bad input: nothing can be analysed. The message is one line for the user."""
+class AnalyzeError(UsageError):
+    """Bad input: nothing can be analysed. The message is one line for the user (exit code 2)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -360,6 +361,7 @@ def protocol_gaps(paths) -> list[dict]:
 
 
 def render_report(results) -> str:
+    """report.md: what is missing, the inputs, the paper's tables and tests, the figures, training."""
     conds, trains = results['conditions'], results['training']
     L = ['# fishrig analysis report', '',
          f'Created {results["created"]} by `tools/analyze`. Bins: {results["bins"]["count"]} equal bins over '
@@ -373,6 +375,22 @@ def render_report(results) -> str:
               '| phase | cause | back after (s) | steps lost |', '|---|---|---|---|']
         L += [f"| {g.get('phase')} | {g.get('cause')} | {g.get('restarted_after_s', '-')} | "
               f"{g.get('steps_lost', '-')} |" for g in results['gaps']] + ['']
+    L += _report_inputs(conds, trains)
+    if conds:
+        L += _report_means(conds) + _report_autocorrelation(conds) + _report_bhattacharyya(conds)
+    L += _report_figures(results['figures'], conds)
+    if trains:
+        L += _report_training(trains, results['figures'])
+    L += ['## Files', '', '- `results.json`: every number of this report. ' + JSON_ENCODING + '.',
+          '- `samples.csv`: per-step samples (condition, step, t, direction, x_real, y_real, x_virtual, '
+          'reward, mode, stamp_ns); direction +1 right, -1 left, 0 unknown; empty cell = NaN.',
+          '- figures as PNG and SVG.', '']
+    return '\n'.join(L)
+
+
+def _report_inputs(conds, trains):
+    """The conditions' and training bags, their source of steps and modes."""
+    L = []
     L += ['## Inputs and data source', '',
           '| condition | bag | source of the steps | steps | modes | truncated |',
           '|---|---|---|---|---|---|']
@@ -382,48 +400,70 @@ def render_report(results) -> str:
             L.append(f'| {name} | `{r["bag"]}` | {r["source"] or "none"} | {r["n_steps"]} | {modes} | '
                      f'{"yes" if r["truncated"] else "no"} |')
     L.append('')
-    if conds:
-        L += ['## Mean x_real per target direction (paper Table 4)', '',
-              '| condition | target left | target right | difference (right - left) | n left | n right | '
-              'paper left / right / diff |', '|---|---|---|---|---|---|---|']
-        for name, r in conds.items():
-            pp = r.get('paper')
-            ptxt = f'{pp["mean_left"]:.3f} / {pp["mean_right"]:.3f} / {pp["difference"]:.3f}' if pp else '-'
-            L.append(f'| {name} | {_f(r["mean_left"])} | {_f(r["mean_right"])} | {_f(r["difference"])} | '
-                     f'{r["n_left"]} | {r["n_right"]} | {ptxt} |')
-        L += ['', '## Welch two-sided t-test, steps as samples (paper Table 5)', '',
-              'As in the paper: every step is one sample. Consecutive steps are autocorrelated, so these '
-              'p-values overstate significance; see the next section.', '',
-              '| condition | t | df | p | n left | n right | paper p |', '|---|---|---|---|---|---|---|']
-        for name, r in conds.items():
-            pp = r.get('paper')
-            L.append(f'| {name} | {_f(r["welch_t"])} | {_f(r["welch_df"], ".1f")} | {_p(r["welch_p"])} | '
-                     f'{r["n_left"]} | {r["n_right"]} | {_p(pp["welch_p"]) if pp else "-"} |')
-        L += ['', '## Autocorrelation-aware tests (beyond the paper)', '',
-              '- **Phase permutation test**: the target-direction labels of whole target phases (contiguous '
-              'runs of one direction) are permuted, keeping each phase\'s samples together; statistic = '
-              'mean difference (right - left); two-sided p. Its smallest attainable p is limited by the '
-              'number of phases (min p).',
-              '- **Welch with effective sample size**: n_eff = n (1 - rho1) / (1 + rho1) per direction, '
-              'rho1 = lag-1 autocorrelation of x_real within target phases (clipped to [0, 0.999]).', '',
-              '| condition | phases (left/right) | permutation p | exact? | min p | rho1 left / right | '
-              'n_eff left / right | Welch n_eff p |', '|---|---|---|---|---|---|---|---|']
-        for name, r in conds.items():
-            a = r['autocorrelation_aware']
-            pm, we = a['phase_permutation'], a['welch_effective_n']
-            kind = 'exact' if pm['exact'] else f'{pm["n_permutations"]} random'
-            L.append(f'| {name} | {pm["n_phases"]} ({pm["n_phases_left"]}/{pm["n_phases_right"]}) | '
-                     f'{_p(pm["p"])} | {kind} | '
-                     f'{_p(pm["min_p"])} | {_f(we["rho1_left"])} / {_f(we["rho1_right"])} | '
-                     f'{_f(we["n_eff_left"], ".1f")} / {_f(we["n_eff_right"], ".1f")} | {_p(we["p"])} |')
-        L += ['', '## Bhattacharyya distance between the left and right histograms (paper Fig. 12)', '',
-              'D_B = -ln(sum_i sqrt(p_i q_i)) over the normalised histograms; inf when they do not overlap.',
-              '',
-              '| condition | D_B | coefficient BC |', '|---|---|---|']
-        for name, r in conds.items():
-            L.append(f'| {name} | {_f(r["bhattacharyya"])} | {_f(r["bhattacharyya_coefficient"])} |')
-        L.append('')
-    figs = results['figures']
+    return L
+
+
+def _report_means(conds):
+    """Mean x_real per direction (Table 4) and the Welch test on steps (Table 5)."""
+    L = []
+    L += ['## Mean x_real per target direction (paper Table 4)', '',
+          '| condition | target left | target right | difference (right - left) | n left | n right | '
+          'paper left / right / diff |', '|---|---|---|---|---|---|---|']
+    for name, r in conds.items():
+        pp = r.get('paper')
+        ptxt = f'{pp["mean_left"]:.3f} / {pp["mean_right"]:.3f} / {pp["difference"]:.3f}' if pp else '-'
+        L.append(f'| {name} | {_f(r["mean_left"])} | {_f(r["mean_right"])} | {_f(r["difference"])} | '
+                 f'{r["n_left"]} | {r["n_right"]} | {ptxt} |')
+    L += ['', '## Welch two-sided t-test, steps as samples (paper Table 5)', '',
+          'As in the paper: every step is one sample. Consecutive steps are autocorrelated, so these '
+          'p-values overstate significance; see the next section.', '',
+          '| condition | t | df | p | n left | n right | paper p |', '|---|---|---|---|---|---|---|']
+    for name, r in conds.items():
+        pp = r.get('paper')
+        L.append(f'| {name} | {_f(r["welch_t"])} | {_f(r["welch_df"], ".1f")} | {_p(r["welch_p"])} | '
+                 f'{r["n_left"]} | {r["n_right"]} | {_p(pp["welch_p"]) if pp else "-"} |')
+    return L
+
+
+def _report_autocorrelation(conds):
+    """The phase permutation test and Welch with the effective sample size."""
+    L = []
+    L += ['', '## Autocorrelation-aware tests (beyond the paper)', '',
+          '- **Phase permutation test**: the target-direction labels of whole target phases (contiguous '
+          'runs of one direction) are permuted, keeping each phase\'s samples together; statistic = '
+          'mean difference (right - left); two-sided p. Its smallest attainable p is limited by the '
+          'number of phases (min p).',
+          '- **Welch with effective sample size**: n_eff = n (1 - rho1) / (1 + rho1) per direction, '
+          'rho1 = lag-1 autocorrelation of x_real within target phases (clipped to [0, 0.999]).', '',
+          '| condition | phases (left/right) | permutation p | exact? | min p | rho1 left / right | '
+          'n_eff left / right | Welch n_eff p |', '|---|---|---|---|---|---|---|---|']
+    for name, r in conds.items():
+        a = r['autocorrelation_aware']
+        pm, we = a['phase_permutation'], a['welch_effective_n']
+        kind = 'exact' if pm['exact'] else f'{pm["n_permutations"]} random'
+        L.append(f'| {name} | {pm["n_phases"]} ({pm["n_phases_left"]}/{pm["n_phases_right"]}) | '
+                 f'{_p(pm["p"])} | {kind} | '
+                 f'{_p(pm["min_p"])} | {_f(we["rho1_left"])} / {_f(we["rho1_right"])} | '
+                 f'{_f(we["n_eff_left"], ".1f")} / {_f(we["n_eff_right"], ".1f")} | {_p(we["p"])} |')
+    return L
+
+
+def _report_bhattacharyya(conds):
+    """The left/right histograms' Bhattacharyya distance (Fig. 12)."""
+    L = []
+    L += ['', '## Bhattacharyya distance between the left and right histograms (paper Fig. 12)', '',
+          'D_B = -ln(sum_i sqrt(p_i q_i)) over the normalised histograms; inf when they do not overlap.',
+          '',
+          '| condition | D_B | coefficient BC |', '|---|---|---|']
+    for name, r in conds.items():
+        L.append(f'| {name} | {_f(r["bhattacharyya"])} | {_f(r["bhattacharyya_coefficient"])} |')
+    L.append('')
+    return L
+
+
+def _report_figures(figs, conds):
+    """The time series, histograms and Bhattacharyya figures."""
+    L = []
     L += ['## Figures', '']
     if figs.get('timeseries'):
         L += ['Time series of x_real and x_virtual, target direction shaded (paper Fig. 8):', '',
@@ -435,23 +475,24 @@ def render_report(results) -> str:
     if figs.get('bhattacharyya'):
         L += ['Bhattacharyya distance per condition (paper Fig. 12):', '',
               f'![Bhattacharyya distance]({figs["bhattacharyya"][0]})', '']
-    if trains:
-        L += ['## Training', '',
-              '| bag | steps | mean reward | first 10 % | last 10 % | final moving average |',
-              '|---|---|---|---|---|---|']
-        for name, r in trains.items():
-            L.append(f'| {name} | {r["n_steps"]} | {_f(r["reward_mean"])} | {_f(r["reward_first_tenth"])} | '
-                     f'{_f(r["reward_last_tenth"])} | {_f(r["moving_average_final"])} '
-                     f'({r["window"]} steps) |')
-        L.append('')
-        for name in trains:
-            if figs.get(f'learning_curve_{name}'):
-                L += [f'![learning curve {name}]({figs[f"learning_curve_{name}"][0]})', '']
-    L += ['## Files', '', '- `results.json`: every number of this report. ' + JSON_ENCODING + '.',
-          '- `samples.csv`: per-step samples (condition, step, t, direction, x_real, y_real, x_virtual, '
-          'reward, mode, stamp_ns); direction +1 right, -1 left, 0 unknown; empty cell = NaN.',
-          '- figures as PNG and SVG.', '']
-    return '\n'.join(L)
+    return L
+
+
+def _report_training(trains, figs):
+    """Each training bag's reward and learning curve."""
+    L = []
+    L += ['## Training', '',
+          '| bag | steps | mean reward | first 10 % | last 10 % | final moving average |',
+          '|---|---|---|---|---|---|']
+    for name, r in trains.items():
+        L.append(f'| {name} | {r["n_steps"]} | {_f(r["reward_mean"])} | {_f(r["reward_first_tenth"])} | '
+                 f'{_f(r["reward_last_tenth"])} | {_f(r["moving_average_final"])} '
+                 f'({r["window"]} steps) |')
+    L.append('')
+    for name in trains:
+        if figs.get(f'learning_curve_{name}'):
+            L += [f'![learning curve {name}]({figs[f"learning_curve_{name}"][0]})', '']
+    return L
 
 
 # --------------------------------------------------------------------------------------------
@@ -484,31 +525,21 @@ def build_parser():
     return p
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+def named_conditions(items):
+    """--condition NAME=PATH ... -> {name: path}."""
     named = {}
-    for item in args.condition:
+    for item in items:
         name, sep, path = item.partition('=')
         if not sep or not name or not path:
-            print(f'analyze: bad --condition {item!r} (expected NAME=PATH)', file=sys.stderr)
-            return 2
+            raise UsageError(f'bad --condition {item!r} (expected NAME=PATH)')
         named[name] = path
-    try:
-        res = analyze_paths(args.paths, args.out, conditions=named, bins=args.bins,
-                            step_period=args.step_period, direction=args.direction,
-                            split_modes=args.split_modes, n_permutations=args.permutations, seed=args.seed,
-                            window=args.window, step_topic=args.step_topic,
-                            centroid_topic=args.centroid_topic, virtual_topic=args.virtual_topic,
-                            formats=('png',) if args.no_svg else ('png', 'svg'), progress=True)
-    except AnalyzeError as err:
-        print(f'analyze: {err}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print('analyze: interrupted', file=sys.stderr)
-        return 130
+    return named
+
+
+def print_results(res, out):
     for w in res['warnings']:
         print(f'analyze: warning: {w}', file=sys.stderr)
-    print(f'analyze: wrote {Path(args.out) / "report.md"} and results.json')
+    print(f'analyze: wrote {Path(out) / "report.md"} and results.json')
     print(f'{"condition":<16} {"n_left":>7} {"n_right":>7} {"left":>7} {"right":>7} {"diff":>7} '
           f'{"welch_p":>10} {"perm_p":>8} {"D_B":>7}')
     for name, r in res['conditions'].items():
@@ -518,10 +549,24 @@ def main(argv=None) -> int:
               f'{_f(r["bhattacharyya"]):>7}')
     for name, r in res['training'].items():
         print(f'{name:<16} training: {r["n_steps"]} steps, mean reward {_f(r["reward_mean"])}')
+
+
+def body(args):
+    res = analyze_paths(args.paths, args.out, conditions=named_conditions(args.condition), bins=args.bins,
+                        step_period=args.step_period, direction=args.direction,
+                        split_modes=args.split_modes, n_permutations=args.permutations, seed=args.seed,
+                        window=args.window, step_topic=args.step_topic,
+                        centroid_topic=args.centroid_topic, virtual_topic=args.virtual_topic,
+                        formats=('png',) if args.no_svg else ('png', 'svg'), progress=True)
+    print_results(res, args.out)
     if res['problems']:
-        print(f'analyze: incomplete: {"; ".join(res["problems"])}', file=sys.stderr)
-        return 1
-    return 0
+        raise RunFailure(f'incomplete: {"; ".join(res["problems"])}')
+
+
+def main(argv=None) -> int:
+    """Exit codes: 0 done, 2 nothing can be analysed (AnalyzeError) or bad options, 1 incomplete (a
+    condition is missing a direction, ...), 130 Ctrl-C."""
+    return run_tool('analyze', build_parser(), body, argv)
 
 
 if __name__ == '__main__':

@@ -46,16 +46,14 @@ from fish_core.study import (  # noqa: F401
     warm_start_metadata,
 )
 
+from .cli import RunFailure, UsageError, run_tool
+
 PROG = 'sim_study'
 ROOT = Path(__file__).resolve().parents[2]
 PRESETS = {
     'quick': dict(N_max=10 ** 5, trials=3, heuristic_trials=3),
     'paper': dict(N_max=10 ** 7, trials=TRIALS, heuristic_trials=HEURISTIC_TRIALS),
 }
-
-
-class UsageError(Exception):
-    pass
 
 
 def _float_list(text):
@@ -402,12 +400,7 @@ def print_summary(cfg, rows_by_variant, wall, files):
     print(f'{PROG}: wrote {cfg["out"]}/ ({", ".join(files)})')
 
 
-def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
+def body(args):
     try:
         cfg = resolve_config(args)
         t0 = time.monotonic()
@@ -415,18 +408,17 @@ def main(argv=None) -> int:
         results = run_tasks(tasks, cfg['jobs'], progress=not args.no_progress)
         wall = time.monotonic() - t0
         rows_by_variant = summarise(cfg, results)
-        files = write_outputs(cfg, results, rows_by_variant, wall, argv)
-    except (UsageError, ParameterError) as err:
-        print(f'{PROG}: {err}', file=sys.stderr)
-        return 2
-    except OSError as err:
-        print(f'{PROG}: {err}', file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f'{PROG}: interrupted', file=sys.stderr)
-        return 130
+        files = write_outputs(cfg, results, rows_by_variant, wall, args._argv)
+    except ParameterError as err:       # a model parameter out of its range; it names it
+        raise UsageError(str(err)) from None
+    except OSError as err:              # an output that cannot be written
+        raise RunFailure(str(err)) from None
     print_summary(cfg, rows_by_variant, wall, files)
-    return 0
+
+
+def main(argv=None) -> int:
+    """Exit codes: 0 done, 2 bad options, 1 the outputs could not be written, 130 Ctrl-C."""
+    return run_tool(PROG, build_parser(), body, argv)
 
 
 if __name__ == '__main__':
