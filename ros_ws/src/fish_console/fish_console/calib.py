@@ -74,6 +74,41 @@ def fit_maps(
     if mode not in MODES:
         raise CalibrationError(f'calibration mode must be one of {", ".join(MODES)}, got {mode!r}')
     shown = {int(m['id']): np.asarray(m['corners'], float) for m in layout}
+    ids, cam, disp = _matched_corners(detected, shown)
+    (A, B, C, D), err, rotation = _fit_camera_to_display(cam, disp)
+    cw, ch = (int(s) for s in camera_size)
+    dw, dh = (int(s) for s in display_size)
+    constants = _split_maps(mode, (A, B, C, D), (cw, ch), (dw, dh), base)
+    notes = {
+        'tool': 'fish_console (ArUco)',
+        'mode': mode,
+        'markers': ids,
+        'rms_px': float(np.sqrt(np.mean(err**2))),
+        'max_px': float(err.max()),
+    }
+    cal = Calibration(
+        **{k: float(v) for k, v in zip('abcdefgh', constants)},
+        camera_size=(cw, ch),
+        display_size=(dw, dh),
+        notes=notes,
+    )
+    report = {
+        'markers_found': len(ids),
+        'markers_shown': len(shown),
+        'points': int(len(cam)),
+        'rms_px': notes['rms_px'],
+        'max_px': notes['max_px'],
+        'rotation_deg': float(rotation),
+        'camera_to_display': {'A': float(A), 'B': float(B), 'C': float(C), 'D': float(D)},
+        'ids': ids,
+    }
+    report['warnings'] = _fit_warnings(rotation, report['rms_px'], len(shown) - len(ids))
+    return cal, report
+
+
+def _matched_corners(detected, shown):
+    """(ids, camera corners, display corners) of the markers both shown and found (at least 2,
+    spanning the frame in x and y)."""
     ids = sorted(set(shown) & set(detected))
     if len(ids) < 2:
         raise CalibrationError(
@@ -84,6 +119,12 @@ def fit_maps(
     disp = np.concatenate([shown[i] for i in ids])
     if np.ptp(cam[:, 0]) < 10 or np.ptp(cam[:, 1]) < 10:
         raise CalibrationError('the markers found do not span the frame in both x and y')
+    return ids, cam, disp
+
+
+def _fit_camera_to_display(cam, disp):
+    """((A, B, C, D) of the axis-aligned least-squares map X = A u + B, Y = C v + D, each corner's
+    error in display pixels, the camera's rotation against the display in degrees from a full affine fit)."""
     u, v = cam[:, 0], cam[:, 1]
     ones = np.ones_like(u)
     (A, B), *_ = np.linalg.lstsq(np.column_stack([u, ones]), disp[:, 0], rcond=None)
@@ -99,60 +140,38 @@ def fit_maps(
         rotation = (math.degrees(math.atan2(xdir[1], xdir[0])) + 90.0) % 180.0 - 90.0
     except np.linalg.LinAlgError:
         rotation = 90.0
-    cw, ch = (int(s) for s in camera_size)
-    dw, dh = (int(s) for s in display_size)
+    return (A, B, C, D), err, rotation
+
+
+def _split_maps(mode, camera_to_display, camera_size, display_size, base):
+    """(a, b, c, d, e, f, g, h): the camera -> display map split into camera -> viewport and
+    viewport -> display as ``mode`` says (see the module docstring)."""
+    A, B, C, D = camera_to_display
     if mode == 'viewport_is_display':
-        e, f, g, h = float(dw), 0.0, float(dh), 0.0
+        e, f, g, h = float(display_size[0]), 0.0, float(display_size[1]), 0.0
         a, b, c, d = A / e, B / e, C / g, D / g
     else:
         if base is None:
             raise CalibrationError('keep_camera_map needs the current camera -> viewport map (a..d)')
-        k = cw / base.camera_size[0], ch / base.camera_size[1]
+        k = camera_size[0] / base.camera_size[0], camera_size[1] / base.camera_size[1]
         a, b, c, d = base.a / k[0], base.b, base.c / k[1], base.d  # a..d at this frame's size
         e, g = A / a, C / c
         f, h = B - e * b, D - g * d
-    notes = {
-        'tool': 'fish_console (ArUco)',
-        'mode': mode,
-        'markers': ids,
-        'rms_px': float(np.sqrt(np.mean(err**2))),
-        'max_px': float(err.max()),
-    }
-    cal = Calibration(
-        a=float(a),
-        b=float(b),
-        c=float(c),
-        d=float(d),
-        e=float(e),
-        f=float(f),
-        g=float(g),
-        h=float(h),
-        camera_size=(cw, ch),
-        display_size=(dw, dh),
-        notes=notes,
-    )
-    report = {
-        'markers_found': len(ids),
-        'markers_shown': len(shown),
-        'points': int(len(cam)),
-        'rms_px': notes['rms_px'],
-        'max_px': notes['max_px'],
-        'rotation_deg': float(rotation),
-        'camera_to_display': {'A': float(A), 'B': float(B), 'C': float(C), 'D': float(D)},
-        'ids': ids,
-    }
+    return a, b, c, d, e, f, g, h
+
+
+def _fit_warnings(rotation, rms_px, missing):
     warnings = []
     if abs(rotation) > 1.0:
         warnings.append(
             f"the camera is turned {rotation:.1f} deg against the display: the paper's maps have "
             'no rotation; align the camera'
         )
-    if report['rms_px'] > 3.0:
-        warnings.append(f'residual {report["rms_px"]:.1f} display px rms: perspective or lens distortion?')
-    if len(ids) < len(shown):
-        warnings.append(f'{len(shown) - len(ids)} marker(s) not found (hidden by fish or out of view)')
-    report['warnings'] = warnings
-    return cal, report
+    if rms_px > 3.0:
+        warnings.append(f'residual {rms_px:.1f} display px rms: perspective or lens distortion?')
+    if missing:
+        warnings.append(f'{missing} marker(s) not found (hidden by fish or out of view)')
+    return warnings
 
 
 def compare(new: Calibration, old: Calibration | None) -> dict:
