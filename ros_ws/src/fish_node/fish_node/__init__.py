@@ -10,7 +10,8 @@
 - :mod:`fish_node.drain`: :func:`create_draining_subscription`, for topics that come in bursts (one
   executor cycle per burst instead of one per message).
 
-Dependencies point one way: node packages -> fish_node -> fish_core (which never imports rclpy).
+Dependencies point one way: node packages, the console and the tools -> fish_node, fish_vision and
+fish_core; fish_node itself depends on nothing of the project (it takes rclpy and DDS, not the model).
 """
 
 import importlib
