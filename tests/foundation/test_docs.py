@@ -36,9 +36,10 @@ def test_readme_is_a_doorway_with_the_two_commands():
 def test_paths_named_in_docs_exist(doc):
     missing = []
     for lineno, line in enumerate(doc.read_text().splitlines(), 1):
-        for path in PATH.findall(line):
-            path = path.rstrip('.')
-            if NOT_A_PATH.search(path) or path.startswith(MADE_AT_THE_RIG):
+        for match in PATH.finditer(line):
+            path = match.group(1).rstrip('.')
+            cut_short = line.startswith('...', match.end())     # a generated page's elided value
+            if cut_short or NOT_A_PATH.search(path) or path.startswith(MADE_AT_THE_RIG):
                 continue
             if not ((ROOT / path).exists() or (doc.parent / path).exists()):
                 missing.append(f'{doc.relative_to(ROOT)}:{lineno}: {path}')
