@@ -7,7 +7,7 @@ Target: >= 60 frames/s published at 1280x1080. Measured with Fast DDS's default 
 config/dds/fastdds_large_images.xml (32 MB shared-memory segment: 4 MB frames stay off UDP fragments,
 which lose best-effort samples). The node's own log shows what it published.
 
-The whole run is in a loopback-only network namespace (tests/netns.py; needs root), so camera
+The whole run is in a loopback-only network namespace (tests/helpers/netns.py; needs root), so camera
 discovery stays on this machine. Backends (large-image transport): `file` = the 1280x1080 MJPG file
 at --file-fps; `aravis` = arv-fake-gv-camera-0.8 at its full sensor, 2048x2048 Mono8, --aravis-fps,
 GigE packets of 8 KB (loopback MTU 64 KB); `pylon` = Basler's emulation at its 1024x1040 Mono8, \
@@ -115,7 +115,7 @@ def measure(video, fps, seconds, params=None, latencies=None):
 
 def backends(args, video):
     """fps and latency p50/p99 of each backend at its emulator's full size, in one loopback netns."""
-    from sysdeps import ensure_debian
+    from helpers.sysdeps import ensure_debian
 
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')
     aw, ah = args.aravis_size
@@ -153,8 +153,7 @@ def backends(args, video):
 
 
 def main():
-    sys.path.insert(0, str(ROOT / 'tests'))
-    from netns import loopback_netns
+    from helpers.netns import loopback_netns
 
     # The whole run in a loopback-only network namespace: camera discovery broadcasts stay on this
     # machine, and Fast DDS keeps process-wide state, so it must not change namespace mid-run.

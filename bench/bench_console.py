@@ -33,7 +33,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -42,18 +41,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from helpers.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'tests'))
-sys.path.insert(0, str(ROOT / 'tests' / 'console'))
 LARGE = str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')
 TOKEN = 'bench-console-token-0123456789'
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
 
 
 def cpu_seconds(pid):
@@ -198,7 +190,7 @@ def protocol_run(out, domain, plan, speedup, with_console, tmp, pages_n=2, nice_
                 log,
             )
             wait_for(log_path, 'console: open')
-            from browser import CHROMIUM, context, niced_chromium, playwright
+            from helpers.browser import CHROMIUM, context, niced_chromium, playwright
 
             pw_cm = playwright()
             pw = pw_cm.__enter__()
@@ -331,7 +323,7 @@ def preview_run(tmp, domain, seconds, fps):
             c0, t0 = cpu_seconds(console.pid), time.monotonic()
             time.sleep(seconds)
             idle = (cpu_seconds(console.pid) - c0) / (time.monotonic() - t0)
-            from browser import context, playwright
+            from helpers.browser import context, playwright
 
             with playwright() as pw, context(pw) as ctx:
                 page = ctx.new_page()

@@ -17,16 +17,14 @@ import json
 import os
 import re
 import subprocess
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'tests' / 'foxglove'))
 
-from wsclient import FoxgloveClient
+from helpers.foxglove_client import FoxgloveClient
 
 
 class Watcher(threading.Thread):

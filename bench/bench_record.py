@@ -3,7 +3,7 @@
 
   source env.sh && python bench/bench_record.py [--rate 1000] [--seconds 10] [--storage mcap]
 
-Runs tools/record (topics: /bench only) and tests/recording/testpub.py (std_msgs/Int32, reliable,
+Runs tools/record (topics: /bench only) and tests/helpers/testpub.py (std_msgs/Int32, reliable,
 depth 1000) in an isolated ROS domain; counts published vs recorded and checks every sequence number
 arrived once. Baseline in the same run: the rate the publisher actually achieved. Target: loss 0.
 Figures on the last lines.
@@ -19,7 +19,8 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'tools'))
+
+from helpers import testpub
 
 from fishrig_tools import bagio
 
@@ -40,7 +41,7 @@ def main():
                                 '--discovery-period', '0.5'],
                                env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         cpu0 = os.times()
-        pub = subprocess.run([sys.executable, str(ROOT / 'tests' / 'recording' / 'testpub.py'),
+        pub = subprocess.run([*testpub.COMMAND,
                               '--topic', '/bench', '--type', 'int32', '--count', str(count),
                               '--rate', str(args.rate), '--wait-subscribers', '1', '--linger', '2'],
                              env=env, capture_output=True, text=True, timeout=args.seconds * 5 + 60)

@@ -8,7 +8,6 @@ Target: >= 200 frames/s at 1280x1080. Last lines: the figures.
 """
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -16,8 +15,6 @@ import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'tests' / 'vision'))
-sys.path.insert(0, str(ROOT / 'tests'))
 
 
 def rig(size):
@@ -111,7 +108,7 @@ def main():
                      f'ratio {t_svm_frame / t_lut_frame:.0f}x; ~{fg_mean:.0f} foreground px/frame; '
                      f'identical centroids: {same}{sim_note}')
     if not args.no_footage:
-        import footage
+        from helpers import footage
 
         from fish_core.calibration import Calibration
         from fish_vision.background import median_background

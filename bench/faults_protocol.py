@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'tools'))
 from fish_core import agent_step
 from fishrig_tools import bagio
 from fishrig_tools.protocol import kill_run_process

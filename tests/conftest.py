@@ -11,14 +11,11 @@ loopback interface only), and the stale shared-memory files of killed processes 
 import os
 import random
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'tests'))
-sys.path.insert(0, str(ROOT / 'tools'))
 
 
 def _pick_domain_id():
@@ -165,7 +162,7 @@ def rclpy_node(request):
 @pytest.fixture
 def processes():
     """Start project executables as separate processes; all are stopped (SIGINT, then kill) after the test."""
-    from graph_helpers import ProcessGroup
+    from helpers.graph import ProcessGroup
 
     group = ProcessGroup()
     try:

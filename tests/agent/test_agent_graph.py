@@ -6,7 +6,7 @@ import signal
 
 import numpy as np
 import pytest
-from agent_graph_helpers import ScriptedEnv, agent_params
+from helpers.agent_graph import ScriptedEnv, agent_params
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, PointStamped
-from graph_helpers import LARGE_IMAGES_ENV, spin_until
+from helpers.graph import LARGE_IMAGES_ENV, spin_until
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image

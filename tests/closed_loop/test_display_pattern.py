@@ -7,9 +7,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-from graph_helpers import LARGE_IMAGES_ENV, call_service, spin_until
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
+from helpers.graph import LARGE_IMAGES_ENV, set_parameters, spin_until
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from test_display_node import Rig
@@ -18,14 +16,7 @@ pytestmark = pytest.mark.graph
 
 
 def set_params(node, **values):
-    cli = node.create_client(SetParameters, '/virtual_fish_display/set_parameters')
-    assert cli.wait_for_service(timeout_sec=15)
-    req = SetParameters.Request(
-        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-    )
-    res = call_service(node, cli, req)
-    assert res is not None, 'set_parameters did not answer'
-    return res.results
+    return set_parameters(node, '/virtual_fish_display', **values)
 
 
 @pytest.fixture

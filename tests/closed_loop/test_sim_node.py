@@ -5,7 +5,7 @@ import time
 
 import pytest
 from geometry_msgs.msg import Point, PointStamped
-from graph_helpers import spin_until
+from helpers.graph import spin_until
 from rosgraph_msgs.msg import Clock
 
 SPEEDUP = 20.0

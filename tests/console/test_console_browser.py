@@ -6,14 +6,14 @@ calibration recovers the simulated rig's known maps. Screenshots: runs/test-arti
 
 import json
 import shutil
-import socket
 import threading
 import time
 from pathlib import Path
 
 import pytest
 import rclpy
-from browser import context, playwright
+from helpers.browser import context, playwright
+from helpers.ports import free_port
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
@@ -29,12 +29,6 @@ pytestmark = pytest.mark.graph
 ARTIFACTS = ROOT / 'runs' / 'test-artifacts' / 'console'
 TOKEN = 'browser-test-token-0123456789'
 CAL = load_calibration(ROOT / 'config' / 'calibration.yaml')
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
 
 
 class StepWatcher:

@@ -10,7 +10,8 @@ import urllib.request
 
 import pytest
 from builtin_interfaces.msg import Time
-from graph_helpers import call_service, spin_until
+from helpers.graph import call_service, spin_until
+from helpers.ports import free_port
 from rcl_interfaces.msg import Log
 from rcl_interfaces.srv import GetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -20,12 +21,6 @@ from fish_msgs.msg import AgentStep
 
 pytestmark = pytest.mark.graph
 TOKEN = 'node-test-token-0123456789'
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
 
 
 def http(url, data=None, token=None):

@@ -7,27 +7,21 @@ look at; everything is compared with the status messages this test received itse
 import json
 import math
 import re
-import socket
 import subprocess
 import threading
 import time
 from pathlib import Path
 
 import pytest
-from browser import context, playwright
-from graph_helpers import spin_until
+from helpers.browser import context, playwright
+from helpers.graph import spin_until
+from helpers.ports import free_port
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / 'runs' / 'test-artifacts' / 'console'
 pytestmark = pytest.mark.graph
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
 
 
 def fmt_time(s):

@@ -6,13 +6,13 @@ no boundary counted as missed. (The bag has no images: camera overlays are not p
 
 import json
 import math
-import socket
 import threading
 import time
 from pathlib import Path
 
 import pytest
 import websockets.sync.client as wsc
+from helpers.ports import free_port
 
 from fishrig_tools import bagio
 from fishrig_tools.graph import start_graph
@@ -20,12 +20,6 @@ from fishrig_tools.graph import start_graph
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = 'replay-test-token-0123456789'
 pytestmark = pytest.mark.graph
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
 
 
 def record_a_short_run(bag, steps=40):

@@ -3,13 +3,13 @@ and the live websocket. The controller here records what reached it; the node's 
 tested against real nodes in test_console_node.py and test_console_browser.py."""
 
 import json
-import socket
 import urllib.error
 import urllib.request
 
 import pytest
 import websockets.sync.client as wsc
 from builtin_interfaces.msg import Time
+from helpers.ports import free_port
 from websockets.exceptions import InvalidStatus
 
 from fish_console.security import AccessPolicy
@@ -42,6 +42,8 @@ class RecordingController:
             'classifier_freeze',
             'classifier_train',
             'classifier_confirm',
+            'protocol_start',
+            'protocol_stop',
         ):
 
             def call(data):
@@ -58,12 +60,6 @@ class RecordingController:
 
     def qtable(self):
         raise ControlError('no table', 404)
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ import signal
 import cv2
 import numpy as np
 import pytest
-from graph_helpers import call_service, spin_until
+from helpers.graph import call_service, spin_until
 from rcl_interfaces.srv import GetParameters
 
 

@@ -2,26 +2,23 @@
 Foxglove WebSocket protocol client: channels, schemas, CDR payloads decoded with the advertised
 schema (mcap-ros2-support's decoder), image throttling, discovery, and the token rule."""
 
-import math
 import os
 import re
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from helpers import testpub
+from helpers.foxglove_client import FoxgloveClient
+from helpers.testpub import expected_agent_step, plain, same
 
 from fishrig_tools import bagio
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / 'tests' / 'recording'))
-sys.path.insert(0, str(Path(__file__).parent))
-from testpub import expected_agent_step  # noqa: E402
-from wsclient import FoxgloveClient  # noqa: E402
 
 pytestmark = [pytest.mark.graph, pytest.mark.timeout(180)]
-PUB = [sys.executable, str(ROOT / 'tests' / 'recording' / 'testpub.py')]
+PUB = testpub.COMMAND
 TOKEN = 'fishrig-test-token-0123456789'
 SEP = '=' * 80 + '\n'
 
@@ -44,22 +41,6 @@ def decoder(channel):
     assert channel['encoding'] == 'cdr' and channel['schemaEncoding'] == 'ros2msg'
     schema = Schema(id=1, name=channel['schemaName'], encoding='ros2msg', data=channel['schema'].encode())
     return DecoderFactory().decoder_for('cdr', schema)
-
-
-def plain(obj):
-    if hasattr(obj, '__slots__'):
-        return {k: plain(getattr(obj, k)) for k in obj.__slots__}
-    return obj
-
-
-def same(got, want):
-    if isinstance(want, dict):
-        return all(same(got[k], v) for k, v in want.items())
-    if isinstance(want, float) and math.isnan(want):
-        return math.isnan(got)
-    if isinstance(want, float):
-        return got == pytest.approx(want, rel=1e-6)
-    return got == want
 
 
 def test_live_topics_with_ros2_schemas_and_cdr_payloads(processes):

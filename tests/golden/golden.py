@@ -44,7 +44,6 @@ def _text(v) -> str:
 
 
 def step_rows(run_dir: Path) -> list[dict]:
-    sys.path.insert(0, str(ROOT / 'tools'))
     from fishrig_tools import bagio
     rows = []
     for phase in PHASES:

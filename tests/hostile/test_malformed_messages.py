@@ -12,24 +12,20 @@ fields, lockstep/done from unknown participants and answers stamped far in the f
 """
 
 import math
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped
-from graph_helpers import LARGE_IMAGES_ENV, spin_until
+from helpers.agent_graph import ScriptedEnv, agent_params
+from helpers.graph import LARGE_IMAGES_ENV, spin_until
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import Int8
 
 from fish_msgs.msg import AgentStep, LockstepDone, VirtualMotion
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'agent'))
-from agent_graph_helpers import ScriptedEnv, agent_params
 
 pytestmark = [pytest.mark.graph, pytest.mark.timeout(180)]
 

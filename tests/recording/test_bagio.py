@@ -2,15 +2,12 @@
 
 import math
 import re
-import sys
 from pathlib import Path
 
 import pytest
+from helpers.testpub import expected_agent_step
 
 from fishrig_tools import bagio, synthbag
-
-sys.path.insert(0, str(Path(__file__).parent))
-from testpub import expected_agent_step
 
 STEP = 'fish_msgs/msg/AgentStep'
 

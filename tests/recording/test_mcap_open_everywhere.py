@@ -2,43 +2,25 @@
 rosbags) and every message decoded with the schema stored in the file (mcap-ros2-support), for every
 storage option, and for MCAP bags cut short by SIGKILL (read up to the last flushed chunk)."""
 
-import math
 import os
 import signal
 import sqlite3
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from helpers import testpub
+from helpers.testpub import expected_agent_step, plain, same
 
 from fishrig_tools import bagio
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(Path(__file__).parent))
-from testpub import expected_agent_step  # noqa: E402
 
 pytestmark = [pytest.mark.graph, pytest.mark.timeout(180)]
-PUB = [sys.executable, str(Path(__file__).parent / 'testpub.py')]
+PUB = testpub.COMMAND
 VARIANTS = {'mcap': ['--storage', 'mcap'], 'mcap_zstd': ['--storage', 'mcap', '--compression', 'zstd'],
             'sqlite3': ['--storage', 'sqlite3'], 'mcap_killed': ['--storage', 'mcap'],
             'mcap_zstd_killed': ['--storage', 'mcap', '--compression', 'zstd']}
-
-
-def plain(obj):
-    if hasattr(obj, '__slots__'):
-        return {k: plain(getattr(obj, k)) for k in obj.__slots__}
-    return obj
-
-
-def same(got, want):
-    if isinstance(want, dict):
-        return all(same(got[k], v) for k, v in want.items())
-    if isinstance(want, float) and math.isnan(want):
-        return math.isnan(got)
-    if isinstance(want, float):
-        return got == pytest.approx(want, rel=1e-6)
-    return got == want
 
 
 def check_message(topic, msg):

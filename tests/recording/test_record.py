@@ -3,20 +3,18 @@
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from helpers import testpub
+from helpers.testpub import expected_agent_step
+from test_bagio import as_dict, assert_same
 
 from fishrig_tools import bagio
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_bagio import as_dict, assert_same
-from testpub import expected_agent_step
-
 ROOT = Path(__file__).resolve().parents[2]
-PUB = [sys.executable, str(Path(__file__).parent / 'testpub.py')]
+PUB = testpub.COMMAND
 
 
 def start_recorder(processes, out, *extra):

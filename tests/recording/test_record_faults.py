@@ -5,20 +5,18 @@ disk (recording stops with a clear message, the bag stays readable, a protocol r
 import os
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from graph_helpers import wait_recorded
+from helpers import testpub
+from helpers.graph import wait_recorded
+from helpers.testpub import expected_agent_step
+from test_bagio import as_dict, assert_same
 
 from fishrig_tools import bagio
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_bagio import as_dict, assert_same
-from testpub import expected_agent_step
-
 ROOT = Path(__file__).resolve().parents[2]
-PUB = [sys.executable, str(Path(__file__).parent / 'testpub.py')]
+PUB = testpub.COMMAND
 pytestmark = pytest.mark.graph
 
 

@@ -4,22 +4,21 @@ in order, with the recorded QoS, under the asked names; cut bags; Ctrl-C; bad op
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
-from graph_helpers import wait_recorded
+from helpers import testpub
+from helpers.graph import wait_recorded
+from helpers.testpub import expected_agent_step
+from test_bagio import as_dict, assert_same, build
 
 from fishrig_tools import bagio
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / 'tests' / 'recording'))
-from test_bagio import as_dict, assert_same, build  # noqa: E402
-from testpub import expected_agent_step  # noqa: E402
 
 pytestmark = [pytest.mark.graph, pytest.mark.timeout(180)]
-PUB = [sys.executable, str(ROOT / 'tests' / 'recording' / 'testpub.py')]
+PUB = testpub.COMMAND
 STEP = 'fish_msgs/msg/AgentStep'
 S = 1_000_000_000
 

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
-from graph_helpers import LARGE_IMAGES_ENV, wait_recorded
+from helpers.graph import LARGE_IMAGES_ENV, wait_recorded
 
 from fishrig_tools import bagio
 

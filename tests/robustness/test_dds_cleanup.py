@@ -177,7 +177,7 @@ def _shm_files(pid):
 @pytest.mark.graph
 def test_a_killed_nodes_shared_memory_is_cleaned_and_a_live_node_keeps_working(processes, rclpy_node):
     from geometry_msgs.msg import PointStamped
-    from graph_helpers import spin_until
+    from helpers.graph import spin_until
     # the victim discovers nobody (range OFF), so no other process maps its segment: after SIGKILL
     # its files are garbage; the live node's are in use by it (and by this test's node)
     victim = processes.ros2_run('fish_sim', 'sim_node', '--ros-args', '-r', '__ns:=/cleanup_victim',

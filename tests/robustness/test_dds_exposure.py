@@ -16,7 +16,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -24,7 +23,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from graph_helpers import child_pids
+from helpers.graph import child_pids
+from helpers.ports import free_port
 
 from fish_node import dds
 
@@ -186,17 +186,11 @@ def exposed(pids):
 
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.graph
 def test_the_sim_graph_binds_nothing_but_loopback(processes, tmp_path):
     # ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST as the suite sets it and an engineer would: the policy
     # turns it into SYSTEM_DEFAULT in every process, else rmw would add a UDP transport on 0.0.0.0
-    port = _free_port()
+    port = free_port()
     g = processes.start([str(ROOT / 'tools' / 'graph'), 'sim', '--namespace', '/exposure', '--record',
                          str(tmp_path / 'bag'), '--foxglove', str(port)],
                         env={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, name='tools/graph sim')
@@ -239,8 +233,8 @@ def test_without_the_profile_the_same_check_sees_the_network(processes, tmp_path
 def veth_interface():
     """A private network namespace (this thread and its children) with lo and a veth pair, fishrig0
     at 10.254.0.1: the opt-in is tried without touching the machine's own network."""
-    from netns import loopback_netns
-    from sysdeps import ensure
+    from helpers.netns import loopback_netns
+    from helpers.sysdeps import ensure
     ensure('iproute2')
     with loopback_netns():
         for cmd in (['ip', 'link', 'add', 'fishrig0', 'type', 'veth', 'peer', 'name', 'fishrig1'],
@@ -253,7 +247,7 @@ def veth_interface():
 
 @pytest.mark.graph
 def test_an_opted_in_interface_is_the_only_other_address(veth_interface, tmp_path):
-    from graph_helpers import NodeProcess
+    from helpers.graph import NodeProcess
     runs = {}
     for label, extra in (('default', {}), ('opted in', {'FISHRIG_DDS_INTERFACES': 'fishrig0',
                                                           'TMPDIR': str(tmp_path)})):
@@ -290,7 +284,7 @@ print('received', len(got), flush=True)
 def two_machines():
     """Two network namespaces joined by a veth pair, 10.253.0.1 and 10.253.0.2: two machines on one
     lab network, as far as DDS can tell (each has its own loopback and interfaces)."""
-    from sysdeps import ensure
+    from helpers.sysdeps import ensure
     ensure('iproute2')
     if os.geteuid() != 0:
         raise AssertionError('network namespaces need root (CI runs as root)')
@@ -315,7 +309,7 @@ def two_machines():
 
 @pytest.mark.graph
 def test_two_machines_talk_only_when_they_opt_in(two_machines, tmp_path):
-    from graph_helpers import NodeProcess
+    from helpers.graph import NodeProcess
     (ns_a, if_a, ip_a), (ns_b, if_b, ip_b) = two_machines['a'], two_machines['b']
     received = {}
     for mode in ('default', 'opted in'):

@@ -19,7 +19,6 @@ import os
 import random
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,7 +27,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from graph_helpers import NodeProcess, child_pids, pid_alive
+from helpers.graph import NodeProcess, child_pids, pid_alive
+from helpers.ports import free_port
 
 from fish_node.stop import FORCED_TEXT
 from fishrig_tools import bagio
@@ -76,12 +76,6 @@ def node_specs(images):
         'foxglove': ('fish_foxglove', 'foxglove_node', {'port': 0, 'discovery_period': 0.3}),
         'console': ('fish_console', 'console_node', {'port': free_port()}),
     }
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
 
 
 def start_node(label, spec, namespace, env=None):
@@ -200,8 +194,7 @@ def test_nodes_idle(images):
 
 
 def _busy_graph(specs, namespace):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'foxglove'))
-    from wsclient import FoxgloveClient
+    from helpers.foxglove_client import FoxgloveClient
     # camera -> tracker in a namespace of their own: the tracker's school/centroid (camera time) must
     # not reach the agent, which steps on the sim's school/centroid and clock
     procs = {label: start_node(label, spec, namespace + ('_vision' if label in VISION else ''))

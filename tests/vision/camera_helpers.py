@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 import pytest
-from netns import interfaces, loopback_netns
-from sysdeps import ensure
+from helpers.netns import interfaces, loopback_netns
+from helpers.sysdeps import ensure
 
 FAKE_CAMERA = 'arv-fake-gv-camera-0.8'
 PYLON_ENV = {'PYLON_CAMEMU': '1'}
@@ -160,3 +160,17 @@ def check_stamps(frames, bound_s=1.0):
 def median_interval(frames):
     import numpy as np
     return float(np.median(np.diff([f[0] for f in frames]))) / 1e9
+
+
+def check_hardware_trigger_waits(processes, frames, source, line, quiet_s):
+    """A camera node on ``line``'s hardware trigger without a pulse: it starts, publishes nothing for
+    ``quiet_s`` s, and does not take that for a lost camera."""
+    before = len(frames.frames)
+    hw = processes.ros2_run('fish_camera', 'camera_node', params={
+        'source': source, 'trigger_mode': 'hardware', 'trigger_source': line, 'fps': 8.0,
+        'stats_period': 1.0})
+    hw.wait_for_output(f'trigger hardware ({line})', timeout=30)
+    hw.wait_for_output('published 0 frames', timeout=20)
+    assert len(frames.collect(quiet_s)) == 0 and len(frames.frames) == before
+    assert 'camera lost' not in hw.output and hw.proc.poll() is None
+    hw.stop()

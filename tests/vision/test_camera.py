@@ -6,7 +6,7 @@ import shutil
 import cv2
 import numpy as np
 import pytest
-from graph_helpers import spin_until
+from helpers.graph import spin_until
 
 from fish_vision.sources import (
     EndOfSource,

@@ -3,7 +3,7 @@ loopback-only network namespace): the source in this process, and the camera nod
 `ros2 run` process."""
 
 import pytest
-from camera_helpers import Probe, check_stamps, median_interval
+from camera_helpers import Probe, check_hardware_trigger_waits, check_stamps, median_interval
 
 from fish_camera.genicam import NO_FRAME, Grab, camera_settings
 
@@ -76,15 +76,7 @@ def test_aravis_node_software_trigger_bayer_and_hardware_trigger_waits(fake_came
     check_stamps(frames.frames, bound_s=0.5)
     node.stop()
     # hardware trigger on Line0: nothing arrives without a pulse, and that is not a failure
-    before = len(frames.frames)
-    hw = processes.ros2_run('fish_camera', 'camera_node', params={
-        'source': 'aravis://', 'trigger_mode': 'hardware', 'trigger_source': 'Line0', 'fps': 8.0,
-        'stats_period': 1.0})
-    hw.wait_for_output('trigger hardware (Line0)', timeout=30)
-    hw.wait_for_output('published 0 frames', timeout=20)
-    assert len(frames.collect(2.0)) == 0 and len(frames.frames) == before
-    assert 'camera lost' not in hw.output and hw.proc.poll() is None
-    hw.stop()
+    check_hardware_trigger_waits(processes, frames, 'aravis://', 'Line0', quiet_s=2.0)
     # a trigger input the camera does not have: refused with what it offers
     bad = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': 'aravis://', 'trigger_mode': 'hardware', 'trigger_source': 'Line7'})

@@ -5,7 +5,7 @@ camera node as its own `ros2 run` process, and the tracker in the loop on the em
 import cv2
 import numpy as np
 import pytest
-from camera_helpers import Probe, check_stamps, median_interval
+from camera_helpers import Probe, check_hardware_trigger_waits, check_stamps, median_interval
 
 from fish_camera.genicam import NO_FRAME, Grab, GrabLoop, camera_settings
 from fish_vision.sources import Reopener
@@ -97,15 +97,7 @@ def test_pylon_node_software_and_hardware_trigger_and_a_wrong_serial(pylon_emula
     assert window and {(w, h, enc) for _, _, w, h, enc in window} == {(200, 100, 'bgr8')}
     assert abs(median_interval(window) - 1 / 8) < 0.3 / 8
     node.stop()
-    before = len(frames.frames)
-    hw = processes.ros2_run('fish_camera', 'camera_node', params={
-        'source': f'pylon://{SERIAL}', 'trigger_mode': 'hardware', 'trigger_source': 'Line1', 'fps': 8.0,
-        'stats_period': 1.0})
-    hw.wait_for_output('trigger hardware (Line1)', timeout=30)
-    hw.wait_for_output('published 0 frames', timeout=20)
-    assert len(frames.collect(1.5)) == 0 and len(frames.frames) == before
-    assert 'camera lost' not in hw.output and hw.proc.poll() is None
-    hw.stop()
+    check_hardware_trigger_waits(processes, frames, f'pylon://{SERIAL}', 'Line1', quiet_s=1.5)
     wrong = processes.ros2_run('fish_camera', 'camera_node', params={
         'source': 'pylon://21999999', 'reopen_max_delay': 1.0})
     wrong.wait_for_output('no Basler camera 21999999; cameras found: Emulation serial 0815-0000', timeout=30)

@@ -3,9 +3,9 @@ median background and no virtual fish, against an independent numpy + scipy.ndim
 
 import time
 
-import footage
 import numpy as np
 import pytest
+from helpers import footage
 
 from fish_core.calibration import Calibration
 from fish_vision.background import median_background

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from graph_helpers import spin_until
+from helpers.graph import spin_until
 
 from fish_core.calibration import save_calibration
 from fish_core.image import fill_image

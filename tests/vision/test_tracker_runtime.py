@@ -4,9 +4,7 @@ bad values refused with the reason and the running tracker left as it was."""
 
 import numpy as np
 import pytest
-from graph_helpers import call_service, spin_until
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
+from helpers.graph import set_parameters, spin_until
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from test_tracker_graph import rig_files, start_tracker  # noqa: F401 - the fixture
@@ -18,14 +16,7 @@ pytestmark = pytest.mark.graph
 
 
 def set_params(node, **values):
-    cli = node.create_client(SetParameters, '/fish_tracker/set_parameters')
-    assert cli.wait_for_service(timeout_sec=15)
-    req = SetParameters.Request(
-        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-    )
-    res = call_service(node, cli, req)
-    assert res is not None
-    return res.results[0]
+    return set_parameters(node, '/fish_tracker', **values)[0]
 
 
 def test_tuning_and_rereading_at_runtime(processes, rclpy_node, rig_files, small_rig, tmp_path):  # noqa: F811

@@ -6,7 +6,7 @@ parameter); a file that exists but is bad is still refused (exit 2 at start)."""
 import shutil
 
 import pytest
-from graph_helpers import spin_until
+from helpers.graph import spin_until
 from test_tracker_graph import rig_files  # noqa: F401 - the fixture
 from test_tracker_runtime import set_params
 

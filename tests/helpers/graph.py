@@ -13,7 +13,7 @@ from pathlib import Path
 #: segment keeps them in shared memory; with the default 512 KB one they go out as UDP fragments, and
 #: on a loaded machine a best-effort frame of 3 MB loses a fragment nearly every time
 LARGE_IMAGES_ENV = {'FASTRTPS_DEFAULT_PROFILES_FILE':
-                    str(Path(__file__).resolve().parents[1] / 'config' / 'dds' / 'fastdds_large_images.xml')}
+                    str(Path(__file__).resolve().parents[2] / 'config' / 'dds' / 'fastdds_large_images.xml')}
 
 
 class NodeProcess:
@@ -130,6 +130,22 @@ def call_service(node, client, request, timeout=15.0, resend_after=3.0):
             return future.result()
         client.remove_pending_request(future)
     return None
+
+
+def set_parameters(node, target, **values):
+    """Set parameters of the node named ``target`` (e.g. '/fish_tracker') through its set_parameters
+    service, from the test's ``node``; returns the SetParameters results, one per value."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    cli = node.create_client(SetParameters, f'{target}/set_parameters')
+    assert cli.wait_for_service(timeout_sec=15)
+    req = SetParameters.Request(
+        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+    )
+    res = call_service(node, cli, req)
+    assert res is not None, 'set_parameters did not answer'
+    return res.results
 
 
 def wait_recorded(rec, at_least, timeout=30.0):

@@ -9,7 +9,7 @@ One install at a time across pytest-xdist workers and parallel runs (a file lock
 update`` only when an install failed (the package lists do not know a package yet, or the network
 failed for a moment: four more tries within about 2.5 minutes).
 
-``python tests/sysdeps.py`` (scripts/test runs it first) installs every package of :data:`SUITE`
+``python tests/helpers/sysdeps.py`` (scripts/test runs it first) installs every package of :data:`SUITE`
 at once, before the tests start: a network that fails later in the run then costs no test.
 """
 

@@ -5,7 +5,7 @@ control) and collects /agent/action, /agent/step and /agent/reward."""
 import math
 import time
 
-from graph_helpers import call_service, spin_until
+from helpers.graph import call_service, spin_until
 
 FRAME = 0.1     # s of sim time per camera frame (10 fps)
 

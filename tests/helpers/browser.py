@@ -5,7 +5,7 @@ import shutil
 import tempfile
 from contextlib import contextmanager
 
-from sysdeps import ensure
+from helpers.sysdeps import ensure
 
 CHROMIUM = '/usr/bin/chromium'
 ARGS = [

@@ -1,18 +1,22 @@
 #!/usr/bin/env python3
 """A test publisher process: N messages with known, index-derived contents, paced at a rate.
 
-  python testpub.py --topic /agent/step --type agentstep --count 200 --rate 100 --wait-subscribers 1
+  python tests/helpers/testpub.py --topic /agent/step --type agentstep --count 200 --rate 100 --wait-subscribers 1
 
 Prints 'ready' once up, 'publishing' when it starts, 'published N' at the end. expected_agent_step(i)
-gives the fields of message i (used by the tests to check every recorded message field by field).
+gives the fields of message i (used by the tests to check every recorded message field by field,
+with ``plain`` and ``same``); ``COMMAND`` runs this file as a process.
 """
 
 import argparse
 import math
 import sys
 import time
+from pathlib import Path
 
 MODES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
+#: the command that starts this publisher (the caller appends its options)
+COMMAND = [sys.executable, str(Path(__file__).resolve())]
 
 
 def expected_agent_step(i):
@@ -29,6 +33,25 @@ def expected_agent_step(i):
         'x_virtual': math.nan if i % 3 == 0 else (i % 333) / 333, 'y_virtual': (i % 17) / 17,
         'q_max': i * 0.25,
     }
+
+
+def plain(obj):
+    """A deserialized message as nested dicts of its fields (compared with expected_agent_step)."""
+    if hasattr(obj, '__slots__'):
+        return {k: plain(getattr(obj, k)) for k in obj.__slots__}
+    return obj
+
+
+def same(got, want):
+    """Whether ``got`` has every field of ``want`` (NaN equals NaN; floats to 1e-6)."""
+    import pytest
+    if isinstance(want, dict):
+        return all(same(got[k], v) for k, v in want.items())
+    if isinstance(want, float) and math.isnan(want):
+        return math.isnan(got)
+    if isinstance(want, float):
+        return got == pytest.approx(want, rel=1e-6)
+    return got == want
 
 
 def fill(msg, values):
