@@ -1,14 +1,17 @@
-"""Speed of the fast trainer vs the reference, and wall time of the full --paper grid.
+"""Speed of the fast trainer vs the reference, what bounds it, and wall time of the full --paper grid.
 
-Prints (last lines): fast learning steps/s on one core, reference steps/s, their ratio, and the
-wall time of `tools/sim_study --paper --jobs 2` (skip with --skip-grid). Steps/s are measured on
-CPU time of this process (time.process_time) and on wall time; the machine is shared, so CPU time
-is the fairer one-core figure. Targets: >= 15 M steps/s, ratio >= 100x, grid < 20 s.
+Prints (last lines): the host's load, fast learning steps/s on one core, what a step's time is spent
+on that no rewrite of the loop removes (libm exp calls, uniforms drawn), reference steps/s, their
+ratio, and the wall time of `tools/sim_study --paper --jobs 2` (skip with --skip-grid). Steps/s are
+measured on CPU time of this process (time.process_time) and on wall time; the machine is shared, so
+CPU time is the fairer one-core figure. Targets (issue 20): >= 50 M steps/s per core, grid < 8 s
+with 2 jobs; ratio >= 100x.
 
     source env.sh && python bench/bench_trainer.py [--skip-grid] [--steps 2e7]
 """
 
 import argparse
+import os
 import resource
 import subprocess
 import sys
@@ -28,6 +31,70 @@ def measure(fn, steps):
     return steps / c, steps / w
 
 
+def libm_exp_ns(n=10 ** 7):
+    """CPU ns of one math.exp in a compiled loop (the call the kernel makes per segment piece),
+    the loop's own cost (the same loop without exp) subtracted."""
+    import math
+
+    import numba as nb
+
+    @nb.njit
+    def with_exp(n, k):
+        s = 0.0
+        for i in range(n):
+            s += math.exp(-k * ((i & 1023) * (3.0 / 1024)))
+        return s
+
+    @nb.njit
+    def without_exp(n, k):
+        s = 0.0
+        for i in range(n):
+            s += -k * ((i & 1023) * (3.0 / 1024))
+        return s
+
+    with_exp(10, 1.0), without_exp(10, 1.0)
+    c0 = time.process_time()
+    with_exp(n, 1.0)
+    c1 = time.process_time()
+    without_exp(n, 1.0)
+    c2 = time.process_time()
+    return max((c1 - c0) - (c2 - c1), 0.0) / n * 1e9
+
+
+def per_step_counts(school, n=20000):
+    """(libm exp calls, uniforms) per learning step of the fast trainer. exp: 2 per segment boundary
+    inside a step (the school's piece up to it, the virtual group at it) + 1 for the step's last piece
+    when a boundary fell inside it (a step without one uses the precomputed factor); boundary times do
+    not depend on the policy, so the reference's count under a fixed action is the trainer's."""
+    from fish_core import AgentParams
+    from fish_core import reference as ref
+    from fish_core.fast import FastRNG, FastSim
+    sim = ref.ReferenceSim(AgentParams(), school, rng=np.random.default_rng(2))
+    calls = 0
+    for _ in range(n):
+        b0 = sim.school.boundaries
+        sim.step(2)
+        k = sim.school.boundaries - b0
+        calls += 2 * k + (k > 0)
+    rng = FastRNG.from_stream(np.random.default_rng(3).random(20 * n))
+    fsim = FastSim(AgentParams(), school, rng=rng)
+    fsim.run('train', n, fsim.new_q())
+    return calls / n, rng.consumed / n
+
+
+def time_grid():
+    """(wall s, CPU s of the workers, load average at the end) of `sim_study --paper --jobs 2`."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run([str(ROOT / 'tools' / 'sim_study'), '--paper', '--jobs', '2', '--out', tmp,
+                        '--no-progress'], check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
+    return wall, cpu, os.getloadavg()[0]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--skip-grid', action='store_true', help='do not time the full --paper grid')
@@ -38,6 +105,7 @@ def main(argv=None):
     from fish_core import AgentParams, QLearner, SchoolParams
     from fish_core import reference as ref
     from fish_core.fast import FastRNG, FastSim, warm_up
+    load0 = os.getloadavg()[0]
     warm_up()
     school = SchoolParams(p_ignore=0.6)
     n_fast, n_ref = int(args.steps), int(args.ref_steps)
@@ -48,35 +116,33 @@ def main(argv=None):
     simh = FastSim(AgentParams(state_variant='heading'), school, rng=FastRNG.from_seed(1))
     qh = simh.new_q()
     head_cpu, _ = measure(lambda: simh.run('train', n_fast // 2, qh), n_fast // 2)
+    exp_ns = libm_exp_ns()
+    exp_calls, uniforms = per_step_counts(school)
 
     rng = np.random.default_rng(1)
     learner = QLearner(AgentParams(), rng)
     rsim = ref.ReferenceSim(AgentParams(), school, rng=rng)
     ref_cpu, ref_wall = measure(lambda: ref.run_policy(rsim, 'train', n_ref, learner), n_ref)
+    grid = None if args.skip_grid else time_grid()
 
-    grid_wall = None
-    if not args.skip_grid:
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            subprocess.run([str(ROOT / 'tools' / 'sim_study'), '--paper', '--jobs', '2', '--out', tmp,
-                            '--no-progress'], check=True, stdout=subprocess.DEVNULL)
-            grid_wall = time.perf_counter() - t0
-            ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-            grid_cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
-            load = open('/proc/loadavg').read().split()[0] if Path('/proc/loadavg').exists() else '?'
-
+    step_ns = 1e9 / fast_cpu
+    print(f'host: {os.cpu_count()} CPUs, load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} '
+          'at the end (a shared host: figures are noisy, compare ratios from one run)')
     print(f'fast trainer (heading state): {head_cpu / 1e6:.1f} M steps/s (cpu)')
-    print(f'fast trainer: {fast_cpu / 1e6:.1f} M learning steps/s on one core '
-          f'(cpu time; wall {fast_wall / 1e6:.1f} M/s)'
-          f'  [target >= 15]')
+    print(f'fast trainer: {fast_cpu / 1e6:.1f} M learning steps/s on one core = {step_ns:.0f} ns per step '
+          f'(cpu time; wall {fast_wall / 1e6:.1f} M/s)  [target >= 50]')
+    exp_step_ns = exp_ns * exp_calls
+    print(f'fast trainer, bound: libm exp {exp_ns:.1f} ns per call x {exp_calls:.2f} calls per step = '
+          f'{exp_step_ns:.0f} ns of the {step_ns:.0f} ns ({100 * exp_step_ns / step_ns:.0f} %; exp alone '
+          f'would allow {1e3 / exp_step_ns:.0f} M steps/s), {uniforms:.2f} uniforms per step')
     print(f'reference: {ref_cpu / 1e3:.1f} k learning steps/s (cpu time; wall {ref_wall / 1e3:.1f} k/s)')
     print(f'ratio fast/reference: {fast_cpu / ref_cpu:.0f}x  [target >= 100]')
-    if grid_wall is not None:
+    if grid is not None:
+        grid_wall, grid_cpu, load = grid
         print(f'full --paper grid: {grid_cpu:.1f} CPU-s in total (= {grid_cpu / 2:.1f} s on 2 idle cores); '
-              f'load average during the run {load}')
+              f'load average during the run {load:.1f}')
         print(f'full --paper grid, --jobs 2: {grid_wall:.1f} s wall (incl. start-up and outputs)  '
-              '[target < 20]')
+              '[target < 8]')
     else:
         print('full --paper grid: skipped (--skip-grid)')
     return 0
