@@ -78,3 +78,20 @@ def test_virtual_offsets_are_the_displays():
 def test_bad_parameters_named(kwargs):
     with pytest.raises(ParameterError, match=next(iter(kwargs)).split('_')[0]):
         IBMParams(**kwargs)
+
+
+def test_sim_study_on_the_ibm_school_is_reproducible(tmp_path):
+    import json
+
+    from fishrig_tools import sim_study
+    args = ['--school', 'ibm', '--n-fish', '3', '--N-max', '1000', '--trials', '2', '--heuristic-trials',
+            '1', '--M', '200', '--p', '0.6', '--no-progress', '--no-q-tables']
+    runs = []
+    for jobs in ('1', '2'):
+        out = tmp_path / jobs
+        assert sim_study.main(args + ['--jobs', jobs, '--out', str(out)]) == 0
+        runs.append(json.loads((out / 'results.json').read_text()))
+    assert runs[0]['rows'] == runs[1]['rows']
+    assert runs[0]['params']['school_model'] == 'ibm' and runs[0]['params']['ibm']['n_fish'] == 3
+    assert sim_study.main(args + ['--variants', 'heading', '--out', str(tmp_path / 'h')]) == 2
+    assert sim_study.main(args + ['--n-fish', '0', '--out', str(tmp_path / 'z')]) == 2

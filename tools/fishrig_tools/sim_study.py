@@ -43,6 +43,8 @@ from fish_core.study import (  # noqa: F401
     make_task,
     q_table_name,
     run_trial,
+    school_fields,
+    school_metadata,
     warm_start_metadata,
 )
 
@@ -100,6 +102,12 @@ def build_parser():
     ap.add_argument('--variants', default='paper',
                     help='state variants, comma-separated: paper, heading (default paper)')
     ap.add_argument('--no-q-tables', action='store_true', help='do not write q_tables/')
+    ap.add_argument('--school', choices=('centroid', 'ibm'), default='centroid',
+                    help='simulated school: the paper\'s centroid model (default) or the '
+                         'individual-based one (fish_core.ibm)')
+    ap.add_argument('--n-fish', type=int, default=5, help='--school ibm: number of fish (default 5)')
+    ap.add_argument('--k-neighbours', type=int, default=2,
+                    help='--school ibm: neighbours each fish reacts to (default 2)')
     ap.add_argument('--no-progress', action='store_true', help='no progress bar')
     return ap
 
@@ -137,9 +145,12 @@ def resolve_config(args):
         raise UsageError('--variants must list distinct variants')
     out = (Path(args.out) if args.out
            else ROOT / ('runs/sim_study_paper' if preset == 'paper' else 'runs/sim_study'))
+    school = school_fields(args.school, args.n_fish, args.k_neighbours)   # ParameterError names it
+    if school and variants != ['paper']:
+        raise UsageError('--school ibm supports --variants paper only')
     return dict(preset=preset, Ns=Ns, ps=[float(p) for p in args.p], trials=cfg['trials'],
                 heuristic_trials=cfg['heuristic_trials'], M=args.M, variants=variants, out=out,
-                seed=args.seed, jobs=args.jobs, q_tables=not args.no_q_tables)
+                seed=args.seed, jobs=args.jobs, q_tables=not args.no_q_tables, school=school)
 
 
 def make_tasks(cfg, agent_base=AgentParams(), school=SchoolParams(), virtual=VirtualParams()):
@@ -155,7 +166,7 @@ def make_tasks(cfg, agent_base=AgentParams(), school=SchoolParams(), virtual=Vir
         for trial in range(cfg['heuristic_trials']):
             tasks.append(make_task('heuristic', p, 0, trial, cfg['seed'], cfg['M'], agent_base, school,
                                    virtual))
-    return tasks
+    return [dict(task, **cfg.get('school', {})) for task in tasks]
 
 
 def _cost(task):
@@ -166,6 +177,9 @@ def run_tasks(tasks, jobs, progress=True):
     """Run every task (largest first), in ``jobs`` forked workers; results keyed by position."""
     from fish_core import fast
     fast.warm_up()     # compile / load the numba cache once, before forking: workers inherit it
+    if any(task.get('school_model') == 'ibm' for task in tasks):
+        from fish_core import ibm_fast
+        ibm_fast.warm_up()
     order = sorted(range(len(tasks)), key=lambda i: -_cost(tasks[i]))
     total = sum(_cost(t) for t in tasks)
     bar = None
@@ -272,6 +286,7 @@ def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams()
                 meta = warm_start_metadata(r['p'], r['N'], cfg['seed'], r['R'], a,
                                            SchoolParams(**r['school']),
                                            VirtualParams(**r['virtual']), r['M'])
+                meta.update(school_metadata(r))
                 save_q(out / 'q_tables' / q_table_name(r['p'], r['N'], r['variant']), r['q'], meta)
         files.append('q_tables/')
     primary = cfg['variants'][0]
@@ -283,6 +298,7 @@ def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams()
         'initial_positions': {'real': [0.5, 0.5], 'virtual': [0.5, 0.5]},
         'heuristic_lead': 3, 'epsilon': '1 - n/(N-1)',
         'evaluation': 'greedy on Q, fresh start, mean of M rewards',
+        **(school_metadata(cfg['school']) if cfg.get('school') else {}),
     }
     doc = {
         'params': params, 'rows': rows_by_variant[primary], 'state_variant': primary,

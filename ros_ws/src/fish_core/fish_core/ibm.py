@@ -28,7 +28,7 @@ Order of random draws (shared by reference and compiled school), all uniforms u 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -79,7 +79,6 @@ class IBMParams:
     virtual_offsets: tuple = VIRTUAL_OFFSETS   # the drawn virtual group, viewport units
     pixel: float = 0.0025            # m, raster of the measured centroid (0.25 cm: 122 x 50 px tank)
     max_redraws: int = 100           # kicks drawn again at most this often, then aimed at the centre
-    extra: dict = field(default_factory=dict, compare=False, repr=False)   # free notes (provenance)
 
     def __post_init__(self) -> None:
         check_int('n_fish (number of fish)', self.n_fish, 1)

@@ -51,9 +51,51 @@ def q_table_name(p: float, N: int, variant: str = 'paper') -> str:
     return f'{prefix}_p{float(p):g}_N{int(N)}.npz'
 
 
+def school_fields(school_model: str = 'centroid', n_fish: int = 5, k_neighbours: int = 2) -> dict[str, Any]:
+    """What a task adds to run on the individual-based school (``{}`` for the centroid model):
+    the school's parameters (fish_core.ibm.IBMParams; its p is the task's p)."""
+    if school_model == 'centroid':
+        return {}
+    if school_model != 'ibm':
+        raise ParameterError(f'school_model must be centroid or ibm, got {school_model!r}')
+    from .ibm import IBMParams
+    return {'school_model': 'ibm', 'ibm': asdict(IBMParams(n_fish=n_fish, k_neighbours=k_neighbours))}
+
+
+def school_metadata(task: dict[str, Any]) -> dict[str, Any]:
+    """The school a task trained on, for its Q table's metadata."""
+    if task.get('school_model', 'centroid') == 'centroid':
+        return {'school_model': 'centroid'}
+    return {'school_model': 'ibm', 'ibm': {k: v for k, v in task['ibm'].items() if k != 'virtual_offsets'}}
+
+
+def _run_ibm_trial(task: dict[str, Any], out: dict[str, Any]) -> dict[str, Any]:
+    """run_trial on the individual-based school: the same seeding, with the school (1), the number
+    of fish and k appended to the key (a centroid trial's key is unchanged)."""
+    from .fast import FastRNG
+    from .ibm import IBMParams
+    from .ibm_fast import evaluate_ibm, train_and_evaluate_ibm
+    agent = AgentParams(**task['agent'])
+    virtual = VirtualParams(**task['virtual'])
+    ibm = IBMParams(**{**task['ibm'], 'p_ignore': task['p']})
+    kind = KIND_LEARNED if task['kind'] == 'learned' else KIND_HEURISTIC
+    key = trial_key(task['seed'], kind, agent.state_variant, task['p'], task['N'], task['trial'])
+    rng = FastRNG.from_seed(key + [1, ibm.n_fish, ibm.k_neighbours])
+    if task['kind'] == 'learned':
+        R, q = train_and_evaluate_ibm(task['N'], task['M'], ibm, agent, virtual, rng)
+        out['q'] = q if task.get('return_q', True) else None
+    else:
+        R = evaluate_ibm('heuristic', task['M'], ibm, agent, virtual, rng)
+    out['R'] = float(R)
+    return out
+
+
 def run_trial(task: dict[str, Any]) -> dict[str, Any]:
     """One task (a dict): kind 'learned' (train N steps then R of the greedy policy over M steps,
-    returns Q too) or 'heuristic' (R of pi-hat over M steps). Runs in worker processes."""
+    returns Q too) or 'heuristic' (R of pi-hat over M steps). Runs in worker processes.
+    ``task['school_model'] == 'ibm'``: on the individual-based school (``school_fields``)."""
+    if task.get('school_model', 'centroid') == 'ibm':
+        return _run_ibm_trial(task, dict(task))
     from .fast import FastRNG, evaluate_fast, train_and_evaluate_fast
     agent = AgentParams(**task['agent'])
     school = SchoolParams(**task['school'])
