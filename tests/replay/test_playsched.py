@@ -30,13 +30,13 @@ def test_loop_passes_follow_each_other_and_the_clock_wraps():
 def test_one_message_bag_cannot_spin_and_bad_values_are_refused():
     sch = ps.Schedule.for_bag(5 * S, 5 * S, rate=1.0, loop=True)
     assert sch.period_s > 0
-    with pytest.raises(ps.PlayUsageError, match='--rate'):
+    with pytest.raises(ps.UsageError, match='--rate'):
         ps.Schedule.for_bag(0, S, rate=0.0)
-    with pytest.raises(ps.PlayUsageError, match='--rate'):
+    with pytest.raises(ps.UsageError, match='--rate'):
         ps.Schedule.for_bag(0, S, rate=float('nan'))
-    with pytest.raises(ps.PlayUsageError, match='past the end'):
+    with pytest.raises(ps.UsageError, match='past the end'):
         ps.Schedule.for_bag(0, S, start_offset_s=2.0)
-    with pytest.raises(ps.PlayUsageError, match='--start-offset'):
+    with pytest.raises(ps.UsageError, match='--start-offset'):
         ps.Schedule.for_bag(0, S, start_offset_s=-1.0)
 
 
@@ -55,9 +55,9 @@ def test_output_names_namespace_remap_and_clock():
     assert ps.publish_name('/clock', remaps) == '/clock'
     assert ps.check_namespace('tank1/') == '/tank1' and ps.check_namespace('') == '/'
     for bad in ('no_separator', '/a:=', ':=b', '/a:=b c'):
-        with pytest.raises(ps.PlayUsageError, match='--remap'):
+        with pytest.raises(ps.UsageError, match='--remap'):
             ps.parse_remaps([bad])
-    with pytest.raises(ps.PlayUsageError, match='--namespace'):
+    with pytest.raises(ps.UsageError, match='--namespace'):
         ps.check_namespace('tank 1')
 
 
@@ -67,9 +67,9 @@ def test_topic_selection():
     assert ps.select_topics(topics, only=['/agent/step', 'school/centroid']) == \
         ['/agent/step', '/school/centroid']
     assert ps.select_topics(topics, exclude='^/(rosout|camera)') == ['/agent/step', '/school/centroid']
-    with pytest.raises(ps.PlayUsageError, match='not in the bag: /nope'):
+    with pytest.raises(ps.UsageError, match='not in the bag: /nope'):
         ps.select_topics(topics, only=['/nope'])
-    with pytest.raises(ps.PlayUsageError, match='--exclude'):
+    with pytest.raises(ps.UsageError, match='--exclude'):
         ps.select_topics(topics, exclude='(')
 
 

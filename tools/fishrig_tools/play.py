@@ -24,11 +24,12 @@ import time
 from pathlib import Path
 
 from fish_core.qos import OUTPUT_DEPTH
-from fish_node.dds import DdsConfigError, apply_policy
+from fish_node.dds import apply_policy
 from fish_node.messages import message_class
 from fish_node.stop import StopGuard
 
 from . import bagio, playsched
+from .cli import RunFailure, UsageError, run_tool
 
 MATCH_SETTLE = 1.0       # wall s after every played topic has a matched subscriber
 
@@ -77,17 +78,17 @@ def build_parser():
 
 def check_args(args):
     if not (args.rate > 0 and math.isfinite(args.rate)):
-        raise playsched.PlayUsageError(f'--rate must be a finite number > 0, got {args.rate:g}')
+        raise UsageError(f'--rate must be a finite number > 0, got {args.rate:g}')
     if args.clock is not None and not (0 < args.clock <= 10_000):
-        raise playsched.PlayUsageError(f'--clock HZ must be in (0, 10000], got {args.clock:g}')
+        raise UsageError(f'--clock HZ must be in (0, 10000], got {args.clock:g}')
     if args.delay < 0 or not math.isfinite(args.delay):
-        raise playsched.PlayUsageError('--delay must be >= 0')
+        raise UsageError('--delay must be >= 0')
     if not (args.wait_for_all_acked >= 0 and math.isfinite(args.wait_for_all_acked)):
-        raise playsched.PlayUsageError('--wait-for-all-acked S must be >= 0')
+        raise UsageError('--wait-for-all-acked S must be >= 0')
     if args.min_depth < 0:
-        raise playsched.PlayUsageError('--min-depth must be >= 0')
+        raise UsageError('--min-depth must be >= 0')
     if args.wait_for_subscribers is not None and args.wait_for_subscribers <= 0:
-        raise playsched.PlayUsageError('--wait-for-subscribers TIMEOUT must be > 0')
+        raise UsageError('--wait-for-subscribers TIMEOUT must be > 0')
 
 
 def qos_profile(q):
@@ -306,9 +307,9 @@ def make_plan(stream, args, remaps, namespace, log):
     outs = [p['out'] for p in plan.values()]
     dup = sorted({o for o in outs if outs.count(o) > 1})
     if dup:
-        raise playsched.PlayUsageError(f'--remap/--namespace map several bag topics onto {", ".join(dup)}')
+        raise UsageError(f'--remap/--namespace map several bag topics onto {", ".join(dup)}')
     if args.clock is not None and playsched.CLOCK_TOPIC in outs:
-        raise playsched.PlayUsageError('--clock: a bag topic is remapped onto /clock')
+        raise UsageError('--clock: a bag topic is remapped onto /clock')
     return plan
 
 
@@ -327,54 +328,67 @@ def print_summary(bag, plan, summary, interrupted, out=print):
             f'[{q["reliability"]}/{q["durability"]}/{q["depth"]}]{arrow}')
 
 
-def main(argv=None) -> int:
-    raw_argv = list(sys.argv[1:] if argv is None else argv)
-    # Ctrl-C / SIGTERM end the playback (summary printed); forced exit 1.5 s after the signal
-    guard = StopGuard('play').install()
-    # only what follows --ros-args goes to ROS (a FROM:=TO of --remap is ours, not a legacy ROS remap)
-    cut = raw_argv.index('--ros-args') if '--ros-args' in raw_argv else len(raw_argv)
-    ros_argv = raw_argv[cut:]
-    args = build_parser().parse_args(raw_argv[:cut])
+def parse_args(argv):
+    """The player's options; only what follows --ros-args goes to ROS (a FROM:=TO of --remap is ours,
+    not a legacy ROS remap): ``args.ros_argv``."""
+    cut = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    args = build_parser().parse_args(argv[:cut])
+    args.ros_argv = argv[cut:]
+    return args
 
-    def err(msg):
-        print(f'play: {msg}', file=sys.stderr, flush=True)
 
+def _say(msg):
+    print(f'play: {msg}', file=sys.stderr, flush=True)
+
+
+def prepare(args):
+    """The bag opened, the options checked -> (stream, plan, schedule, namespace); UsageError on a
+    bad option, an unreadable or empty bag, or nothing left to play."""
+    check_args(args)
+    remaps = playsched.parse_remaps(args.remap)
+    namespace = playsched.check_namespace(args.namespace)
     try:
-        check_args(args)
-        remaps = playsched.parse_remaps(args.remap)
-        namespace = playsched.check_namespace(args.namespace)
         stream = bagio.BagStream(args.bag)
-        if stream.truncated:
-            err(stream.note)
-        if not stream.info.message_count or stream.info.start_ns is None:
-            err(f'{args.bag}: the bag holds no messages')
-            return 2
-        plan = make_plan(stream, args, remaps, namespace, err)
-        if not plan and args.clock is None:
-            err('nothing to play (no topic left after --topics / --exclude)')
-            return 2
-        sched = playsched.Schedule.for_bag(stream.info.start_ns, stream.info.end_ns, args.rate,
-                                           args.start_offset, args.loop)
-    except (playsched.PlayUsageError, bagio.BagError) as e:
-        err(str(e))
-        return 2
+    except bagio.BagError as err:
+        raise UsageError(str(err)) from None
+    if stream.truncated:
+        _say(stream.note)
+    if not stream.info.message_count or stream.info.start_ns is None:
+        raise UsageError(f'{args.bag}: the bag holds no messages')
+    try:
+        plan = make_plan(stream, args, remaps, namespace, _say)
+    except bagio.BagError as err:
+        raise UsageError(str(err)) from None
+    if not plan and args.clock is None:
+        raise UsageError('nothing to play (no topic left after --topics / --exclude)')
+    sched = playsched.Schedule.for_bag(stream.info.start_ns, stream.info.end_ns, args.rate,
+                                       args.start_offset, args.loop)
+    return stream, plan, sched, namespace
 
+
+def body(args, guard):
+    stream, plan, sched, namespace = prepare(args)
+    apply_policy()
+    player, interrupted, failure = play(args, guard, stream, plan, sched, namespace)
+    if player is not None:
+        summary = player.summary()
+        print_summary(args.bag, plan, summary, interrupted)
+        if args.summary_json:
+            write_summary_json(args, summary, stream, plan, interrupted)
+    guard.stage('exiting')
+    if failure:
+        raise RunFailure(failure)
+
+
+def play(args, guard, stream, plan, sched, namespace):
+    """Publish the bag until its end (or Ctrl-C); -> (player, interrupted, failure line or None)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    try:
-        apply_policy()
-    except DdsConfigError as e:
-        err(str(e))
-        return 2
-    rclpy.init(args=['play'] + ros_argv, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    player = None
-    interrupted = False
-    rc = 0
-    spinner = None
-    progress = None
+    rclpy.init(args=['play'] + args.ros_argv, signal_handler_options=SignalHandlerOptions.NO)
+    node = player = spinner = progress = None
+    interrupted, failure = False, None
     try:
         node = rclpy.create_node('fishrig_play', namespace=namespace)
         player = Player(node, stream, plan, sched, args.clock)
@@ -392,36 +406,24 @@ def main(argv=None) -> int:
                     raise
         spinner = threading.Thread(target=spin, name='play-spin', daemon=True)
         spinner.start()
+
         def ok():
             return rclpy.ok() and not guard.requested.is_set()
         print(f'play: playing {args.bag} ({stream.info.storage}, {len(plan)} topics, '
               f'{(sched.end_ns - sched.start_ns) * 1e-9:.1f} bag s at {args.rate:g}x'
               f'{", looping" if args.loop else ""}{", publishing /clock" if args.clock else ""})', flush=True)
-        if args.wait_for_subscribers:
-            missing = player.wait_for_subscribers(args.wait_for_subscribers, ok)
-            if missing:
-                err(f'no subscriber within {args.wait_for_subscribers:g} s on: {", ".join(missing)}; '
-                    'playing anyway')
-        if args.delay:
-            player.hold(args.delay, ok)
-        if not args.no_progress:
-            from tqdm import tqdm
-            total = sum(p['count'] for p in plan.values()) if not args.start_offset else None
-            progress = tqdm(total=total, desc='play', unit='msg', file=sys.stderr, dynamic_ncols=True,
-                            mininterval=0.2 if sys.stderr.isatty() else 15.0)
-        player.run(ok, progress)
+        progress = publish(args, player, plan, ok)
         interrupted = not ok()
         if not interrupted and args.wait_for_all_acked:
             late = player.wait_for_acks(args.wait_for_all_acked)
             if late:
-                err(f'not acknowledged by every subscriber within {args.wait_for_all_acked:g} s: '
-                    f'{", ".join(late)} (a subscriber may miss the last messages)')
+                _say(f'not acknowledged by every subscriber within {args.wait_for_all_acked:g} s: '
+                     f'{", ".join(late)} (a subscriber may miss the last messages)')
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     except Exception as e:   # a publish racing Ctrl-C is a stop, anything else a failure
         if rclpy.ok():
-            err(f'failed: {type(e).__name__}: {e}')
-            rc = 1
+            failure = f'failed: {type(e).__name__}: {e}'
         else:
             interrupted = True
     finally:
@@ -432,17 +434,45 @@ def main(argv=None) -> int:
         rclpy.try_shutdown()
         if spinner is not None:
             spinner.join(2.0)
-    if player is not None:
-        summary = player.summary()
-        print_summary(args.bag, plan, summary, interrupted)
-        if args.summary_json:
-            summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                       for k, v in summary.items()}
-            summary.update({'bag': str(args.bag), 'interrupted': interrupted, 'truncated': stream.truncated,
-                            'topics': {t: {k: v for k, v in p.items()} for t, p in plan.items()}})
-            Path(args.summary_json).write_text(json.dumps(summary, indent=2))
-    guard.stage('exiting')
-    return rc
+    return player, interrupted, failure
+
+
+def publish(args, player, plan, ok):
+    """--wait-for-subscribers, --delay, then the bag's messages on their schedule; returns the
+    progress bar (None with --no-progress), for the caller to close."""
+    if args.wait_for_subscribers:
+        missing = player.wait_for_subscribers(args.wait_for_subscribers, ok)
+        if missing:
+            _say(f'no subscriber within {args.wait_for_subscribers:g} s on: {", ".join(missing)}; '
+                 'playing anyway')
+    if args.delay:
+        player.hold(args.delay, ok)
+    progress = None
+    if not args.no_progress:
+        from tqdm import tqdm
+        total = sum(p['count'] for p in plan.values()) if not args.start_offset else None
+        progress = tqdm(total=total, desc='play', unit='msg', file=sys.stderr, dynamic_ncols=True,
+                        mininterval=0.2 if sys.stderr.isatty() else 15.0)
+    try:
+        player.run(ok, progress)
+    except BaseException:
+        if progress is not None:
+            progress.close()
+        raise
+    return progress
+
+
+def write_summary_json(args, summary, stream, plan, interrupted):
+    summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in summary.items()}
+    summary.update({'bag': str(args.bag), 'interrupted': interrupted, 'truncated': stream.truncated,
+                    'topics': {t: {k: v for k, v in p.items()} for t, p in plan.items()}})
+    Path(args.summary_json).write_text(json.dumps(summary, indent=2))
+
+
+def main(argv=None) -> int:
+    # Ctrl-C / SIGTERM end the playback (summary printed); forced exit 1.5 s after the signal
+    guard = StopGuard('play').install()
+    return run_tool('play', parse_args, lambda args: body(args, guard), argv)
 
 
 if __name__ == '__main__':

@@ -14,12 +14,10 @@ import math
 import re
 from dataclasses import dataclass
 
+from .cli import UsageError
+
 CLOCK_TOPIC = '/clock'
 MIN_SPAN_NS = 1_000_000
-
-
-class PlayUsageError(ValueError):
-    """A bad option value; the message names the option."""
 
 
 @dataclass(frozen=True)
@@ -31,18 +29,18 @@ class Schedule:
 
     def __post_init__(self):
         if not (self.rate > 0 and math.isfinite(self.rate)):
-            raise PlayUsageError(f'--rate must be a finite number > 0, got {self.rate!r}')
+            raise UsageError(f'--rate must be a finite number > 0, got {self.rate!r}')
         if self.end_ns < self.start_ns:
-            raise PlayUsageError('--start-offset is past the end of the bag')
+            raise UsageError('--start-offset is past the end of the bag')
 
     @classmethod
     def for_bag(cls, first_ns, last_ns, rate=1.0, start_offset_s=0.0, loop=False):
         if not (start_offset_s >= 0 and math.isfinite(start_offset_s)):
-            raise PlayUsageError(f'--start-offset must be >= 0 s, got {start_offset_s!r}')
+            raise UsageError(f'--start-offset must be >= 0 s, got {start_offset_s!r}')
         start = int(first_ns) + int(round(start_offset_s * 1e9))
         if start > last_ns:
             span = (last_ns - first_ns) * 1e-9
-            raise PlayUsageError(f'--start-offset {start_offset_s:g} s is past the end of the bag '
+            raise UsageError(f'--start-offset {start_offset_s:g} s is past the end of the bag '
                                  f'({span:.3f} s long)')
         return cls(start, int(last_ns), float(rate), bool(loop))
 
@@ -79,12 +77,12 @@ def parse_remaps(items) -> dict:
     out = {}
     for item in items or ():
         if ':=' not in item:
-            raise PlayUsageError(f'--remap {item!r}: expected FROM:=TO')
+            raise UsageError(f'--remap {item!r}: expected FROM:=TO')
         src, dst = item.split(':=', 1)
         if not src.startswith('/'):
             src = '/' + src
         if not src.strip('/') or not dst.strip('/') or not _valid_name(dst):
-            raise PlayUsageError(f'--remap {item!r}: expected FROM:=TO with valid topic names')
+            raise UsageError(f'--remap {item!r}: expected FROM:=TO with valid topic names')
         out[src] = dst
     return out
 
@@ -95,7 +93,7 @@ def check_namespace(ns: str | None) -> str:
         return '/'
     ns = '/' + ns.strip('/')
     if not _valid_name(ns):
-        raise PlayUsageError(f'--namespace {ns!r}: not a valid ROS namespace')
+        raise UsageError(f'--namespace {ns!r}: not a valid ROS namespace')
     return ns
 
 
@@ -131,12 +129,12 @@ def select_topics(topics, only=None, exclude=None) -> list:
         try:
             rx = re.compile(exclude)
         except re.error as err:
-            raise PlayUsageError(f'--exclude {exclude!r}: bad regular expression ({err})') from None
+            raise UsageError(f'--exclude {exclude!r}: bad regular expression ({err})') from None
     wanted = None if not only else {t if t.startswith('/') else '/' + t for t in only}
     if wanted:
         unknown = sorted(wanted - set(topics))
         if unknown:
-            raise PlayUsageError(f'--topics: not in the bag: {", ".join(unknown)} '
+            raise UsageError(f'--topics: not in the bag: {", ".join(unknown)} '
                                  f'(the bag has {", ".join(sorted(topics))})')
     return [t for t in sorted(topics)
             if (wanted is None or t in wanted) and not (exclude and rx.search(t))]
