@@ -45,6 +45,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .cli import UsageError, run_tool
+
 SHM_DIR = Path('/dev/shm')
 MIN_AGE = 5.0
 _SEGMENT = re.compile(r'^fastrtps_([0-9a-f]{16})(_el|_sl)?$')
@@ -211,7 +213,7 @@ def clean_quietly(log=None, **kwargs) -> CleanupReport | None:
     return report
 
 
-def main(argv=None) -> int:
+def build_parser():
     parser = argparse.ArgumentParser(prog='python -m fishrig_tools.dds_cleanup',
                                      description=__doc__.split('\n\n')[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -220,16 +222,22 @@ def main(argv=None) -> int:
                         help=f'only files older than this many seconds (default {MIN_AGE:g})')
     parser.add_argument('--dry-run', action='store_true', help='list what would be removed, remove nothing')
     parser.add_argument('-v', '--verbose', action='store_true', help='name every file removed')
-    args = parser.parse_args(argv)
+    return parser
+
+
+def body(args):
     if args.min_age < 0:
-        print('dds_cleanup: --min-age must be >= 0', file=sys.stderr)
-        return 2
+        raise UsageError('--min-age must be >= 0')
     report = clean(Path(args.dir), args.min_age, args.dry_run)
     if args.verbose or args.dry_run:
         for n in report.removed:
             print(('would remove ' if args.dry_run else 'removed ') + n)
     print(('(dry run) ' if args.dry_run else '') + report.summary())
-    return 1 if report.errors else 0
+    return 1 if report.errors else 0     # the summary names the files it could not remove
+
+
+def main(argv=None) -> int:
+    return run_tool('dds_cleanup', build_parser(), body, argv)
 
 
 if __name__ == '__main__':
