@@ -108,8 +108,10 @@ class AravisSource(GenICamSource):
             self._note(f'camera refused {what}: {err.message}')
             return False
 
-    def _configure(self, s):
-        cam, arv = self.cam, self.arv
+    # the steps of GenICamSource._configure, in its order
+    def _configure_format(self, s):
+        """Pixel format, then the region."""
+        cam = self.cam
         if s.pixel_format:
             offered = list(cam.dup_available_pixel_formats_as_strings() or [])
             if s.pixel_format in offered:
@@ -130,6 +132,10 @@ class AravisSource(GenICamSource):
                            f'{got[2]}x{got[3]}+{got[0]}+{got[1]}; width {wb.min}..{wb.max} step '
                            f'{cam.get_width_increment()}, height {hb.min}..{hb.max} step '
                            f'{cam.get_height_increment()})')
+
+    def _configure_trigger(self, s):
+        """Free run, or a software / hardware trigger when the camera offers it (else free, noted)."""
+        cam = self.cam
         if s.trigger == 'free':
             self._try('trigger_mode=free', cam.clear_triggers)
         else:
@@ -142,19 +148,25 @@ class AravisSource(GenICamSource):
                 s.trigger = 'free'
             else:
                 self._try(f'trigger {source}', cam.set_trigger, source)
+
+    def _configure_rate(self, s):
+        cam = self.cam
         if s.fps and s.trigger == 'free' and cam.is_frame_rate_available():
             if self._try(f'fps={s.fps:g}', cam.set_frame_rate, float(s.fps)):
                 got = cam.get_frame_rate()
                 if not close_enough(s.fps, got, rel=1e-2):
                     b = cam.get_frame_rate_bounds()
                     self._note(f'camera refused fps={s.fps:g} (runs {got:g}; {b.min:g}..{b.max:g})')
+
+    def _configure_auto_exposure(self, s):
+        cam = self.cam
         if s.auto_exposure is not None and cam.is_exposure_auto_available():
-            mode = arv.Auto.OFF if s.auto_exposure == 1 else arv.Auto.CONTINUOUS
+            mode = self.arv.Auto.OFF if s.auto_exposure == 1 else self.arv.Auto.CONTINUOUS
             self._try(f'auto_exposure={s.auto_exposure}', cam.set_exposure_time_auto, mode)
-        if s.exposure is not None:
-            self.set_exposure(s.exposure)
-        if s.gain is not None:
-            self.set_gain(s.gain)
+
+    def _configure_transport(self, s):
+        """The GigE packet size asked for, else the automatic one."""
+        cam = self.cam
         if cam.is_gv_device():
             if s.packet_size:
                 self._try(f'packet_size={s.packet_size}', cam.gv_set_packet_size, int(s.packet_size))
@@ -163,7 +175,10 @@ class AravisSource(GenICamSource):
                     self._note(f'camera refused packet_size={s.packet_size} (runs {got})')
             else:
                 self._try('automatic packet size', cam.gv_auto_packet_size)
-        self._features(s.features)
+
+    def _read_back(self, s):
+        """What the camera runs: format, read-back values, size, its description."""
+        cam = self.cam
         self.pixel_format = cam.get_pixel_format_as_string()
         if cam.is_exposure_time_available():
             self.values['exposure_us'] = cam.get_exposure_time()

@@ -336,6 +336,22 @@ class GenICamSource:
     def _note(self, text):
         self.notes.append(text)
 
+    def _configure(self, s):
+        """Apply the settings in this order (format and ROI, trigger, rate: the rate depends on both;
+        exposure, gain, transport, raw features), noting what the camera refused; read back what it
+        runs. Each step is the vendor source's."""
+        self._configure_format(s)
+        self._configure_trigger(s)
+        self._configure_rate(s)
+        self._configure_auto_exposure(s)
+        if s.exposure is not None:
+            self.set_exposure(s.exposure)
+        if s.gain is not None:
+            self.set_gain(s.gain)
+        self._configure_transport(s)
+        self._features(s.features)
+        self._read_back(s)
+
     def _count_frame(self, frame_id, skipped=0):
         """A frame handed out: frames between it and the last one, beyond the ``skipped`` ones this
         source dropped itself, were lost on the way."""

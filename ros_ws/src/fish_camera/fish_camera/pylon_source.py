@@ -124,27 +124,7 @@ class PylonSource(GenICamSource):
         return [e.GetSymbolic() for e in node.GetEntries() if self.genicam.IsAvailable(e)]
 
     # --- settings --------------------------------------------------------------------------------
-    def _configure(self, s):
-        """Apply the settings in this order (format and ROI, trigger, rate: the rate depends on both;
-        exposure, gain, transport, raw features), noting what the camera refused; read back what it runs."""
-        self._configure_format(s)
-        self._configure_trigger(s)
-        self._configure_rate(s)
-        if s.auto_exposure is not None:
-            self._set(f'auto_exposure={s.auto_exposure}', ('ExposureAuto',),
-                      'Off' if s.auto_exposure == 1 else 'Continuous')
-        if s.exposure is not None:
-            self.set_exposure(s.exposure)
-        if s.gain is not None:
-            self.set_gain(s.gain)
-        if s.packet_size:
-            if self._set(f'packet_size={s.packet_size}', ('GevSCPSPacketSize',), s.packet_size):
-                got = self._get('GevSCPSPacketSize')
-                if got != s.packet_size:
-                    self._note(f'camera refused packet_size={s.packet_size} (runs {got})')
-        self._apply_features(s.features)
-        self._read_back(s)
-
+    # the steps of GenICamSource._configure, in its order
     def _configure_format(self, s):
         """Pixel format, then the ROI (offsets to 0 first, so any width and height fit)."""
         if s.pixel_format:
@@ -203,7 +183,19 @@ class PylonSource(GenICamSource):
                 if result is not None and result < 0.99 * s.fps:
                     self._note(f'camera runs at {result:g} fps, below fps={s.fps:g} (exposure or bandwidth)')
 
-    def _apply_features(self, features):
+    def _configure_auto_exposure(self, s):
+        if s.auto_exposure is not None:
+            self._set(f'auto_exposure={s.auto_exposure}', ('ExposureAuto',),
+                      'Off' if s.auto_exposure == 1 else 'Continuous')
+
+    def _configure_transport(self, s):
+        if s.packet_size:
+            if self._set(f'packet_size={s.packet_size}', ('GevSCPSPacketSize',), s.packet_size):
+                got = self._get('GevSCPSPacketSize')
+                if got != s.packet_size:
+                    self._note(f'camera refused packet_size={s.packet_size} (runs {got})')
+
+    def _features(self, features):
         """Raw GenICam features (name, value as text), each read back."""
         for name, value in features:
             node = self._node(name)
