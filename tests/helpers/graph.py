@@ -102,6 +102,17 @@ class ProcessGroup:
             proc.stop()
 
 
+def wait_for(predicate, timeout, what):
+    """Until ``predicate()`` is true (polled every 50 ms); AssertionError '<what> within <timeout> s'
+    if it is not in time. What a test waits for instead of sleeping."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f'{what} within {timeout} s')
+
+
 def spin_until(node, predicate, timeout=10.0, executor=None):
     """Spin `node` until predicate() is true; returns whether it became true in time."""
     import rclpy

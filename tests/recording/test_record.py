@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 from helpers import testpub
+from helpers.graph import wait_recorded
 from helpers.testpub import expected_agent_step
 from test_bagio import as_dict, assert_same
 
@@ -115,10 +116,10 @@ def test_sim_time_messages_before_the_first_clock_keep_their_order(processes, tm
 def test_sigterm_mid_run_leaves_a_valid_bag(processes, tmp_path):
     from rosbags.rosbag2 import Reader
 
-    rec = start_recorder(processes, tmp_path / 'bag', '--topics', '/agent/step')
+    rec = start_recorder(processes, tmp_path / 'bag', '--topics', '/agent/step', '--status-period', '0.2')
     steps = pub(processes, '--topic', '/agent/step', '--forever', '--rate', '100', '--wait-subscribers', '1')
     steps.wait_for_output('publishing', timeout=30)
-    time.sleep(1.5)
+    wait_recorded(rec, 11 + 1)                                # mid-run: the steps asked for below + run info
     assert rec.stop(signal.SIGTERM) == 0, rec.output
     with Reader(tmp_path / 'bag') as reader:                  # plain rosbags: metadata and summary intact
         n = sum(c.msgcount for c in reader.connections if c.topic == '/agent/step')

@@ -150,16 +150,16 @@ def test_a_bag_cut_by_sigkill_plays_up_to_its_last_readable_message(processes, t
 
 def test_clock_follows_the_bag_and_loop_stops_cleanly_on_ctrl_c(processes, tmp_path):
     src = make_bag(tmp_path / 'src', storage='sqlite3')
-    rec = start_recorder(processes, tmp_path / 'again', '--topics', '/agent/step', '--use-sim-time')
+    rec = start_recorder(processes, tmp_path / 'again', '--topics', '/agent/step', '--use-sim-time',
+                         '--status-period', '0.2')
     p = play(processes, src, '--rate', '3', '--loop', '--clock', '50', '--topics', '/agent/step',
              '--wait-for-subscribers', '60')
     p.wait_for_output('play: playing', timeout=30)
     rec.wait_for_output('subscribed /agent/step')
-    time.sleep(3.0)                                              # > one pass of 3 bag s at 3x
+    wait_recorded(rec, 121 + 1)                                  # more than one pass (120 steps) + run info
     p.send_signal(signal.SIGINT)
     assert finish(p, 20) == 0, p.output
     assert 'play: stopped (Ctrl-C)' in p.output and 'Traceback' not in p.output
-    time.sleep(0.5)
     assert rec.stop(signal.SIGINT) == 0, rec.output
     steps = bagio.read_bag(tmp_path / 'again').deserialize('/agent/step')
     assert len(steps) > 120                                      # looped: more than one pass

@@ -69,11 +69,12 @@ def test_recorded_camera_frames_retracked_with_other_parameters(processes, tmp_p
         'background_file': 'config/sim/background.png', 'lut_file': 'config/sim/classifier_lut.npz',
         'calibration_file': 'config/calibration.yaml', 'threshold': 60.0, 'opening_iterations': 2,
         'kernel_size': 5})
-    rec2 = record(processes, tmp_path / 'retracked', '--topics', '/school/centroid', env=LARGE_IMAGES)
+    rec2 = record(processes, tmp_path / 'retracked', '--topics', '/school/centroid', '--status-period', '0.2',
+                  env=LARGE_IMAGES)
     rec2.wait_for_output('subscribed /school/centroid', timeout=60)
     out = play(tmp_path / 'frames', '--topics', '/camera/image_raw', env=LARGE_IMAGES)
     assert f'play: done: {len(frames)} messages' in out
-    time.sleep(1.5)
+    wait_recorded(rec2, len(frames) // 2 + 1)          # the centroids asked for below + the run info
     assert rec2.stop(signal.SIGINT) == 0, rec2.output
     assert tracker.proc.poll() is None, tracker.output
 

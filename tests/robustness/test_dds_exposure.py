@@ -23,7 +23,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from helpers.graph import child_pids
+from helpers.graph import child_pids, wait_for
 from helpers.ports import free_port
 
 from fish_node import dds
@@ -184,6 +184,13 @@ def exposed(pids):
     return bad
 
 
+def _all_on_udp(parent, n):
+    """Whether ``parent`` has ``n`` children and each holds a UDP socket (discovery done, data flowing)."""
+    try:
+        pids = child_pids(parent)
+        return len(pids) == n and all(any(proto == 'udp' for proto, _, _ in inet_sockets(p)) for p in pids)
+    except OSError:             # a process that is still starting or just went
+        return False
 
 
 @pytest.mark.graph
@@ -196,7 +203,7 @@ def test_the_sim_graph_binds_nothing_but_loopback(processes, tmp_path):
                         env={'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, name='tools/graph sim')
     g.wait_for_output('steps=', timeout=90)
     g.wait_for_output('foxglove: serving', timeout=30)
-    time.sleep(1.0)                                  # discovery done, data flowing
+    wait_for(lambda: _all_on_udp(g.proc.pid, 5), 30, 'five graph processes with UDP sockets')
     pids = child_pids(g.proc.pid)
     names = {p: Path(f'/proc/{p}/comm').read_text().strip() for p in pids}
     assert len(pids) == 5, names                     # sim, display, agent, recorder, foxglove

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers.graph import wait_for
 from helpers.netns import interfaces, loopback_netns
 from helpers.sysdeps import ensure
 
@@ -54,15 +55,6 @@ def gvcp_port_bound():
         except OSError as err:
             return err.errno == errno.EADDRINUSE
     return False
-
-
-def wait_for(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f'{what} within {timeout} s')
 
 
 class FakeCamera:
