@@ -136,43 +136,46 @@ def sim_training_set(args):
     return frames, labels
 
 
-def body(args):
+def labelled_frames(args):
+    """(frames, [(real mask, virtual mask)] per frame) from --render-sim, --masks, --interactive or
+    --real/--virtual points."""
+    if args.render_sim:
+        return sim_training_set(args)
+    if not args.frames:
+        raise ToolError('give --frames (with --masks, --real/--virtual or --interactive) or --render-sim')
+    frames = [read_image(f, 'frame') for f in args.frames]
+    labels = []
+    if args.masks:
+        if len(args.masks) != len(frames):
+            raise ToolError(f'{len(args.masks)} masks for {len(frames)} frames: give one mask per frame')
+        rc = np.array(parse_colour(args.real_color, '--real-color')[::-1])
+        vc = np.array(parse_colour(args.virtual_color, '--virtual-color')[::-1])
+        for f, m in zip(frames, args.masks):
+            mask = read_image(m, 'mask')
+            if mask.shape != f.shape:
+                raise ToolError(f'mask {m} is {mask.shape[1]}x{mask.shape[0]}, '
+                                f'its frame {f.shape[1]}x{f.shape[0]}')
+            labels.append(((mask == rc).all(axis=2), (mask == vc).all(axis=2)))
+    elif args.interactive:
+        picks = click_points(frames)
+        frames = frames[:len(picks)]
+        labels = [(disc_pixels(f, r, args.radius), disc_pixels(f, v, args.radius))
+                  for f, (r, v) in zip(frames, picks)]
+    elif args.real or args.virtual:
+        real = [parse_xy(p, '--real point') for p in args.real]
+        virt = [parse_xy(p, '--virtual point') for p in args.virtual]
+        labels = [(disc_pixels(frames[0], real, args.radius), disc_pixels(frames[0], virt, args.radius))]
+        frames = frames[:1]
+    else:
+        raise ToolError('no labels: give --masks, --real/--virtual points, or --interactive')
+    return frames, labels
+
+
+def training_pixels(args, frames, labels):
+    """(real BGR pixels, virtual BGR pixels); with --background only those passing step 1."""
     from fish_vision.background import load_background
-    from fish_vision.classifier import ColourLut, train_svm
     from fish_vision.pipeline import FrameError, Tracker
 
-    gamma = args.gamma if args.gamma in ('scale', 'auto') else _positive(args.gamma, '--gamma')
-    if args.render_sim:
-        frames, labels = sim_training_set(args)
-    else:
-        if not args.frames:
-            raise ToolError('give --frames (with --masks, --real/--virtual or --interactive) or --render-sim')
-        frames = [read_image(f, 'frame') for f in args.frames]
-        labels = []
-        if args.masks:
-            if len(args.masks) != len(frames):
-                raise ToolError(f'{len(args.masks)} masks for {len(frames)} frames: give one mask per frame')
-            rc = np.array(parse_colour(args.real_color, '--real-color')[::-1])
-            vc = np.array(parse_colour(args.virtual_color, '--virtual-color')[::-1])
-            for f, m in zip(frames, args.masks):
-                mask = read_image(m, 'mask')
-                if mask.shape != f.shape:
-                    raise ToolError(f'mask {m} is {mask.shape[1]}x{mask.shape[0]}, '
-                                    f'its frame {f.shape[1]}x{f.shape[0]}')
-                labels.append(((mask == rc).all(axis=2), (mask == vc).all(axis=2)))
-        elif args.interactive:
-            picks = click_points(frames)
-            frames = frames[:len(picks)]
-            labels = [(disc_pixels(f, r, args.radius), disc_pixels(f, v, args.radius))
-                      for f, (r, v) in zip(frames, picks)]
-        elif args.real or args.virtual:
-            real = [parse_xy(p, '--real point') for p in args.real]
-            virt = [parse_xy(p, '--virtual point') for p in args.virtual]
-            labels = [(disc_pixels(frames[0], real, args.radius), disc_pixels(frames[0], virt, args.radius))]
-            frames = frames[:1]
-        else:
-            raise ToolError('no labels: give --masks, --real/--virtual points, or --interactive')
-    fg = None
     if args.background:
         try:
             bg = load_background(args.background)
@@ -190,7 +193,15 @@ def body(args):
             r, v = r & fg, v & fg
         real_px.append(f[r])
         virt_px.append(f[v & ~r])
-    real_px, virt_px = np.concatenate(real_px), np.concatenate(virt_px)
+    return np.concatenate(real_px), np.concatenate(virt_px)
+
+
+def body(args):
+    from fish_vision.classifier import ColourLut, train_svm
+
+    gamma = args.gamma if args.gamma in ('scale', 'auto') else _positive(args.gamma, '--gamma')
+    frames, labels = labelled_frames(args)
+    real_px, virt_px = training_pixels(args, frames, labels)
     print(f'training set: {len(real_px)} real-fish pixels, {len(virt_px)} virtual-fish pixels '
           f'from {len(frames)} frames')
     t0 = time.perf_counter()
