@@ -7,7 +7,7 @@ A tool is a parser and a body; the harness maps what the body raises to the exit
 
     def body(args) -> int | None:           # None = 0
         if args.hours <= 0:
-            raise UsageError('--hours must be > 0')             # 'soak: --hours must be > 0', exit 2
+            raise UsageError('--hours must be > 0')             # 'soak: error: --hours must be > 0', exit 2
         if not campaign_ok(args):
             raise RunFailure('3 steps unaccounted for')         # 'soak: 3 steps unaccounted for', exit 1
         return 0
@@ -42,7 +42,8 @@ class RunFailure(Exception):
 
 def run_tool(name, parser, body, argv=None, *, interrupted='interrupted', dds_policy=False) -> int:
     """Parse ``argv`` (default: sys.argv[1:]) with ``parser``, run ``body(args)`` and return the exit code: the body's (None = 0),
-    2 with ``NAME: message`` for a UsageError (or a bad Fast DDS configuration), 1 with ``NAME: message``
+    2 with ``NAME: error: message`` for a UsageError (or a bad Fast DDS configuration; argparse's own
+    errors exit 2 with its usage line), 1 with ``NAME: message``
     for a RunFailure, 130 with ``NAME: <interrupted>`` for a Ctrl-C the body did not handle itself.
     ``dds_policy``: put the Fast DDS policy in force first (fish_node.dds: loopback unless opted in),
     for tools that join the ROS graph themselves."""
@@ -56,7 +57,7 @@ def run_tool(name, parser, body, argv=None, *, interrupted='interrupted', dds_po
             apply_policy()
         code = body(args)
     except (UsageError, DdsConfigError) as err:
-        return _say(name, err, USAGE)
+        return _say(name, f'error: {err}', USAGE)       # as argparse says its own usage errors
     except RunFailure as err:
         return _say(name, err, FAILURE)
     except (KeyboardInterrupt, _external_shutdown()):

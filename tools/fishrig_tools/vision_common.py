@@ -3,23 +3,15 @@
 from __future__ import annotations
 
 import os
-import sys
 
+from .cli import UsageError, run_tool
 
-class ToolError(Exception):
-    """Bad input: printed as one line, exit code 2."""
+#: bad input of the set-up tools: the tools' one usage error (exit code 2)
+ToolError = UsageError
 
 
 def run_main(body, argv, parser):
-    args = parser.parse_args(argv)
-    try:
-        return body(args) or 0
-    except ToolError as err:
-        print(f'{parser.prog}: error: {err}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f'{parser.prog}: interrupted', file=sys.stderr)
-        return 130
+    return run_tool(parser.prog, parser, body, argv)
 
 
 def parse_xy(text, what='point'):
