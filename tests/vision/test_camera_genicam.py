@@ -6,10 +6,10 @@ import pytest
 
 from fish_camera.genicam import (
     NO_FRAME,
+    CameraSettingError,
     ClockMapper,
     Grab,
     GrabLoop,
-    ParameterError,
     camera_settings,
     fmt_info,
     parse_camera_uri,
@@ -47,9 +47,9 @@ def test_settings_leave_what_is_not_asked_and_refuse_bad_values():
            ({'trigger_source': 'Line 1'}, 'trigger_source'), ({'packet_size': 100}, 'packet_size'),
            ({'features': 'Gain'}, 'features'), ({'features': '1x=3'}, 'features')]
     for params, name in bad:
-        with pytest.raises(ParameterError, match=f'^bad parameter {name}: '):
+        with pytest.raises(CameraSettingError, match=f'^bad parameter {name}: '):
             camera_settings(params)
-    assert issubclass(ParameterError, SourceError)      # the node's SourceError path: exit code 2
+    assert issubclass(CameraSettingError, SourceError)      # the node's SourceError path: exit code 2
     assert parse_features(' ; A=1 ;') == (('A', '1'),)
 
 

@@ -73,7 +73,7 @@ class CameraNode(Node):
         if genicam.parse_camera_uri(p['source']) is not None:
             try:
                 self._start_camera(p)
-            except SourceError as err:       # genicam.ParameterError included: names the parameter
+            except SourceError as err:       # genicam.CameraSettingError included: names the parameter
                 raise StartupError(str(err)) from None
             return
         settings = {'width': p['width'] or None, 'height': p['height'] or None,
@@ -157,7 +157,7 @@ class CameraNode(Node):
         scheme, ident = genicam.parse_camera_uri(p['source'])
         names = ('width', 'height', 'offset_x', 'offset_y', 'fps', 'exposure', 'auto_exposure', 'gain',
                  'pixel_format', 'trigger_mode', 'trigger_source', 'packet_size', 'buffers', 'features')
-        settings = genicam.camera_settings({n: p[n] for n in names})   # ParameterError -> exit 2
+        settings = genicam.camera_settings({n: p[n] for n in names})   # CameraSettingError -> exit 2
         stamp_source = p['stamp_source']
         genicam.check_bindings(scheme)                                   # SourceError -> exit 2
         self.live = True
@@ -171,7 +171,7 @@ class CameraNode(Node):
         reopener = Reopener(None, opener, maximum=p['reopen_max_delay'])
         try:
             reopener.source = opener()
-        except genicam.ParameterError:
+        except genicam.CameraSettingError:
             raise
         except SourceError as err:          # no camera, wrong id: say which are there, then keep trying
             reopener.delay = next_delay(0.0, reopener.initial, 2.0, reopener.maximum)

@@ -30,8 +30,9 @@ TRIGGERS = ('free', 'software', 'hardware')
 STAMP_SOURCES = ('camera', 'receive')
 
 
-class ParameterError(SourceError):
-    """A parameter value the node refuses at start-up (message: ``bad parameter NAME: ...``)."""
+class CameraSettingError(SourceError):
+    """A camera setting (a GenICam parameter of the node) it refuses at start-up, message ``bad parameter
+    NAME: ...`` (not fish_core's ParameterError, a model parameter out of its range)."""
 
     def __init__(self, name, why):
         super().__init__(f'bad parameter {name}: {why}')
@@ -103,21 +104,23 @@ def camera_settings(p):
 
     fmt = str(p.get('pixel_format', '') or '').strip() or None
     if fmt is not None and fmt_info(fmt) is None:
-        raise ParameterError('pixel_format', f'{fmt!r} is not a format fish_camera converts to bgr8 '
-                             f'(one of {", ".join(SUPPORTED_FORMATS)}; empty = leave the camera\'s)')
+        raise CameraSettingError('pixel_format', f'{fmt!r} is not a format fish_camera converts to bgr8 '
+                                 f'(one of {", ".join(SUPPORTED_FORMATS)}; empty = leave the camera\'s)')
     trigger = str(p.get('trigger_mode', 'free') or 'free').strip().lower()
     if trigger not in TRIGGERS:
-        raise ParameterError('trigger_mode', f'{trigger!r} is not one of {", ".join(TRIGGERS)}')
+        raise CameraSettingError('trigger_mode', f'{trigger!r} is not one of {", ".join(TRIGGERS)}')
     source = str(p.get('trigger_source', 'Line1') or 'Line1').strip()
     if not re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', source):
-        raise ParameterError('trigger_source', f'{source!r} is not a GenICam trigger source name '
-                             '(e.g. Line1)')
+        raise CameraSettingError('trigger_source', f'{source!r} is not a GenICam trigger source name '
+                                 '(e.g. Line1)')
     fps = p.get('fps', 0.0) or None
     if trigger == 'software' and fps is None:
-        raise ParameterError('fps', 'trigger_mode software needs fps > 0 (the rate of the software triggers)')
+        raise CameraSettingError('fps', 'trigger_mode software needs fps > 0 (the rate of the software '
+                                 'triggers)')
     packet = opt('packet_size', 0)
     if packet is not None and not 576 <= packet <= 65535:
-        raise ParameterError('packet_size', f'{packet} is outside 576..65535 bytes (0 = leave / negotiate)')
+        raise CameraSettingError('packet_size', f'{packet} is outside 576..65535 bytes '
+                                 '(0 = leave / negotiate)')
     features = parse_features(p.get('features', '') or '')
     return CameraSettings(features=features, width=opt('width', 0), height=opt('height', 0),
                           offset_x=opt('offset_x', -1),
@@ -137,8 +140,8 @@ def parse_features(text):
         name, eq, value = item.partition('=')
         name, value = name.strip(), value.strip()
         if not eq or not re.fullmatch(r'[A-Za-z_][A-Za-z0-9_]*', name) or not value:
-            raise ParameterError('features', f'{item!r} is not Name=Value (GenICam feature name, its value; '
-                                 'items separated by ;)')
+            raise CameraSettingError('features', f'{item!r} is not Name=Value (GenICam feature name, its '
+                                     'value; items separated by ;)')
         out.append((name, value))
     return tuple(out)
 
