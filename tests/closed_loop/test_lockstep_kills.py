@@ -68,8 +68,12 @@ class Steps:
 
 def run_graph(node, tmp, until, kill_at='', stall=40.0):
     """Run the sim graph (seed SEED, training) until the agent stepped on boundary ``until``; returns
-    (steps by boundary, the graph's log lines). Fails when no new step came for ``stall`` wall s."""
+    the bag's steps [(boundary, fields)] in order and the graph's log lines. Fails when no new step came
+    for ``stall`` wall s (the test's own subscriber follows the progress; the recorder is the record:
+    a subscriber in this process may see a restarted agent late)."""
     import rclpy
+
+    from fishrig_tools import bagio
 
     (tmp / 'marks').mkdir(parents=True)
     overrides = {'fish_sim.seed': SEED, 'q_agent.seed': SEED, 'q_agent.mode': 'train',
@@ -88,7 +92,9 @@ def run_graph(node, tmp, until, kill_at='', stall=40.0):
                 waits = [line for line in lines if 'waiting for' in line][-3:]
                 pytest.fail(f'the loop stalled at boundary {steps.newest} (no new agent/step for '
                             f'{stall:g} s); kills done: {fired}\n' + '\n'.join(waits + lines[-40:]))
-    return steps.by_boundary, lines
+    bag = bagio.read_bag(tmp / 'bag', topics={'/agent/step'})
+    return [(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, tuple(getattr(m, f) for f in FIELDS))
+            for _, m in bag.deserialize('/agent/step')], lines
 
 
 def first_difference(expected, got, upto):
@@ -114,27 +120,22 @@ def reference(tmp_path_factory):
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return steps
+    return {round(t): fields for t, fields in steps}
 
 
 def test_every_participant_killed_at_every_point_of_the_handshake(reference, rclpy_node, tmp_path):
     kill_at, at = plan(LOSSLESS + AGENT)
     end = at[-1][2] + KILL_GAP
-    steps, lines = run_graph(rclpy_node, tmp_path, end, kill_at)
+    recorded, lines = run_graph(rclpy_node, tmp_path, end, kill_at)
     fired = {p.name for p in (tmp_path / 'marks').iterdir()}
     assert fired == {f'{who}.{point}.{b}' for who, point, b in at}, 'a kill point was never reached'
-    first_agent_kill = at[len(LOSSLESS)][2]
+    stamps = [t for t, _ in recorded]
+    assert all(t == round(t) for t in stamps), 'a step off its boundary'
+    twice = sorted({t for t in stamps if stamps.count(t) > 1})
+    assert not twice, f'steps in the bag twice: {twice}'
+    lost = sorted(set(range(1, end + 1)) - {round(t) for t in stamps})
+    assert not lost, f'boundaries without a step in the bag: {lost}'
     # no step lost and none changed before the agent's first kill (from there on its Q table is its
     # last checkpoint's: other steps, but still one for every boundary)
-    diff = first_difference(reference, steps, first_agent_kill - 1)
+    diff = first_difference(reference, {round(t): f for t, f in recorded}, at[len(LOSSLESS)][2] - 1)
     assert diff is None, diff
-    lost = [k for k in range(1, end + 1) if k not in steps]
-    assert not lost, f'boundaries without a step after the agent restarts: {lost}'
-    # and the bag, through the recorder's own deaths, holds each boundary's step once
-    from fishrig_tools import bagio
-    bag = bagio.read_bag(tmp_path / 'bag', topics={'/agent/step'})
-    stamps = [round(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, 6)
-              for _, m in bag.deserialize('/agent/step')]
-    assert len(stamps) == len(set(stamps)) and set(range(1, end + 1)) <= set(stamps), \
-        sorted(set(range(1, end + 1)) - set(stamps))
-    assert all(s == round(s) for s in stamps), 'a step off its boundary'

@@ -381,10 +381,11 @@ def repair_bag(path, log=print) -> dict:
     return {'files': listed_files(path), 'repaired': n, 'messages': None}
 
 
-def last_message(folder, topic):
-    """(timestamp_ns, raw) of the newest message of ``topic`` in a complete bag folder (after
-    repair_bag), or None: its files are read newest first, one at a time, so only the last files are
-    scanned (a restarted recorder asks this of the file its predecessor wrote)."""
+def newest_file_messages(folder, topic):
+    """[(timestamp_ns, raw), ...] of ``topic`` in the newest file of a complete bag folder (after
+    repair_bag) that holds any, [] if none does: its files are read newest first, one at a time, so
+    only the last files are scanned (a restarted recorder asks this of the file its predecessor
+    wrote; bag time is receipt time, so it picks the newest by the messages' own stamps)."""
     folder = Path(folder)
     for name in reversed(listed_files(folder)):
         file = folder / name
@@ -393,8 +394,8 @@ def last_message(folder, topic):
         part = _scan_mcap(file, {topic}) if file.suffix == '.mcap' else _scan_sqlite(file, {topic})
         msgs = part.messages.get(topic)
         if msgs:
-            return max(msgs, key=lambda m: m[0])
-    return None
+            return list(msgs)
+    return []
 
 
 def _next_file_name(folder, suffix):

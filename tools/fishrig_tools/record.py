@@ -313,17 +313,19 @@ def main(argv=None) -> int:
 
 
 def _last_step_stamp(out, namespace):
-    """The header stamp (ns) of the last agent/step in the bag a killed recorder left (None: none):
+    """The newest header stamp (ns) of the agent/steps in the bag a killed recorder left (None: none):
     a restarted lockstep recorder gets the agent's last steps again (transient local) and records only
-    those after it."""
-    last = bagio.last_message(out, topics.resolve(topics.AGENT_STEP, namespace))
-    if last is None:
+    those after it. By header stamp, not bag time: the history a restarted recorder takes at once
+    arrives within one receipt time (or before its first /clock), and the one picked by bag time was
+    an older step, so the next recorder wrote a dozen steps a second time."""
+    msgs = bagio.newest_file_messages(out, topics.resolve(topics.AGENT_STEP, namespace))
+    if not msgs:
         return None
     from rclpy.serialization import deserialize_message
 
     from fish_core.timing import stamp_to_ns
     from fish_msgs.msg import AgentStep
-    return stamp_to_ns(deserialize_message(last[1], AgentStep).header.stamp)
+    return max(stamp_to_ns(deserialize_message(raw, AgentStep).header.stamp) for _, raw in msgs)
 
 
 def repair(out) -> int:
