@@ -323,39 +323,15 @@ class AgentCore:
             return None, []
         if x is None or y is None:
             x = y = NAN
-        blind = math.isnan(x) and math.isnan(y) and self.config.strict_lockstep
-        bad = None if blind else validate.point_problem(x, y, 'school/centroid')
-        if bad is not None and bad.kind == 'nan' and math.isnan(x) and math.isnan(y):
-            bad = validate.Invalid('nan', 'school/centroid is NaN (no school seen: the tracker\'s '
-                                          'publish_empty) outside strict lockstep')
-        if blind or bad is not None:
-            if bad is not None:
-                self._reject(bad)
+        if not self._point_usable(x, y):
             if self.config.strict_lockstep and stamp > 0.0:
                 return None, self._strict_blind(stamp)
             return None, []
         if now - t > self.config.stale_timeout:
             return None, []                       # delayed message: stale for any boundary
         k = self.boundary_of(t)
-        if self._checked_boundary is not None and k < self._checked_boundary - 1:
-            # the clock went back (sim restarted, bag replay): restart the step timing; the next
-            # step follows a gap, so nothing is learned across the jump
-            self.clock_resets += 1
-            self._checked_boundary = None
-            self._prev = None
-        if self._checked_boundary is not None and k <= self._checked_boundary:
-            return None, []                       # this boundary already has its step (or was missed)
-        if self.config.strict_lockstep and t - k * self.config.step_period > 1e-6:
-            # strict lockstep steps on a boundary's own tick, which always comes first: a restarted agent
-            # that sees the ticks after a boundary the display has answered already must not step on
-            # that boundary a second time (the display would move the group again in mid-step)
+        if not self._new_boundary(k, t):
             return None, []
-        if self._checked_boundary is not None and k - self._checked_boundary > MAX_GAP:
-            # a jump ahead no run makes (a clock that was not running yet, then a stamp from far away):
-            # restart the step timing rather than list every boundary in between
-            self.clock_resets += 1
-            self._checked_boundary = None
-            self._prev = None
         missed = []
         started = self._checked_boundary is not None
         if started:
@@ -370,6 +346,42 @@ class AgentCore:
                 self.missed_total += 1
             return None, missed
         return self._step(k, float(x), float(y), t), missed
+
+    def _point_usable(self, x, y):
+        """Whether the centroid is a school's position; if not, ``rejection`` says why (but not for
+        NaN in strict lockstep: the tracker saw no school, a signal, not a fault)."""
+        blind = math.isnan(x) and math.isnan(y) and self.config.strict_lockstep
+        bad = None if blind else validate.point_problem(x, y, 'school/centroid')
+        if bad is not None and bad.kind == 'nan' and math.isnan(x) and math.isnan(y):
+            bad = validate.Invalid('nan', 'school/centroid is NaN (no school seen: the tracker\'s '
+                                          'publish_empty) outside strict lockstep')
+        if bad is not None:
+            self._reject(bad)
+        return not (blind or bad is not None)
+
+    def _new_boundary(self, k, t):
+        """Whether a centroid at t may start the step of boundary k (not judged yet); restarts the
+        step timing after a jump of the clock back or far ahead."""
+        if self._checked_boundary is not None and k < self._checked_boundary - 1:
+            # the clock went back (sim restarted, bag replay): restart the step timing; the next
+            # step follows a gap, so nothing is learned across the jump
+            self.clock_resets += 1
+            self._checked_boundary = None
+            self._prev = None
+        if self._checked_boundary is not None and k <= self._checked_boundary:
+            return False                          # this boundary already has its step (or was missed)
+        if self.config.strict_lockstep and t - k * self.config.step_period > 1e-6:
+            # strict lockstep steps on a boundary's own tick, which always comes first: a restarted agent
+            # that sees the ticks after a boundary the display has answered already must not step on
+            # that boundary a second time (the display would move the group again in mid-step)
+            return False
+        if self._checked_boundary is not None and k - self._checked_boundary > MAX_GAP:
+            # a jump ahead no run makes (a clock that was not running yet, then a stamp from far away):
+            # restart the step timing rather than list every boundary in between
+            self.clock_resets += 1
+            self._checked_boundary = None
+            self._prev = None
+        return True
 
     def _strict_blind(self, t):
         """Strict lockstep: a frame without a school (the tracker saw no real fish). On a new
