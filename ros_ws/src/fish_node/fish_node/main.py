@@ -22,6 +22,7 @@ import os
 import sys
 from collections.abc import Callable
 
+from .heapwatch import start_if_asked
 from .parameters import StartupError
 from .stop import StopGuard
 
@@ -35,6 +36,7 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
     raised once the stop was requested (a callback publishing as the node goes down) is part of the
     normal stop too. ``quick_exit=False``: return the code instead of ending the process."""
     faulthandler.enable()
+    start_if_asked(name)                # a memory benchmark's tracemalloc (FISHRIG_TRACEMALLOC_DIR)
     guard = StopGuard(name).install()
     from .dds import apply_policy
     apply_policy(os.environ)
