@@ -71,7 +71,7 @@ def test_one_run_at_a_time_stopped_cleanly_with_its_report(dirs, tmp_path):
     st = pr.stop()
     assert not st['active'] and st['run']['returncode'] == 130 and st['run']['state'] == 'stopped'
     assert st['run']['report'] == ['report.md']
-    assert pr.report_file('day1', 'report.md') == (b'# report\n', 'text/markdown; charset=utf-8')
+    assert pr.report_file('day1', 'report.md') == (b'# report\n', 'text/plain; charset=utf-8')
     for name, which in (('day1', 'protocol.json'), ('../day1', 'report.md'), ('day9', 'results.json')):
         with pytest.raises(RunError) as err:
             pr.report_file(name, which)

@@ -55,3 +55,12 @@ def test_a_calibration_of_another_frame_size_is_not_this_rigs():
     assert not got['ok'] and 'measured at 640x540, the camera gives 1280x1080' in got['detail']
     assert by_key(checklist(LIVE, FILES, exists=lambda p: True, calibration_size=(640, 540),
                             camera_size=(640, 540)))['calibration']['ok']
+
+
+def test_a_display_showing_no_fish_just_now_is_still_drawing():
+    quiet = {**LIVE, topics.VIRTUAL_CENTROID: 30.0}
+    assert not by_key(checklist(quiet, FILES, exists=lambda p: True))['display']['ok']
+    got = by_key(checklist(quiet, FILES, exists=lambda p: True, nodes={'virtual_fish_display': True}))
+    assert got['display']['ok'] and 'no virtual fish shown now' in got['display']['detail']
+    headless = by_key(checklist({**quiet, topics.DISPLAY_IMAGE: 0.1}, FILES, exists=lambda p: True))
+    assert headless['display']['ok']

@@ -10,4 +10,5 @@ reach the same files through the bench/helpers link):
   (``python tests/helpers/sysdeps.py`` installs them, scripts/test runs it)
 - ``footage``      real footage for the tracker (fetched into .cache/)
 - ``ports``        a free loopback port
+- ``first_day``    the first day at the rig in a browser (issue 22): the journey both configurations' tests run
 """

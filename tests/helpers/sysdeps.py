@@ -85,6 +85,7 @@ SUITE = {
     'chromium': (['chromium'], _which('chromium')),                      # tests/console (browser)
     'aravis-tools': (['aravis-tools'], _which('arv-fake-gv-camera-0.8')),  # tests/vision (GigE camera)
     'iproute2': (['iproute2'], _which('ip')),                            # tests/robustness (veth)
+    'xvfb': (['xvfb'], _which('Xvfb')),                                  # tests/console (display window)
 }
 
 

@@ -270,7 +270,9 @@ def prepare_config(config_name_or_path, overrides=None, console=False, respawn=T
     required and never restarted; ``supervision_overrides`` put over every process's own settings."""
     config = load_config(config_name_or_path)
     if console:
-        add_console(config, console if isinstance(console, dict) else None)
+        # protocol_config: protocols started from the page drive this graph (tools/protocol --attach)
+        add_console(config, {'protocol_config': str(config_name_or_path),
+                             **(console if isinstance(console, dict) else {})})
     config = resolve_strict(apply_overrides(config, overrides))
     if not respawn:
         for entry in [*config['nodes'], config['record']]:

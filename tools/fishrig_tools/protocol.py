@@ -126,6 +126,10 @@ def build_parser():
                         'the access token: the page shows the phase, step k of N and the time left from '
                         'protocol/status '
                         '(--set fish_console.port=N to change its port)')
+    p.add_argument('--attach', action='store_true',
+                   help='run on the graph that is already running (tools/graph CONFIG --console: the '
+                        'console starts runs this way) instead of starting one: no warm start, seed, '
+                        'speed-up or --set (the graph has its own), the domain is $ROS_DOMAIN_ID')
     p.add_argument('--no-analysis', action='store_true', help='skip tools/analyze')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     return p
@@ -159,6 +163,9 @@ def check_args(args):
         raise UsageError('--warm-start-steps must be >= 1')
     if args.warm_start and args.no_warm_start:
         raise UsageError('--warm-start and --no-warm-start exclude each other')
+    if getattr(args, 'attach', False):
+        from .protocol_attach import check_attach
+        check_attach(args)
 
 
 def summary_table(results, conditions=CONDITIONS):

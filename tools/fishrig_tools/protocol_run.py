@@ -15,6 +15,8 @@ from pathlib import Path
 from fish_core.provenance import git_revision
 
 from .cli import UsageError, check_namespace, choose_domain, parse_sets
+from .protocol_attach import WARM_START as ATTACHED_WARM_START
+from .protocol_attach import AttachedGraph, attach_domain
 from .protocol_graph import node_overrides, start_graph
 from .protocol_plan import load_protocol, make_plan, override, train_steps
 from .protocol_runner import ProtocolError, ProtocolRunner
@@ -124,7 +126,9 @@ class ProtocolRun:
         self.strict = self.speedup == 'max'
         if self.strict and 'fish_sim' not in self.config_nodes:
             raise UsageError(f"--speedup max: configuration {args.config} has no simulated school (fish_sim)")
-        self.domain = choose_domain(str(self.resume['ros_domain_id']) if self.resume else args.domain_id)
+        self.attach = bool(getattr(args, 'attach', False))
+        self.domain = attach_domain() if self.attach else \
+            choose_domain(str(self.resume['ros_domain_id']) if self.resume else args.domain_id)
         self.extra = parse_sets(args.set)
 
     def prepare_folder(self):
@@ -145,6 +149,8 @@ class ProtocolRun:
                  f'phase {self.todo[0].name} runs again')
 
     def warm_start(self):
+        if self.attach:                 # the running agent keeps the table it started from
+            return None, dict(ATTACHED_WARM_START)
         if not self.resume:
             return resolve_warm_start(self.args, self.protocol, self.k_used, self.log)
         ws = self.resume['warm_start']
@@ -172,7 +178,8 @@ class ProtocolRun:
                 'switch_every': self.k_used, 'switch_every_requested': self.protocol.switch_every,
                 'virtual_state_source': args.virtual_state_source,
                 'warm_start': {'path': str(self.q_path) if self.q_path else None, **self.warm},
-                'plan': [p.as_dict() for p in self.plan], 'overrides': self.overrides,
+                'plan': [p.as_dict() for p in self.plan], 'attached': self.attach,
+                'overrides': {} if self.attach else self.overrides,
                 'phases': [], 'events': [], 'gaps': []}
 
     def make_bag(self, phase):
@@ -214,11 +221,7 @@ class ProtocolRun:
 
         graph = driver = None
         try:
-            self.log(f'protocol: starting graph {self.args.config!r} (speed-up '
-                     f'{"max: strict lockstep" if self.strict else f"{self.speedup:g}x"}, seed {self.args.seed}, '
-                     f'ROS_DOMAIN_ID={self.domain}{", namespace " + self.namespace if self.namespace else ""})')
-            graph = start_graph(self.args.config, self.overrides, self.out / 'logs', self.namespace,
-                                run_dir=self.out, console=getattr(self.args, 'console', False))
+            graph = self.attach_or_start_graph()
             self.announce_console(graph)
             save_meta(self.out, self.meta)
             driver = protocol_driver.start(self.namespace, strict=self.strict)
@@ -233,6 +236,17 @@ class ProtocolRun:
                 codes = graph.stop()
                 self.meta['exit_codes'] = codes if isinstance(codes, dict) else None
             self.finish_meta()
+
+    def attach_or_start_graph(self):
+        where = f'ROS_DOMAIN_ID={self.domain}{", namespace " + self.namespace if self.namespace else ""}'
+        if self.attach:
+            self.log(f'protocol: on the running graph {self.args.config!r} ({where})')
+            return AttachedGraph()
+        self.log(f'protocol: starting graph {self.args.config!r} (speed-up '
+                 f'{"max: strict lockstep" if self.strict else f"{self.speedup:g}x"}, seed {self.args.seed}, '
+                 f'{where})')
+        return start_graph(self.args.config, self.overrides, self.out / 'logs', self.namespace,
+                           run_dir=self.out, console=getattr(self.args, 'console', False))
 
     def announce_console(self, graph):
         if not graph.h.console_url:

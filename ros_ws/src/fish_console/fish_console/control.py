@@ -188,6 +188,36 @@ class Controller:
             raise ControlError(str(err), 409) from None
         raise ControlError('action must be start or stop')
 
+    # --- protocol runs started from the page (fish_console.protocol_runs) -----------------------
+    def _runs(self, method: str, *args, **kw):
+        """ProtocolRuns.METHOD(...), its RunError as a ControlError for the page."""
+        from .protocol_runs import RunError
+
+        if self.state.runs is None:
+            raise ControlError('this console starts no protocol runs (its protocol_config is empty: '
+                               'tools/graph CONFIG --console sets it)', 409)
+        try:
+            return getattr(self.state.runs, method)(*args, **kw)
+        except RunError as err:
+            raise ControlError(str(err), err.status) from None
+
+    def protocol_start(self, data: dict) -> dict:
+        from .protocol_runs import other_run
+
+        snap = self.state.snapshot()
+        st = self._runs('start', data, namespace=self.port.tank,
+                        other_run=other_run(snap['protocol'], snap['protocol_age']),
+                        blocked=snap['checklist']['blocked'])
+        self.port.info(f'protocol run {st["run"]["name"]} started from the page ({st["run"]["protocol"]})')
+        return {'message': f'started {st["run"]["protocol"]} -> {st["run"]["out"]}', 'protocol_run': st}
+
+    def protocol_stop(self, data: dict) -> dict:
+        st = self._runs('stop')
+        return {'message': f'{st["run"]["name"]}: {st["run"]["state"]}', 'protocol_run': st}
+
+    def protocol_report(self, name: str, which: str) -> tuple[bytes, str]:
+        return self._runs('report_file', name, which)
+
     def display(self, data: dict) -> dict:
         values = {}
         if 'paused' in data:
@@ -526,6 +556,8 @@ class Controller:
     def close(self):
         if self.recorder is not None:
             self.recorder.close()
+        if self.state.runs is not None:
+            self.state.runs.close()
 
 
 __all__: list[Any] = ['Capture', 'ControlError', 'Controller', 'PENDING_TTL', 'resolve_path']

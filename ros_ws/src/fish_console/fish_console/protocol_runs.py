@@ -19,7 +19,7 @@ from pathlib import Path
 
 RUN_NAME = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$')
 LABEL_MAX = 200
-REPORT_FILES = {'report.md': 'text/markdown; charset=utf-8', 'results.json': 'application/json'}
+REPORT_FILES = {'report.md': 'text/plain; charset=utf-8', 'results.json': 'application/json'}
 START_FILE = 'console_run.json'     # who started the run, when, with which protocol file and label
 
 
@@ -118,6 +118,16 @@ class ProtocolRuns:
             os.killpg(self.proc.pid, signal.SIGKILL)
             self.proc.wait(10)
         return self.status()
+
+    def close(self, timeout: float = 1.0) -> None:
+        """The console is stopping (its graph with it): SIGINT to a running run, which closes its bags
+        and exits by itself; waited for ``timeout`` s only, so the console's stop stays quick."""
+        if self.active():
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                pass
 
     def status(self) -> dict:
         """{active, run: {..., returncode, report}} (report: the served file names that exist)."""

@@ -225,6 +225,14 @@ def create_app(state, controller, policy: AccessPolicy, hub: Hub | None = None, 
             return refuse(str(err), err.status)
         return Response(jpg, media_type='image/jpeg', headers=headers())
 
+    async def api_protocol_report(request):
+        name, which = request.path_params['name'], request.path_params['file']
+        try:
+            data, kind = await run_in_threadpool(controller.protocol_report, name, which)
+        except ControlError as err:
+            return refuse(str(err), err.status)
+        return Response(data, media_type=kind, headers=headers({'Content-Disposition': 'inline'}))
+
     async def api_hello(request):
         given = request.headers.get(TOKEN_HEADER)
         return JSONResponse(
@@ -329,6 +337,7 @@ def create_app(state, controller, policy: AccessPolicy, hub: Hub | None = None, 
         Route('/api/qtable', api_qtable),
         Route('/api/snapshot.png', api_snapshot),
         Route('/api/preview/{pid:str}.jpg', api_preview),
+        Route('/api/protocol/report/{name:str}/{file:str}', api_protocol_report),
         WebSocketRoute('/ws', ws_endpoint),
         Mount('/static', app=StaticFiles(directory=web_dir), name='static'),
     ]
@@ -347,6 +356,8 @@ def create_app(state, controller, policy: AccessPolicy, hub: Hub | None = None, 
         ('/api/classifier/train', 'classifier_train'),
         ('/api/classifier/confirm', 'classifier_confirm'),
         ('/api/discard', 'discard'),
+        ('/api/protocol/start', 'protocol_start'),
+        ('/api/protocol/stop', 'protocol_stop'),
     ]:
         method = getattr(controller, name)
         routes.append(Route(path, control(lambda data, request, m=method: m(data)), methods=['POST']))

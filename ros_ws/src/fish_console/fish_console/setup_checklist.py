@@ -23,7 +23,7 @@ def _arriving(ages: dict, topic: str) -> float | None:
 def _live_item(key: str, label: str, ages: dict, topic: str, missing: str) -> dict:
     age = _arriving(ages, topic)
     if age is not None:
-        return {'key': key, 'label': label, 'ok': True, 'detail': f'{topic}: newest {age:.1f} s ago'}
+        return {'key': key, 'label': label, 'ok': True, 'detail': f'{topic} arriving'}
     seen = ages.get(topic)
     detail = f'{topic}: nothing for {seen:.0f} s; {missing}' if seen is not None else f'no {topic} yet; {missing}'
     return {'key': key, 'label': label, 'ok': False, 'detail': detail}
@@ -53,12 +53,26 @@ def _size_check(item: dict, calibration_size, camera_size) -> dict:
     return item
 
 
+def _display_item(ages: dict, nodes: dict) -> dict:
+    """Drawing: its virtual/centroid (or headless frames) arriving; a display that shows no fish just
+    now (no_stimulus, paused) publishes neither, so its node being there counts too."""
+    item = _live_item('display', 'display drawing', ages, topics.VIRTUAL_CENTROID,
+                      'is virtual_fish_display running?')
+    if not item['ok'] and _arriving(ages, topics.DISPLAY_IMAGE) is not None:
+        return {**item, 'ok': True, 'detail': f'{topics.DISPLAY_IMAGE} arriving'}
+    if not item['ok'] and nodes.get('virtual_fish_display'):
+        return {**item, 'ok': True, 'detail': 'virtual_fish_display running (no virtual fish shown now)'}
+    return item
+
+
 def checklist(ages: dict, files: dict, tracker_known: bool = True,
-              exists: Callable[[str], bool] = os.path.exists, calibration_size=None, camera_size=None) -> dict:
+              exists: Callable[[str], bool] = os.path.exists, calibration_size=None, camera_size=None,
+              nodes: dict | None = None) -> dict:
     """``ages``: topic -> seconds since its newest message (None = never); ``files``: the tracker's
     file parameters (background_file, lut_file, calibration_file) as it reports them;
     ``tracker_known`` False while the tracker has not answered (its files are then unknown);
-    ``calibration_size`` (the calibration's camera_size) and ``camera_size`` (the frames'), if known."""
+    ``calibration_size`` (the calibration's camera_size) and ``camera_size`` (the frames'), if known;
+    ``nodes``: node name -> alive (the console's discovery)."""
     items = [_live_item('camera', 'camera frames', ages, topics.CAMERA_IMAGE,
                         'is the camera connected and fish_camera running?')]
     for spec in SETUP_FILES:
@@ -72,9 +86,9 @@ def checklist(ages: dict, files: dict, tracker_known: bool = True,
                           'detail': 'fish_tracker has not answered yet (is it running?)'})
     items.append(_live_item('tracking', 'tracker finding fish', ages, topics.SCHOOL_CENTROID,
                             'the tracker publishes once its files are there and fish are in view'))
-    items.append(_live_item('display', 'display drawing', ages, topics.VIRTUAL_CENTROID,
-                            'is virtual_fish_display running?'))
-    items.append(_live_item('agent', 'agent stepping', ages, topics.AGENT_STEP, 'is q_agent running?'))
+    items.append(_display_item(ages, nodes or {}))
+    items.append(_live_item('agent', 'agent stepping', ages, topics.AGENT_STEP,
+                            'q_agent steps once the tracker publishes centroids (is it running?)'))
     missing = [i['label'] for i in items if not i['ok'] and i['key'] != 'tracking']
     blocked = ('set the rig up first: ' + ', '.join(missing)) if missing else None
     return {'ready': not missing, 'items': items, 'blocked': blocked}

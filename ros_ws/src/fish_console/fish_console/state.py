@@ -345,7 +345,7 @@ class ConsoleState:
                 'setup': dict(self.setup),
                 'checklist': checklist(ages, self.tracker_files or {}, self.tracker_files is not None,
                                        calibration_size=self.calibration and self.calibration.camera_size,
-                                       camera_size=self.frames.get('camera')),
+                                       camera_size=self.frames.get('camera'), nodes=self.nodes),
                 'protocol_run': self.runs.status() if self.runs is not None else None,
                 'logs': list(self.logs)[-15:],
                 'seq': self.seq,

@@ -552,7 +552,7 @@ function renderState(s) {
   $('p-box').hidden = !p;
   if (p) {
     setText('p-phase', `${p.phase || '–'} (${p.mode || '–'})`);
-    setText('p-index', p.phases ? `${(p.index ?? 0) + 1} of ${p.phases}` : '–');
+    setText('p-index', p.phases ? `${Math.min((p.index ?? 0) + 1, p.phases)} of ${p.phases}` : '–');
     setText('p-step', p.steps ? `${p.step} of ${p.steps}` : '–');
     setText('p-time', `${fmtTime(p.elapsed_s)} / ${fmtTime(p.eta_s)}`);
     $('p-bar').style.width = p.steps ? `${Math.min(100, (100 * p.step) / p.steps)}%` : '0';

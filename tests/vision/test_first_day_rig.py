@@ -1,0 +1,19 @@
+"""The first day on the `rig` configuration in a real Chromium (issue 22): Aravis's fake GigE camera in
+a loopback-only network namespace, the display's window on Xvfb, no set-up files yet; the checklist,
+background, classifier (clicks on a frozen frame of the camera's test pattern) and calibration (by
+clicks: this camera cannot see the display) made in the Set-up tab, the tracker started without a
+restart, a short protocol from the page to its linked report (helpers.first_day; screenshots
+runs/test-artifacts/first-day/rig/)."""
+
+import pytest
+from helpers.first_day import calibrate_by_clicks, dark_and_bright, run_first_day, xvfb
+
+pytestmark = [pytest.mark.graph, pytest.mark.timeout(600)]
+
+
+def test_first_day_on_the_rig(fake_camera, processes, tmp_path):
+    fake_camera.start('RIG001')
+    with xvfb() as display:
+        run_first_day(processes, 'rig', tmp_path, dark_and_bright, calibrate_by_clicks, tracking=False,
+                      extra=['--set', 'fish_camera.source=aravis://'],
+                      env={'DISPLAY': display, 'SDL_VIDEODRIVER': 'x11'})
