@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """A test publisher process: N messages with known, index-derived contents, paced at a rate.
 
-  python tests/helpers/testpub.py --topic /agent/step --type agentstep --count 200 --rate 100 --wait-subscribers 1
+  python tests/helpers/testpub.py --topic /agent/step --type agentstep --count 200 --rate 100 \
+      --wait-subscribers 1
 
 Prints 'ready' once up, 'publishing' when it starts, 'published N' at the end. expected_agent_step(i)
 gives the fields of message i (used by the tests to check every recorded message field by field,
