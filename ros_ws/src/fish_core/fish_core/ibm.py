@@ -268,15 +268,21 @@ def kick_fits(x: float, y: float, c: float, s: float, length: float, cfg: np.nda
     return 0.0 < ex < cfg[C_W] and 0.0 < ey < cfg[C_H]
 
 
-def end_wall_turn(x: float, c: float, length: float, phi: float, cfg: np.ndarray) -> float:
-    """Tank: a kick (swimming along x-component c) that would end within one body length of an end
-    glass, heading towards it, is turned round (phi -> pi - phi): the U-turn across the depth, which
-    the front view shows as a reversal. Other geometries, or kicks that fit: phi unchanged."""
+def tank_reflect(x: float, y: float, c: float, s: float, length: float, phi: float, cfg: np.ndarray
+                 ) -> float:
+    """Tank: a kick (swimming along (c, s)) that would end within one body length of an end glass
+    is turned round, phi -> pi - phi (the U-turn across the depth, which the front view shows as a
+    reversal); one that would end within one body length of the surface or the bottom levels off
+    the other way, phi -> -phi. Other geometries, or kicks that fit: phi unchanged."""
     if cfg[C_GEOM] != 0.0:
         return phi
-    ex = x + (length + cfg[C_BL]) * c
+    reach = length + cfg[C_BL]
+    ex = x + reach * c
+    ey = y + reach * s
     if (c > 0.0 and ex >= cfg[C_W]) or (c < 0.0 and ex <= 0.0):
-        return wrap_angle(math.pi - phi)
+        phi = wrap_angle(math.pi - phi)
+    if (s > 0.0 and ey >= cfg[C_H]) or (s < 0.0 and ey <= 0.0):
+        phi = wrap_angle(-phi)
     return phi
 
 

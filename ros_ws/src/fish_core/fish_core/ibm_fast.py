@@ -43,7 +43,7 @@ from .policies import HEURISTIC_LEAD, check_policy
 MODE = {'train': 0, 'learned': 1, 'heuristic': 2, 'stay_at_edge': 3, 'no_stimulus': 4, 'random': 5}
 _FORMULAS = ('wrap_angle', 'wall_term', 'glide_factor', 'social_turn', 'noise_turn', 'normal_from',
              'peak_speed_from', 'duration_from', 'kick_fits', 'room_ahead', 'fallback_kick',
-             'in_silhouette', 'silhouette_box', 'wall_turn', 'swim_heading', 'end_wall_turn')
+             'in_silhouette', 'silhouette_box', 'wall_turn', 'swim_heading', 'tank_reflect')
 
 
 def _compile_formulas() -> dict:
@@ -70,7 +70,7 @@ in_silhouette = _J['in_silhouette']
 silhouette_box = _J['silhouette_box']
 wall_turn = _J['wall_turn']
 swim_heading = _J['swim_heading']
-end_wall_turn = _J['end_wall_turn']
+tank_reflect = _J['tank_reflect']
 
 _X0, _Y0, _PHI, _C, _S, _V, _TK, _TAU, _CI, _SI, _SW = range(11)
 _F_SIZE = 11
@@ -94,7 +94,7 @@ def _pos(F, j, t, tau0):
     return F[j, _X0] + g * F[j, _C], F[j, _Y0] + g * F[j, _S]
 
 
-@nb.njit(cache=True, error_model='numpy')
+@nb.njit(inline='always', error_model='numpy')
 def _social(F, i, t, xi, yi, cfg, V, offs, frame, seen_virtual, turns):
     """The k largest (in |.|) social turns of fish i, summed (as ReferenceIBM.social)."""
     n = F.shape[0]
@@ -115,15 +115,15 @@ def _social(F, i, t, xi, yi, cfg, V, offs, frame, seen_virtual, turns):
             vy = (cy + offs[k, 1]) * frame[1]
             turns[m] = cfg[C_VG] * social_turn(vx - xi, vy - yi, ci, si, V[6], 0.0, cfg)
             m += 1
+    # the k largest |turn| in turn (first index on ties); a taken turn is marked by NaN
     total = 0.0
-    taken = np.zeros(m, dtype=np.bool_)
     for _ in range(min(int(cfg[C_K]), m)):
         best = -1
         for q in range(m):
-            if not taken[q] and (best < 0 or abs(turns[q]) > abs(turns[best])):
+            if turns[q] == turns[q] and (best < 0 or abs(turns[q]) > abs(turns[best])):
                 best = q
-        taken[best] = True
         total += turns[best]
+        turns[best] = math.nan
     return total
 
 
@@ -137,7 +137,7 @@ def _set_heading(F, i, phi, swim):
     F[i, _S] = math.sin(swim)
 
 
-@nb.njit(cache=True, error_model='numpy')
+@nb.njit(inline='always', error_model='numpy')
 def _kick(F, i, t, cfg, V, offs, frame, turns, buf, ctl, st, counts):
     """Fish i ends its kick at t (as ReferenceIBM.kick)."""
     xi, yi = _pos(F, i, t, cfg[C_TAU0])
@@ -156,7 +156,8 @@ def _kick(F, i, t, cfg, V, offs, frame, turns, buf, ctl, st, counts):
         tau = duration_from(u1, _draw(buf, ctl, st), cfg)
         phi = wrap_angle(phi_i + noise_turn(r_w, g, cfg) + turn)
         length = v * glide_factor(tau, cfg[C_TAU0])
-        phi = end_wall_turn(xi, math.cos(swim_heading(phi, cfg)), length, phi, cfg)
+        swim = swim_heading(phi, cfg)
+        phi = tank_reflect(xi, yi, math.cos(swim), math.sin(swim), length, phi, cfg)
         swim = swim_heading(phi, cfg)
         if kick_fits(xi, yi, math.cos(swim), math.sin(swim), length, cfg):
             break

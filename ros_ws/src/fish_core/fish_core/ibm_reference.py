@@ -40,7 +40,6 @@ from .ibm import (
     fallback_kick,
     config_vector,
     duration_from,
-    end_wall_turn,
     glide_factor,
     in_silhouette,
     kick_fits,
@@ -50,6 +49,7 @@ from .ibm import (
     silhouette_box,
     social_turn,
     swim_heading,
+    tank_reflect,
     wall_turn,
     wrap_angle,
 )
@@ -162,7 +162,8 @@ class ReferenceIBM:
             tau = duration_from(rng.random(), rng.random(), cfg)
             phi = wrap_angle(phi_i + noise_turn(r_w, g, cfg) + turn)
             length = v * glide_factor(tau, cfg[C_TAU0])
-            phi = end_wall_turn(xi, math.cos(swim_heading(phi, cfg)), length, phi, cfg)
+            swim = swim_heading(phi, cfg)
+            phi = tank_reflect(xi, yi, math.cos(swim), math.sin(swim), length, phi, cfg)
             swim = swim_heading(phi, cfg)
             if kick_fits(xi, yi, math.cos(swim), math.sin(swim), length, cfg):
                 break
