@@ -179,7 +179,8 @@ def test_tanks_protocol_status_token_off_rosout_and_recording(processes, rclpy_n
     assert path.startswith(str(tmp_path / 'rec' / 'console-'))
     assert http(base + '/api/record', {'action': 'start'}, TOKEN)[0] == 409  # one at a time
     publish_until(lambda s: s['recording'] and s['recording']['running'], 10)
-    time.sleep(2.0)
+    # recording for real: its node is up and has subscribed (its log is the state's last lines of it)
+    publish_until(lambda s: any(line.startswith('record: subscribed') for line in s['recording']['log']), 30)
     code, body = http(base + '/api/record', {'action': 'stop'}, TOKEN)
     assert code == 200 and body['recording']['exit_code'] == 0, body
     assert (tmp_path / 'rec').is_dir() and any(
