@@ -1,7 +1,8 @@
 """The tests' helpers, importable as ``helpers`` (pytest.ini puts tests/ on the path; the benchmarks
 reach the same files through the bench/helpers link):
 
-- ``graph``        real ``ros2 run`` processes, spinning an rclpy node until a condition holds, services
+- ``graph``        real ``ros2 run`` processes; waiting for a condition instead of sleeping (``wait_for``,
+  ``spin_until``, ``wait_recorded``); services and parameters
 - ``agent_graph``  a scripted environment for graph tests of the agent node
 - ``testpub``      a publisher script of known messages (run as a process) and the steps it sends
 - ``foxglove_client`` a Foxglove WebSocket protocol client
@@ -10,5 +11,6 @@ reach the same files through the bench/helpers link):
   (``python tests/helpers/sysdeps.py`` installs them, scripts/test runs it)
 - ``footage``      real footage for the tracker (fetched into .cache/)
 - ``ports``        a free loopback port
-- ``first_day``    the first day at the rig in a browser (issue 22): the journey both configurations' tests run
+- ``first_day``    the first day at the rig in a browser (issue 22): the journey both configurations'
+  tests run
 """

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from helpers.browser import context, playwright
 from helpers.ports import free_port
 
