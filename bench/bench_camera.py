@@ -115,7 +115,7 @@ def measure(video, fps, seconds, params=None, latencies=None):
 
 def backends(args, video):
     """fps and latency p50/p99 of each backend at its emulator's full size, in one loopback netns."""
-    from helpers.sysdeps import ensure_debian
+    from helpers.sysdeps import ensure_debian  # tests/helpers, through the bench/helpers link
 
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')
     aw, ah = args.aravis_size

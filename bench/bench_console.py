@@ -41,7 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from helpers.ports import free_port
+from helpers.ports import free_port  # tests/helpers, through the bench/helpers link
 
 ROOT = Path(__file__).resolve().parents[1]
 LARGE = str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')

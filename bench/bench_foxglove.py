@@ -22,9 +22,9 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers.foxglove_client import FoxgloveClient  # tests/helpers, through the bench/helpers link
 
-from helpers.foxglove_client import FoxgloveClient
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class Watcher(threading.Thread):

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-
 from fishrig_tools import bagio, playsched, synthbag
+
+ROOT = Path(__file__).resolve().parents[1]
 
 LARGE_IMAGES = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(ROOT / 'config' / 'dds' / 'fastdds_large_images.xml')}
 

@@ -18,11 +18,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-from helpers import testpub
+from helpers import testpub  # tests/helpers, through the bench/helpers link
 
 from fishrig_tools import bagio
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main():

@@ -108,7 +108,7 @@ def main():
                      f'ratio {t_svm_frame / t_lut_frame:.0f}x; ~{fg_mean:.0f} foreground px/frame; '
                      f'identical centroids: {same}{sim_note}')
     if not args.no_footage:
-        from helpers import footage
+        from helpers import footage  # tests/helpers, through the bench/helpers link
 
         from fish_core.calibration import Calibration
         from fish_vision.background import median_background

@@ -20,10 +20,11 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
 from fish_core import agent_step
 from fishrig_tools import bagio
 from fishrig_tools.protocol import kill_run_process
+
+ROOT = Path(__file__).resolve().parents[1]
 
 PROTOCOL = str(ROOT / 'tools' / 'protocol')
 # each trigger is a line the protocol prints; the kill lands 3 s later, inside the next phase
