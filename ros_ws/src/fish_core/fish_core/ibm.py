@@ -8,12 +8,13 @@ smallest kicks next; every other fish glides on to that instant) a fish changes 
 
 then draws a new peak speed v and duration tau and glides straight with speed v exp(-t / tau0):
 its position after t seconds of kick is p + v tau0 (1 - exp(-t / tau0)) e(phi). A kick whose end
-point plus one body length would leave the arena is drawn again (new noise, v and tau).
+point plus one body length would leave the arena is drawn again (new noise, v and tau); in the tank
+it is first turned away from the glass, surface or bottom it would reach (``tank_reflect``).
 
 Two geometries: ``circle`` (the published arena seen from above, as in the lab's code) and ``tank``
 (the rig's tank seen from the front: a vertical plane with four walls, fish swimming near
-horizontal, ``swim_heading``; the adaptation is described in the README). Lengths in metres, times in seconds,
-angles in radians. The formulas below are plain Python on floats: the reference simulation
+horizontal, ``swim_heading``; the adaptation is described in fish_core's README). Lengths in
+metres, times in seconds, angles in radians. The formulas below are plain Python on floats: the reference simulation
 (``ibm_reference``) calls them as they are and the compiled school (``ibm_fast``) compiles these
 very functions with numba, so both evaluate every expression in the same order.
 
