@@ -1,16 +1,18 @@
-"""Speed of the fast trainer vs the reference, what bounds it, and wall time of the full --paper grid.
+"""Speed of the fast trainer vs today's kernel and the reference, what bounds it, and wall time of
+the full --paper grid.
 
-Prints (last lines): the host's load, fast learning steps/s on one core, what a step's time is spent
-on that no rewrite of the loop removes (libm exp calls, uniforms drawn), reference steps/s, their
-ratio, and the wall time of `tools/sim_study --paper --jobs 2` (skip with --skip-grid). Steps/s are
-measured on CPU time of this process (time.process_time) and on wall time; the machine is shared, so
-CPU time is the fairer one-core figure. Targets (issue 20): >= 50 M steps/s per core, grid < 8 s
-with 2 jobs; ratio >= 100x.
+Prints (last lines): the host's load; the fast trainer's learning steps/s on one core and the ratio
+to the kernel before the constant shape (``fast._run_generic``, same run, identical Q tables); what a
+step's time goes to that no rewrite of the loop removes (libm exp calls, uniforms drawn); reference
+steps/s and the ratio; the wall time of `tools/sim_study --paper --jobs 2` (skip with --skip-grid).
+Steps/s are on CPU time of this process (time.process_time), the fairer one-core figure on a shared
+machine. Targets (issue 20): >= 50 M steps/s per core, grid < 8 s with 2 jobs; ratio >= 100x.
 
     source env.sh && python bench/bench_trainer.py [--skip-grid] [--steps 2e7]
 """
 
 import argparse
+import math
 import os
 import resource
 import subprocess
@@ -31,11 +33,31 @@ def measure(fn, steps):
     return steps / c, steps / w
 
 
+def kernel_rates(agent, school, n, chunks=10):
+    """CPU steps/s of the fast trainer and of the kernel before the constant shape (today's code,
+    ``fast._run_generic``), training from one seed in alternating chunks of n / chunks steps (best
+    chunk each: the host is shared). Both take the same steps; the Q tables are checked equal."""
+    from fish_core.fast import FastRNG, FastSim, _run, _run_generic
+    runs = {}
+    for name, kernel in (('today', _run_generic), ('fast', _run)):
+        sim = FastSim(agent, school, rng=FastRNG.from_seed(1))
+        sim.kernel = kernel
+        runs[name] = (sim, sim.new_q())
+    chunk = n // chunks
+    best = dict.fromkeys(runs, math.inf)
+    for i in range(chunks):
+        for name, (sim, q) in runs.items():
+            c0 = time.process_time()
+            sim.run('train', chunk, q, n_start=i * chunk, n_total=n)
+            best[name] = min(best[name], time.process_time() - c0)
+    if not np.array_equal(runs['today'][1], runs['fast'][1]):
+        raise SystemExit('bench_trainer: the two kernels learned different Q tables')
+    return {name: chunk / t for name, t in best.items()}
+
+
 def libm_exp_ns(n=10 ** 7):
     """CPU ns of one math.exp in a compiled loop (the call the kernel makes per segment piece),
     the loop's own cost (the same loop without exp) subtracted."""
-    import math
-
     import numba as nb
 
     @nb.njit
@@ -104,18 +126,14 @@ def main(argv=None):
 
     from fish_core import AgentParams, QLearner, SchoolParams
     from fish_core import reference as ref
-    from fish_core.fast import FastRNG, FastSim, warm_up
+    from fish_core.fast import warm_up
     load0 = os.getloadavg()[0]
     warm_up()
     school = SchoolParams(p_ignore=0.6)
     n_fast, n_ref = int(args.steps), int(args.ref_steps)
 
-    sim = FastSim(AgentParams(), school, rng=FastRNG.from_seed(1))
-    q = sim.new_q()
-    fast_cpu, fast_wall = measure(lambda: sim.run('train', n_fast, q), n_fast)
-    simh = FastSim(AgentParams(state_variant='heading'), school, rng=FastRNG.from_seed(1))
-    qh = simh.new_q()
-    head_cpu, _ = measure(lambda: simh.run('train', n_fast // 2, qh), n_fast // 2)
+    paper = kernel_rates(AgentParams(), school, n_fast)
+    heading = kernel_rates(AgentParams(state_variant='heading'), school, n_fast // 2)
     exp_ns = libm_exp_ns()
     exp_calls, uniforms = per_step_counts(school)
 
@@ -125,16 +143,20 @@ def main(argv=None):
     ref_cpu, ref_wall = measure(lambda: ref.run_policy(rsim, 'train', n_ref, learner), n_ref)
     grid = None if args.skip_grid else time_grid()
 
+    fast_cpu = paper['fast']
     step_ns = 1e9 / fast_cpu
+    exp_step_ns = exp_ns * exp_calls
     print(f'host: {os.cpu_count()} CPUs, load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} '
           'at the end (a shared host: figures are noisy, compare ratios from one run)')
-    print(f'fast trainer (heading state): {head_cpu / 1e6:.1f} M steps/s (cpu)')
-    print(f'fast trainer: {fast_cpu / 1e6:.1f} M learning steps/s on one core = {step_ns:.0f} ns per step '
-          f'(cpu time; wall {fast_wall / 1e6:.1f} M/s)  [target >= 50]')
-    exp_step_ns = exp_ns * exp_calls
+    print(f'fast trainer (heading state): {heading["fast"] / 1e6:.1f} M steps/s (cpu); before the constant '
+          f'shape {heading["today"] / 1e6:.1f}: ratio {heading["fast"] / heading["today"]:.2f}x')
+    print(f'fast trainer, before the constant shape (today\'s kernel): {paper["today"] / 1e6:.1f} M steps/s '
+          f'(cpu); ratio new/today {fast_cpu / paper["today"]:.2f}x (same run, identical Q)')
     print(f'fast trainer, bound: libm exp {exp_ns:.1f} ns per call x {exp_calls:.2f} calls per step = '
           f'{exp_step_ns:.0f} ns of the {step_ns:.0f} ns ({100 * exp_step_ns / step_ns:.0f} %; exp alone '
           f'would allow {1e3 / exp_step_ns:.0f} M steps/s), {uniforms:.2f} uniforms per step')
+    print(f'fast trainer: {fast_cpu / 1e6:.1f} M learning steps/s on one core = {step_ns:.0f} ns per step '
+          '(cpu time, best of 10 chunks)  [target >= 50]')
     print(f'reference: {ref_cpu / 1e3:.1f} k learning steps/s (cpu time; wall {ref_wall / 1e3:.1f} k/s)')
     print(f'ratio fast/reference: {fast_cpu / ref_cpu:.0f}x  [target >= 100]')
     if grid is not None:

@@ -163,7 +163,37 @@ def _q_update(q, s, a, r, s2, A, alpha, gamma):
 def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, buf, ctl, st,
          rec_s, rec_a, rec_r, switch_every):
     """n_steps steps of one policy; returns the sum of rewards. Records if rec_r.size >= n_steps.
-    switch_every K > 0: mirror the world (a target switch) after steps n + 1 = K, 2K, ..."""
+    switch_every K > 0: mirror the world (a target switch) after steps n + 1 = K, 2K, ...
+    The paper's shape (W = 10, dw_max = 2) runs with W, dw_max, |A| and H as constants: the compiler
+    then unrolls the loops over actions and cells (bench_trainer measures the gain against
+    :func:`_run_generic`); any other shape runs the same loop with them read at run time."""
+    W = icfg[0]
+    dw_max = icfg[1]
+    A = icfg[2]
+    H = icfg[3]
+    if W == 10 and dw_max == 2 and A == 5:
+        if H == 1:
+            return _steps(10, 2, 5, 1, mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim,
+                          buf, ctl, st, rec_s, rec_a, rec_r, switch_every)
+        return _steps(10, 2, 5, 2, mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim,
+                      buf, ctl, st, rec_s, rec_a, rec_r, switch_every)
+    return _steps(W, dw_max, A, H, mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim,
+                  buf, ctl, st, rec_s, rec_a, rec_r, switch_every)
+
+
+@nb.njit(cache=True, error_model='numpy')
+def _run_generic(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, buf, ctl, st,
+                 rec_s, rec_a, rec_r, switch_every):
+    """:func:`_run` with every shape read at run time (the kernel before the constant shape; the
+    baseline of bench_trainer's ratio)."""
+    return _steps(icfg[0], icfg[1], icfg[2], icfg[3], mode, n_steps, n_start, n_total, cfg, icfg, bounds,
+                  centres, q, sim, buf, ctl, st, rec_s, rec_a, rec_r, switch_every)
+
+
+@nb.njit(cache=True, inline='always', error_model='numpy')
+def _steps(W, dw_max, A, H, mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, buf, ctl,
+           st, rec_s, rec_a, rec_r, switch_every):
+    """The step loop of :func:`_run` (inlined into it, so constant shapes reach the compiler)."""
     gamma = cfg[0]
     alpha = cfg[1]
     dt_max = cfg[2]
@@ -176,10 +206,6 @@ def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, bu
     h = cfg[9]
     e_r = cfg[10]
     e_v = cfg[11]
-    W = icfg[0]
-    dw_max = icfg[1]
-    A = icfg[2]
-    H = icfg[3]
     lead = icfg[4]
     record = rec_r.shape[0] >= n_steps and n_steps > 0
     heading_state = H == 2
@@ -398,6 +424,7 @@ class FastSim:
         self.x_real0 = tuple(float(v) for v in x_real0)
         self.x_virtual0 = tuple(float(v) for v in x_virtual0)
         self.sim = np.zeros(_SIM_SIZE, dtype=np.float64)
+        self.kernel = _run          # bench_trainer swaps in _run_generic for its baseline
         self.reset()
 
     def reset(self) -> None:
@@ -455,8 +482,9 @@ class FastSim:
             rec_a = np.zeros(0, dtype=np.int64)
             rec_r = np.zeros(0, dtype=np.float64)
         r = self.rng
-        total = _run(mode, n_steps, int(n_start), n_total, self.cfg, self.icfg, self.bounds, self.centres,
-                     q2, self.sim, r.buf, r.ctl, r.state, rec_s, rec_a, rec_r, switch_every)
+        total = self.kernel(mode, n_steps, int(n_start), n_total, self.cfg, self.icfg, self.bounds,
+                            self.centres, q2, self.sim, r.buf, r.ctl, r.state, rec_s, rec_a, rec_r,
+                            switch_every)
         mean = total / n_steps if n_steps else 0.0
         if record:
             if self.agent.state_variant == 'paper':
