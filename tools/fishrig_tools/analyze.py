@@ -83,6 +83,30 @@ def _order(names):
     return sorted(names, key=key)
 
 
+def _read_condition_bag(path, info, step_topic, centroid_topic, virtual_topic):
+    """The bag's loop topics -> (bag, step, centroid and virtual topics): those asked for, or, when the
+    step topic is absent and one namespace holds AgentSteps, that namespace's (``info['namespace']``)."""
+    wanted = {step_topic, centroid_topic, virtual_topic, bagio.RUN_INFO_TOPIC}
+    bag = bagio.read_bag(path, topics=wanted)
+    other = [t for t in bag.topic_of_type(STEP_TYPE) if t != step_topic]
+    if step_topic not in bag.topics() and other:
+        namespaces = {topics.split_namespace(t, topics.AGENT_STEP) for t in other} - {None}
+        if len(namespaces) > 1:
+            raise AnalyzeError(f'{path}: the bag holds the steps of several namespaces '
+                               f'({", ".join(sorted(namespaces))}); give --step-topic')
+        step_topic = other[0]
+        if namespaces:
+            ns = info['namespace'] = namespaces.pop()
+            if centroid_topic == topics.resolve(topics.SCHOOL_CENTROID):    # the default: follow
+                centroid_topic = topics.resolve(topics.SCHOOL_CENTROID, ns)
+            if virtual_topic == topics.resolve(topics.VIRTUAL_CENTROID):
+                virtual_topic = topics.resolve(topics.VIRTUAL_CENTROID, ns)
+        bag = bagio.read_bag(path,
+                             topics=wanted | {step_topic, centroid_topic, virtual_topic,
+                                              topics.resolve(topics.RUN_INFO, info.get('namespace'))})
+    return bag, step_topic, centroid_topic, virtual_topic
+
+
 def load_condition(name, path, step_topic='/agent/step', centroid_topic='/school/centroid',
                    virtual_topic='/virtual/centroid', step_period=1.0, direction=None):
     """Read one bag -> (Samples, info dict with source, problems, warnings, bag facts).
@@ -91,25 +115,9 @@ def load_condition(name, path, step_topic='/agent/step', centroid_topic='/school
     the step topic asked for is absent and exactly one namespace holds one, the centroid, virtual and
     run-info topics are taken from that namespace too."""
     info = {'bag': str(path), 'source': None, 'problems': [], 'warnings': [], 'truncated': False}
-    wanted = {step_topic, centroid_topic, virtual_topic, bagio.RUN_INFO_TOPIC}
     try:
-        bag = bagio.read_bag(path, topics=wanted)
-        other = [t for t in bag.topic_of_type(STEP_TYPE) if t != step_topic]
-        if step_topic not in bag.topics() and other:
-            namespaces = {topics.split_namespace(t, topics.AGENT_STEP) for t in other} - {None}
-            if len(namespaces) > 1:
-                raise AnalyzeError(f'{path}: the bag holds the steps of several namespaces '
-                                   f'({", ".join(sorted(namespaces))}); give --step-topic')
-            step_topic = other[0]
-            if namespaces:
-                ns = info['namespace'] = namespaces.pop()
-                if centroid_topic == topics.resolve(topics.SCHOOL_CENTROID):    # the default: follow
-                    centroid_topic = topics.resolve(topics.SCHOOL_CENTROID, ns)
-                if virtual_topic == topics.resolve(topics.VIRTUAL_CENTROID):
-                    virtual_topic = topics.resolve(topics.VIRTUAL_CENTROID, ns)
-            bag = bagio.read_bag(path,
-                                 topics=wanted | {step_topic, centroid_topic, virtual_topic,
-                                                  topics.resolve(topics.RUN_INFO, info.get('namespace'))})
+        bag, step_topic, centroid_topic, virtual_topic = _read_condition_bag(
+            path, info, step_topic, centroid_topic, virtual_topic)
     except bagio.BagError as err:
         raise AnalyzeError(str(err)) from None
     info.update(truncated=bag.truncated, storage=bag.storage, message_count=bag.message_count,
@@ -243,20 +251,8 @@ def analyze_paths(paths=(), out_dir='analysis', *, conditions=None, bins=20, ste
         raise AnalyzeError(str(err)) from None
     inputs = resolve_inputs(paths, conditions)
     edges = stats.bin_edges(bins)
-    loaded = {}
-    iterator = inputs
-    if progress:
-        from tqdm import tqdm
-        iterator = tqdm(inputs, desc='reading bags', unit='bag', file=sys.stderr, leave=False)
-    for name, path in iterator:
-        s, info = load_condition(name, path, step_topic, centroid_topic, virtual_topic, step_period, dir_spec)
-        if split_modes and len(set(s.mode) - {''}) > 1:
-            for mode in sorted(set(s.mode)):
-                key = mode if mode not in loaded else f'{name}/{mode}'
-                loaded[key] = (s.select([m == mode for m in s.mode]), dict(info, split_from=name))
-        else:
-            loaded[name] = (s, info)
-
+    loaded = load_inputs(inputs, progress, split_modes, step_topic, centroid_topic, virtual_topic,
+                         step_period, dir_spec)
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -286,6 +282,36 @@ def analyze_paths(paths=(), out_dir='analysis', *, conditions=None, bins=20, ste
             results['warnings'] += [f'{name}: {w}' for w in res['warnings']]
 
     results['gaps'] = protocol_gaps(paths)
+    draw_figures(results, evals, trains, edges, window, out, formats)
+    write_csv(out / 'samples.csv', loaded)
+    results['files'] = {'report': 'report.md', 'results': 'results.json', 'samples': 'samples.csv'}
+    write_json(out / 'results.json', results)
+    (out / 'report.md').write_text(render_report(results))
+    return results
+
+
+def load_inputs(inputs, progress, split_modes, step_topic, centroid_topic, virtual_topic, step_period,
+                dir_spec):
+    """[(name, path), ...] -> {condition: (Samples, info)}; with ``split_modes`` a bag holding several
+    agent modes becomes one condition per mode."""
+    loaded = {}
+    iterator = inputs
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(inputs, desc='reading bags', unit='bag', file=sys.stderr, leave=False)
+    for name, path in iterator:
+        s, info = load_condition(name, path, step_topic, centroid_topic, virtual_topic, step_period, dir_spec)
+        if split_modes and len(set(s.mode) - {''}) > 1:
+            for mode in sorted(set(s.mode)):
+                key = mode if mode not in loaded else f'{name}/{mode}'
+                loaded[key] = (s.select([m == mode for m in s.mode]), dict(info, split_from=name))
+        else:
+            loaded[name] = (s, info)
+    return loaded
+
+
+def draw_figures(results, evals, trains, edges, window, out, formats):
+    """The time series, histograms, Bhattacharyya bars and learning curves (results['figures'])."""
     from . import plots
     figs = results['figures']
     figs['timeseries'] = plots.timeseries({n: evals[n] for n in evals} or trains, out, formats)
@@ -299,11 +325,6 @@ def analyze_paths(paths=(), out_dir='analysis', *, conditions=None, bins=20, ste
     for name, s in trains.items():
         if len(s):
             figs[f'learning_curve_{name}'] = plots.learning_curve(name, s, window, out, formats)
-    write_csv(out / 'samples.csv', loaded)
-    results['files'] = {'report': 'report.md', 'results': 'results.json', 'samples': 'samples.csv'}
-    write_json(out / 'results.json', results)
-    (out / 'report.md').write_text(render_report(results))
-    return results
 
 
 def write_csv(path, loaded):

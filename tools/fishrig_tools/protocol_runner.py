@@ -232,31 +232,9 @@ class ProtocolRunner:
             while not tracker.done:
                 self._check_health()
                 if not tracker.started and self._agent_restarts > restarts_seen:
-                    # the agent came back before the phase began: its request may have died with it (a
-                    # request in flight, or taken and not saved); before the phase's first step a second
-                    # request changes nothing else, so send it again
                     restarts_seen = self._agent_restarts
-                    self.log(f'protocol: q_agent restarted before phase {phase.name} began: mode '
-                             f'{phase.mode!r} sent again')
-                    if answer is not None:
-                        d.forget(answer)
-                    answer = d.send_mode(phase.mode, phase.direction, phase.switch_every, self.answer_timeout)
-                    t_sent = self.clock()
-                if answer is not None and answer.done():
-                    res, answer = answer.result(), None
-                    if not res.success:
-                        raise ProtocolError(f'q_agent refused mode {phase.mode!r}: {res.message}')
-                if not tracker.started and answer is not None and self.clock() - t_sent > self.answer_timeout:
-                    raise ProtocolError(f'phase {phase.name}: set_mode {phase.mode!r} got no answer and no '
-                                        f'step in that mode within {self.answer_timeout:g} s')
-                if not tracker.started and self.clock() - t_sent > self.stall_timeout:
-                    # steps keep coming, none in the phase's mode: without this the run would wait for ever
-                    raise ProtocolError(f'phase {phase.name}: no step in mode {phase.mode!r} within '
-                                        f'{self.stall_timeout:g} s of the switch (the agent steps in mode '
-                                        f'{tracker.last_mode!r})')
-                if self.clock() - d.last_step_wall > self.stall_timeout:
-                    raise ProtocolError(f'phase {phase.name}: no agent/step for {self.stall_timeout:g} s '
-                                        f'({tracker.count}/{phase.steps} steps done)')
+                    answer, t_sent = self._send_again(phase, answer)
+                answer = self._check_phase(phase, tracker, answer, t_sent)
                 self._status()
                 d.spin(0.05)
                 if self._open_gaps and d.last_step_wall is not None and any(
@@ -267,8 +245,44 @@ class ProtocolRunner:
             d.routing.end()
             if bar is not None:
                 bar.close()
-        if answer is not None:          # applied (its steps are in), the answer never came
+        return self._phase_done(phase, tracker, bag, answer, t0)
+
+    def _send_again(self, phase, answer):
+        """The agent came back before the phase began: its request may have died with it (a request in
+        flight, or taken and not saved); before the phase's first step a second request changes nothing
+        else, so it is sent again. -> (the new answer, when it was sent)."""
+        d = self.driver
+        self.log(f'protocol: q_agent restarted before phase {phase.name} began: mode '
+                 f'{phase.mode!r} sent again')
+        if answer is not None:
             d.forget(answer)
+        answer = d.send_mode(phase.mode, phase.direction, phase.switch_every, self.answer_timeout)
+        return answer, self.clock()
+
+    def _check_phase(self, phase, tracker, answer, t_sent):
+        """ProtocolError when the agent refused the mode, never answered nor stepped in it, steps in
+        another mode for too long, or stopped stepping; returns the answer still awaited (or None)."""
+        if answer is not None and answer.done():
+            res, answer = answer.result(), None
+            if not res.success:
+                raise ProtocolError(f'q_agent refused mode {phase.mode!r}: {res.message}')
+        if not tracker.started and answer is not None and self.clock() - t_sent > self.answer_timeout:
+            raise ProtocolError(f'phase {phase.name}: set_mode {phase.mode!r} got no answer and no '
+                                f'step in that mode within {self.answer_timeout:g} s')
+        if not tracker.started and self.clock() - t_sent > self.stall_timeout:
+            # steps keep coming, none in the phase's mode: without this the run would wait for ever
+            raise ProtocolError(f'phase {phase.name}: no step in mode {phase.mode!r} within '
+                                f'{self.stall_timeout:g} s of the switch (the agent steps in mode '
+                                f'{tracker.last_mode!r})')
+        if self.clock() - self.driver.last_step_wall > self.stall_timeout:
+            raise ProtocolError(f'phase {phase.name}: no agent/step for {self.stall_timeout:g} s '
+                                f'({tracker.count}/{phase.steps} steps done)')
+        return answer
+
+    def _phase_done(self, phase, tracker, bag, answer, t0):
+        """The phase's record (steps, timings, gaps; its bag closed with it in the metadata)."""
+        if answer is not None:          # applied (its steps are in), the answer never came
+            self.driver.forget(answer)
             self.mode_answers_missing += 1
         wall = self.clock() - t0
         rec = tracker.record()
