@@ -71,12 +71,11 @@ def _say(name, message, code):
 
 
 def _external_shutdown():
-    """rclpy's ExternalShutdownException (a spin ended by a signal), or KeyboardInterrupt without rclpy."""
-    try:
-        from rclpy.executors import ExternalShutdownException
-        return ExternalShutdownException
-    except ImportError:
-        return KeyboardInterrupt
+    """rclpy's ExternalShutdownException (a spin ended by a signal) if the tool has imported rclpy
+    (only then can it be raised; not importing it here keeps rclpy out of tools that never use it),
+    else KeyboardInterrupt."""
+    executors = sys.modules.get('rclpy.executors')
+    return getattr(executors, 'ExternalShutdownException', KeyboardInterrupt)
 
 
 def parse_set(text: str) -> tuple[str, object]:
