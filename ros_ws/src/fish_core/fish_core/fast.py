@@ -164,18 +164,16 @@ def _run(mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim, bu
          rec_s, rec_a, rec_r, switch_every):
     """n_steps steps of one policy; returns the sum of rewards. Records if rec_r.size >= n_steps.
     switch_every K > 0: mirror the world (a target switch) after steps n + 1 = K, 2K, ...
-    The paper's shape (W = 10, dw_max = 2) runs with W, dw_max, |A| and H as constants: the compiler
-    then unrolls the loops over actions and cells (bench_trainer measures the gain against
-    :func:`_run_generic`); any other shape runs the same loop with them read at run time."""
+    The paper's shape (W = 10, dw_max = 2) runs with W, dw_max and |A| as constants: the compiler then
+    unrolls the loops over actions (bench_trainer measures the gain against :func:`_run_generic`);
+    any other shape runs the same loop with them read at run time. (Each constant shape is one more
+    copy of the loop to compile, ~8 CPU-s once, cached.)"""
     W = icfg[0]
     dw_max = icfg[1]
     A = icfg[2]
     H = icfg[3]
     if W == 10 and dw_max == 2 and A == 5:
-        if H == 1:
-            return _steps(10, 2, 5, 1, mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim,
-                          buf, ctl, st, rec_s, rec_a, rec_r, switch_every)
-        return _steps(10, 2, 5, 2, mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim,
+        return _steps(10, 2, 5, H, mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim,
                       buf, ctl, st, rec_s, rec_a, rec_r, switch_every)
     return _steps(W, dw_max, A, H, mode, n_steps, n_start, n_total, cfg, icfg, bounds, centres, q, sim,
                   buf, ctl, st, rec_s, rec_a, rec_r, switch_every)
