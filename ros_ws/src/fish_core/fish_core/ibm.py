@@ -13,7 +13,7 @@ it is first turned away from the glass, surface or bottom it would reach (``tank
 
 Two geometries: ``circle`` (the published arena seen from above, as in the lab's code) and ``tank``
 (the rig's tank seen from the front: a vertical plane with four walls, fish swimming near
-horizontal, ``swim_heading``; the adaptation is described in fish_core's README). Lengths in
+horizontal, ``swim_direction``; the adaptation is described in fish_core's README). Lengths in
 metres, times in seconds, angles in radians. The formulas below are plain Python on floats: the reference simulation
 (``ibm_reference``) calls them as they are and the compiled school (``ibm_fast``) compiles these
 very functions with numba, so both evaluate every expression in the same order.
@@ -138,8 +138,8 @@ class IBMParams:
 
 # config vector shared by reference and compiled school (index names)
 (C_GEOM, C_W, C_H, C_R, C_BL, C_BH, C_TAU0, C_VSIG, C_TMIN, C_TSC, C_GR, C_AR, C_GW, C_LW,
- C_AG, C_AD, C_AL, C_LG, C_LD, C_LL, C_PITCH, C_P, C_VG, C_PX, C_REDRAW, C_K) = range(26)
-CFG_SIZE = 26
+ C_AG, C_AD, C_AL, C_LG, C_LD, C_LL, C_PITCH, C_P, C_VG, C_PX, C_REDRAW, C_K, C_SPITCH, C_CPITCH) = range(28)
+CFG_SIZE = 28
 
 
 def config_vector(p: IBMParams) -> np.ndarray:
@@ -148,7 +148,8 @@ def config_vector(p: IBMParams) -> np.ndarray:
     values = [GEOMETRY_CODE[p.geometry], p.width, p.height, p.radius, p.body_length, p.body_height,
               p.tau0, v_sigma, p.tau_min, p.tau_scale, p.noise, p.alpha_r, p.wall, p.l_w,
               p.att_gain, p.att_d0, p.att_l, p.ali_gain, p.ali_d0, p.ali_l, p.pitch_max, p.p_ignore,
-              p.virtual_gain, p.pixel, p.max_redraws, p.k_neighbours]
+              p.virtual_gain, p.pixel, p.max_redraws, p.k_neighbours, math.sin(p.pitch_max),
+              math.cos(p.pitch_max)]
     return np.array(values, dtype=np.float64)
 
 
@@ -243,19 +244,37 @@ def wrap_angle(a: float) -> float:
     return a
 
 
-def swim_heading(phi: float, cfg: np.ndarray) -> float:
-    """The direction a fish of (internal) heading phi swims in. Tank: its elevation clipped to
-    +-pitch_max, its horizontal sense kept. The internal heading turns as the published model says
-    (so turns towards a neighbour behind build up over kicks as they do in the arena); when it
-    passes the vertical, the fish's horizontal sense flips: the U-turn it makes across the tank's
-    depth, unseen from the front. Circle: phi itself."""
-    if cfg[C_GEOM] != 0.0:
-        return phi
-    c = math.cos(phi)
-    elev = math.atan2(math.sin(phi), abs(c))
-    pm = cfg[C_PITCH]
-    elev = min(max(elev, -pm), pm)
-    return elev if c >= 0.0 else wrap_angle(math.pi - elev)
+def swim_direction(phi: float, cfg: np.ndarray) -> tuple[float, float, float, float, float]:
+    """(swim, cos swim, sin swim, cos phi, sin phi): the direction a fish of (internal) heading phi
+    swims in. Tank: phi's elevation clipped to +-pitch_max, its horizontal sense kept. The internal
+    heading turns as the published model says (so turns towards a neighbour behind build up over
+    kicks as they do in the arena); when it passes the vertical, the fish's horizontal sense flips:
+    the U-turn it makes across the tank's depth, unseen from the front. Circle: phi itself."""
+    cp = math.cos(phi)
+    sp = math.sin(phi)
+    if cfg[C_GEOM] != 0.0 or abs(sp) <= cfg[C_SPITCH]:
+        return phi, cp, sp, cp, sp
+    up = sp > 0.0
+    e = cfg[C_PITCH] if up else -cfg[C_PITCH]
+    se = cfg[C_SPITCH] if up else -cfg[C_SPITCH]
+    if cp >= 0.0:
+        return e, cfg[C_CPITCH], se, cp, sp
+    return wrap_angle(math.pi - e), -cfg[C_CPITCH], se, cp, sp
+
+
+def try_kick(x: float, y: float, phi_i: float, turn: float, r_w: float, g: float, v: float, tau: float,
+             cfg: np.ndarray) -> tuple[bool, float, float, float, float, float, float]:
+    """One attempt at a kick from (x, y) of a fish of heading phi_i, with the turn of the walls and
+    the neighbours, normal noise g, peak speed v and duration tau: (fits, phi, swim, cos swim,
+    sin swim, cos phi, sin phi), the tank's reflections (``tank_reflect``) applied."""
+    phi = wrap_angle(phi_i + noise_turn(r_w, g, cfg) + turn)
+    length = v * glide_factor(tau, cfg[C_TAU0])
+    swim, c, s, cp, sp = swim_direction(phi, cfg)
+    turned = tank_reflect(x, y, c, s, length, phi, cfg)
+    if turned != phi:
+        phi = turned
+        swim, c, s, cp, sp = swim_direction(phi, cfg)
+    return kick_fits(x, y, c, s, length, cfg), phi, swim, c, s, cp, sp
 
 
 def kick_fits(x: float, y: float, c: float, s: float, length: float, cfg: np.ndarray) -> bool:
@@ -314,7 +333,7 @@ def fallback_kick(x: float, y: float, v: float, tau: float, cfg: np.ndarray) -> 
     if cfg[C_GEOM] == 1.0:
         phi = math.atan2(cfg[C_R] - y, cfg[C_R] - x)
     else:
-        phi = swim_heading(math.atan2(0.5 * cfg[C_H] - y, 0.5 * cfg[C_W] - x), cfg)
+        phi = swim_direction(math.atan2(0.5 * cfg[C_H] - y, 0.5 * cfg[C_W] - x), cfg)[0]
     room = room_ahead(x, y, math.cos(phi), math.sin(phi), cfg)
     return phi, min(v, room / glide_factor(tau, cfg[C_TAU0]))
 

@@ -43,7 +43,8 @@ from .policies import HEURISTIC_LEAD, check_policy
 MODE = {'train': 0, 'learned': 1, 'heuristic': 2, 'stay_at_edge': 3, 'no_stimulus': 4, 'random': 5}
 _FORMULAS = ('wrap_angle', 'wall_term', 'glide_factor', 'social_turn', 'noise_turn', 'normal_from',
              'peak_speed_from', 'duration_from', 'kick_fits', 'room_ahead', 'fallback_kick',
-             'in_silhouette', 'silhouette_box', 'wall_turn', 'swim_heading', 'tank_reflect')
+             'in_silhouette', 'silhouette_box', 'wall_turn', 'swim_direction', 'tank_reflect',
+             'try_kick')
 
 
 def _compile_formulas() -> dict:
@@ -69,7 +70,8 @@ fallback_kick = _J['fallback_kick']
 in_silhouette = _J['in_silhouette']
 silhouette_box = _J['silhouette_box']
 wall_turn = _J['wall_turn']
-swim_heading = _J['swim_heading']
+swim_direction = _J['swim_direction']
+try_kick = _J['try_kick']
 tank_reflect = _J['tank_reflect']
 
 _X0, _Y0, _PHI, _C, _S, _V, _TK, _TAU, _CI, _SI, _SW = range(11)
@@ -128,13 +130,13 @@ def _social(F, i, t, xi, yi, cfg, V, offs, frame, seen_virtual, turns):
 
 
 @nb.njit(inline='always', error_model='numpy')
-def _set_heading(F, i, phi, swim):
+def _set_heading(F, i, phi, swim, c, s, ci, si):
     F[i, _PHI] = phi
-    F[i, _CI] = math.cos(phi)
-    F[i, _SI] = math.sin(phi)
     F[i, _SW] = swim
-    F[i, _C] = math.cos(swim)
-    F[i, _S] = math.sin(swim)
+    F[i, _C] = c
+    F[i, _S] = s
+    F[i, _CI] = ci
+    F[i, _SI] = si
 
 
 @nb.njit(inline='always', error_model='numpy')
@@ -154,20 +156,16 @@ def _kick(F, i, t, cfg, V, offs, frame, turns, buf, ctl, st, counts):
         v = peak_speed_from(_draw(buf, ctl, st), cfg)
         u1 = _draw(buf, ctl, st)
         tau = duration_from(u1, _draw(buf, ctl, st), cfg)
-        phi = wrap_angle(phi_i + noise_turn(r_w, g, cfg) + turn)
-        length = v * glide_factor(tau, cfg[C_TAU0])
-        swim = swim_heading(phi, cfg)
-        phi = tank_reflect(xi, yi, math.cos(swim), math.sin(swim), length, phi, cfg)
-        swim = swim_heading(phi, cfg)
-        if kick_fits(xi, yi, math.cos(swim), math.sin(swim), length, cfg):
+        fits, phi, swim, c, s, ci, si = try_kick(xi, yi, phi_i, turn, r_w, g, v, tau, cfg)
+        if fits:
             break
         attempts += 1
         if attempts >= cfg[C_REDRAW]:
             phi, v = fallback_kick(xi, yi, v, tau, cfg)
-            swim = swim_heading(phi, cfg)
+            swim, c, s, ci, si = swim_direction(phi, cfg)
             counts[1] += 1
             break
-    _set_heading(F, i, phi, swim)
+    _set_heading(F, i, phi, swim, c, s, ci, si)
     F[i, _X0] = xi
     F[i, _Y0] = yi
     F[i, _V] = v
@@ -210,7 +208,8 @@ def _reset(F, cfg, V, offs, frame, turns, buf, ctl, st, counts):
             forward = _draw(buf, ctl, st) < 0.5
             elev = cfg[C_PITCH] * (2.0 * _draw(buf, ctl, st) - 1.0)
             F[i, _PHI] = elev if forward else wrap_angle(math.pi - elev)
-        _set_heading(F, i, F[i, _PHI], swim_heading(F[i, _PHI], cfg))
+        swim, c, s, ci, si = swim_direction(F[i, _PHI], cfg)
+        _set_heading(F, i, F[i, _PHI], swim, c, s, ci, si)
         F[i, _V] = 0.0
         F[i, _TK] = 0.0
         F[i, _TAU] = 0.0

@@ -42,14 +42,12 @@ from .ibm import (
     duration_from,
     glide_factor,
     in_silhouette,
-    kick_fits,
-    noise_turn,
     normal_from,
     peak_speed_from,
     silhouette_box,
     social_turn,
-    swim_heading,
-    tank_reflect,
+    swim_direction,
+    try_kick,
     wall_turn,
     wrap_angle,
 )
@@ -79,7 +77,7 @@ class VirtualView:
 
 class ReferenceIBM:
     """The school: per fish the start of its current kick (x0, y0), its internal heading phi and the
-    direction it swims in, ``swim`` (``ibm.swim_heading``), peak speed v, kick start time tk and
+    direction it swims in, ``swim`` (``ibm.swim_direction``), peak speed v, kick start time tk and
     duration tau; ``t`` is the school's clock."""
 
     def __init__(self, params: IBMParams, rng: UniformRNG) -> None:
@@ -93,6 +91,7 @@ class ReferenceIBM:
         p, cfg, rng = self.params, self.cfg, self.rng
         n = p.n_fish
         self.x0, self.y0, self.phi, self.swim = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        self.c, self.s, self.ci, self.si = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
         self.v, self.tk, self.tau = np.zeros(n), np.zeros(n), np.zeros(n)
         bl = cfg[C_BL]
         for i in range(n):
@@ -108,7 +107,7 @@ class ReferenceIBM:
                 forward = rng.random() < 0.5
                 elev = cfg[C_PITCH] * (2.0 * rng.random() - 1.0)
                 self.phi[i] = elev if forward else wrap_angle(math.pi - elev)
-            self.swim[i] = swim_heading(self.phi[i], cfg)
+            self._set_heading(i, self.phi[i], *swim_direction(self.phi[i], cfg))
         self.t = 0.0
         self.kicks = 0
         self.fallbacks = 0
@@ -117,7 +116,11 @@ class ReferenceIBM:
 
     def position(self, j: int, t: float) -> tuple[float, float]:
         g = self.v[j] * glide_factor(t - self.tk[j], self.cfg[C_TAU0])
-        return self.x0[j] + g * math.cos(self.swim[j]), self.y0[j] + g * math.sin(self.swim[j])
+        return self.x0[j] + g * self.c[j], self.y0[j] + g * self.s[j]
+
+    def _set_heading(self, i: int, phi: float, swim: float, c: float, s: float, ci: float, si: float
+                     ) -> None:
+        self.phi[i], self.swim[i], self.c[i], self.s[i], self.ci[i], self.si[i] = phi, swim, c, s, ci, si
 
     def positions(self, t: float) -> np.ndarray:
         return np.array([self.position(j, t) for j in range(self.params.n_fish)])
@@ -125,13 +128,12 @@ class ReferenceIBM:
     def social(self, i: int, t: float, xi: float, yi: float, virtual: VirtualView | None) -> float:
         """Sum of the k largest (in |.|) social turns among the other fish and the seen virtual fish."""
         cfg = self.cfg
-        ci, si = math.cos(self.phi[i]), math.sin(self.phi[i])
+        ci, si = self.ci[i], self.si[i]
         turns = []
         for j in range(self.params.n_fish):
             if j != i:
                 xj, yj = self.position(j, t)
-                turns.append(social_turn(xj - xi, yj - yi, ci, si, math.cos(self.phi[j]),
-                                         math.sin(self.phi[j]), cfg))
+                turns.append(social_turn(xj - xi, yj - yi, ci, si, self.ci[j], self.si[j], cfg))
         if virtual is not None:
             for vx, vy in virtual.fish_at(t):
                 turns.append(cfg[C_VG] * social_turn(vx - xi, vy - yi, ci, si, virtual.heading, 0.0, cfg))
@@ -153,27 +155,24 @@ class ReferenceIBM:
         phi_i = self.phi[i]
         if virtual is not None and rng.random() < cfg[C_P]:
             virtual = None                     # this kick ignores the virtual fish
-        wall, r_w = wall_turn(xi, yi, math.cos(phi_i), math.sin(phi_i), cfg)
+        wall, r_w = wall_turn(xi, yi, self.ci[i], self.si[i], cfg)
         turn = wall + self.social(i, t, xi, yi, virtual)
         attempts = 0
         while True:
             g = normal_from(rng.random(), rng.random())
             v = peak_speed_from(rng.random(), cfg)
             tau = duration_from(rng.random(), rng.random(), cfg)
-            phi = wrap_angle(phi_i + noise_turn(r_w, g, cfg) + turn)
-            length = v * glide_factor(tau, cfg[C_TAU0])
-            swim = swim_heading(phi, cfg)
-            phi = tank_reflect(xi, yi, math.cos(swim), math.sin(swim), length, phi, cfg)
-            swim = swim_heading(phi, cfg)
-            if kick_fits(xi, yi, math.cos(swim), math.sin(swim), length, cfg):
+            fits, *heading = try_kick(xi, yi, phi_i, turn, r_w, g, v, tau, cfg)
+            if fits:
                 break
             attempts += 1
             if attempts >= cfg[C_REDRAW]:
                 phi, v = fallback_kick(xi, yi, v, tau, cfg)
-                swim = swim_heading(phi, cfg)
+                heading = [phi, *swim_direction(phi, cfg)]
                 self.fallbacks += 1
                 break
-        self.x0[i], self.y0[i], self.phi[i], self.swim[i] = xi, yi, phi, swim
+        self._set_heading(i, *heading)
+        self.x0[i], self.y0[i] = xi, yi
         self.v[i], self.tk[i], self.tau[i] = v, t, tau
         self.kicks += 1
 
@@ -191,10 +190,10 @@ class ReferenceIBM:
         """The school as the rig measures it at ``t``: (x, y, var_x, var_y, cov_xy) of the pixels of
         the fish's silhouettes (ellipses), overlaps counted once, clipped to the frame, in viewport
         units (x of the frame's width, y of its height)."""
-        return measure_silhouettes(self.positions(self.t), self.swim, self.params, self.cfg)
+        return measure_silhouettes(self.positions(self.t), self.c, self.s, self.params, self.cfg)
 
 
-def measure_silhouettes(xy: np.ndarray, swim: np.ndarray, params: IBMParams, cfg: np.ndarray
+def measure_silhouettes(xy: np.ndarray, cos_swim: np.ndarray, sin_swim: np.ndarray, params: IBMParams, cfg: np.ndarray
                         ) -> tuple[float, float, float, float, float]:
     """Centroid and second-order moments of the union of the fish's silhouettes on the raster."""
     nx, ny = params.raster
@@ -204,7 +203,7 @@ def measure_silhouettes(xy: np.ndarray, swim: np.ndarray, params: IBMParams, cfg
     n = sx = sy = sxx = syy = sxy = 0.0
     for k in range(xy.shape[0]):
         x, y = float(xy[k, 0]), float(xy[k, 1])
-        c, s = math.cos(swim[k]), math.sin(swim[k])
+        c, s = float(cos_swim[k]), float(sin_swim[k])
         i0, i1, j0, j1 = silhouette_box(x, y, c, s, cfg, pw, ph, nx, ny)
         for j in range(j0, j1):
             for i in range(i0, i1):
