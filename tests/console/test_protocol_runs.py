@@ -7,6 +7,7 @@ import sys
 import time
 
 import pytest
+
 from fish_console.protocol_runs import ProtocolRuns, RunError, check_request, command, other_run
 
 # stands in for tools/protocol --attach: writes the analysis, then waits for SIGINT (exit 130)

@@ -2,7 +2,6 @@
 made, and the reason the Run controls that need a set-up rig are disabled."""
 
 from fish_console.setup_checklist import checklist
-
 from fish_core import topics
 
 FILES = {'background_file': 'config/rig/background.png', 'lut_file': 'config/rig/classifier_lut.npz',
@@ -18,14 +17,16 @@ def by_key(result):
 def test_a_rig_with_nothing_set_up_says_what_is_missing_and_where_it_is_made():
     got = checklist({topics.CAMERA_IMAGE: 0.1}, FILES, exists=lambda p: False)
     items = by_key(got)
-    assert list(items) == ['camera', 'background', 'classifier', 'calibration', 'tracking', 'display', 'agent']
+    assert list(items) == ['camera', 'background', 'classifier', 'calibration', 'tracking', 'display',
+                           'agent']
     assert items['camera']['ok'] and not got['ready']
     bg = items['background']
     assert not bg['ok'] and bg['panel'] == 'setup-bg'
     assert 'config/rig/background.png' in bg['detail'] and 'tools/background' in bg['detail']
     assert "console's Set-up tab" in bg['detail']
-    assert items['classifier']['panel'] == 'setup-cls' and 'tools/train_classifier' in items['classifier']['detail']
-    assert items['calibration']['panel'] == 'setup-cal' and 'tools/calibrate' in items['calibration']['detail']
+    cls, cal = items['classifier'], items['calibration']
+    assert cls['panel'] == 'setup-cls' and 'tools/train_classifier' in cls['detail']
+    assert cal['panel'] == 'setup-cal' and 'tools/calibrate' in cal['detail']
     assert 'no agent/step yet' in items['agent']['detail']
     assert got['blocked'] == ('set the rig up first: background, classifier, calibration, display drawing, '
                               'agent stepping')
@@ -46,7 +47,8 @@ def test_stale_topics_unconfigured_files_and_a_silent_tracker():
     assert items['classifier']['ok'] and 'every foreground pixel' in items['classifier']['detail']
     assert items['calibration']['ok']
     silent = by_key(checklist(LIVE, {}, tracker_known=False))
-    assert not silent['background']['ok'] and 'fish_tracker has not answered' in silent['background']['detail']
+    assert not silent['background']['ok']
+    assert 'fish_tracker has not answered' in silent['background']['detail']
 
 
 def test_a_calibration_of_another_frame_size_is_not_this_rigs():
@@ -64,3 +66,10 @@ def test_a_display_showing_no_fish_just_now_is_still_drawing():
     assert got['display']['ok'] and 'no virtual fish shown now' in got['display']['detail']
     headless = by_key(checklist({**quiet, topics.DISPLAY_IMAGE: 0.1}, FILES, exists=lambda p: True))
     assert headless['display']['ok']
+
+
+def test_a_running_agent_waiting_for_fish_does_not_block_the_controls():
+    quiet = {**LIVE, topics.AGENT_STEP: 20.0, topics.SCHOOL_CENTROID: None}
+    got = checklist(quiet, FILES, exists=lambda p: True, nodes={'q_agent': True})
+    assert got['ready'] and not by_key(got)['agent']['ok']
+    assert checklist(quiet, FILES, exists=lambda p: True)['blocked'] == 'set the rig up first: agent stepping'

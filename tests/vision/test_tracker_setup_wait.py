@@ -15,12 +15,12 @@ from fish_core.image import fill_image
 pytestmark = pytest.mark.graph
 
 
-def _absent(rig_files, tmp_path):
+def _absent(files, tmp_path):
     """The rig files moved aside: the parameters name paths that do not exist yet."""
     aside = tmp_path / 'aside'
     aside.mkdir()
     for key in ('background_file', 'lut_file', 'calibration_file'):
-        shutil.move(rig_files[key], aside)
+        shutil.move(files[key], aside)
     return aside
 
 
@@ -90,7 +90,8 @@ def test_console_reread_starts_tracking_and_bad_files_are_refused(processes, rcl
     r = set_params(rclpy_node, background_file=str(tmp_path / 'cut.png'))
     assert not r.successful and 'bad parameter background_file' in r.reason and 'cut.png' in r.reason
     # the console writes the files and names them: tracking at once
-    for key, name in (('lut_file', 'lut.npz'), ('calibration_file', 'cal.yaml'), ('background_file', 'bg.png')):
+    for key, name in (('lut_file', 'lut.npz'), ('calibration_file', 'cal.yaml'),
+                      ('background_file', 'bg.png')):
         shutil.copy(aside / name, tmp_path / ('new_' + name))
         assert set_params(rclpy_node, **{key: str(tmp_path / ('new_' + name))}).successful
     node.wait_for_output('tracker ready', timeout=5)

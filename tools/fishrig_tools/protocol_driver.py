@@ -181,15 +181,16 @@ class RosDriver(Node):
             self.done_pub.publish(done)
 
 
-def start(namespace='', strict=False):
-    """rclpy.init for this process (on the namespace's clock) and the driver node."""
+def start(namespace='', strict=False, use_sim_time=True):
+    """rclpy.init for this process (on the namespace's clock) and the driver node (on the wall clock
+    for a graph that runs on it: the rig)."""
     from rclpy.signals import SignalHandlerOptions
 
     # no rclpy signal handlers: Ctrl-C is fish_node.stop's (spin() unwinds); rclpy's would shut the
     # context down under a running phase (RCLError "context is invalid" instead of a clean stop)
     rclpy.init(args=['fishrig_protocol', '--ros-args', *namespace_ros_args(namespace)],
                signal_handler_options=SignalHandlerOptions.NO)
-    return RosDriver(namespace, strict=strict)
+    return RosDriver(namespace, use_sim_time=use_sim_time, strict=strict)
 
 
 def stop(driver):

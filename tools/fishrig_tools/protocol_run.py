@@ -101,6 +101,9 @@ class ProtocolRun:
         self.overrides, self.step_period = node_overrides(
             self.args, self.config_nodes, train_steps(self.plan), self.k_used, self.out, self.strict,
             self.q_path, self.extra)
+        if not self.use_sim_time:       # a graph on the wall clock: its nodes stay on it
+            for params in self.overrides.values():
+                params.pop('use_sim_time', None)
         self.meta = self.make_meta()
         self.prior_events = list(self.meta.get('events', []))
         self.prior_gaps = list(self.meta.get('gaps', []))
@@ -113,9 +116,11 @@ class ProtocolRun:
         from fishrig_tools.graph import GraphError, load_config
         args = self.args
         try:
-            self.config_nodes = {n['name']: n for n in load_config(args.config)['nodes']}
+            config = load_config(args.config)
         except GraphError as err:
             raise UsageError(f'--config {args.config}: {err}') from None
+        self.config_nodes = {n['name']: n for n in config['nodes']}
+        self.use_sim_time = bool(config['use_sim_time'])     # the rig: the wall clock, no /clock
         self.namespace = check_namespace(args.namespace)
         self.protocol = override(load_protocol(args.protocol), args.train_steps, args.eval_steps,
                                  args.rest_steps, args.switch_every)
@@ -224,7 +229,7 @@ class ProtocolRun:
             graph = self.attach_or_start_graph()
             self.announce_console(graph)
             save_meta(self.out, self.meta)
-            driver = protocol_driver.start(self.namespace, strict=self.strict)
+            driver = protocol_driver.start(self.namespace, strict=self.strict, use_sim_time=self.use_sim_time)
             graph.h.on_event = driver.publish_event
             self.drive(driver, graph)
             driver.request_rest()       # back to rest while we shut down
@@ -261,8 +266,9 @@ class ProtocolRun:
 
     def drive(self, driver, graph):
         args = self.args
-        self.runner = ProtocolRunner(self.todo, driver, graph.dead, self.make_bag, step_period=self.step_period,
-                                     stall_timeout=args.stall_timeout, startup_timeout=args.startup_timeout,
+        self.runner = ProtocolRunner(self.todo, driver, graph.dead, self.make_bag,
+                                     step_period=self.step_period, stall_timeout=args.stall_timeout,
+                                     startup_timeout=args.startup_timeout,
                                      progress=self.progress, log=self.log,
                                      context={'config': args.config, 'run_dir': str(self.out),
                                               'namespace': self.namespace},

@@ -25,7 +25,8 @@ def _live_item(key: str, label: str, ages: dict, topic: str, missing: str) -> di
     if age is not None:
         return {'key': key, 'label': label, 'ok': True, 'detail': f'{topic} arriving'}
     seen = ages.get(topic)
-    detail = f'{topic}: nothing for {seen:.0f} s; {missing}' if seen is not None else f'no {topic} yet; {missing}'
+    detail = (f'{topic}: nothing for {seen:.0f} s; {missing}' if seen is not None
+              else f'no {topic} yet; {missing}')
     return {'key': key, 'label': label, 'ok': False, 'detail': detail}
 
 
@@ -87,8 +88,12 @@ def checklist(ages: dict, files: dict, tracker_known: bool = True,
     items.append(_live_item('tracking', 'tracker finding fish', ages, topics.SCHOOL_CENTROID,
                             'the tracker publishes once its files are there and fish are in view'))
     items.append(_display_item(ages, nodes or {}))
-    items.append(_live_item('agent', 'agent stepping', ages, topics.AGENT_STEP,
-                            'q_agent steps once the tracker publishes centroids (is it running?)'))
-    missing = [i['label'] for i in items if not i['ok'] and i['key'] != 'tracking']
+    agent = _live_item('agent', 'agent stepping', ages, topics.AGENT_STEP,
+                       'q_agent steps once the tracker publishes centroids (is it running?)')
+    if not agent['ok'] and (nodes or {}).get('q_agent'):
+        agent['waits'] = True             # running: it steps when fish are tracked, no set-up missing
+    items.append(agent)
+    # the tracker finding fish and a running agent waiting for them need fish in view, not set-up
+    missing = [i['label'] for i in items if not i['ok'] and i['key'] != 'tracking' and not i.get('waits')]
     blocked = ('set the rig up first: ' + ', '.join(missing)) if missing else None
     return {'ready': not missing, 'items': items, 'blocked': blocked}

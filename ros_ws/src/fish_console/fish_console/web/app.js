@@ -632,7 +632,8 @@ function renderChecklist(ck) {
   const html = ck.items
     .map((i) => {
       const link = i.panel && !i.ok ? ` <a href="#${i.panel}" data-panel="${i.panel}">open its Set-up panel</a>` : '';
-      return `<li class="${i.ok ? 'ok' : 'missing'}" data-key="${esc(i.key)}"><b>${esc(i.label)}</b>` +
+      const cls = i.ok ? 'ok' : i.waits || i.key === 'tracking' ? 'waits' : 'missing';
+      return `<li class="${cls}" data-key="${esc(i.key)}"><b>${esc(i.label)}</b>` +
         `<small>${esc(i.detail)}</small>${link}</li>`;
     })
     .join('');
