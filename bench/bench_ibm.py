@@ -13,6 +13,7 @@ learned policy (trained N steps) with 5 fish for virtual_gain x p, and k = 1 vs 
 import argparse
 import os
 import time
+
 from fish_core.fast import FastRNG, FastSim
 from fish_core.fast import warm_up as warm_centroid
 from fish_core.ibm import IBMParams

@@ -19,7 +19,7 @@ import argparse
 import csv
 import json
 import math
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -40,9 +40,9 @@ ARENA_RADIUS_CM = 25.0
 SMOOTH_FRAMES = 1.0         # Gaussian smoothing of positions (sigma, frames) before differencing
 KICK_PROMINENCE = 0.5       # cm/s: a speed minimum must lie this far below the peaks beside it
 MAX_SPEED = 60.0            # cm/s: faster frame-to-frame steps are tracking jumps, left out
-BURN_IN_S = 60.0
-MIN_RADIUS_PX = 100.0       # the data set's arenas are ~400 px in radius; 02M1803's fish span ~30 px
-GAMMA2_Q25, GAMMA2_Q50, GAMMA2_Q75 = 0.961279, 1.678347, 2.692635   # quartiles of Gamma(2, 1)            # s of model time dropped before sampling
+BURN_IN_S = 60.0            # s of model time dropped before sampling
+MIN_RADIUS_PX = 100.0       # the data set's arenas are ~400 px in radius; 02M1803's fish span ~40 px
+GAMMA2_Q25, GAMMA2_Q50, GAMMA2_Q75 = 0.961279, 1.678347, 2.692635   # quartiles of Gamma(2, 1)
 STATS = ('speed', 'kick_duration', 'kick_length', 'wall_distance', 'fish_distance',
          'relative_heading', 'viewing_angle', 'centroid_speed', 'centroid_wall_distance')
 UNITS = {'speed': 'cm/s', 'kick_duration': 's', 'kick_length': 'cm', 'wall_distance': 'cm',
@@ -299,8 +299,8 @@ def validate(data_path: Path, out: Path, fps: float, seed: int, k: int, frames: 
     xy = (raw - centre) / scale
     cover = coverage(xy, ARENA_RADIUS_CM)
     if radius_px < MIN_RADIUS_PX:
-        raise RunFailure(f'{data_path}: the fish stay within {radius_px:.0f} px of a point (the arena\'s radius is '
-                         f'about 400 px in this data set): not a usable recording')
+        raise RunFailure(f'{data_path}: the fish stay within {radius_px:.0f} px of a point (the '
+                         f'arena\'s radius is about 400 px in this data set): not a usable recording')
     if cover < min_coverage:
         raise RunFailure(f'{data_path}: the fish visit only {cover:.0%} of the arena (< --min-coverage '
                          f'{min_coverage:.0%}): not a usable recording')

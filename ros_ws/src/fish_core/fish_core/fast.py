@@ -398,6 +398,20 @@ def _uniform_py(buf, ctl, st):
     return _uniform(buf, ctl, st)
 
 
+def policy_mode_and_q(policy: str, q: np.ndarray | None, agent: AgentParams) -> tuple[int, np.ndarray]:
+    """A compiled run's policy code (``MODE``) and its Q table, checked (C-contiguous float64 of the
+    agent's shape); a fresh zero table for the policies that read none."""
+    check_policy(policy)
+    mode = MODE[policy]
+    if q is None:
+        if mode in (0, 1):
+            raise ParameterError(f'policy {policy!r} needs a Q table')
+        q = np.zeros(agent.q_shape, dtype=np.float64)
+    if q.shape != agent.q_shape or q.dtype != np.float64 or not q.flags.c_contiguous:
+        raise ParameterError(f'q must be a C-contiguous float64 array of shape {agent.q_shape}')
+    return mode, q
+
+
 class FastSim:
     """Compiled counterpart of ``reference.ReferenceSim`` + ``run_policy`` (direction +1)."""
 
@@ -459,16 +473,9 @@ class FastSim:
             switch_every: int = 0) -> float | tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Run one policy; returns mean reward, or (mean, (states, actions, rewards)) if record.
         ``switch_every`` as in ``reference.run_policy``."""
-        check_policy(policy)
         n_steps = check_int('n_steps', n_steps, 0)
         switch_every = check_int('switch_every', switch_every, 0)
-        mode = MODE[policy]
-        if q is None:
-            if mode in (0, 1):
-                raise ParameterError(f'policy {policy!r} needs a Q table')
-            q = self.new_q()
-        if q.shape != self.agent.q_shape or q.dtype != np.float64 or not q.flags.c_contiguous:
-            raise ParameterError(f'q must be a C-contiguous float64 array of shape {self.agent.q_shape}')
+        mode, q = policy_mode_and_q(policy, q, self.agent)
         q2 = q.reshape(-1, self.agent.num_actions)       # a view: updates land in q
         n_total = n_steps if n_total is None else int(n_total)
         if record:

@@ -14,9 +14,10 @@ it is first turned away from the glass, surface or bottom it would reach (``tank
 Two geometries: ``circle`` (the published arena seen from above, as in the lab's code) and ``tank``
 (the rig's tank seen from the front: a vertical plane with four walls, fish swimming near
 horizontal, ``swim_direction``; the adaptation is described in fish_core's README). Lengths in
-metres, times in seconds, angles in radians. The formulas below are plain Python on floats: the reference simulation
-(``ibm_reference``) calls them as they are and the compiled school (``ibm_fast``) compiles these
-very functions with numba, so both evaluate every expression in the same order.
+metres, times in seconds, angles in radians. The formulas below are plain Python on floats: the
+reference simulation (``ibm_reference``) calls them as they are and the compiled school
+(``ibm_fast``) compiles these very functions with numba, so both evaluate every expression in the
+same order.
 
 Order of random draws (shared by reference and compiled school), all uniforms u in [0, 1):
   start (``reset``), per fish in index order: position (tank: x, y; circle: radius, angle), heading

@@ -16,12 +16,13 @@ from __future__ import annotations
 import math
 import types
 from collections.abc import Sequence
+from typing import Literal, overload
 
 import numba as nb
 import numpy as np
 
 from . import ibm as _ibm
-from .fast import FastRNG, _argmax, _cell_right, _nth_max, _q_update, _refill_at
+from .fast import FastRNG, _argmax, _cell_right, _nth_max, _q_update, _refill_at, policy_mode_and_q
 from .ibm import (
     C_BL,
     C_GEOM,
@@ -38,9 +39,8 @@ from .ibm import (
     config_vector,
 )
 from .params import EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, VirtualParams, check_int
-from .policies import HEURISTIC_LEAD, check_policy
+from .policies import HEURISTIC_LEAD
 
-MODE = {'train': 0, 'learned': 1, 'heuristic': 2, 'stay_at_edge': 3, 'no_stimulus': 4, 'random': 5}
 _FORMULAS = ('wrap_angle', 'wall_term', 'glide_factor', 'social_turn', 'noise_turn', 'normal_from',
              'peak_speed_from', 'duration_from', 'kick_fits', 'room_ahead', 'fallback_kick',
              'in_silhouette', 'silhouette_box', 'wall_turn', 'swim_direction', 'tank_reflect',
@@ -79,6 +79,7 @@ _F_SIZE = 11
 # agent sim state: virtual centroid, its heading, measured school (x, y, var_x, var_y, cov), clock
 _XV, _YV, _HV, _MX, _MY, _VXX, _VYY, _CXY, _T = range(9)
 _SIM_SIZE = 9
+Recorded = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # states, actions, rewards, measured
 
 
 @nb.njit(inline='always', error_model='numpy')
@@ -444,35 +445,38 @@ class FastIBM:
         return out
 
     def sample(self, times: Sequence[float]) -> np.ndarray:
-        """(len(times), n, 3) positions (m) and swimming directions at the given increasing times (s), the school
-        alone (no virtual fish, no agent), from where it is now."""
-        times = np.ascontiguousarray(times, dtype=np.float64)
-        if times.size and (np.any(np.diff(times) < 0) or times[0] < self.sim[_T]):
+        """(len(times), n, 3) positions (m) and swimming directions at the given increasing times
+        (s), the school alone (no virtual fish, no agent), from where it is now."""
+        ts = np.ascontiguousarray(times, dtype=np.float64)
+        if ts.size and (np.any(np.diff(ts) < 0) or ts[0] < self.sim[_T]):
             raise ParameterError('sample times must increase from the school\'s clock')
-        out = np.zeros((times.shape[0], self.ibm.n_fish, 3))
+        out = np.zeros((ts.shape[0], self.ibm.n_fish, 3))
         r = self.rng
-        _sample(self.F, times, self.cfg, np.zeros(8), self.offs, self.frame, self.turns, r.buf, r.ctl,
+        _sample(self.F, ts, self.cfg, np.zeros(8), self.offs, self.frame, self.turns, r.buf, r.ctl,
                 r.state, self.counts, out)
-        if times.size:
-            self.sim[_T] = times[-1]
+        if ts.size:
+            self.sim[_T] = ts[-1]
         return out
 
     def new_q(self) -> np.ndarray:
         return np.zeros(self.agent.q_shape, dtype=np.float64)
 
+    @overload
     def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
-            n_total: int | None = None, record: bool = False):
+            n_total: int | None = None, record: Literal[False] = False) -> float:
+        ...
+
+    @overload
+    def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
+            n_total: int | None = None, *, record: Literal[True]) -> tuple[float, Recorded]:
+        ...
+
+    def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
+            n_total: int | None = None, record: bool = False) -> float | tuple[float, Recorded]:
         """Run one policy for n_steps; mean reward, or (mean, (states, actions, rewards,
         measurements)) if record (measurements: (n, 5) as ``measured``)."""
-        check_policy(policy)
         n_steps = check_int('n_steps', n_steps, 0)
-        mode = MODE[policy]
-        if q is None:
-            if mode in (0, 1):
-                raise ParameterError(f'policy {policy!r} needs a Q table')
-            q = self.new_q()
-        if q.shape != self.agent.q_shape or q.dtype != np.float64 or not q.flags.c_contiguous:
-            raise ParameterError(f'q must be a C-contiguous float64 array of shape {self.agent.q_shape}')
+        mode, q = policy_mode_and_q(policy, q, self.agent)
         n_rec = n_steps if record else 0
         rec = (np.zeros((n_rec, 2), dtype=np.int64), np.zeros(n_rec, dtype=np.int64),
                np.zeros(n_rec), np.zeros((n_rec, 5)))

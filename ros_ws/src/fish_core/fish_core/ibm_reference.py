@@ -37,9 +37,9 @@ from .ibm import (
     C_VG,
     C_W,
     IBMParams,
-    fallback_kick,
     config_vector,
     duration_from,
+    fallback_kick,
     glide_factor,
     in_silhouette,
     normal_from,
@@ -193,8 +193,8 @@ class ReferenceIBM:
         return measure_silhouettes(self.positions(self.t), self.c, self.s, self.params, self.cfg)
 
 
-def measure_silhouettes(xy: np.ndarray, cos_swim: np.ndarray, sin_swim: np.ndarray, params: IBMParams, cfg: np.ndarray
-                        ) -> tuple[float, float, float, float, float]:
+def measure_silhouettes(xy: np.ndarray, cos_swim: np.ndarray, sin_swim: np.ndarray, params: IBMParams,
+                        cfg: np.ndarray) -> tuple[float, float, float, float, float]:
     """Centroid and second-order moments of the union of the fish's silhouettes on the raster."""
     nx, ny = params.raster
     fw, fh = params.frame
