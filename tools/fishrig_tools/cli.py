@@ -41,10 +41,10 @@ class RunFailure(Exception):
 
 
 def run_tool(name, parser, body, argv=None, *, interrupted='interrupted', dds_policy=False) -> int:
-    """Parse ``argv`` (default: sys.argv[1:]) with ``parser``, run ``body(args)`` and return the exit code: the body's (None = 0),
-    2 with ``NAME: error: message`` for a UsageError (or a bad Fast DDS configuration; argparse's own
-    errors exit 2 with its usage line), 1 with ``NAME: message``
-    for a RunFailure, 130 with ``NAME: <interrupted>`` for a Ctrl-C the body did not handle itself.
+    """Parse ``argv`` (default: sys.argv[1:]) with ``parser``, run ``body(args)`` and return the exit
+    code: the body's (None = 0), 2 with ``NAME: error: message`` for a UsageError (or a bad Fast DDS
+    configuration; argparse's own errors exit 2 with its usage line), 1 with ``NAME: message`` for a
+    RunFailure, 130 with ``NAME: <interrupted>`` for a Ctrl-C the body did not handle itself.
     ``dds_policy``: put the Fast DDS policy in force first (fish_node.dds: loopback unless opted in),
     for tools that join the ROS graph themselves."""
     argv = list(sys.argv[1:] if argv is None else argv)

@@ -45,13 +45,38 @@ from fish_node import dds
 
 from .cli import RunFailure, UsageError, run_tool
 from .dds_cleanup import clean_quietly
+
 # the configuration and the supervision, re-exported: `graph` is the API's one module
-from .graph_config import (CONFIG_DIR, CONSOLE_NAME, CONSOLE_SUPERVISION, CONSOLE_TOKEN_ENV,  # noqa: F401
-                           RECORDER_NAME, ROOT, STATE_PARAMS, STRICT, STRICT_PARAMS, SUPERVISION_DEFAULTS,
-                           SUPERVISION_KEYS, GraphConfigError, GraphDied, GraphError, add_console,
-                           add_participant, apply_overrides, available_configs, check_graph_namespace,
-                           config_path, env_mapping, fill_state_paths, load_config, node_command,
-                           prepare_config, resolve_strict, supervision, write_params_file)
+from .graph_config import (  # noqa: F401
+    CONFIG_DIR,
+    CONSOLE_NAME,
+    CONSOLE_SUPERVISION,
+    CONSOLE_TOKEN_ENV,
+    RECORDER_NAME,
+    ROOT,
+    STATE_PARAMS,
+    STRICT,
+    STRICT_PARAMS,
+    SUPERVISION_DEFAULTS,
+    SUPERVISION_KEYS,
+    GraphConfigError,
+    GraphDied,
+    GraphError,
+    add_console,
+    add_participant,
+    apply_overrides,
+    available_configs,
+    check_graph_namespace,
+    config_path,
+    env_mapping,
+    fill_state_paths,
+    load_config,
+    node_command,
+    prepare_config,
+    resolve_strict,
+    supervision,
+    write_params_file,
+)
 from .supervise import CONFIG_ERROR, TAIL_LINES, GraphHandle, GraphProcess, respawn_env_for  # noqa: F401
 
 RECORD_TOOL = ROOT / 'tools' / 'record'
@@ -108,7 +133,7 @@ def announce_console(url, log, prefix='', timeout=120.0):
 
 def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_default_log, exclude=(),
                 record_args=(), env=None, namespace='', state_dir=None, respawn=True, console=False,
-                supervision_overrides=None):
+                supervision_overrides=None, on_event=None):
     """Start a configuration; returns a GraphHandle (raises GraphConfigError on a bad configuration).
 
     overrides: {'node.param': value} or ['node.param=value']; record_dir: start tools/record
@@ -121,7 +146,8 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     parameters) adds the rig console under the graph's namespace, with an access token made here
     ($FISHRIG_CONSOLE_TOKEN if set) and given to it in its environment, never as a parameter (the
     recorder stores every node's parameters), so a respawned console keeps the same URL:
-    ``handle.console_url``."""
+    ``handle.console_url``; on_event: called with every supervision event from the first process's
+    start on (``handle.on_event``; tools/graph publishes them on fishrig/events)."""
     namespace = check_graph_namespace(namespace)
     config = prepare_config(config_name_or_path, overrides, console, respawn, supervision_overrides)
     unknown = set(exclude) - {n['name'] for n in config['nodes']}
@@ -136,6 +162,7 @@ def start_graph(config_name_or_path, overrides=None, record_dir=None, log=_defau
     clean_quietly(log=log)
     handle = GraphHandle(config, log)
     handle.namespace = namespace
+    handle.on_event = on_event
     console_env = _console_access(handle, nodes, env)
     width = max([len(n['name']) for n in nodes] + [len(RECORDER_NAME)])
     try:
@@ -263,9 +290,16 @@ def run_graph(args):
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    handle = start_graph(args.config, args.overrides, args.record, exclude=args.without,
-                         namespace=args.namespace, respawn=not args.no_respawn, console=args.console)
-    handle.on_event = _event_publisher(handle.namespace)
+    # the events publisher first: a process that dies at once (a configuration error) is on the topic too
+    events = _event_publisher(check_graph_namespace(args.namespace))
+    try:
+        handle = start_graph(args.config, args.overrides, args.record, exclude=args.without,
+                             namespace=args.namespace, respawn=not args.no_respawn, console=args.console,
+                             on_event=events)
+    except BaseException:
+        if events is not None:
+            events.close()
+        raise
     if args.foxglove is not None:
         add_foxglove(handle, args.foxglove)
     names = ', '.join(f'{n} (pid {p.pid})' for n, p in handle.processes.items())

@@ -68,7 +68,7 @@ def config_path(name_or_path):
     p = CONFIG_DIR / f'{name_or_path}.yaml'
     if not p.is_file():
         raise GraphConfigError(f'unknown graph configuration {name_or_path!r} (available: '
-                         f'{", ".join(available_configs()) or "none"}; or give a path to a .yaml file)')
+                               f'{", ".join(available_configs()) or "none"}; or give a path to a .yaml file)')
     return p
 
 
@@ -91,15 +91,17 @@ def load_config(name_or_path):
     nodes, names = [], set()
     for i, node in enumerate(data['nodes']):
         if not isinstance(node, dict) or not node.get('package') or not node.get('executable'):
-            raise GraphConfigError(f'graph configuration {path}: node #{i + 1} needs `package` and `executable`')
+            raise GraphConfigError(f'graph configuration {path}: node #{i + 1} needs `package` and '
+                                   '`executable`')
         bad = set(node) - {'name', 'package', 'executable', 'parameters', 'args', 'respawn_env',
                            *SUPERVISION_KEYS}
         if bad:
             raise GraphConfigError(f'graph configuration {path}: node #{i + 1} has unknown keys '
-                             f'{", ".join(sorted(bad))}')
+                                   f'{", ".join(sorted(bad))}')
         name = str(node.get('name') or node['package'])
         if name in names or name == RECORDER_NAME:
-            raise GraphConfigError(f'graph configuration {path}: node name {name!r} is used twice (or reserved)')
+            raise GraphConfigError(f'graph configuration {path}: node name {name!r} is used twice '
+                                   '(or reserved)')
         names.add(name)
         params = node.get('parameters') or {}
         if not isinstance(params, dict):
@@ -116,7 +118,7 @@ def load_config(name_or_path):
     if not isinstance(record, dict) or set(record) - {'args', 'respawn_env', *SUPERVISION_KEYS} \
             or not isinstance(record.get('args') or [], list):
         raise GraphConfigError(f'graph configuration {path}: record must be a mapping of a list `args`, '
-                         f'respawn_env and {", ".join(SUPERVISION_KEYS)}')
+                               f'respawn_env and {", ".join(SUPERVISION_KEYS)}')
     if not isinstance(data.get('use_sim_time', False), bool):
         raise GraphConfigError(f'graph configuration {path}: use_sim_time must be true or false')
     envs = {key: env_mapping(data.get(key), f'graph configuration {path}: {key}')
