@@ -244,17 +244,33 @@ def add_console(config, parameters=None):
     and is not required (a console that dies is restarted; the run goes on meanwhile)."""
     if any(n['name'] == CONSOLE_NAME for n in config['nodes']):
         return config
-    params = {}
-    tracker = next((n for n in config['nodes'] if n['package'] == 'fish_tracker'), None)
-    if tracker is not None:
-        for key in ('calibration_file', 'background_file', 'lut_file'):
-            if tracker['parameters'].get(key):
-                params[key] = tracker['parameters'][key]
+    params = _tracker_files(config)
     params.update(parameters or {})
     config['nodes'].append(dict(name=CONSOLE_NAME, package='fish_console', executable='console_node',
                                 parameters=params, args=[], supervision=dict(CONSOLE_SUPERVISION),
                                 respawn_env={}))
     return config
+
+
+TRACKER_FILES = ('calibration_file', 'background_file', 'lut_file')
+
+
+def _tracker_files(config):
+    """The set-up files the configuration's tracker names ({} without a tracker)."""
+    tracker = next((n for n in config['nodes'] if n['package'] == 'fish_tracker'), None)
+    params = tracker['parameters'] if tracker is not None else {}
+    return {key: params[key] for key in TRACKER_FILES if params.get(key)}
+
+
+def _console_follows_tracker(config, before):
+    """--set fish_tracker.background_file=X (etc.): the console writes X too, unless the console's own
+    path was set (the console's copy is still the configuration's, ``before``)."""
+    console = next((n for n in config['nodes'] if n['name'] == CONSOLE_NAME), None)
+    if console is None:
+        return
+    for key, path in _tracker_files(config).items():
+        if console['parameters'].get(key) == before.get(key):
+            console['parameters'][key] = path
 
 
 def check_graph_namespace(namespace):
@@ -275,7 +291,9 @@ def prepare_config(config_name_or_path, overrides=None, console=False, respawn=T
         # protocol_config: protocols started from the page drive this graph (tools/protocol --attach)
         add_console(config, {'protocol_config': str(config_name_or_path),
                              **(console if isinstance(console, dict) else {})})
+    before = _tracker_files(config)
     config = resolve_strict(apply_overrides(config, overrides))
+    _console_follows_tracker(config, before)
     if not respawn:
         for entry in [*config['nodes'], config['record']]:
             entry['supervision'].update(respawn=False, required=True)
