@@ -34,8 +34,9 @@ def test_school_trajectory_identical(geometry, n_fish, k):
     assert ref.kicks == fast.kicks > 10 * n_fish
 
 
-@pytest.mark.parametrize('policy', ['train', 'stay_at_edge', 'no_stimulus', 'random'])
-def test_agent_loop_identical(policy):
+@pytest.mark.parametrize('policy,switch', [('train', 0), ('stay_at_edge', 0), ('no_stimulus', 0),
+                                           ('random', 0), ('train', 7), ('stay_at_edge', 9)])
+def test_agent_loop_identical(policy, switch):
     agent = AgentParams()
     params = IBMParams(n_fish=3, k_neighbours=2)
     u = _stream(400_000, seed=5)
@@ -43,17 +44,20 @@ def test_agent_loop_identical(policy):
     learner = QLearner(agent, ref.rng)
     from fish_core.reference import Trajectory
     rec = Trajectory()
-    R_ref = run_policy(ref, policy, 60, learner if policy == 'train' else None, record=rec)
+    R_ref = run_policy(ref, policy, 60, learner if policy == 'train' else None, record=rec,
+                       switch_every=switch)
     fast = FastIBM(params, agent, rng=FastRNG.from_stream(u))
     q = fast.new_q()
-    R_fast, (s, a, r, m) = fast.run(policy, 60, q, record=True)
+    R_fast, (s, a, r, m) = fast.run(policy, 60, q, record=True, switch_every=switch)
     states, actions, rewards = rec.as_arrays()
     assert np.array_equal(states, s) and np.array_equal(rewards, r)
     if policy != 'no_stimulus':
         assert np.array_equal(actions, a)
     assert R_ref == R_fast
     assert np.array_equal(learner.q, q)
-    assert tuple(m[-1]) == ref.measured
+    if not switch:
+        assert tuple(m[-1]) == ref.measured
+    assert fast.measured == ref.measured
 
 
 def test_fish_stay_in_the_tank_and_the_centroid_is_measured():

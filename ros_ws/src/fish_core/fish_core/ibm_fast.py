@@ -285,11 +285,22 @@ def _policy_action(mode, q, s, A, dw_max, eps, wr, wv, lead, buf, ctl, st):
     return a
 
 
+@nb.njit(inline='always', error_model='numpy')
+def _mirror(F, cfg):
+    """x -> width - x for every fish and its heading phi -> pi - phi (as ReferenceIBM.mirror)."""
+    for i in range(F.shape[0]):
+        F[i, _X0] = cfg[C_W] - F[i, _X0]
+        phi = wrap_angle(math.pi - F[i, _PHI])
+        swim, c, s, ci, si = swim_direction(phi, cfg)
+        _set_heading(F, i, phi, swim, c, s, ci, si)
+
+
 @nb.njit(cache=True, error_model='numpy')
 def _run(mode, n_steps, n_start, n_total, acfg, icfg, bounds, centres, q, sim, F, cfg, offs, frame,
-         shape, seen, stamp, turns, buf, ctl, st, counts, rec_s, rec_a, rec_r, rec_m):
+         shape, seen, stamp, turns, buf, ctl, st, counts, rec_s, rec_a, rec_r, rec_m, switch_every):
     """n_steps agent steps on the school (as IBMReferenceSim.step + reference.run_policy); returns
-    the sum of rewards. Records (state, action, reward, measurement) if rec_r.size >= n_steps."""
+    the sum of rewards. Records (state, action, reward, measurement) if rec_r.size >= n_steps.
+    switch_every K > 0: the world mirrored after steps n + 1 = K, 2K, ... (IBMReferenceSim.mirror)."""
     gamma = acfg[0]
     alpha = acfg[1]
     kv = acfg[2]
@@ -353,6 +364,15 @@ def _run(mode, n_steps, n_start, n_total, acfg, icfg, bounds, centres, q, sim, F
             rec_m[i, :] = m
         total += r
         s = s2
+        if switch_every > 0 and (n_start + i + 1) % switch_every == 0:
+            _mirror(F, cfg)
+            xv = 1.0 - xv
+            hv = -hv
+            stamp += 1
+            _measure(F, t, cfg, shape, seen, stamp, m)
+            wr = _cell_right(m[0], W, bounds)
+            wv = _cell_right(xv, W, bounds)
+            s = wr * W + wv
     sim[_XV] = xv
     sim[_YV] = yv
     sim[_HV] = hv
@@ -463,18 +483,22 @@ class FastIBM:
 
     @overload
     def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
-            n_total: int | None = None, record: Literal[False] = False) -> float:
+            n_total: int | None = None, record: Literal[False] = False, switch_every: int = 0) -> float:
         ...
 
     @overload
     def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
-            n_total: int | None = None, *, record: Literal[True]) -> tuple[float, Recorded]:
+            n_total: int | None = None, *, record: Literal[True],
+            switch_every: int = 0) -> tuple[float, Recorded]:
         ...
 
     def run(self, policy: str, n_steps: int, q: np.ndarray | None = None, n_start: int = 0,
-            n_total: int | None = None, record: bool = False) -> float | tuple[float, Recorded]:
+            n_total: int | None = None, record: bool = False,
+            switch_every: int = 0) -> float | tuple[float, Recorded]:
         """Run one policy for n_steps; mean reward, or (mean, (states, actions, rewards,
-        measurements)) if record (measurements: (n, 5) as ``measured``)."""
+        measurements)) if record (measurements: (n, 5) as ``measured``). ``switch_every`` as in
+        ``reference.run_policy`` (the target switched after every K-th step)."""
+        switch_every = check_int('switch_every', switch_every, 0)
         n_steps = check_int('n_steps', n_steps, 0)
         mode, q = policy_mode_and_q(policy, q, self.agent)
         n_rec = n_steps if record else 0
@@ -485,17 +509,18 @@ class FastIBM:
         total = _run(mode, n_steps, int(n_start), n_total, self.acfg, self.icfg, self.bounds, self.centres,
                      q.reshape(-1, self.agent.num_actions), self.sim, self.F, self.cfg, self.offs,
                      self.frame, self.shape, self.seen, int(self.counts[2]), self.turns, r.buf, r.ctl,
-                     r.state, self.counts, *rec)
+                     r.state, self.counts, *rec, switch_every)
         mean = total / n_steps if n_steps else 0.0
         return (mean, rec) if record else mean
 
 
 def train_ibm(n_train: int, ibm: IBMParams = IBMParams(), agent: AgentParams = AgentParams(),
-              virtual: VirtualParams = VirtualParams(), rng: FastRNG | None = None) -> np.ndarray:
+              virtual: VirtualParams = VirtualParams(), rng: FastRNG | None = None,
+              switch_every: int = 0) -> np.ndarray:
     """Q-learning for N steps on a fresh individual-based school -> Q (as fast.train_fast)."""
     sim = FastIBM(ibm, agent, virtual, rng)
     q = sim.new_q()
-    sim.run('train', n_train, q, n_total=n_train)
+    sim.run('train', n_train, q, n_total=n_train, switch_every=switch_every)
     return q
 
 
@@ -508,13 +533,14 @@ def evaluate_ibm(policy: str, m_eval: int = EVAL_STEPS, ibm: IBMParams = IBMPara
 
 def train_and_evaluate_ibm(n_train: int, m_eval: int = EVAL_STEPS, ibm: IBMParams = IBMParams(),
                            agent: AgentParams = AgentParams(), virtual: VirtualParams = VirtualParams(),
-                           rng: FastRNG | None = None) -> tuple[float, np.ndarray]:
-    """One study trial on the individual-based school: train N steps, reset (new draws of the fish),
-    R of the greedy policy over M steps -> (R, q)."""
+                           rng: FastRNG | None = None,
+                           switch_every: int = 0) -> tuple[float, np.ndarray]:
+    """One study trial on the individual-based school: train N steps (switching every K if > 0),
+    reset (new draws of the fish), R of the greedy policy over M steps guiding one way -> (R, q)."""
     rng = rng if rng is not None else FastRNG.from_seed(None)
     sim = FastIBM(ibm, agent, virtual, rng)
     q = sim.new_q()
-    sim.run('train', n_train, q, n_total=n_train)
+    sim.run('train', n_train, q, n_total=n_train, switch_every=switch_every)
     sim.reset()
     return sim.run('learned', m_eval, q), q
 

@@ -176,6 +176,13 @@ class ReferenceIBM:
         self.v[i], self.tk[i], self.tau[i] = v, t, tau
         self.kicks += 1
 
+    def mirror(self) -> None:
+        """x -> width - x for every fish and its heading phi -> pi - phi (tank)."""
+        for i in range(self.params.n_fish):
+            self.x0[i] = self.cfg[C_W] - self.x0[i]
+            phi = wrap_angle(math.pi - self.phi[i])
+            self._set_heading(i, phi, *swim_direction(phi, self.cfg))
+
     def advance_to(self, t_end: float, virtual: VirtualView | None = None) -> None:
         """Every kick up to t_end (inclusive), in time order (ties: the lowest index first)."""
         while True:
@@ -248,7 +255,14 @@ class IBMReferenceSim:
         return self.state()
 
     def mirror(self) -> tuple[int, ...]:
-        raise ParameterError('switch_every is not supported on the individual-based school yet')
+        """Switch the target direction: the mirror image of the world, as ReferenceSim.mirror (each
+        fish's x and heading, the virtual group's x and heading), then the school measured again."""
+        self.school.mirror()
+        (xv, yv), (tvx, tvy) = self.virtual.position, self.virtual.target
+        self.virtual.position, self.virtual.target = (1.0 - xv, yv), (1.0 - tvx, tvy)
+        self.v_heading = -self.v_heading
+        self.measured = self.school.measure()
+        return self.state()
 
     def state(self) -> tuple[int, ...]:
         if self.agent.state_variant != 'paper':

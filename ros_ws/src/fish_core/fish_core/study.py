@@ -82,7 +82,8 @@ def _run_ibm_trial(task: dict[str, Any], out: dict[str, Any]) -> dict[str, Any]:
     key = trial_key(task['seed'], kind, agent.state_variant, task['p'], task['N'], task['trial'])
     rng = FastRNG.from_seed(key + [1, ibm.n_fish, ibm.k_neighbours])
     if task['kind'] == 'learned':
-        R, q = train_and_evaluate_ibm(task['N'], task['M'], ibm, agent, virtual, rng)
+        R, q = train_and_evaluate_ibm(task['N'], task['M'], ibm, agent, virtual, rng,
+                                      switch_every=task.get('switch_every', 0))
         out['q'] = q if task.get('return_q', True) else None
     else:
         R = evaluate_ibm('heuristic', task['M'], ibm, agent, virtual, rng)
