@@ -17,6 +17,8 @@ import subprocess
 import time
 from pathlib import Path
 
+from .recording import interrupt
+
 RUN_NAME = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$')
 LABEL_MAX = 200
 REPORT_FILES = {'report.md': 'text/plain; charset=utf-8', 'results.json': 'application/json'}
@@ -123,11 +125,7 @@ class ProtocolRuns:
         """The console is stopping (its graph with it): SIGINT to a running run, which closes its bags
         and exits by itself; waited for ``timeout`` s only, so the console's stop stays quick."""
         if self.active():
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                pass
+            interrupt(self.proc, timeout)
 
     def status(self) -> dict:
         """{active, run: {..., returncode, report}} (report: the served file names that exist)."""

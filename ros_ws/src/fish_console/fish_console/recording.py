@@ -20,6 +20,16 @@ from pathlib import Path
 from fish_core.paths import project_root
 
 
+def interrupt(proc, timeout):
+    """SIGINT to a child the console started (it ends its work and exits by itself); waited for at
+    most ``timeout`` s."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        pass
+
+
 class RecordingError(RuntimeError):
     """A recording that cannot be started or stopped (message says why)."""
 
@@ -106,8 +116,4 @@ class Recorder:
         """The console is stopping: SIGINT to a running recorder, which closes its bag by itself (its
         own process and session); waited for ``timeout`` s only, so the console's stop stays quick."""
         if self.running():
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                pass
+            interrupt(self.proc, timeout)
