@@ -1,4 +1,4 @@
-"""The graph's topic and service names: the contract between the nodes (README "The graph").
+"""The graph's topic and service names: the contract between the nodes (docs/graph.md, "The topic contract").
 
 Names are RELATIVE, so a whole graph runs under a namespace (``/tank1/agent/step``) and several tanks
 share one ROS domain or one DDS network; ``resolve(name, namespace)`` gives the absolute name.
