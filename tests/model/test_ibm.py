@@ -99,3 +99,26 @@ def test_sim_study_on_the_ibm_school_is_reproducible(tmp_path):
     assert runs[0]['params']['school_model'] == 'ibm' and runs[0]['params']['ibm']['n_fish'] == 3
     assert sim_study.main(args + ['--variants', 'heading', '--out', str(tmp_path / 'h')]) == 2
     assert sim_study.main(args + ['--n-fish', '0', '--out', str(tmp_path / 'z')]) == 2
+
+
+def test_advance_under_a_display_law_and_respawn_from_state():
+    from fish_core.ibm_reference import VirtualView
+    from fish_core.virtual import LagMotion
+    params = IBMParams(n_fish=4)
+    u = _stream(200_000, seed=9)
+    ref = ReferenceIBM(params, UniformStream(u))
+    fast = FastIBM(params, rng=FastRNG.from_stream(u))
+    motion = LagMotion(0.0, 0.5, 0.5, 0.9, 0.4, 1.0)
+    for k in range(1, 21):
+        t = 0.1 * k
+        ref.advance_to(t, VirtualView.of_motion(params, motion, 1.0))
+        ref.t = t
+        assert fast.advance(t, motion) == ref.measure()
+    seeded = FastIBM(params, rng=FastRNG.from_seed(4))
+    seeded.advance(3.0, motion)
+    copy = FastIBM(params, rng=FastRNG.from_seed(99))
+    copy.set_state(seeded.get_state())
+    assert seeded.advance(9.5, motion) == copy.advance(9.5, motion)
+    assert np.array_equal(seeded.positions(), copy.positions())
+    with pytest.raises(ParameterError, match='t_end'):
+        seeded.advance(1.0)

@@ -40,6 +40,7 @@ from .ibm import (
 )
 from .params import EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, VirtualParams, check_int
 from .policies import HEURISTIC_LEAD
+from .virtual import LagMotion
 
 _FORMULAS = ('wrap_angle', 'wall_term', 'glide_factor', 'social_turn', 'noise_turn', 'normal_from',
              'peak_speed_from', 'duration_from', 'kick_fits', 'room_ahead', 'fallback_kick',
@@ -477,6 +478,51 @@ class FastIBM:
         if ts.size:
             self.sim[_T] = ts[-1]
         return out
+
+    def advance(self, t_end: float, motion: LagMotion | None = None) -> tuple[float, ...]:
+        """The school alone (no agent) to the absolute time ``t_end`` (>= its clock), every kick
+        seeing the virtual group of the display's law ``motion`` (``virtual.LagMotion``, absolute
+        times; None or not visible: no virtual fish; the group faces the sense of its x motion,
+        tx - x0); returns ``measured`` at t_end. What a simulated-school node needs per tick."""
+        t_end = float(t_end)
+        if not t_end >= self.sim[_T]:
+            raise ParameterError(f't_end must be a time >= the school\'s clock {self.sim[_T]}, got {t_end!r}')
+        V = np.zeros(8)
+        if motion is not None and motion.visible:
+            if motion.tx != motion.x0:
+                self.sim[_HV] = 1.0 if motion.tx > motion.x0 else -1.0
+            V[:] = (motion.t0, motion.x0, motion.y0, motion.tx, motion.ty, motion.inv_tau,
+                    self.sim[_HV], 1.0)
+        r = self.rng
+        _advance_to(self.F, t_end, self.cfg, V, self.offs, self.frame, self.turns, r.buf, r.ctl, r.state,
+                    self.counts)
+        self.sim[_T] = t_end
+        self.counts[2] += 1
+        m = np.empty(5)
+        _measure(self.F, t_end, self.cfg, self.shape, self.seen, self.counts[2], m)
+        self.sim[_MX:_MX + 5] = m
+        return self.measured
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Everything the school's future depends on (fish, clock, virtual group, uniform source),
+        as copies: ``set_state`` of it continues exactly where this one is (a respawn)."""
+        r = self.rng
+        return {'fish': self.F.copy(), 'sim': self.sim.copy(), 'counts': self.counts.copy(),
+                'rng_buf': r.buf.copy(), 'rng_ctl': r.ctl.copy(), 'rng_state': r.state.copy()}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Continue from ``get_state``'s record (ParameterError if it is not of this school's shape)."""
+        shapes = {'fish': self.F.shape, 'sim': self.sim.shape, 'counts': self.counts.shape}
+        for key, shape in shapes.items():
+            got = np.shape(state[key]) if key in state else None
+            if got != shape:
+                raise ParameterError(f'state[{key!r}] must have shape {shape}, got {got}')
+        self.F[:] = state['fish']
+        self.sim[:] = state['sim']
+        self.counts[:] = state['counts']
+        self.rng = FastRNG(np.array(state['rng_buf'], dtype=np.float64),
+                           np.array(state['rng_ctl'], dtype=np.int64),
+                           np.array(state['rng_state'], dtype=np.uint64))
 
     def new_q(self) -> np.ndarray:
         return np.zeros(self.agent.q_shape, dtype=np.float64)

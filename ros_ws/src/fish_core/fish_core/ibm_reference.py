@@ -52,7 +52,7 @@ from .ibm import (
     wrap_angle,
 )
 from .params import STEP_PERIOD, AgentParams, ParameterError, UniformRNG, VirtualParams
-from .virtual import VirtualFish
+from .virtual import LagMotion, VirtualFish
 
 
 class VirtualView:
@@ -66,6 +66,11 @@ class VirtualView:
         self.t0, self.x0, self.y0, self.tx, self.ty = t0, x0, y0, tx, ty
         self.inv_tau = inv_tau
         self.heading = heading
+
+    @classmethod
+    def of_motion(cls, params: IBMParams, motion: LagMotion, heading: float) -> VirtualView:
+        """The view of the display's law ``motion`` (``virtual.LagMotion``)."""
+        return cls(params, motion.t0, motion.x0, motion.y0, motion.tx, motion.ty, motion.inv_tau, heading)
 
     def fish_at(self, t: float) -> list[tuple[float, float]]:
         f = math.exp(-self.inv_tau * (t - self.t0))
