@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -69,48 +70,44 @@ def school_metadata(task: dict[str, Any]) -> dict[str, Any]:
     return {'school_model': 'ibm', 'ibm': {k: v for k, v in task['ibm'].items() if k != 'virtual_offsets'}}
 
 
-def _run_ibm_trial(task: dict[str, Any], out: dict[str, Any]) -> dict[str, Any]:
-    """run_trial on the individual-based school: the same seeding, with the school (1), the number
-    of fish and k appended to the key (a centroid trial's key is unchanged)."""
+def _school_runs(task: dict[str, Any], agent: AgentParams, virtual: VirtualParams,
+                 key: list[int]) -> tuple[Callable[[], tuple[float, np.ndarray]], Callable[[], float]]:
+    """(train and evaluate, evaluate the heuristic) of a task on its school: the centroid model
+    (fast trainer, stream keyed by ``key``) or the individual-based one (``key`` + (1, number of
+    fish, k): a centroid trial's stream is unchanged)."""
     from .fast import FastRNG
-    from .ibm import IBMParams
-    from .ibm_fast import evaluate_ibm, train_and_evaluate_ibm
-    agent = AgentParams(**task['agent'])
-    virtual = VirtualParams(**task['virtual'])
-    ibm = IBMParams(**{**task['ibm'], 'p_ignore': task['p']})
-    kind = KIND_LEARNED if task['kind'] == 'learned' else KIND_HEURISTIC
-    key = trial_key(task['seed'], kind, agent.state_variant, task['p'], task['N'], task['trial'])
-    rng = FastRNG.from_seed(key + [1, ibm.n_fish, ibm.k_neighbours])
-    if task['kind'] == 'learned':
-        R, q = train_and_evaluate_ibm(task['N'], task['M'], ibm, agent, virtual, rng,
-                                      switch_every=task.get('switch_every', 0))
-        out['q'] = q if task.get('return_q', True) else None
-    else:
-        R = evaluate_ibm('heuristic', task['M'], ibm, agent, virtual, rng)
-    out['R'] = float(R)
-    return out
+    N, M, switch = task['N'], task['M'], task.get('switch_every', 0)
+    if task.get('school_model', 'centroid') == 'ibm':
+        from .ibm import IBMParams
+        from .ibm_fast import evaluate_ibm, train_and_evaluate_ibm
+        ibm = IBMParams(**{**task['ibm'], 'p_ignore': task['p']})
+        rng = FastRNG.from_seed(key + [1, ibm.n_fish, ibm.k_neighbours])
+        return (lambda: train_and_evaluate_ibm(N, M, ibm, agent, virtual, rng, switch_every=switch),
+                lambda: evaluate_ibm('heuristic', M, ibm, agent, virtual, rng))
+    from .fast import evaluate_fast, train_and_evaluate_fast
+    school = SchoolParams(**task['school'])
+    rng = FastRNG.from_seed(key)
+    return (lambda: train_and_evaluate_fast(N, M, agent, school, virtual, rng, switch_every=switch),
+            lambda: evaluate_fast('heuristic', M, agent, school, virtual, rng))
 
 
 def run_trial(task: dict[str, Any]) -> dict[str, Any]:
     """One task (a dict): kind 'learned' (train N steps then R of the greedy policy over M steps,
     returns Q too) or 'heuristic' (R of pi-hat over M steps). Runs in worker processes.
     ``task['school_model'] == 'ibm'``: on the individual-based school (``school_fields``)."""
-    if task.get('school_model', 'centroid') == 'ibm':
-        return _run_ibm_trial(task, dict(task))
-    from .fast import FastRNG, evaluate_fast, train_and_evaluate_fast
     agent = AgentParams(**task['agent'])
-    school = SchoolParams(**task['school'])
     virtual = VirtualParams(**task['virtual'])
     kind = task['kind']
-    rng = FastRNG.from_seed(trial_key(task['seed'], KIND_LEARNED if kind == 'learned' else KIND_HEURISTIC,
-                                      agent.state_variant, school.p_ignore, task['N'], task['trial']))
+    p = SchoolParams(**task['school']).p_ignore
+    key = trial_key(task['seed'], KIND_LEARNED if kind == 'learned' else KIND_HEURISTIC,
+                    agent.state_variant, p, task['N'], task['trial'])
+    train_and_evaluate, heuristic = _school_runs(task, agent, virtual, key)
     out = dict(task)
     if kind == 'learned':
-        R, q = train_and_evaluate_fast(task['N'], task['M'], agent, school, virtual, rng,
-                                       switch_every=task.get('switch_every', 0))
+        R, q = train_and_evaluate()
         out['q'] = q if task.get('return_q', True) else None
     else:
-        R = evaluate_fast('heuristic', task['M'], agent, school, virtual, rng)
+        R = heuristic()
     out['R'] = float(R)
     return out
 
