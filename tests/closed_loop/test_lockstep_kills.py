@@ -13,13 +13,12 @@ display's and the recorder's answers to the boundary it had published (from thei
 """
 
 import math
+import os
 import time
 
 import pytest
 
 from fishrig_tools import graph
-
-pytestmark = [pytest.mark.graph, pytest.mark.timeout(900)]
 
 SEED = 4
 KILL_GAP = 8          # boundaries between two kills: each restart settles before the next one
@@ -109,6 +108,25 @@ def first_difference(expected, got, upto):
     return None
 
 
+@pytest.mark.timeout(60)
+def test_a_kill_point_fires_once_at_its_boundary_and_nowhere_else(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    code = ('from fish_node.killpoint import kill_point\n'
+            "kill_point('fish_sim', 'saved', 11.0); kill_point('q_agent', 'saved', 12.0)\n"
+            "kill_point('fish_sim', 'saved', 12.0); print('alive')")
+    env = {**os.environ, 'FISHRIG_KILL_AT': 'fish_sim:saved:12', 'FISHRIG_KILL_MARKS': str(tmp_path)}
+    first = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True)
+    assert first.returncode == -signal.SIGKILL and 'alive' not in first.stdout
+    assert [p.name for p in tmp_path.iterdir()] == ['fish_sim.saved.12']
+    again = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True)
+    assert again.returncode == 0 and 'alive' in again.stdout          # the respawned one goes on
+    without = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                             env={k: v for k, v in os.environ.items() if not k.startswith('FISHRIG_KILL')})
+    assert without.returncode == 0
+
+
 @pytest.fixture(scope='module')
 def reference(tmp_path_factory):
     import rclpy
@@ -123,6 +141,8 @@ def reference(tmp_path_factory):
     return {round(t): fields for t, fields in steps}
 
 
+@pytest.mark.graph
+@pytest.mark.timeout(900)
 def test_every_participant_killed_at_every_point_of_the_handshake(reference, rclpy_node, tmp_path):
     kill_at, at = plan(LOSSLESS + AGENT)
     end = at[-1][2] + KILL_GAP
