@@ -122,3 +122,28 @@ def test_advance_under_a_display_law_and_respawn_from_state():
     assert np.array_equal(seeded.positions(), copy.positions())
     with pytest.raises(ParameterError, match='t_end'):
         seeded.advance(1.0)
+
+
+def test_silhouette_rows_and_spans_are_the_pixels_inside_the_ellipse():
+    import math
+
+    from fish_core.ibm import config_vector, silhouette_rows, silhouette_span
+    params = IBMParams()
+    cfg = config_vector(params)
+    nx, ny = params.raster
+    pw, ph = params.frame[0] / nx, params.frame[1] / ny
+    a, b = params.body_length / 2, params.body_height / 2
+    jj, ii = np.mgrid[0:ny, 0:nx]
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        x, y = rng.uniform(-0.01, 0.314), rng.uniform(-0.01, 0.135)
+        ang = rng.uniform(-math.pi, math.pi)
+        c, s = math.cos(ang), math.sin(ang)
+        dx, dy = (ii + 0.5) * pw - x, (jj + 0.5) * ph - y
+        inside = ((dx * c + dy * s) / a) ** 2 + ((dy * c - dx * s) / b) ** 2 <= 1.0
+        got = np.zeros_like(inside)
+        j0, j1 = silhouette_rows(y, c, s, cfg, ph, ny)
+        for j in range(j0, j1):
+            i0, i1 = silhouette_span((j + 0.5) * ph, x, y, c, s, cfg, pw, nx)
+            got[j, i0:i1] = True
+        assert np.array_equal(got, inside)

@@ -339,28 +339,30 @@ def fallback_kick(x: float, y: float, v: float, tau: float, cfg: np.ndarray) -> 
     return phi, min(v, room / glide_factor(tau, cfg[C_TAU0]))
 
 
-def in_silhouette(px: float, py: float, x: float, y: float, c: float, s: float, cfg: np.ndarray) -> bool:
-    """Whether point (px, py) lies in the fish's silhouette: an ellipse of body length x body height
-    centred at (x, y) along its heading (c, s)."""
-    a = 0.5 * cfg[C_BL]
-    b = 0.5 * cfg[C_BH]
-    dx = px - x
+def silhouette_rows(y: float, c: float, s: float, cfg: np.ndarray, ph: float, ny: int) -> tuple[int, int]:
+    """Raster rows [j0, j1) (pixels ph m high) that can hold the silhouette of a fish at height y
+    swimming along (c, s), clipped to the frame's ny rows."""
+    ey = 0.5 * cfg[C_BL] * abs(s) + 0.5 * cfg[C_BH] * abs(c)
+    return max(int(math.floor((y - ey) / ph)), 0), min(int(math.floor((y + ey) / ph)) + 1, ny)
+
+
+def silhouette_span(py: float, x: float, y: float, c: float, s: float, cfg: np.ndarray, pw: float,
+                    nx: int) -> tuple[int, int]:
+    """Columns [i0, i1) of the raster row at height py whose pixel centres ((i + 0.5) pw) lie in the
+    fish's silhouette: the ellipse of body length x body height centred at (x, y) along (c, s),
+    ((dx c + dy s) / a)^2 + ((dy c - dx s) / b)^2 <= 1, solved for dx (empty: (0, 0))."""
+    ia = 4.0 / (cfg[C_BL] * cfg[C_BL])
+    ib = 4.0 / (cfg[C_BH] * cfg[C_BH])
     dy = py - y
-    u = (dx * c + dy * s) / a
-    v = (dy * c - dx * s) / b
-    return u * u + v * v <= 1.0
-
-
-def silhouette_box(x: float, y: float, c: float, s: float, cfg: np.ndarray, pw: float, ph: float,
-                   nx: int, ny: int) -> tuple[int, int, int, int]:
-    """Raster columns [i0, i1) and rows [j0, j1) (pixels pw x ph m) that can hold the silhouette,
-    clipped to the frame's nx x ny pixels."""
-    a = 0.5 * cfg[C_BL]
-    b = 0.5 * cfg[C_BH]
-    ex = a * abs(c) + b * abs(s)
-    ey = a * abs(s) + b * abs(c)
-    i0 = max(int(math.floor((x - ex) / pw)), 0)
-    i1 = min(int(math.floor((x + ex) / pw)) + 1, nx)
-    j0 = max(int(math.floor((y - ey) / ph)), 0)
-    j1 = min(int(math.floor((y + ey) / ph)) + 1, ny)
-    return i0, i1, j0, j1
+    qa = c * c * ia + s * s * ib
+    qb = 2.0 * dy * c * s * (ia - ib)
+    qc = dy * dy * (s * s * ia + c * c * ib) - 1.0
+    disc = qb * qb - 4.0 * qa * qc
+    if disc < 0.0:
+        return 0, 0
+    r = math.sqrt(disc)
+    lo = x + (-qb - r) / (2.0 * qa)
+    hi = x + (-qb + r) / (2.0 * qa)
+    i0 = max(int(math.ceil(lo / pw - 0.5)), 0)
+    i1 = min(int(math.floor(hi / pw - 0.5)) + 1, nx)
+    return i0, max(i1, i0)

@@ -44,7 +44,7 @@ from .virtual import LagMotion
 
 _FORMULAS = ('wrap_angle', 'wall_term', 'glide_factor', 'social_turn', 'noise_turn', 'normal_from',
              'peak_speed_from', 'duration_from', 'kick_fits', 'room_ahead', 'fallback_kick',
-             'in_silhouette', 'silhouette_box', 'wall_turn', 'swim_direction', 'tank_reflect',
+             'silhouette_rows', 'silhouette_span', 'wall_turn', 'swim_direction', 'tank_reflect',
              'try_kick')
 
 
@@ -68,8 +68,8 @@ peak_speed_from = _J['peak_speed_from']
 duration_from = _J['duration_from']
 kick_fits = _J['kick_fits']
 fallback_kick = _J['fallback_kick']
-in_silhouette = _J['in_silhouette']
-silhouette_box = _J['silhouette_box']
+silhouette_rows = _J['silhouette_rows']
+silhouette_span = _J['silhouette_span']
 wall_turn = _J['wall_turn']
 swim_direction = _J['swim_direction']
 try_kick = _J['try_kick']
@@ -237,10 +237,11 @@ def _measure(F, t, cfg, shape, seen, stamp, out):
         x, y = _pos(F, k, t, cfg[C_TAU0])
         c = F[k, _C]
         s = F[k, _S]
-        i0, i1, j0, j1 = silhouette_box(x, y, c, s, cfg, pw, ph, int(nx), int(ny))
+        j0, j1 = silhouette_rows(y, c, s, cfg, ph, int(ny))
         for j in range(j0, j1):
+            i0, i1 = silhouette_span((j + 0.5) * ph, x, y, c, s, cfg, pw, int(nx))
             for i in range(i0, i1):
-                if seen[j, i] != stamp and in_silhouette((i + 0.5) * pw, (j + 0.5) * ph, x, y, c, s, cfg):
+                if seen[j, i] != stamp:
                     seen[j, i] = stamp
                     u = (i + 0.5) / nx
                     w = (j + 0.5) / ny

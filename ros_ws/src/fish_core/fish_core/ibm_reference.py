@@ -41,10 +41,10 @@ from .ibm import (
     duration_from,
     fallback_kick,
     glide_factor,
-    in_silhouette,
     normal_from,
     peak_speed_from,
-    silhouette_box,
+    silhouette_rows,
+    silhouette_span,
     social_turn,
     swim_direction,
     try_kick,
@@ -216,10 +216,11 @@ def measure_silhouettes(xy: np.ndarray, cos_swim: np.ndarray, sin_swim: np.ndarr
     for k in range(xy.shape[0]):
         x, y = float(xy[k, 0]), float(xy[k, 1])
         c, s = float(cos_swim[k]), float(sin_swim[k])
-        i0, i1, j0, j1 = silhouette_box(x, y, c, s, cfg, pw, ph, nx, ny)
+        j0, j1 = silhouette_rows(y, c, s, cfg, ph, ny)
         for j in range(j0, j1):
+            i0, i1 = silhouette_span((j + 0.5) * ph, x, y, c, s, cfg, pw, nx)
             for i in range(i0, i1):
-                if not seen[j, i] and in_silhouette((i + 0.5) * pw, (j + 0.5) * ph, x, y, c, s, cfg):
+                if not seen[j, i]:
                     seen[j, i] = True
                     u = (i + 0.5) / nx
                     w = (j + 0.5) / ny
