@@ -12,7 +12,8 @@ ROOT = Path(__file__).resolve().parents[2]
 DOCS = sorted([ROOT / 'README.md', ROOT / 'tools' / 'README.md', *(ROOT / 'docs').glob('*.md'),
                *(ROOT / 'ros_ws' / 'src').glob('*/README.md')])
 # a repository path in backticks or a link: top folder, then at least one more component
-PATH = re.compile(r'(?<![\w./-])((?:ros_ws|tools|tests|bench|config|docs|scripts|requirements)/[\w./*<>-]*[\w/*>])')
+TOP = r'(?:ros_ws|tools|tests|bench|config|docs|scripts|requirements)'
+PATH = re.compile(r'(?<![\w./-])(' + TOP + r'/[\w./*<>-]*[\w/*>])')
 # placeholders and outputs a doc names on purpose
 NOT_A_PATH = re.compile(r'[*<>]|\b(NAME|PKG|EXE|MODULE|DIR|BAG)\b')
 # what the rig's set-up writes there (background, classifier, calibration): absent on a fresh clone

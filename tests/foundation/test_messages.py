@@ -60,7 +60,8 @@ def test_a_step_record_round_trips_through_the_message():
     del values['header']
     record = SimpleNamespace(stamp=12.5, **values)
     msg = agent_step.to_message(record, AgentStep())
-    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (12, 500_000_000, 'viewport')
+    stamp = msg.header.stamp
+    assert (stamp.sec, stamp.nanosec, msg.header.frame_id) == (12, 500_000_000, 'viewport')
     got = agent_step.from_message(msg)
     assert list(got) == list(agent_step.FIELDS)
     for key, value in values.items():    # float32 fields carry float32 precision
