@@ -17,8 +17,8 @@ def test_first_day_on_the_rig(fake_camera, processes, tmp_path):
         run_first_day(processes, 'rig', tmp_path, dark_and_bright, calibrate_by_clicks, tracking=False,
                       # 640x540 (a region of the sensor): the rig's 1280x1080 frames left the tracker
                       # of a loaded 2-core test machine behind the camera and the agent without steps
-                      # a centroid may be 2 s old at the agent (0.5 s at the rig): there the tracker is
+                      # a centroid may be 0.9 s old at the agent (0.5 s at the rig): there the tracker is
                       # not behind three other test sessions
                       extra=['--set', 'fish_camera.source=aravis://', '--set', 'fish_camera.width=640',
-                             '--set', 'fish_camera.height=540', '--set', 'q_agent.stale_timeout=2.0'],
+                             '--set', 'fish_camera.height=540', '--set', 'q_agent.stale_timeout=0.9'],
                       env={'DISPLAY': display, 'SDL_VIDEODRIVER': 'x11'})
