@@ -47,12 +47,12 @@ from pathlib import Path
 from fish_core.provenance import git_revision
 
 from .cli import UsageError, run_tool
+from .run_leftovers import RUN_ENV, leftover_processes
 
 ROOT = Path(__file__).resolve().parents[2]
 KINDS = ('kill', 'stop', 'clock', 'frames', 'camera')
 IMAGE_KINDS = ('frames', 'camera')
 MODES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
-RUN_ENV = 'FISHRIG_RUN'
 
 
 @dataclass
@@ -291,19 +291,6 @@ def _agent_train_steps(state_dir):
             (Path(state_dir) / 'q_checkpoint.npz.state.json').read_text())['train_steps_done'])
     except (OSError, ValueError, KeyError):
         return None
-
-
-def _leftovers(run_dir):
-    want = f'{RUN_ENV}={Path(run_dir).resolve()}'.encode()
-    out = []
-    for entry in Path('/proc').iterdir():
-        if entry.name.isdigit() and int(entry.name) != os.getpid():
-            try:
-                if want in (entry / 'environ').read_bytes().split(b'\0'):
-                    out.append(int(entry.name))
-            except OSError:
-                pass
-    return out
 
 
 def _zombie_children():
@@ -557,7 +544,7 @@ def run(args, log=print):
         logfile.close()
     wall = time.monotonic() - t_wall0
     time.sleep(1.0)
-    zombies = len(_leftovers(c.out)) + _zombie_children()
+    zombies = len(leftover_processes(c.out)) + _zombie_children()
     result = report(watch, problem, wall, codes, zombies)
     (c.out / 'soak.json').write_text(json.dumps(result, indent=2, default=str))
     plot(result, c.faults, c.out / 'soak.png')
