@@ -67,6 +67,13 @@ class ScriptedEnv:
         while time.monotonic() < end:
             rclpy.spin_once(self.node, timeout_sec=0.005)
 
+    def _publish_point(self, pub, stamp, x, y):
+        m = self.PointStamped()
+        m.header.stamp = stamp
+        m.header.frame_id = 'viewport'
+        m.point.x, m.point.y = float(x), float(y)
+        pub.publish(m)
+
     def run(self, sim_seconds, centroid=True, virtual=True, wall_per_frame=0.01):
         """Advance sim time by sim_seconds, frame by frame; returns the steps received meanwhile."""
         import rclpy
@@ -75,17 +82,9 @@ class ScriptedEnv:
             stamp = self.publish_clock()
             t = self.t
             if virtual:
-                m = self.PointStamped()
-                m.header.stamp = stamp
-                m.header.frame_id = 'viewport'
-                m.point.x, m.point.y = float(self.xv_of(t)), 0.5
-                self.pub_virtual.publish(m)
+                self._publish_point(self.pub_virtual, stamp, self.xv_of(t), 0.5)
             if centroid:
-                m = self.PointStamped()
-                m.header.stamp = stamp
-                m.header.frame_id = 'viewport'
-                m.point.x, m.point.y = float(self.x_of(t)), 0.4
-                self.pub_school.publish(m)
+                self._publish_point(self.pub_school, stamp, self.x_of(t), 0.4)
             end = time.monotonic() + wall_per_frame
             while True:
                 rclpy.spin_once(self.node, timeout_sec=0.001)
