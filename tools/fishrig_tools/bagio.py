@@ -502,13 +502,7 @@ def _scan_mcap(file, wanted):
             if buf[:8] != MCAP_MAGIC:
                 raise BagError(f'{file}: not an MCAP file (bad magic)')
             schemas, channels, complete = {}, {}, False
-            pos = 8
-            while pos + 9 <= size:
-                op = buf[pos]
-                (length,) = struct.unpack_from('<Q', buf, pos + 1)
-                start, end = pos + 9, pos + 9 + length
-                if end > size:
-                    break
+            for op, start, end in _mcap_frames(buf, 8, size):
                 if op == 0x06:
                     try:
                         records = _chunk_records(buf, start, end)
@@ -516,11 +510,10 @@ def _scan_mcap(file, wanted):
                         break
                     _mcap_records(records, 0, len(records), schemas, channels, out, wanted)
                 elif op in (0x03, 0x04, 0x05):
-                    _mcap_records(buf, pos, end, schemas, channels, out, wanted)
+                    _mcap_record(buf, op, start, end, schemas, channels, out, wanted)
                 elif op in (0x0F, 0x02):
                     complete = True
                     break
-                pos = end
         finally:
             buf.close()
     out.truncated = not complete
@@ -547,52 +540,64 @@ def _chunk_records(buf, start, end):
     return data
 
 
-def _mcap_records(buf, pos, end, schemas, channels, out, wanted):
+def _mcap_frames(buf, pos, end):
+    """(opcode, body start, body end) of each whole record (opcode u8, length u64, body) from pos on,
+    up to the first one that runs past end."""
     while pos + 9 <= end:
         op = buf[pos]
         (length,) = struct.unpack_from('<Q', buf, pos + 1)
         body, nxt = pos + 9, pos + 9 + length
         if nxt > end:
-            break
-        if op == 0x03:       # schema: id u16, name, encoding, data (u32 len)
-            (sid,) = struct.unpack_from('<H', buf, body)
-            name, p = _read_string(buf, body + 2)
-            encoding, p = _read_string(buf, p)
-            data, _ = _read_string(buf, p)
-            schemas[sid] = (name, encoding, data)
-        elif op == 0x04:     # channel: id u16, schema id u16, topic, encoding, metadata map
-            cid, sid = struct.unpack_from('<HH', buf, body)
-            topic, p = _read_string(buf, body + 4)
-            _encoding, p = _read_string(buf, p)
-            qos = ''
-            (mlen,) = struct.unpack_from('<I', buf, p)
-            q, mend = p + 4, p + 4 + mlen
-            while q < mend:
-                key, q = _read_string(buf, q)
-                value, q = _read_string(buf, q)
-                if key == 'offered_qos_profiles':
-                    qos = value
-            name, encoding, data = schemas.get(sid, ('', 'ros2msg', ''))
-            channels[cid] = topic
-            if topic not in {c.topic for c in out.connections}:
-                out.connections.append(ConnInfo(topic, name, data, encoding, '', 0, qos))
-            if wanted is None or topic in wanted:
-                out.messages.setdefault(topic, [])
-        elif op == 0x05:     # message: channel u16, sequence u32, log time u64, publish time u64, data
-            (cid,) = struct.unpack_from('<H', buf, body)
-            (stamp,) = struct.unpack_from('<Q', buf, body + 6)
-            topic = channels.get(cid)
-            if topic is not None:
-                out.message_count += 1
-                out.start_ns = stamp if out.start_ns is None else min(out.start_ns, stamp)
-                out.end_ns = stamp if out.end_ns is None else max(out.end_ns, stamp)
-                for conn in out.connections:
-                    if conn.topic == topic:
-                        conn.count += 1
-                        break
-                if wanted is None or topic in wanted:
-                    out.messages[topic].append((stamp, bytes(buf[body + 22:nxt])))
+            return
+        yield op, body, nxt
         pos = nxt
+
+
+def _mcap_records(buf, pos, end, schemas, channels, out, wanted):
+    for op, body, nxt in _mcap_frames(buf, pos, end):
+        _mcap_record(buf, op, body, nxt, schemas, channels, out, wanted)
+
+
+def _mcap_record(buf, op, body, nxt, schemas, channels, out, wanted):
+    """One schema, channel or message record (its body is buf[body:nxt]); other records are skipped."""
+    if op == 0x03:       # schema: id u16, name, encoding, data (u32 len)
+        (sid,) = struct.unpack_from('<H', buf, body)
+        name, p = _read_string(buf, body + 2)
+        encoding, p = _read_string(buf, p)
+        data, _ = _read_string(buf, p)
+        schemas[sid] = (name, encoding, data)
+    elif op == 0x04:     # channel: id u16, schema id u16, topic, encoding, metadata map
+        cid, sid = struct.unpack_from('<HH', buf, body)
+        topic, p = _read_string(buf, body + 4)
+        _encoding, p = _read_string(buf, p)
+        qos = ''
+        (mlen,) = struct.unpack_from('<I', buf, p)
+        q, mend = p + 4, p + 4 + mlen
+        while q < mend:
+            key, q = _read_string(buf, q)
+            value, q = _read_string(buf, q)
+            if key == 'offered_qos_profiles':
+                qos = value
+        name, encoding, data = schemas.get(sid, ('', 'ros2msg', ''))
+        channels[cid] = topic
+        if topic not in {c.topic for c in out.connections}:
+            out.connections.append(ConnInfo(topic, name, data, encoding, '', 0, qos))
+        if wanted is None or topic in wanted:
+            out.messages.setdefault(topic, [])
+    elif op == 0x05:     # message: channel u16, sequence u32, log time u64, publish time u64, data
+        (cid,) = struct.unpack_from('<H', buf, body)
+        (stamp,) = struct.unpack_from('<Q', buf, body + 6)
+        topic = channels.get(cid)
+        if topic is not None:
+            out.message_count += 1
+            out.start_ns = stamp if out.start_ns is None else min(out.start_ns, stamp)
+            out.end_ns = stamp if out.end_ns is None else max(out.end_ns, stamp)
+            for conn in out.connections:
+                if conn.topic == topic:
+                    conn.count += 1
+                    break
+            if wanted is None or topic in wanted:
+                out.messages[topic].append((stamp, bytes(buf[body + 22:nxt])))
 
 
 def _scan_sqlite(file, wanted):
