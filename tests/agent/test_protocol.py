@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers.graph import quick_protocol_cmd
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.graph, pytest.mark.timeout(240)]
@@ -14,9 +15,8 @@ pytestmark = [pytest.mark.graph, pytest.mark.timeout(240)]
 
 def test_protocol_quick_run_leaves_bags_and_analysis(tmp_path):
     out = tmp_path / 'run'
-    cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--steps-scale', '0.05', '--speedup', '30',
-           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress',
-           '--switch-every', '10', '--seed', '3']
+    cmd = quick_protocol_cmd(out, tmp_path / 'cache', '--steps-scale', '0.05', '--speedup', '30',
+                             '--switch-every', '10', '--seed', '3')
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=220)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
@@ -116,9 +116,8 @@ def test_protocol_survives_a_kill_9_of_each_node_and_lists_the_gaps(tmp_path):
     from fishrig_tools.protocol import kill_run_process
     # strict lockstep: the clock waits while a node is down, so its restart loses no step
     out = tmp_path / 'run'
-    cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max', '--steps-scale', '0.15',
-           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress',
-           '--seed', '4']
+    cmd = quick_protocol_cmd(out, tmp_path / 'cache', '--speedup', 'max', '--steps-scale', '0.15',
+                             '--seed', '4')
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     victims = ['lib/q_agent/agent_node', 'lib/virtual_fish_display/display_node', 'lib/fish_sim/sim_node']
@@ -143,9 +142,8 @@ def test_protocol_survives_a_kill_9_of_each_node_and_lists_the_gaps(tmp_path):
 def test_protocol_resume_after_the_protocol_process_itself_is_killed(tmp_path):
     import signal
     out = tmp_path / 'run'
-    cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max', '--steps-scale', '0.1',
-           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress',
-           '--seed', '6']
+    cmd = quick_protocol_cmd(out, tmp_path / 'cache', '--speedup', 'max', '--steps-scale', '0.1',
+                             '--seed', '6')
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     for line in proc.stdout:

@@ -16,6 +16,16 @@ LARGE_IMAGES_ENV = {'FASTRTPS_DEFAULT_PROFILES_FILE':
                     str(Path(__file__).resolve().parents[2] / 'config' / 'dds' / 'fastdds_large_images.xml')}
 
 
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def quick_protocol_cmd(out, cache_dir, *flags):
+    """The tools/protocol command of a test run into ``out``: a short warm start (20000 steps, its Q
+    table cached in ``cache_dir``), no progress line, then ``flags``."""
+    return [str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--warm-start-steps', '20000',
+            '--cache-dir', str(cache_dir), '--no-progress', *flags]
+
+
 class NodeProcess:
     """One `ros2 run PKG EXE ...` child process with its output collected line by line."""
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from helpers import testpub
-from helpers.graph import wait_recorded
+from helpers.graph import quick_protocol_cmd, wait_recorded
 from helpers.testpub import expected_agent_step
 from test_bagio import as_dict, assert_same
 
@@ -124,8 +124,7 @@ def test_a_full_disk_stops_recording_with_a_clear_message_and_a_readable_bag(pro
 
 def test_a_protocol_on_a_full_disk_stops_cleanly(small_disk, tmp_path):
     out = small_disk / 'run'
-    proc = subprocess.run([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--speedup', 'max',
-                           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'),
-                           '--no-progress', '--seed', '2'], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(quick_protocol_cmd(out, tmp_path / 'cache', '--speedup', 'max', '--seed', '2'),
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert 'disk full' in proc.stderr and 'Traceback' not in proc.stdout + proc.stderr

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers.graph import LARGE_IMAGES_ENV, wait_recorded
+from helpers.graph import LARGE_IMAGES_ENV, quick_protocol_cmd, wait_recorded
 
 from fishrig_tools import bagio
 
@@ -94,9 +94,8 @@ STATS = ('n_left', 'n_right', 'mean_left', 'mean_right', 'difference', 'welch_p'
 
 def test_protocol_bags_played_with_clock_and_recorded_again_analyse_the_same(processes, tmp_path):
     run = tmp_path / 'run'
-    cmd = [str(ROOT / 'tools' / 'protocol'), '--out', str(run), '--steps-scale', '0.05', '--speedup', '30',
-           '--warm-start-steps', '20000', '--cache-dir', str(tmp_path / 'cache'), '--no-progress',
-           '--switch-every', '10', '--seed', '5']
+    cmd = quick_protocol_cmd(run, tmp_path / 'cache', '--steps-scale', '0.05', '--speedup', '30',
+                             '--switch-every', '10', '--seed', '5')
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
