@@ -53,6 +53,15 @@ NASTY_BYTES = st.one_of(
 )
 
 
+def load_or_none(load, path, error):
+    """What load(path) returns, or None when it refuses the file with ``error`` (which must name it)."""
+    try:
+        return load(path)
+    except error as err:
+        assert str(path) in str(err)
+        return None
+
+
 def npy(shape, dtype='<f8', data=None, fortran=False):
     buf = io.BytesIO()
     np.lib.format.write_array_header_1_0(buf, {'descr': dtype, 'fortran_order': fortran, 'shape': shape})
@@ -128,10 +137,8 @@ EDITS = st.lists(
 def test_load_calibration_gives_a_calibration_or_an_error_naming_the_file(tmp_path_factory, content):
     path = tmp_path_factory.mktemp('cal') / 'calibration.yaml'
     path.write_bytes(content)
-    try:
-        cal = load_calibration(path)
-    except CalibrationError as err:
-        assert str(path) in str(err)
+    cal = load_or_none(load_calibration, path, CalibrationError)
+    if cal is None:
         assert path.read_bytes() == content  # never rewritten
         return
     assert isinstance(cal, Calibration)
@@ -158,10 +165,8 @@ def test_corrupted_calibration_file_is_refused_or_still_a_valid_calibration(tmp_
     path = tmp_path_factory.mktemp('cal') / 'calibration.yaml'
     save_calibration(path, Calibration.for_sizes((640, 540), (1366, 768)))
     path.write_bytes(mutate(path.read_bytes(), edits))
-    try:
-        cal = load_calibration(path)
-    except CalibrationError as err:
-        assert str(path) in str(err)
+    cal = load_or_none(load_calibration, path, CalibrationError)
+    if cal is None:
         return
     assert isinstance(cal, Calibration)
 
@@ -244,17 +249,16 @@ def test_load_q_gives_a_finite_table_or_an_error_naming_the_file(tmp_path_factor
     path.write_bytes(content)
     tracemalloc.start()
     try:
-        q, meta = load_q(path, expected_shape=SHAPE if expect_shape else None)
-    except QTableError as err:
-        q = None
-        assert str(path) in str(err)
+        loaded = load_or_none(lambda p: load_q(p, expected_shape=SHAPE if expect_shape else None), path,
+                              QTableError)
     finally:
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
     assert peak < 80 * 1024 * 1024  # at most the 64 MB a model file may declare (never the 2**40 claimed)
     assert path.read_bytes() == content  # reading never changes the file
-    if q is None:
+    if loaded is None:
         return
+    q, meta = loaded
     assert q.dtype == np.float64 and np.all(np.isfinite(q)) and isinstance(meta, dict)
     if expect_shape:
         assert q.shape == SHAPE
@@ -280,11 +284,10 @@ def test_agent_table_loading_refuses_what_it_cannot_resume_from(tmp_path_factory
 
     path = tmp_path_factory.mktemp('q') / 'ck.npz'
     path.write_bytes(content)
-    try:
-        q, meta = load_table(path, AgentParams())
-    except QTableError as err:
-        assert str(path) in str(err)
+    loaded = load_or_none(lambda p: load_table(p, AgentParams()), path, QTableError)
+    if loaded is None:
         return
+    q, meta = loaded
     assert q.shape == SHAPE and resume_count(meta, 10) >= 0
 
 
@@ -346,10 +349,8 @@ def test_colour_lut_load_gives_the_table_or_a_model_error_naming_the_file(
     content = mutate(good, edits) if other is None else other
     path = tmp_path_factory.mktemp('lut') / 'lut.npz'
     path.write_bytes(content)
-    try:
-        lut = ColourLut.load(path)
-    except ModelError as err:
-        assert str(path) in str(err)
+    lut = load_or_none(ColourLut.load, path, ModelError)
+    if lut is None:
         return
     # a byte flip inside the compressed stream is caught by the zip CRC, so what loads is the table
     np.testing.assert_array_equal(lut.table, table)
@@ -419,10 +420,7 @@ def test_load_background_gives_an_image_or_a_frame_error_naming_the_file(
     path.write_bytes(data)
     tracemalloc.start()
     try:
-        bg = load_background(path)
-    except FrameError as err:
-        bg = None
-        assert str(path) in str(err)
+        bg = load_or_none(load_background, path, FrameError)
     finally:
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
@@ -476,10 +474,8 @@ def test_graph_load_config_gives_a_configuration_or_a_graph_error(tmp_path_facto
 
     path = tmp_path_factory.mktemp('graph') / 'config.yaml'
     path.write_bytes(content)
-    try:
-        config = load_config(str(path))
-    except GraphError as err:
-        assert str(path) in str(err)
+    config = load_or_none(lambda p: load_config(str(p)), path, GraphError)
+    if config is None:
         return
     assert config['nodes'] and all(n['package'] and n['executable'] for n in config['nodes'])
     assert isinstance(config['use_sim_time'], bool) and isinstance(config['record']['args'], list)
@@ -546,7 +542,4 @@ def test_load_protocol_names_the_file(tmp_path_factory, content):
 
     path = tmp_path_factory.mktemp('protocol') / 'protocol.yaml'
     path.write_bytes(content)
-    try:
-        load_protocol(path)
-    except ProtocolFileError as err:
-        assert str(path) in str(err)
+    load_or_none(load_protocol, path, ProtocolFileError)
