@@ -151,6 +151,24 @@ def open_page(rig, with_token=True):
     return page
 
 
+def open_setup_tab(rig):
+    """The page on its setup tab, once the camera and mask views have painted."""
+    page = open_page(rig)
+    page.click("header nav button[data-tab='setup']")
+    page.wait_for_function(
+        'window.fishrigStats.painted.mask + window.fishrigStats.painted.camera > 3', timeout=30000
+    )
+    return page
+
+
+def close_once_the_loop_goes_on(rig, page, what):
+    """After a write the loop goes on (three more steps) and the page had no error; then it is closed."""
+    n0 = rig['steps'].last.step
+    rig['steps'].wait(lambda m: m.step >= n0 + 3, 40, what)
+    assert not page.errors, page.errors
+    page.close()
+
+
 def text(page, id_):
     return page.inner_text('#' + id_).strip()
 
@@ -312,11 +330,7 @@ def test_mode_switch_with_and_without_the_token(rig):
 
 
 def test_automatic_aruco_calibration_recovers_the_known_maps(rig):
-    page = open_page(rig)
-    page.click("header nav button[data-tab='setup']")
-    page.wait_for_function(
-        'window.fishrigStats.painted.mask + window.fishrigStats.painted.camera > 3', timeout=30000
-    )
+    page = open_setup_tab(rig)
     page.select_option('#cal-mode', 'viewport_is_display')
     page.click('#cal-auto')
     try:
@@ -341,18 +355,11 @@ def test_automatic_aruco_calibration_recovers_the_known_maps(rig):
     assert rig['cal_file'].read_text() != before
     assert written.a == pytest.approx(got['a'], rel=1e-5) and written.notes['tool'] == 'fish_console (ArUco)'
     # the display is back to the fish: the loop goes on
-    n0 = rig['steps'].last.step
-    rig['steps'].wait(lambda m: m.step >= n0 + 3, 40, 'steps after the calibration')
-    assert not page.errors, page.errors
-    page.close()
+    close_once_the_loop_goes_on(rig, page, 'steps after the calibration')
 
 
 def test_setup_tuning_clicks_and_background(rig):
-    page = open_page(rig)
-    page.click("header nav button[data-tab='setup']")
-    page.wait_for_function(
-        'window.fishrigStats.painted.mask + window.fishrigStats.painted.camera > 3', timeout=30000
-    )
+    page = open_setup_tab(rig)
     page.wait_for_function("document.getElementById('t-threshold').value === '40'", timeout=20000)
     # tracker tuning against the live mask: the slider reaches the running tracker
     page.evaluate("""() => { const el = document.getElementById('t-threshold');
@@ -392,10 +399,7 @@ def test_setup_tuning_clicks_and_background(rig):
 
     img = cv2.imread(str(rig['bg_file']))
     assert img.shape == (540, 640, 3) and rig['bg_file'].read_bytes() != before
-    n0 = rig['steps'].last.step
-    rig['steps'].wait(lambda m: m.step >= n0 + 3, 40, 'steps after the new background')
-    assert not page.errors, page.errors
-    page.close()
+    close_once_the_loop_goes_on(rig, page, 'steps after the new background')
 
 
 def test_classifier_from_clicks_on_a_frozen_frame(rig):
@@ -404,11 +408,7 @@ def test_classifier_from_clicks_on_a_frozen_frame(rig):
     import cv2
     import numpy as np
 
-    page = open_page(rig)
-    page.click("header nav button[data-tab='setup']")
-    page.wait_for_function(
-        'window.fishrigStats.painted.mask + window.fishrigStats.painted.camera > 3', timeout=30000
-    )
+    page = open_setup_tab(rig)
     # a frame with both kinds of fish in view: real fish are dark, the virtual fish have red heads
     for _ in range(20):
         page.click('#cls-freeze')
@@ -460,7 +460,4 @@ def test_classifier_from_clicks_on_a_frozen_frame(rig):
 
     lut = ColourLut.load(rig['lut_file'])
     assert lut.is_real_bgr(np.array([[30, 30, 30]], np.uint8))[0]  # a dark fish colour is real
-    n0 = rig['steps'].last.step
-    rig['steps'].wait(lambda m: m.step >= n0 + 3, 40, 'steps after the new classifier')
-    assert not page.errors, page.errors
-    page.close()
+    close_once_the_loop_goes_on(rig, page, 'steps after the new classifier')
