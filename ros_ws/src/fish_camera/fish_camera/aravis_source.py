@@ -77,6 +77,14 @@ def missing_message(ident, why):
     return f'parameter source: cannot open Aravis camera {ident or "(first found)"} ({why}); {there}'
 
 
+# Aravis.Camera's calls of each control: auto available, set auto, set, get, bounds
+_CONTROL_CALLS = {
+    'exposure': ('is_exposure_auto_available', 'set_exposure_time_auto', 'set_exposure_time',
+                 'get_exposure_time', 'get_exposure_time_bounds'),
+    'gain': ('is_gain_auto_available', 'set_gain_auto', 'set_gain', 'get_gain', 'get_gain_bounds'),
+}
+
+
 class AravisSource(GenICamSource):
     kind = 'aravis'
 
@@ -208,33 +216,18 @@ class AravisSource(GenICamSource):
                 if got != value:
                     self._note(f'camera changed feature {name}={value} (reads back {got})')
 
-    def set_exposure(self, us):
-        """Set ExposureTime (us; auto exposure off) and return what the camera reads back."""
+    def _write_control(self, name, value, auto_off):
+        """ExposureTime or Gain (GenICamSource.set_exposure / set_gain); what the camera reads back."""
         cam = self.cam
-        with self._lock:
-            if cam.is_exposure_auto_available() and self.settings.auto_exposure in (None, 1):
-                self._try('exposure auto off', cam.set_exposure_time_auto, self.arv.Auto.OFF)
-            self._try(f'exposure={us:g}', cam.set_exposure_time, float(us))
-            got = cam.get_exposure_time()
-        self.values['exposure_us'] = got
-        if not close_enough(us, got, rel=1e-2, absolute=1.0):
-            b = cam.get_exposure_time_bounds()
-            self._note(f'camera refused exposure={us:g} us (reads back {got:g}; {b.min:g}..{b.max:g})')
-        return got
+        has_auto, set_auto, set_value, get_value, _ = _CONTROL_CALLS[name]
+        if getattr(cam, has_auto)() and auto_off:
+            self._try(f'{name} auto off', getattr(cam, set_auto), self.arv.Auto.OFF)
+        self._try(f'{name}={value:g}', getattr(cam, set_value), float(value))
+        return getattr(cam, get_value)()
 
-    def set_gain(self, db):
-        """Set Gain (dB; auto gain off) and return what the camera reads back."""
-        cam = self.cam
-        with self._lock:
-            if cam.is_gain_auto_available():
-                self._try('gain auto off', cam.set_gain_auto, self.arv.Auto.OFF)
-            self._try(f'gain={db:g}', cam.set_gain, float(db))
-            got = cam.get_gain()
-        self.values['gain_db'] = got
-        if not close_enough(db, got, rel=1e-2, absolute=0.05):
-            b = cam.get_gain_bounds()
-            self._note(f'camera refused gain={db:g} dB (reads back {got:g}; {b.min:g}..{b.max:g})')
-        return got
+    def _read_back_text(self, name, got):
+        b = getattr(self.cam, _CONTROL_CALLS[name][4])()
+        return f'{got:g}; {b.min:g}..{b.max:g}'
 
     # --- streaming ---------------------------------------------------------------------------------
     def _start(self):

@@ -7,7 +7,8 @@ library. Tested without hardware.
   BGRa8) -> HxWx3 uint8 BGR.
 - ``ClockMapper``: camera timestamps -> the host (ROS) clock, with offset and drift estimated from
   (camera timestamp, host receive time) pairs by a running lower-envelope fit.
-- ``GenICamSource``: what the two vendor sources share (counters, notes, read-back values).
+- ``GenICamSource``: what the two vendor sources share (counters, notes, read-back values, setting
+  exposure and gain: the vendor source writes the control, the check of its read-back is shared).
 - ``Grab``: one frame as a source hands it out; ``NO_FRAME``: "nothing yet, nothing wrong" (a
   hardware-triggered camera waiting for its trigger), which a ``Reopener`` does not count as a failure.
 """
@@ -144,6 +145,10 @@ def parse_features(text):
                                      'value; items separated by ;)')
         out.append((name, value))
     return tuple(out)
+
+
+#: exposure and gain: the read-back value's key, its unit, and how far off (beyond 1 %) still counts as set
+CONTROLS = {'exposure': ('exposure_us', 'us', 1.0), 'gain': ('gain_db', 'dB', 0.05)}
 
 
 def close_enough(asked, got, rel=1e-3, absolute=1e-6):
@@ -354,6 +359,26 @@ class GenICamSource:
         self._configure_transport(s)
         self._features(s.features)
         self._read_back(s)
+
+    def set_exposure(self, us):
+        """Set the exposure time (us; auto exposure off unless auto_exposure keeps it) and return what
+        the camera reads back."""
+        return self._set_control('exposure', us, self.settings.auto_exposure in (None, 1))
+
+    def set_gain(self, db):
+        """Set the gain (dB; auto gain off) and return what the camera reads back."""
+        return self._set_control('gain', db, True)
+
+    def _set_control(self, name, value, auto_off):
+        # the vendor source writes it (_write_control) and says what the camera allows (_read_back_text)
+        key, unit, absolute = CONTROLS[name]
+        with self._lock:
+            got = self._write_control(name, value, auto_off)
+        self.values[key] = got
+        if not close_enough(value, got, rel=1e-2, absolute=absolute):
+            allowed = self._read_back_text(name, got)
+            self._note(f'camera refused {name}={value:g} {unit} (reads back {allowed})')
+        return got
 
     def _count_frame(self, frame_id, skipped=0):
         """A frame handed out: frames between it and the last one, beyond the ``skipped`` ones this

@@ -54,6 +54,11 @@ def _matches(d, ident):
     return ident in [n for n in names if n]
 
 
+# the GenICam nodes of each control: its auto node, then its value (SFNC name, the older Abs one)
+_CONTROL_NODES = {'exposure': ('ExposureAuto', ('ExposureTime', 'ExposureTimeAbs')),
+                  'gain': ('GainAuto', ('Gain', 'GainAbs'))}
+
+
 class PylonSource(GenICamSource):
     kind = 'pylon'
 
@@ -232,29 +237,16 @@ class PylonSource(GenICamSource):
                          + (f', gain {gain:g} dB' if gain is not None else '')
                          + (f', packet size {packet} B' if packet else ''))
 
-    def set_exposure(self, us):
-        with self._lock:
-            if self.settings.auto_exposure in (None, 1) and self._node('ExposureAuto') is not None:
-                self._set('exposure auto off', ('ExposureAuto',), 'Off')
-            names = ('ExposureTime', 'ExposureTimeAbs')
-            self._set(f'exposure={us:g}', names, float(us))
-            got = self._get(*names)
-        self.values['exposure_us'] = got
-        if got is None or not close_enough(us, got, rel=1e-2, absolute=1.0):
-            self._note(f'camera refused exposure={us:g} us (reads back {got})')
-        return got
+    def _write_control(self, name, value, auto_off):
+        """ExposureTime or Gain (GenICamSource.set_exposure / set_gain); what the camera reads back."""
+        auto, names = _CONTROL_NODES[name]
+        if auto_off and self._node(auto) is not None:
+            self._set(f'{name} auto off', (auto,), 'Off')
+        self._set(f'{name}={value:g}', names, float(value))
+        return self._get(*names)
 
-    def set_gain(self, db):
-        with self._lock:
-            if self._node('GainAuto') is not None:
-                self._set('gain auto off', ('GainAuto',), 'Off')
-            names = ('Gain', 'GainAbs')
-            self._set(f'gain={db:g}', names, float(db))
-            got = self._get(*names)
-        self.values['gain_db'] = got
-        if got is None or not close_enough(db, got, rel=1e-2, absolute=0.05):
-            self._note(f'camera refused gain={db:g} dB (reads back {got})')
-        return got
+    def _read_back_text(self, name, got):
+        return f'{got}'
 
     # --- streaming ---------------------------------------------------------------------------------
     def _start(self):
