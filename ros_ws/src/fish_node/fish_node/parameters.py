@@ -22,7 +22,7 @@ The table is also the documentation: :func:`markdown_rows` renders the rows each
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -185,8 +185,10 @@ def declare_table(node, table: Iterable[Param]) -> dict[str, Any]:
     return values
 
 
-def _check_set(rows: dict[str, Param], params: Sequence[Any]):
-    from rcl_interfaces.msg import SetParametersResult
+def first_refusal(rows: dict[str, Param], params: Sequence[Any],
+                  also: Callable[[Any], str | None] | None = None) -> tuple[str, str] | None:
+    """(name, reason) of the first runtime change in ``params`` that its row refuses, or that ``also``
+    (a node's own check of a change its row accepts: a reason or None) refuses; None if none is."""
     for param in params:
         row = rows.get(param.name)
         if row is None:
@@ -194,7 +196,18 @@ def _check_set(rows: dict[str, Param], params: Sequence[Any]):
         try:
             row.check(param.value)
         except StartupError as err:
-            return SetParametersResult(successful=False, reason=str(err))
+            return param.name, str(err)
+        reason = also(param) if also is not None else None
+        if reason:
+            return param.name, reason
+    return None
+
+
+def _check_set(rows: dict[str, Param], params: Sequence[Any]):
+    from rcl_interfaces.msg import SetParametersResult
+    refused = first_refusal(rows, params)
+    if refused is not None:
+        return SetParametersResult(successful=False, reason=refused[1])
     return SetParametersResult(successful=True)
 
 

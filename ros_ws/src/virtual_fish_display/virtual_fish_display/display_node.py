@@ -30,6 +30,7 @@ from fish_core.virtual import LagMotion
 from fish_msgs.msg import AgentStep
 from fish_node import InputGuard, Param, StartupError, create_draining_subscription, declare_table, run
 from fish_node.killpoint import kill_point
+from fish_node.parameters import first_refusal
 from fish_vision.markers import DICTIONARY, PATTERNS, marker_layout, render_pattern
 from fish_vision.renderer import DEFAULT_OFFSETS, STIMULI, Renderer, RenderError, load_sprite
 from fish_vision.sprite import default_sprite_path
@@ -176,21 +177,17 @@ class DisplayNode(Node):
     def _check_runtime(self, params):
         """Refuse (with a warning naming the parameter, never a traceback) a change that cannot be
         applied; nothing is changed then."""
-        for prm in params:
-            row = RUNTIME.get(prm.name)
-            if row is None:
-                continue
-            try:
-                row.check(prm.value)
-            except StartupError as err:
-                reason = str(err)
-            else:
-                if prm.name != 'calibration_pattern' or prm.value == 'none' or self.renderer is not None:
-                    continue
-                reason = 'bad parameter calibration_pattern: output none draws nothing, no pattern to show'
-            self.guard.reject('set_parameters', validate.Invalid(prm.name, reason), 'change refused')
-            return SetParametersResult(successful=False, reason=reason)
-        return SetParametersResult(successful=True)
+        refused = first_refusal(RUNTIME, params, self._pattern_refusal)
+        if refused is None:
+            return SetParametersResult(successful=True)
+        name, reason = refused
+        self.guard.reject('set_parameters', validate.Invalid(name, reason), 'change refused')
+        return SetParametersResult(successful=False, reason=reason)
+
+    def _pattern_refusal(self, prm):
+        if prm.name != 'calibration_pattern' or prm.value == 'none' or self.renderer is not None:
+            return None
+        return 'bad parameter calibration_pattern: output none draws nothing, no pattern to show'
 
     def _apply_runtime(self, params):
         for prm in params:
