@@ -22,9 +22,9 @@ steps_marked_missing (boundaries without a step in the bag that a recorded outag
 recorder down, or the agent down and counting them as lost), unaccounted (the rest: must be 0),
 q_regressions (agent restarts after which its train-step count went back by more than
 checkpoint_every: must be 0), rss_slope_mb_per_sim_h (the fastest memory growth of a process
-incarnation that lived RSS_MIN_SIM_HOURS of sim time: the Theil-Sen slope of its RSS over the last
-80 % of its life; must stay below RSS_SLOPE_LIMIT; a one-time step does not count, a steady growth
-does), zombies (processes left behind: must be 0); DIR/soak.png the timeline.
+incarnation that lived RSS_WARMUP_SIM_HOURS + RSS_FIT_SIM_HOURS of sim time: the Theil-Sen slope of
+its RSS after the warm-up; must stay below RSS_SLOPE_LIMIT; a one-time step does not count, a steady
+growth does), zombies (processes left behind: must be 0); DIR/soak.png the timeline.
 Exit code 0 when every criterion holds, 1 when one fails, 2 on bad arguments.
 """
 
@@ -151,16 +151,20 @@ def theil_sen_slope(xs, ys) -> float:
     return float(slopes[(len(slopes) - 1) // 2])        # the lower median: half the pairs flat -> 0
 
 
-def rss_slopes(samples: dict, min_sim_hours: float = 0.25, min_samples: int = 30) -> dict:
-    """MB per sim hour of every process incarnation that lived at least ``min_sim_hours`` of sim time
-    and ``min_samples`` samples: the Theil-Sen slope over the last 80 % of its life (start-up
-    allocations are not growth). ``samples``: name -> [(sim s, RSS KiB), ...]."""
+def rss_slopes(samples: dict, warmup_sim_hours: float = 0.3, min_fit_sim_hours: float = 0.5,
+               min_samples: int = 30) -> dict:
+    """MB per sim hour of every process incarnation that lived ``warmup_sim_hours`` and then at least
+    ``min_fit_sim_hours`` more: the Theil-Sen slope of its RSS over what follows the warm-up (start-up
+    allocations are not growth, and neither is a DDS history filling up: the deepest, agent/step's,
+    holds 1000 steps, 0.28 sim hours). ``samples``: name -> [(sim s, RSS KiB), ...]."""
     out = {}
     for key, values in samples.items():
         values = [(t, kib) for t, kib in values if kib]
-        if len(values) < min_samples or (values[-1][0] - values[0][0]) / 3600.0 < min_sim_hours:
+        if not values:
             continue
-        tail = values[len(values) // 5:]
+        tail = [(t, kib) for t, kib in values if t - values[0][0] >= warmup_sim_hours * 3600.0]
+        if len(tail) < min_samples or (tail[-1][0] - tail[0][0]) / 3600.0 < min_fit_sim_hours:
+            continue
         out[key] = theil_sen_slope([t / 3600.0 for t, _ in tail], [kib / 1024.0 for _, kib in tail])
     return out
 
@@ -547,6 +551,7 @@ def run(args, log=print):
     zombies = len(leftover_processes(c.out)) + _zombie_children()
     result = report(watch, problem, wall, codes, zombies)
     (c.out / 'soak.json').write_text(json.dumps(result, indent=2, default=str))
+    (c.out / 'rss.json').write_text(json.dumps(watch.rss))      # every sample: (sim s, KiB) per incarnation
     plot(result, c.faults, c.out / 'soak.png')
     return result
 
@@ -582,16 +587,17 @@ def tally(watch: Watch):
     return account(first, last, seen, in_bag, down_k, agent_lost=set()), down_sim
 
 
-#: the memory criterion: no process incarnation that lived RSS_MIN_SIM_HOURS of sim time or longer
-#: grows faster than RSS_SLOPE_LIMIT MB per sim hour (Theil-Sen slope over the last 80 % of its life)
+#: the memory criterion: no process incarnation grows faster than RSS_SLOPE_LIMIT MB per sim hour
+#: (Theil-Sen slope) over the RSS_FIT_SIM_HOURS or more it lived after its first RSS_WARMUP_SIM_HOURS
 RSS_SLOPE_LIMIT = 2.0
-RSS_MIN_SIM_HOURS = 0.25
+RSS_WARMUP_SIM_HOURS = 0.3
+RSS_FIT_SIM_HOURS = 0.5
 
 
 def report(watch: Watch, problem, wall, codes, zombies) -> dict:
     c, soak, args = watch.c, watch.soak, watch.c.args
     acc, down_sim = tally(watch)
-    slopes = rss_slopes(watch.rss, RSS_MIN_SIM_HOURS)
+    slopes = rss_slopes(watch.rss, RSS_WARMUP_SIM_HOURS, RSS_FIT_SIM_HOURS)
     who = max(slopes, key=slopes.get, default='')
     faults = [f.as_dict() for f in c.faults if f.done_wall is not None]
     unrecovered = [f for f in faults if f['recovered_after_s'] is None]
@@ -607,7 +613,7 @@ def report(watch: Watch, problem, wall, codes, zombies) -> dict:
         'agent_restarts': len(watch.agent_restarts),
         'rss_slope_mb_per_sim_h': round(slopes.get(who, 0.0), 3), 'rss_slope_process': who,
         'rss_slopes_measured': len(slopes), 'rss_slope_limit': RSS_SLOPE_LIMIT,
-        'rss_min_sim_hours': RSS_MIN_SIM_HOURS,
+        'rss_warmup_sim_hours': RSS_WARMUP_SIM_HOURS, 'rss_fit_sim_hours': RSS_FIT_SIM_HOURS,
         'zombies': zombies, 'exit_codes': codes, 'events': len(watch.handle.events), 'problem': problem,
         'recorder_down_sim_s': [[round(a, 1), round(b, 1)] for a, b in down_sim],
         'rss_kib': {k: [v for _, v in vs if v][::max(1, len(vs) // 20)] for k, vs in watch.rss.items()},
@@ -658,8 +664,8 @@ def body(args) -> int:
     print(f"soak: steps expected {res['steps_expected']}, recorded {res['steps_recorded']}, marked missing "
           f"{res['steps_marked_missing']}, unaccounted {res['unaccounted']}; q regressions "
           f"{res['q_regressions']}; rss slope {res['rss_slope_mb_per_sim_h']:.2f} MB per sim hour "
-          f"({res['rss_slope_process'] or '-'}, {res['rss_slopes_measured']} incarnations of "
-          f">= {res['rss_min_sim_hours']:g} sim h); zombies {res['zombies']}")
+          f"({res['rss_slope_process'] or '-'}, {res['rss_slopes_measured']} incarnations lived "
+          f"{res['rss_warmup_sim_hours']:g} + {res['rss_fit_sim_hours']:g} sim h); zombies {res['zombies']}")
     if res['problem']:
         print(f"soak: {res['problem']}", file=sys.stderr)
     print(f"soak: {'PASSED' if res['passed'] else 'FAILED'} -> {Path(args.out) / 'soak.json'}, soak.png")
