@@ -37,6 +37,8 @@ def build_parser():
     p.add_argument('--out', default='runs/bench_memory', help='output folder (must not hold a bag)')
     p.add_argument('--limit', type=float, default=1.0, help='MB per sim hour every process must stay under')
     p.add_argument('--sample-every', type=float, default=2.0, help='wall s between RSS samples')
+    p.add_argument('--no-tracemalloc', action='store_true',
+                   help='RSS only: tracemalloc slowed the loaded host\'s run about 4x')
     return p
 
 
@@ -44,8 +46,9 @@ def sample_run(args, out: Path, heap_warmup: float):
     """Run the graph; returns ({process: [(sim s, KiB)]}, wall s, restarts)."""
     sim_seconds = args.sim_hours * 3600.0
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randrange(101, 200)))
-    env = {'FISHRIG_TRACEMALLOC_DIR': str(out / 'heap'), 'FISHRIG_TRACEMALLOC_WARMUP': f'{heap_warmup:.0f}',
-           'FISHRIG_TRACEMALLOC_EVERY': '30'}
+    env = {} if args.no_tracemalloc else {
+        'FISHRIG_TRACEMALLOC_DIR': str(out / 'heap'), 'FISHRIG_TRACEMALLOC_WARMUP': f'{heap_warmup:.0f}',
+        'FISHRIG_TRACEMALLOC_EVERY': '30'}
     (out / 'heap').mkdir(parents=True, exist_ok=True)
     overrides = {'fish_sim.seed': args.seed, 'q_agent.seed': args.seed, 'q_agent.mode': 'train',
                  'q_agent.train_steps': int(sim_seconds), 'q_agent.log_every': 0}
