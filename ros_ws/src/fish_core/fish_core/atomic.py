@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Callable
@@ -85,3 +86,13 @@ def rewrite_small(path: str | os.PathLike[str], text: str) -> Path:
             finally:
                 os.close(fd)
     return atomic_write(path, lambda fh: fh.write(data), durable=False)
+
+
+def write_state(path: str | os.PathLike[str], state: dict) -> str | None:
+    """Write a node's small JSON run state with :func:`rewrite_small`; None when written, else why not
+    (``'PATH not written: ERROR'``), for the node to log: a full disk must not stop the loop."""
+    try:
+        rewrite_small(path, json.dumps(state))
+    except OSError as err:
+        return f'{path} not written: {err}'
+    return None

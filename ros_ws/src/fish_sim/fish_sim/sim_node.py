@@ -158,15 +158,9 @@ class SimNode(Node):
     def _save_state(self):
         if not self.state_file:
             return
-        import json
-
-        from fish_core.atomic import rewrite_small
-        text = json.dumps(self.core.state())
-        try:
-            rewrite_small(self.state_file, text)
-        except OSError as err:
-            self.get_logger().error(f'sim state {self.state_file} not written: {err}',
-                                    throttle_duration_sec=10.0)
+        from fish_core.atomic import write_state
+        if (err := write_state(self.state_file, self.core.state())):
+            self.get_logger().error(f'sim state {err}', throttle_duration_sec=10.0)
 
     # --- strict lockstep ---------------------------------------------------------------------
     def _setup_strict(self, d):

@@ -27,7 +27,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float32, Int8
 
 from fish_core import agent_step, topics
-from fish_core.atomic import rewrite_small
+from fish_core.atomic import write_state
 from fish_core.learner import QTableError
 from fish_core.params import ParameterError
 from fish_core.policies import POLICIES
@@ -284,13 +284,8 @@ class AgentNode(Node):
         nothing; the Q table itself follows every checkpoint_every steps)."""
         if not self.state_path:
             return
-        import json
-        state = json.dumps(self.core.run_state())
-        try:
-            rewrite_small(self.state_path, state)
-        except OSError as exc:
-            self.get_logger().error(f'run state {self.state_path} not written: {exc}',
-                                    throttle_duration_sec=10.0)
+        if (err := write_state(self.state_path, self.core.run_state())):
+            self.get_logger().error(f'run state {err}', throttle_duration_sec=10.0)
 
     def _after_step(self, rec):
         core = self.core

@@ -21,7 +21,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Int8, String
 
 from fish_core import topics, validate
-from fish_core.atomic import rewrite_small
+from fish_core.atomic import write_state
 from fish_core.calibration import CalibrationError, load_calibration
 from fish_core.paths import default_calibration_path
 from fish_core.qos import OUTPUT_DEPTH
@@ -271,13 +271,10 @@ class DisplayNode(Node):
         path = self.params['state_file']
         if not path:
             return
-        import json
-        text = json.dumps({'t0': law.t0, 'x0': law.x0, 'y0': law.y0, 'tx': law.tx, 'ty': law.ty,
-                           'inv_tau': law.inv_tau, 'visible': law.visible})
-        try:
-            rewrite_small(path, text)
-        except OSError as err:
-            self.get_logger().error(f'display state {path} not written: {err}', throttle_duration_sec=10.0)
+        state = {'t0': law.t0, 'x0': law.x0, 'y0': law.y0, 'tx': law.tx, 'ty': law.ty,
+                 'inv_tau': law.inv_tau, 'visible': law.visible}
+        if (err := write_state(path, state)):
+            self.get_logger().error(f'display state {err}', throttle_duration_sec=10.0)
 
     # --- strict lockstep -----------------------------------------------------------------------
     def _setup_strict(self):
