@@ -542,10 +542,13 @@ def run(args, log=print):
     try:
         problem = drive(watch)
     finally:
-        soak.spin(1.0)
-        soak.close()
-        codes = handle.stop()
-        logfile.close()
+        try:
+            if soak.rclpy.ok():         # after a Ctrl-C rclpy's context is gone: nothing to spin
+                soak.spin(1.0)
+        finally:
+            soak.close()
+            codes = handle.stop()
+            logfile.close()
     wall = time.monotonic() - t_wall0
     time.sleep(1.0)
     zombies = len(leftover_processes(c.out)) + _zombie_children()
