@@ -25,7 +25,9 @@ from fishrig_tools.graph import start_graph
 
 ROOT = Path(__file__).resolve().parents[2]
 
-pytestmark = pytest.mark.graph
+# the browser journeys each run a camera-sized graph and a Chromium: one at a time (scripts/test's
+# --dist loadgroup puts a group on one worker), or two of them starve each other on 2 cores
+pytestmark = [pytest.mark.graph, pytest.mark.xdist_group('browser')]
 ARTIFACTS = ROOT / 'runs' / 'test-artifacts' / 'console'
 TOKEN = 'browser-test-token-0123456789'
 CAL = load_calibration(ROOT / 'config' / 'calibration.yaml')

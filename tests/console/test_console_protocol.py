@@ -21,7 +21,7 @@ from std_msgs.msg import String
 
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / 'runs' / 'test-artifacts' / 'console'
-pytestmark = pytest.mark.graph
+pytestmark = [pytest.mark.graph, pytest.mark.xdist_group('browser')]     # one browser graph at a time
 
 
 def fmt_time(s):

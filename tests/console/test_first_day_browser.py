@@ -7,7 +7,7 @@ The rig's journey: tests/vision/test_first_day_rig.py."""
 import pytest
 from helpers.first_day import calibrate_by_markers, dark_and_red, run_first_day
 
-pytestmark = [pytest.mark.graph, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.graph, pytest.mark.timeout(600), pytest.mark.xdist_group('browser')]
 
 
 def test_first_day_on_sim_image(processes, tmp_path):

@@ -8,7 +8,7 @@ runs/test-artifacts/first-day/rig/)."""
 import pytest
 from helpers.first_day import calibrate_by_clicks, dark_and_bright, run_first_day, xvfb
 
-pytestmark = [pytest.mark.graph, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.graph, pytest.mark.timeout(600), pytest.mark.xdist_group('browser')]
 
 
 def test_first_day_on_the_rig(fake_camera, processes, tmp_path):
