@@ -241,8 +241,8 @@ def test_cli_reports_a_killed_process_with_its_exit_code(processes):
 def test_strict_lockstep_recorder_misses_no_step_at_its_start_or_while_it_restarts(processes, tmp_path):
     # strict lockstep: tools/graph makes the recorder a participant, so the clock waits for it
     bag = tmp_path / 'bag'
-    proc = processes.start([TOOL, 'sim', '--record', str(bag), '--set', 'q_agent.mode=train'],
-                           name='tools/graph')
+    proc = processes.start([TOOL, 'sim', '--record', str(bag), '--set', 'q_agent.mode=train',
+                            '--set', 'q_agent.log_every=20'], name='tools/graph')
     _wait_ready(proc)
     proc.wait_for_output("participant 'record'", timeout=30)
     pids = _pids(proc.output.split('Ctrl-C stops')[0])
@@ -256,8 +256,8 @@ def test_strict_lockstep_recorder_misses_no_step_at_its_start_or_while_it_restar
     assert 'record restarted (with its respawn_env: FASTRTPS_DEFAULT_PROFILES_FILE)' in proc.output
     again = [pid for pid in _pids_of_command('fishrig_tools.record', str(bag)) if pid != pids['record']]
     assert len(again) == 1 and _dds_profile(again[0]).endswith('config/dds/fastdds_udp.xml')
-    time.sleep(3.0)
-    proc.send_signal(signal.SIGINT)
+    proc.wait_for_output(' steps=60 ', timeout=60)          # well past the restart (not a wall time:
+    proc.send_signal(signal.SIGINT)                         # a loaded machine steps slower)
     assert proc.proc.wait(40) == 0, proc.output
 
     from fishrig_tools import bagio

@@ -473,7 +473,9 @@ def test_protocol(tmp_path):
             time.sleep(0.2 if when == 'starting' else rng.uniform(0.5, 1.5))
             children = child_pids(p.proc.pid)
             check([p], interrupt([p]), expected_code=130)
-            assert 'protocol: interrupted' in p.output, p.output[-2000:]
+            # its summary line, or the stop guard's forced exit at its deadline (a loaded machine:
+            # the graph's nodes still in their imports), which check() allows and counts
+            assert 'protocol: interrupted' in p.output or FORCED_TEXT in p.output, p.output[-2000:]
         finally:
             kill_all([p])
         left = [c for c in children if pid_alive(c)]

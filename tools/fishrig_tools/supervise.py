@@ -7,19 +7,22 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import signal
 import subprocess
 import tempfile
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 from fish_node import dds
-from fish_node.stop import PARENT_ENV
+from fish_node.stop import PARENT_ENV, STOP_SIGNALS
 
 from .cli import USAGE
 from .graph_config import RECORDER_NAME, SUPERVISION_DEFAULTS, GraphDied
 
+ROOT = Path(__file__).resolve().parents[2]
 TAIL_LINES = 40
 CONFIG_ERROR = USAGE            # the exit code of a process that refused its configuration
 # a ROS log line's level and stamp: '[ERROR] [1797860930.962148395] [q_agent]: bad parameter ...'
@@ -34,6 +37,17 @@ def respawn_env_for(env, respawn_env):
     if dds.ENV_PROFILE in out and current and not dds.is_fishrig_profile(current):
         del out[dds.ENV_PROFILE]
     return out
+
+
+def signals_blocked_start(cmd, env):
+    """Whether ``cmd`` is one of fishrig's wrappers, which take over stop signals that are blocked
+    at their start (scripts/ros2 for nodes; tools/* via scripts/exec-signals-blocked); any other
+    command (the real ros2cli, for one) gets the signals as usual."""
+    exe = cmd[0] if os.sep in cmd[0] else shutil.which(cmd[0], path=env.get('PATH'))
+    if not exe:
+        return False
+    real = os.path.realpath(exe)
+    return any(real.startswith(str(ROOT / sub) + os.sep) for sub in ('scripts', 'tools'))
 
 
 class GraphProcess:
@@ -59,9 +73,19 @@ class GraphProcess:
         self._spawn()
 
     def _spawn(self):
-        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, text=True, bufsize=1, errors='replace',
-                                     env=self._env, start_new_session=True)
+        # fishrig's own wrappers (scripts/ros2, tools/*) start with the stop signals blocked (the mask
+        # survives fork and exec): a stop sent while the child's interpreter starts, before its
+        # first line blocks them itself, stays pending for the node's first import (fish_node.early)
+        # instead of a KeyboardInterrupt traceback from the wrapper's line 0
+        blocked = signals_blocked_start(self.cmd, self._env)
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS) if blocked else None
+        try:
+            self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, text=True, bufsize=1, errors='replace',
+                                         env=self._env, start_new_session=True)
+        finally:
+            if old is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
         self.pid = self.proc.pid
         self.starts += 1
         self.exit_seen = False
