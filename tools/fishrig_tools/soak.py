@@ -514,8 +514,10 @@ def drive(watch: Watch):
             if problem is not None:
                 return problem
             if bar is not None:
-                bar.n = int(min(watch.soak.sim_time, c.sim_seconds))
-                bar.refresh() if sys.stderr.isatty() else None
+                # update(), not a set n: it prints at mininterval also when stderr is a log file
+                done = int(min(watch.soak.sim_time, c.sim_seconds))
+                if done > bar.n:
+                    bar.update(done - bar.n)
         watch.settle()
         return None
     finally:
