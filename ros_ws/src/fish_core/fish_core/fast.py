@@ -41,6 +41,9 @@ from .params import (
 from .policies import HEURISTIC_LEAD, check_policy
 
 MODE = {'train': 0, 'learned': 1, 'heuristic': 2, 'stay_at_edge': 3, 'no_stimulus': 4, 'random': 5}
+# mode GIVEN_ACTION + a: the action index a chosen outside the loop, no draw (fish_core.rl_env's
+# policies, e.g. a network, step the same compiled school)
+GIVEN_ACTION = 100
 RNG_BUFFER = 512
 
 # sim state layout
@@ -256,6 +259,8 @@ def _steps(W, dw_max, A, H, mode, n_steps, n_start, n_total, cfg, icfg, bounds, 
                 j = _refill_at(buf, ctl, st)
             a = int(buf[j] * A)
             j += 1
+        elif mode >= GIVEN_ACTION:
+            a = mode - GIVEN_ACTION
         elif mode != 1:
             a = -1
         if greedy:          # train (not exploring) and learned: the max, ties broken by one draw

@@ -22,7 +22,16 @@ import numba as nb
 import numpy as np
 
 from . import ibm as _ibm
-from .fast import FastRNG, _argmax, _cell_right, _nth_max, _q_update, _refill_at, policy_mode_and_q
+from .fast import (
+    GIVEN_ACTION,
+    FastRNG,
+    _argmax,
+    _cell_right,
+    _nth_max,
+    _q_update,
+    _refill_at,
+    policy_mode_and_q,
+)
 from .ibm import (
     C_BL,
     C_GEOM,
@@ -280,6 +289,8 @@ def _policy_action(mode, q, s, A, dw_max, eps, wr, wv, lead, buf, ctl, st):
         a = A - 1
     elif mode == 5:
         a = int(_draw(buf, ctl, st) * A)
+    elif mode >= GIVEN_ACTION:
+        a = mode - GIVEN_ACTION
     if greedy:
         a, best, k = _argmax(q, s, A)
         if k > 1:
@@ -450,6 +461,11 @@ class FastIBM:
         return tuple(float(v) for v in self.sim[_MX:_MX + 5])
 
     @property
+    def clock(self) -> float:
+        """The school's time (s): 0 at its start, t_end after ``advance`` / ``sample``."""
+        return float(self.sim[_T])
+
+    @property
     def kicks(self) -> int:
         return int(self.counts[0])
 
@@ -480,17 +496,22 @@ class FastIBM:
             self.sim[_T] = ts[-1]
         return out
 
-    def advance(self, t_end: float, motion: LagMotion | None = None) -> tuple[float, ...]:
+    def advance(self, t_end: float, motion: LagMotion | None = None,
+                heading: float | None = None) -> tuple[float, ...]:
         """The school alone (no agent) to the absolute time ``t_end`` (>= its clock), every kick
         seeing the virtual group of the display's law ``motion`` (``virtual.LagMotion``, absolute
         times; None or not visible: no virtual fish; the group faces the sense of its x motion,
-        tx - x0); returns ``measured`` at t_end. What a simulated-school node needs per tick."""
+        tx - x0, or ``heading`` (+1 / -1) when given: a node that only sees the group's latest
+        position holds it with tx = x0); returns ``measured`` at t_end. What a simulated-school node
+        needs per tick."""
         t_end = float(t_end)
         if not t_end >= self.sim[_T]:
             raise ParameterError(f't_end must be a time >= the school\'s clock {self.sim[_T]}, got {t_end!r}')
         V = np.zeros(8)
         if motion is not None and motion.visible:
-            if motion.tx != motion.x0:
+            if heading is not None:
+                self.sim[_HV] = 1.0 if heading >= 0.0 else -1.0
+            elif motion.tx != motion.x0:
                 self.sim[_HV] = 1.0 if motion.tx > motion.x0 else -1.0
             V[:] = (motion.t0, motion.x0, motion.y0, motion.tx, motion.ty, motion.inv_tau,
                     self.sim[_HV], 1.0)
