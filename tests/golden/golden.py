@@ -2,9 +2,11 @@
 
   scripts/with-env python tests/golden/golden.py --update     # re-run it and rewrite golden_steps.csv
   scripts/with-env python tests/golden/golden.py --check      # re-run it and compare (what the test does)
+  ... --school ibm                                            # the same for golden_steps_ibm.csv
 
 golden_steps.csv holds one row per step of the recorded phases (in order) with every AgentStep field,
-floats written exactly (repr), so a behaviour change shows in review as a diff of this file.
+floats written exactly (repr), so a behaviour change shows in review as a diff of this file. The
+individual-based school's run (fish_sim school_model ibm, 5 fish) has its own file, golden_steps_ibm.csv.
 """
 
 from __future__ import annotations
@@ -24,14 +26,22 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 PROTOCOL = HERE / 'golden_protocol.yaml'
 EXPECTED = HERE / 'golden_steps.csv'
+#: school model -> (its golden file, what tools/protocol adds for it)
+SCHOOLS = {
+    'centroid': (EXPECTED, ()),
+    'ibm': (HERE / 'golden_steps_ibm.csv',
+            ('--set', 'fish_sim.school_model=ibm', '--set', 'fish_sim.n_fish=5')),
+}
 SEED = 7
 PHASES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
 FIELDS = ('phase', 'stamp', *agent_step.FIELDS)   # the csv's columns
 
 
-def run_protocol(out: Path, cache: Path, extra=(), env=None) -> subprocess.CompletedProcess:
+def run_protocol(out: Path, cache: Path, extra=(), env=None,
+                 school='centroid') -> subprocess.CompletedProcess:
     cmd = [str(ROOT / 'tools' / 'protocol'), '--protocol', str(PROTOCOL), '--speedup', 'max',
-           '--seed', str(SEED), '--out', str(out), '--cache-dir', str(cache), '--no-progress', *extra]
+           '--seed', str(SEED), '--out', str(out), '--cache-dir', str(cache), '--no-progress',
+           *SCHOOLS[school][1], *extra]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
 
 
@@ -63,8 +73,8 @@ def to_csv(rows) -> str:
     return buf.getvalue()
 
 
-def read_expected() -> list[dict]:
-    with open(EXPECTED, newline='') as fh:
+def read_expected(school='centroid') -> list[dict]:
+    with open(SCHOOLS[school][0], newline='') as fh:
         return list(csv.DictReader(fh))
 
 
@@ -86,18 +96,21 @@ def main(argv=None) -> int:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument('--update', action='store_true', help='rewrite golden_steps.csv from a fresh run')
     g.add_argument('--check', action='store_true', help='compare a fresh run with golden_steps.csv')
+    p.add_argument('--school', choices=tuple(SCHOOLS), default='centroid',
+                   help="fish_sim's school model (ibm: golden_steps_ibm.csv)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix='fishrig-golden-') as tmp:
-        proc = run_protocol(Path(tmp) / 'run', Path(tmp) / 'cache', ['--no-analysis'])
+        proc = run_protocol(Path(tmp) / 'run', Path(tmp) / 'cache', ['--no-analysis'], school=args.school)
         if proc.returncode != 0:
             print(proc.stdout + proc.stderr, file=sys.stderr)
             return 1
         rows = step_rows(Path(tmp) / 'run')
+    expected = SCHOOLS[args.school][0]
     if args.update:
-        EXPECTED.write_text(to_csv(rows))
-        print(f'wrote {EXPECTED} ({len(rows)} steps)')
+        expected.write_text(to_csv(rows))
+        print(f'wrote {expected} ({len(rows)} steps)')
         return 0
-    diff = first_difference(read_expected(), rows)
+    diff = first_difference(read_expected(args.school), rows)
     print(diff or f'golden run: all {len(rows)} steps as expected')
     return 1 if diff else 0
 

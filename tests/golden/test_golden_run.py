@@ -46,3 +46,15 @@ def test_same_seed_same_steps_and_analysis_with_the_cpu_loaded(quiet_run, tmp_pa
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert golden.step_rows(tmp_path / 'run') == golden.step_rows(quiet_run / 'run')
     assert _conditions(tmp_path / 'run') == _conditions(quiet_run / 'run')
+
+
+def test_golden_run_of_the_individual_based_school_gives_its_committed_steps(tmp_path):
+    # fish_sim school_model ibm, 5 fish: its own golden file (golden_steps_ibm.csv)
+    proc = golden.run_protocol(tmp_path / 'run', tmp_path / 'cache', ['--no-analysis'], school='ibm')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    diff = golden.first_difference(golden.read_expected('ibm'), golden.step_rows(tmp_path / 'run'))
+    assert diff is None, (f'{diff}\nIf the change is intended, regenerate: scripts/with-env python '
+                          'tests/golden/golden.py --update --school ibm (and review the diff of '
+                          'golden_steps_ibm.csv)')
+    meta = json.loads((tmp_path / 'run' / 'protocol.json').read_text())
+    assert all(p['missed_boundaries'] == 0 for p in meta['phases'])

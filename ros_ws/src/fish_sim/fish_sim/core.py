@@ -2,7 +2,8 @@
 mode shares. Outputs (``outputs.py``: centroid; ``image_output.py``: the camera's view) only read the
 state it exposes.
 
-The school is ``fish_core.school.SchoolModel`` (paper section 4.1, one shared definition). One
+The school is one of ``schools.py``'s: the paper's centroid model (``fish_core.school.SchoolModel``,
+section 4.1, one shared definition) or the individual-based school (``fish_core.ibm_fast``). One
 tick = ``1/rate`` seconds of sim time; the virtual group's position is the latest virtual/centroid
 if it is at most ``virtual_timeout`` seconds old (sim time), else absent (the school never reacts,
 as in no_stimulus, where the display publishes nothing).
@@ -15,9 +16,11 @@ import math
 import numpy as np
 
 from fish_core import validate
+from fish_core.ibm import IBMParams
 from fish_core.params import ParameterError, SchoolParams, check_positive, check_real
-from fish_core.school import SchoolModel
 from fish_core.timing import boundary_index
+
+from .schools import make_school
 
 
 class VirtualInput:
@@ -46,9 +49,12 @@ class VirtualInput:
 
 class SimCore:
     """School model + fixed-step sim clock. ``tick(virtual_xy)`` advances 1/rate s and returns the
-    new sim time (seconds); tick k is at time k / rate (k = 1, 2, ...; time 0 is the start state)."""
+    new sim time (seconds); tick k is at time k / rate (k = 1, 2, ...; time 0 is the start state).
+    ``school_model`` 'centroid' (params, x0) or 'ibm' (``ibm``: its parameters; default IBMParams
+    with the params' p); ``model`` is the school (``schools.py``'s interface)."""
 
-    def __init__(self, params: SchoolParams, rate=10.0, seed=0, x0=(0.5, 0.5)):
+    def __init__(self, params: SchoolParams, rate=10.0, seed=0, x0=(0.5, 0.5), school_model='centroid',
+                 ibm: IBMParams | None = None):
         self.rate = check_positive('rate (Hz)', rate)
         self.dt = 1.0 / self.rate
         if not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -57,7 +63,7 @@ class SimCore:
             check_real(name, v, 0.0, 1.0)
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
-        self.model = SchoolModel(params, self.rng, x0=x0)
+        self.model = make_school(school_model, params, self.rng, x0, ibm, self.seed)
         self.ticks = 0
 
     @property
@@ -79,12 +85,10 @@ class SimCore:
 
     # -- coming back after a restart ----------------------------------------------------------------
     def state(self):
-        """Everything the school's future depends on (JSON-able): the tick count (sim time), the
-        model's position, target, segment and the random generator's exact state."""
-        m = self.model
-        return {'seed': self.seed, 'rate': self.rate, 'ticks': self.ticks, 'position': list(m.position),
-                'target': list(m.target), 'segment_remaining': m.segment_remaining, 'reacting': m.reacting,
-                'boundaries': m.boundaries, 'rng': self.rng.bit_generator.state}
+        """Everything the school's future depends on (JSON-able): the tick count (sim time) and the
+        school's own state (centroid model: position, target, segment and the random generator's
+        exact state; individual-based school: every fish and its uniform source)."""
+        return {'seed': self.seed, 'rate': self.rate, 'ticks': self.ticks, **self.model.state()}
 
     def restore(self, state):
         """Continue from ``state()`` of a previous incarnation: the same school, the same draws to
@@ -93,14 +97,28 @@ class SimCore:
             raise ParameterError(f"the saved sim state has seed {state.get('seed')} "
                                  f"at {state.get('rate')} Hz, "
                                  f'this sim seed {self.seed} at {self.rate:g} Hz')
-        m = self.model
+        saved = state.get('school_model', 'centroid')
+        if saved != self.model.school_model:
+            raise ParameterError(f'the saved sim state is of the {saved} school, this sim runs '
+                                 f'school_model {self.model.school_model}')
         self.ticks = int(state['ticks'])
-        m.position = (float(state['position'][0]), float(state['position'][1]))
-        m.target = (float(state['target'][0]), float(state['target'][1]))
-        m.segment_remaining = float(state['segment_remaining'])
-        m.reacting = bool(state['reacting'])
-        m.boundaries = int(state['boundaries'])
-        self.rng.bit_generator.state = state['rng']
+        self.model.restore(state)
+
+
+class TickMotion:
+    """The virtual group during one tick of strict lockstep: called with s, its exact position s
+    seconds into the tick (what the centroid model reads); ``law`` (the display's LagMotion, absolute
+    times) and ``t_start`` (the tick's start) for the individual-based school, which evaluates the
+    law at each kick itself."""
+
+    __slots__ = ('law', 't_start')
+
+    def __init__(self, law, t_start):
+        self.law = law
+        self.t_start = t_start
+
+    def __call__(self, s):
+        return self.law.position_at(self.t_start + s)
 
 
 class TickPacer:
@@ -329,11 +347,10 @@ class StrictLockstep:
         return [(k / core.rate, True) for k in range(first, last + 1)]
 
     def tick_motion(self):
-        """What the school sees during the next tick (from the core's current time): a callable
-        s -> (x, y), the virtual group's exact position s seconds into the tick, or None when it is
+        """What the school sees during the next tick (from the core's current time): a TickMotion
+        (s -> (x, y), the virtual group's exact position s seconds into the tick), or None when it is
         hidden."""
         law = self.law
         if law is None or not law.visible:
             return None
-        t_start = self.core.time
-        return lambda s: law.position_at(t_start + s)
+        return TickMotion(law, self.core.time)

@@ -29,10 +29,10 @@ PARAMETERS = (
           lo=0, hi=16384),
     Param('camera_height', 0, 'image output: frame height (0 = the calibration camera_size)', 'px',
           lo=0, hi=16384),
-    Param('n_fish', 3, 'image output: real fish drawn around the centroid', lo=1, hi=50),
-    Param('fish_length', 0.12, 'image output: real fish length', 'viewport widths', lo=0.001, hi=0.5),
-    Param('school_spread', 0.06, 'image output: max fish offset from the centroid', 'viewport units',
-          lo=0.0, hi=0.5),
+    Param('fish_length', 0.12, 'image output, centroid model: real fish length (ibm: the model\'s body '
+          'length)', 'viewport widths', lo=0.001, hi=0.5),
+    Param('school_spread', 0.06, 'image output, centroid model: max fish offset from the centroid',
+          'viewport units', lo=0.0, hi=0.5),
     Param('noise', 3.0, 'image output: sensor noise sigma', '8-bit levels', lo=0.0, hi=100.0),
     Param('camera_frame_id', 'camera', 'image output: header.frame_id'),
 )
@@ -51,7 +51,7 @@ class ImageOutput:
         if (size[0] == 0) != (size[1] == 0):
             raise StartupError('bad parameter camera_width/camera_height: give both or neither')
         seed = node.get_parameter('seed').value if node.has_parameter('seed') else 0
-        self.view = CameraView(cal, size=size if size[0] else None, n_fish=p['n_fish'],
+        self.view = CameraView(cal, size=size if size[0] else None, n_fish=node.cfg['n_fish'],
                                fish_length=p['fish_length'], spread=p['school_spread'], noise=p['noise'],
                                seed=None if seed is None or seed < 0 else seed + 1)
         self.pub = node.create_publisher(Image, topics.CAMERA_IMAGE, qos_profile_sensor_data)
@@ -108,8 +108,15 @@ class ImageOutput:
                 self.node.get_logger().info('image output: waiting for display/image '
                                             '(display output:=headless)')
             return
-        self.view.step_fish(core.dt)
-        frame, self.truth = self.view.render(self.display, core.model.position)
+        fish = core.model.fish()
+        if fish is None:        # the centroid model: fish of the view's own wander about its centroid
+            self.view.step_fish(core.dt)
+            frame, self.truth = self.view.render(self.display, core.model.position)
+        else:                   # individual fish: each at its own place and heading; the truth is the
+            # school's own measured centroid (its silhouettes in the model's raster), which the
+            # drawn pixels' centroid matches to the rasters' resolution
+            frame, _ = self.view.render(self.display, None, fish=fish)
+            self.truth = core.model.position
         m = self.msg
         m.header.stamp = stamp
         fill_image(m, frame)

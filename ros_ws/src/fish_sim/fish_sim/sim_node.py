@@ -21,6 +21,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fish_core import topics, validate
+from fish_core.ibm import IBMParams
 from fish_core.params import ParameterError, SchoolParams
 from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import fill_stamp, stamp_to_seconds
@@ -29,9 +30,16 @@ from fish_node.killpoint import kill_point
 
 from .core import SimCore, StepGate, StrictLockstep, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
+from .schools import SCHOOL_MODELS
 
 PARAMETERS = (
     Param('output', 'centroid', 'what the sim publishes per tick', choices=tuple(OUTPUTS)),
+    Param('school_model', 'centroid', "the simulated school: 'centroid' (the paper's centroid model) or "
+          "'ibm' (individual fish, the burst-and-coast model of fish_core.ibm)", choices=SCHOOL_MODELS),
+    Param('n_fish', 5, "number of real fish: the ibm school's, or the ones output:=image draws around the "
+          "centroid model's centroid", lo=1, hi=8),
+    Param('k_neighbours', 2, 'ibm: the neighbours (real or virtual) each fish reacts to, the top k by '
+          'influence', choices=(1, 2)),
     Param('rate', 10.0, 'ticks per sim second = camera frame rate', 'Hz', lo=0.1, hi=1000.0),
     Param('publish_clock', False, 'publish /clock (this node is the clock)'),
     Param('speedup', 1.0, 'sim seconds per wall second when publish_clock', lo=0.01, hi=10000.0),
@@ -67,6 +75,16 @@ PARAMETERS = (
 )
 
 
+def _make_core(d, seed):
+    """The SimCore of the parameters ``d``: its school the centroid model or the individual-based one."""
+    params = SchoolParams(dt_max=d['dt_max'], theta=d['theta'], p_ignore=d['p_ignore'],
+                          dx_max=d['dx_max'], dy_max=d['dy_max'], inv_tau_real=d['inv_tau_real'])
+    ibm = None
+    if d['school_model'] == 'ibm':
+        ibm = IBMParams(n_fish=d['n_fish'], k_neighbours=d['k_neighbours'], p_ignore=d['p_ignore'])
+    return SimCore(params, d['rate'], seed, (d['initial_x'], d['initial_y']), d['school_model'], ibm)
+
+
 class SimNode(Node):
     def __init__(self):
         super().__init__('fish_sim')
@@ -81,9 +99,7 @@ class SimNode(Node):
             import secrets
             seed = secrets.randbelow(2 ** 31)
         try:
-            params = SchoolParams(dt_max=d['dt_max'], theta=d['theta'], p_ignore=d['p_ignore'],
-                                  dx_max=d['dx_max'], dy_max=d['dy_max'], inv_tau_real=d['inv_tau_real'])
-            self.core = SimCore(params, d['rate'], seed, (d['initial_x'], d['initial_y']))
+            self.core = _make_core(d, seed)
             self.virtual = VirtualInput(d['virtual_timeout'])
         except ParameterError as err:
             raise StartupError(f'bad parameter {err}') from None
@@ -134,7 +150,9 @@ class SimNode(Node):
                f"publish_clock speedup={d['speedup']:g}{' lockstep' if d['lockstep'] else ''}"
                if d['publish_clock'] else
                f"clock=node (use_sim_time={self.get_parameter('use_sim_time').value})")
-            + f" p_ignore={d['p_ignore']:g} theta={d['theta']:g} dt_max={d['dt_max']:g}"
+            + (f" school_model=ibm n_fish={d['n_fish']} k_neighbours={d['k_neighbours']}"
+               f" p_ignore={d['p_ignore']:g}" if d['school_model'] == 'ibm' else
+               f" p_ignore={d['p_ignore']:g} theta={d['theta']:g} dt_max={d['dt_max']:g}")
             + (f'; resumed at sim time {self.core.time:g} s from {self.state_file}' if self.resumed else ''))
 
     # --- state, for coming back after a restart ----------------------------------------------

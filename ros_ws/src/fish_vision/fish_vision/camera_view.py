@@ -117,16 +117,39 @@ class CameraView:
             cv2.fillPoly(mask, [np.round(tail).astype(np.int32)], i + 1)
         return mask
 
+    def fish_mask_at(self, fish, points=48):
+        """uint8 label image of fish each at its own place (0 = none, i + 1 = fish i; a later fish
+        occludes an earlier one). ``fish``: rows (x, y, ax, ay, bx, by) in viewport units, the centre
+        and the half axes along and across the body; each ellipse is mapped into camera pixels
+        through the calibration, so a fish looks as the viewport's geometry makes it look, and the
+        frame's edge cuts a fish that reaches past it."""
+        w, h = self.size
+        mask = np.zeros((h, w), np.uint8)
+        t = np.linspace(0.0, 2.0 * math.pi, points, endpoint=False)
+        ct, st = np.cos(t), np.sin(t)
+        for i, (x, y, ax, ay, bx, by) in enumerate(np.asarray(fish, dtype=np.float64)):
+            u, v = self.viewport_to_pixel(x + ax * ct + bx * st, y + ay * ct + by * st)
+            outline = np.stack([u, v], axis=1)
+            if np.isfinite(outline).all():
+                cv2.fillPoly(mask, [np.round(outline * 16).astype(np.int32)], i + 1, shift=4)
+        return mask
+
     # --- the frame ------------------------------------------------------------------------------
-    def render(self, display_frame, school_xy):
-        """(image bgr8 at the render size, ground-truth viewport centroid of the real-fish pixels or None)."""
+    def render(self, display_frame, school_xy, fish=None):
+        """(image bgr8 at the render size, ground-truth viewport centroid of the real-fish pixels or
+        None). The real fish: ``fish`` (rows of ``fish_mask_at``) when given, else the view's own
+        around ``school_xy``."""
         img = self.background(display_frame) if display_frame is not None else None
         w, h = self.size
         if img is None:
             img = np.full((h, w, 3), self.outside_colour, np.uint8)
         truth = None
-        if school_xy is not None and all(np.isfinite(school_xy)):
+        mask = None
+        if fish is not None:
+            mask = self.fish_mask_at(fish)
+        elif school_xy is not None and all(np.isfinite(school_xy)):
             mask = self.fish_mask(school_xy)
+        if mask is not None:
             m = cv2.moments(mask, binaryImage=True)
             if m['m00'] > 0:
                 truth = self.pixel_to_viewport(m['m10'] / m['m00'], m['m01'] / m['m00'])
