@@ -1,0 +1,75 @@
+"""tools/rl_study's figures (learning curves) and report.md."""
+
+from __future__ import annotations
+
+import numpy as np
+
+LABELS = {'q_table': 'tabular Q (fast trainer)', 'ppo': 'PPO (JAX)', 'stay_at_edge': 'stay at edge',
+          'no_stimulus': 'no stimulus'}
+
+
+def _mean_curve(runs, key):
+    """(x, mean, std) of the runs' curves on the first run's x (all runs of a policy share them)."""
+    x = np.array([c[key] for c in runs[0]['curve']])
+    n = min(len(r['curve']) for r in runs)
+    y = np.array([[c['guidance'] for c in r['curve'][:n]] for r in runs])
+    if key == 'wall_s':
+        x = np.mean([[c['wall_s'] for c in r['curve'][:n]] for r in runs], axis=0)
+    return x[:n], y.mean(axis=0), y.std(axis=0)
+
+
+def plot_curves(results, out):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    files = []
+    for key, name, label in (('env_steps', 'fig_learning_steps', 'environment steps'),
+                             ('wall_s', 'fig_learning_wall', 'wall seconds (one worker)')):
+        fig, ax = plt.subplots(figsize=(5.5, 3.6))
+        for policy in ('q_table', 'ppo'):
+            runs = [r for r in results if r['policy'] == policy and r['curve']]
+            if not runs:
+                continue
+            x, m, s = _mean_curve(runs, key)
+            ax.plot(x, m, label=LABELS[policy])
+            ax.fill_between(x, m - s, m + s, alpha=0.25)
+        ax.set_xscale('log')
+        ax.set_xlabel(label)
+        ax.set_ylabel('mean reward r_n while training')
+        ax.set_title('Learning curves (mean ± std over seeds)')
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / f'{name}.png', dpi=150)
+        plt.close(fig)
+        files.append(f'{name}.png')
+    return files
+
+
+def _p(v):
+    return 'n/a' if v is None or not np.isfinite(v) else f'{v:.2g}'
+
+
+def markdown(cfg, rows, doc):
+    L = ['# Tabular Q against PPO on the simulated school (issue 19)', '',
+         f'Preset `{cfg["preset"]}`, {cfg["seeds"]} seeds, centroid school p = {cfg["p"]}, target switched '
+         f'every {cfg["switch_every"]} steps; Q: N = {cfg["q_steps"]} steps; PPO: {cfg["ppo_steps"]} env '
+         f'steps, reward `{cfg["reward"]}`; protocol evaluation: {cfg["eval_steps"]} steps per policy '
+         f'and seed from a fresh start, the same draws for every policy of a seed; git '
+         f'{doc["git_revision"]}; wall {doc["wall_time_s"]:.0f} s.', '',
+         '## Protocol evaluation (the paper\'s statistics of x_real by target direction)', '',
+         '| policy | difference right - left (mean ± std) | median Welch p | mean D_B | R | '
+         'vs stay at edge: Δdiff (Welch p) | vs no stimulus: Δdiff (Welch p) | training s |',
+         '|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        L.append(f'| {r["policy"]} | {r["difference_mean"]:+.3f} ± {r["difference_std"]:.3f} | '
+                 f'{_p(r["welch_p_median"])} | {r["bhattacharyya_mean"]:.3f} | {r["R_mean"]:+.3f} | '
+                 f'{r["vs_stay_at_edge"]["difference"]:+.3f} ({_p(r["vs_stay_at_edge"]["welch_p"])}) | '
+                 f'{r["vs_no_stimulus"]["difference"]:+.3f} ({_p(r["vs_no_stimulus"]["welch_p"])}) | '
+                 f'{r["train_wall_s_mean"]:.1f} |')
+    L += ['', 'difference, Welch p, D_B: per seed as tools/analyze computes them for a rig phase '
+          '(stats.direction_stats), then over seeds; the "vs" columns: Welch\'s test of the per-seed '
+          'differences against the baseline\'s. R: mean r_n over the evaluation (mirrored frame).', '',
+          'Learning curves: `fig_learning_steps.png`, `fig_learning_wall.png` (mean r_n of the training '
+          'steps; the table explores with epsilon 1 -> 0, PPO samples its policy).', '']
+    return '\n'.join(L)

@@ -1,0 +1,100 @@
+"""tools/rl_study's tasks, run in dask workers: train a policy (the table or PPO), then the protocol
+evaluation of it. Plain functions of a task dict; everything seeded by (seed, policy) only."""
+
+from __future__ import annotations
+
+import socket
+import time
+from dataclasses import asdict
+
+import numpy as np
+
+from fish_core import AgentParams, SchoolParams, VirtualParams
+from fish_core.rl_env import NO_STIMULUS, SchoolSpec, VecSchoolEnv
+
+from . import stats
+
+
+def train_table(task):
+    """Q-learning by the fast trainer, in ``curve_points`` chunks (the curve: mean training reward of
+    each chunk, epsilon-greedy as it trains) -> (q, curve)."""
+    from fish_core.fast import FastRNG, FastSim
+    agent = AgentParams()
+    sim = FastSim(agent, SchoolParams(p_ignore=task['p']), VirtualParams(),
+                  FastRNG.from_seed([task['seed'], 1]))
+    q = sim.new_q()
+    N, chunks = task['q_steps'], max(1, min(task['curve_points'], task['q_steps']))
+    edges = np.linspace(0, N, chunks + 1).astype(int)
+    curve, t0 = [], time.perf_counter()
+    for a, b in zip(edges[:-1], edges[1:]):
+        R = sim.run('train', int(b - a), q, n_start=int(a), n_total=N, switch_every=task['switch_every'])
+        curve.append({'env_steps': int(b), 'wall_s': time.perf_counter() - t0, 'reward': R, 'guidance': R})
+    return q, curve
+
+
+def train_ppo(task):
+    """PPO (tools/fishrig_tools/ppo.py) -> (policy layers, curve, config)."""
+    from . import ppo
+    cfg = ppo.PPOConfig(total_steps=task['ppo_steps'])
+    if task['preset'] == 'quick':
+        cfg = ppo.PPOConfig(total_steps=task['ppo_steps'], n_envs=16, rollout=64, epochs=2, hidden=16)
+    env = VecSchoolEnv(cfg.n_envs, seed=10_000 + task['seed'], school=SchoolSpec(p_ignore=task['p']),
+                       reward=task['reward'], switch_every=task['switch_every'])
+    nets, curve = ppo.train(env, cfg, task['seed'])
+    return ppo.policy_layers(nets), curve, ppo.config_dict(cfg)
+
+
+def chooser(policy, q=None, net=None):
+    """actions(env, obs) of a policy for the evaluation (greedy table and PPO, the two baselines)."""
+    A = AgentParams().num_actions
+    if policy == 'stay_at_edge':
+        return lambda env, obs: np.full(env.n_envs, A - 1)
+    if policy == 'no_stimulus':
+        return lambda env, obs: np.full(env.n_envs, NO_STIMULUS)
+    if policy == 'ppo':
+        return lambda env, obs: net.greedy(obs)
+
+    def table(env, obs):
+        wr, wv = env.mirrored_cells()
+        return np.argmax(q[wr, wv], axis=-1)
+    return table
+
+
+def protocol_eval(task, choose):
+    """E steps from a fresh start, target switched every K; the paper's statistics of x_real by
+    direction, and R (the mean guidance reward)."""
+    env = VecSchoolEnv(1, seed=20_000 + task['seed'], school=SchoolSpec(p_ignore=task['p']),
+                       switch_every=task['switch_every'])
+    obs = env.reset()
+    xs, ds, rs = [], [], []
+    for _ in range(task['eval_steps']):
+        obs, _, info = env.step(choose(env, obs))
+        xs.append(info['x_real'][0])
+        ds.append(info['direction'][0])
+        rs.append(info['guidance'][0])
+    st = stats.direction_stats(np.array(xs), np.array(ds), stats.bin_edges(20), n_permutations=200)
+    keep = ('n_left', 'n_right', 'mean_left', 'mean_right', 'difference', 'welch_t', 'welch_p',
+            'bhattacharyya')
+    return dict({k: st[k] for k in keep}, R=float(np.mean(rs)))
+
+
+def run(task):
+    """One (policy, seed): train, evaluate; the result dict (``layers``/``q``: the trained policy)."""
+    from fish_core.policy_net import PolicyNet
+    t0 = time.perf_counter()
+    out = dict(task, worker=socket.gethostname(), curve=[], train_wall_s=0.0)
+    policy = task['policy']
+    meta = {'seed': task['seed'], 'p_ignore': task['p'], 'switch_every': task['switch_every'],
+            'source': 'tools/rl_study'}
+    net = q = None
+    if policy == 'q_table':
+        q, out['curve'] = train_table(task)
+        out['q'], out['policy_meta'] = q, dict(meta, N=task['q_steps'], agent=asdict(AgentParams()))
+    elif policy == 'ppo':
+        layers, out['curve'], out['ppo'] = train_ppo(task)
+        net = PolicyNet(layers, {})
+        out['layers'], out['policy_meta'] = layers, dict(meta, steps=task['ppo_steps'], ppo=out['ppo'],
+                                                         reward=task['reward'])
+    out['train_wall_s'] = time.perf_counter() - t0
+    out['eval'] = protocol_eval(task, chooser(policy, q, net))
+    return out
