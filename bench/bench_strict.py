@@ -5,10 +5,15 @@ lockstep on `sim`, a shortened protocol at the paced 25x (its rate is what count
 strict run on `sim-image` (camera render and tracker in the loop). While each runs, the CPU time of
 every graph process is sampled from /proc, so the figures say what bounds the rate.
 
-    source env.sh && python bench/bench_strict.py [--paced-scale 0.2] [--image-scale 0.05]
+    source env.sh && python bench/bench_strict.py [--paced-scale 0.2] [--image-scale 0.05] [--set N.P=V]
+    source env.sh && python bench/bench_strict.py --compare-schools 3 [--compare-scale 0.25]
 
 Last lines: steps per wall second of each run, the ratio strict / 25x, the whole strict protocol's
-wall time, and each process's share of CPU during the strict run.
+wall time, and each process's share of CPU during the strict run. ``--set`` goes to every run
+(e.g. ``--set fish_sim.school_model=ibm``). ``--compare-schools R`` instead runs strict `sim` R times
+with each school model, alternating (the centroid model, then the individual-based school of 5
+fish), and prints both medians and their ratio: on a shared host the rate drifts by up to 2x within
+an hour, so only runs side by side compare.
 """
 
 from __future__ import annotations
@@ -90,20 +95,50 @@ def run_protocol(out, *args):
             'missed': missed, 'cpu': sampler.totals()}
 
 
+SCHOOLS = {'centroid': [], 'ibm': ['--set', 'fish_sim.school_model=ibm', '--set', 'fish_sim.n_fish=5']}
+
+
+def compare_schools(rounds, scale, sets):
+    """Strict sim runs of both school models, alternating; prints each run and the medians' ratio."""
+    rates = {name: [] for name in SCHOOLS}
+    with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
+        for i in range(rounds):
+            for name, extra in SCHOOLS.items():
+                r = run_protocol(Path(tmp) / f'{name}{i}', '--config', 'sim', '--speedup', 'max',
+                                 '--seed', '3', '--steps-scale', str(scale), *extra, *sets)
+                rates[name].append(r['rate'])
+                print(f'{name:9s} run {i + 1}: {r["steps"]} steps, {r["rate"]:6.1f} steps/s, '
+                      f'{r["missed"]} boundaries missed, CPU (s) ' + ', '.join(
+                          f'{role} {sec:.1f}' for role, sec in sorted(r['cpu'].items())), flush=True)
+    med = {name: sorted(v)[len(v) // 2] for name, v in rates.items()}
+    print(f'strict sim, median steps per wall second: centroid {med["centroid"]:.1f}, '
+          f'ibm (5 fish) {med["ibm"]:.1f}')
+    print(f'ratio ibm / centroid: {med["ibm"] / med["centroid"]:.2f}')
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--paced-scale', type=float, default=0.2, help='steps-scale of the 25x run (default 0.2)')
     p.add_argument('--image-scale', type=float, default=0.05, help='steps-scale of the sim-image run (0.05)')
+    p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                   help='a parameter for every run (tools/protocol --set)')
+    p.add_argument('--compare-schools', type=int, default=0, metavar='R',
+                   help='instead: R strict sim runs of each school model, alternating, and their ratio')
+    p.add_argument('--compare-scale', type=float, default=0.25,
+                   help='steps-scale of the --compare-schools runs (default 0.25)')
     args = p.parse_args(argv)
     os.environ.setdefault('ROS_DOMAIN_ID', '151')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    sets = [a for s in args.set for a in ('--set', s)]
+    if args.compare_schools:
+        return compare_schools(args.compare_schools, args.compare_scale, sets)
     with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
         tmp = Path(tmp)
-        strict = run_protocol(tmp / 'strict', '--config', 'sim', '--speedup', 'max', '--seed', '3')
+        strict = run_protocol(tmp / 'strict', '--config', 'sim', '--speedup', 'max', '--seed', '3', *sets)
         paced = run_protocol(tmp / 'paced', '--config', 'sim', '--speedup', '25', '--seed', '3',
-                             '--steps-scale', str(args.paced_scale))
+                             '--steps-scale', str(args.paced_scale), *sets)
         image = run_protocol(tmp / 'image', '--config', 'sim-image', '--speedup', 'max', '--seed', '3',
-                             '--steps-scale', str(args.image_scale))
+                             '--steps-scale', str(args.image_scale), *sets)
     for name, r in (('strict sim', strict), ('paced 25x sim', paced), ('strict sim-image', image)):
         print(f'{name:18s} {r["steps"]:5d} steps in {r["phase_wall"]:7.1f} s of phases '
               f'({r["wall"]:.1f} s with start-up and shut-down): {r["rate"]:6.1f} steps/s, '

@@ -65,18 +65,19 @@ class Steps:
         return max(self.by_boundary, default=0)
 
 
-def run_graph(node, tmp, until, kill_at='', stall=40.0):
-    """Run the sim graph (seed SEED, training) until the agent stepped on boundary ``until``; returns
-    the bag's steps [(boundary, fields)] in order and the graph's log lines. Fails when no new step came
-    for ``stall`` wall s (the test's own subscriber follows the progress; the recorder is the record:
-    a subscriber in this process may see a restarted agent late)."""
+def run_graph(node, tmp, until, kill_at='', stall=40.0, extra=None):
+    """Run the sim graph (seed SEED, training; ``extra``: more overrides) until the agent stepped on
+    boundary ``until``; returns the bag's steps [(boundary, fields)] in order and the graph's log lines.
+    Fails when no new step came for ``stall`` wall s (the test's own subscriber follows the progress;
+    the recorder is the record: a subscriber in this process may see a restarted agent late)."""
     import rclpy
 
     from fishrig_tools import bagio
 
     (tmp / 'marks').mkdir(parents=True)
     overrides = {'fish_sim.seed': SEED, 'q_agent.seed': SEED, 'q_agent.mode': 'train',
-                 'q_agent.train_steps': 100000, 'q_agent.checkpoint_every': 5, 'q_agent.log_every': 0}
+                 'q_agent.train_steps': 100000, 'q_agent.checkpoint_every': 5, 'q_agent.log_every': 0,
+                 **(extra or {})}
     env = {'FISHRIG_KILL_AT': kill_at, 'FISHRIG_KILL_MARKS': str(tmp / 'marks')}
     lines = []
     steps = Steps(node)
@@ -159,3 +160,23 @@ def test_every_participant_killed_at_every_point_of_the_handshake(reference, rcl
     # last checkpoint's: other steps, but still one for every boundary)
     diff = first_difference(reference, {round(t): f for t, f in recorded}, at[len(LOSSLESS)][2] - 1)
     assert diff is None, diff
+
+
+@pytest.mark.graph
+@pytest.mark.timeout(600)
+def test_the_individual_based_school_killed_at_every_point_comes_back_to_the_same_steps(rclpy_node, tmp_path):
+    # fish_sim with school_model ibm: its state file holds every fish and the uniform source, so a sim
+    # killed at any point of its handshake goes on with the unfaulted run's steps, field for field
+    ibm = {'fish_sim.school_model': 'ibm', 'fish_sim.n_fish': 5}
+    points = [(who, point) for who, point in LOSSLESS if who == 'fish_sim']
+    kill_at, at = plan(points)
+    end = at[-1][2] + KILL_GAP
+    reference, _ = run_graph(rclpy_node, tmp_path / 'reference', end, extra=ibm)
+    recorded, lines = run_graph(rclpy_node, tmp_path / 'killed', end, kill_at, extra=ibm)
+    fired = {p.name for p in (tmp_path / 'killed' / 'marks').iterdir()}
+    assert fired == {f'{who}.{point}.{b}' for who, point, b in at}, 'a kill point was never reached'
+    stamps = [t for t, _ in recorded]
+    assert sorted(set(stamps)) == stamps and {round(t) for t in stamps} >= set(range(1, end + 1))
+    diff = first_difference({round(t): f for t, f in reference}, {round(t): f for t, f in recorded}, end)
+    assert diff is None, diff
+    assert any('resumed at sim time' in line for line in lines)
