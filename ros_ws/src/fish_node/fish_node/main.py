@@ -22,6 +22,7 @@ import os
 import sys
 from collections.abc import Callable
 
+from .executor import Spinner, chosen_executor
 from .heapwatch import start_if_asked
 from .parameters import StartupError
 from .stop import StopGuard
@@ -42,26 +43,22 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
     apply_policy(os.environ)
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     guard.stage('initialising rclpy')
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    node = spinner = None
     code = 0
     try:
+        kind = chosen_executor()
         if not guard.requested.is_set():
             guard.stage('building the node')
             node = _build(node_factory)
         if not guard.requested.is_set():
             guard.stage('spinning')
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            # a guard condition of the node: triggering it (thread-safe) makes spin_once return
-            wake = node.create_guard_condition(lambda: None)
-            guard.on_stop(lambda: _trigger(wake))
-            while not guard.requested.is_set() and rclpy.ok():
-                executor.spin_once()
+            spinner = Spinner(node, guard, kind)
+            spinner.spin()
     except StartupError as err:
         rclpy.logging.get_logger(name).error(str(err))
         code = 2
@@ -79,6 +76,8 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
                 guard.stage('closing the node')
                 close()
             guard.stage('destroying the node')
+            if spinner is not None:
+                spinner.release()
             node.destroy_node()
         guard.stage('shutting rclpy down')
         rclpy.try_shutdown()
@@ -109,13 +108,6 @@ def _build(node_factory):
         _destroy_quietly(node)
         raise
     return node
-
-
-def _trigger(guard_condition):
-    try:
-        guard_condition.trigger()
-    except Exception:   # already destroyed: the node is on its way out anyway
-        pass
 
 
 def _destroy_quietly(node):

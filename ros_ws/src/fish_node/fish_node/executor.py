@@ -1,0 +1,148 @@
+"""The executor a fishrig node spins on: rclpy's ``SingleThreadedExecutor`` or its C++ events executor.
+
+``FISHRIG_EXECUTOR=single|events`` chooses, for every fish_node process started with it (tools/graph,
+tools/protocol and the tests pass their environment on). An environment variable and not a ROS
+parameter: the executor is how a process runs, not what a node does (a seed gives the same steps on
+either), it must be known before the node is built, and one setting reaches every node of a graph
+without a row in each node's parameter table. A bad value ends the node with one line naming the
+variable (exit code 2).
+
+``single`` (``rclpy.executors.SingleThreadedExecutor``) rebuilds the node's wait set in Python for
+every message it takes; ``events`` (``rclpy.experimental.EventsExecutor``, C++) is called by the
+middleware for each message and timer and only enters Python for the callback itself.
+
+Two things of rclpy 7.1's events executor shape the events loop:
+
+- it must never spin without a deadline: ``spin()`` and ``spin_once()`` with no timeout ran no
+  callback at all here, kept a core busy (30-60 % here, 93 % in issue 20's test) and did not stop
+  on SIGTERM. The loop spins in slices of ``SPIN_SLICE`` s, until a future the stop guard completes:
+  its done callback, in the guard's thread, stops the spin at once.
+- a callback that raises is logged by it as FATAL with its stack, then the spin ends with the
+  exception. So that a node ends the same way on either executor (``quiet_exceptions`` quiet, any
+  other exception one traceback), the node's callbacks are wrapped: the first exception is kept,
+  the spin stopped, and the exception raised again in the main thread once the spin has returned.
+- it cannot wait on guard conditions ("Guard conditions not supported"): a node that has one (the
+  Foxglove server's wake-up from its web thread) spins on the single-threaded executor instead.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+
+from .parameters import StartupError
+
+#: FISHRIG_EXECUTOR=single|events: the executor of every fish_node process
+EXECUTOR_ENV = 'FISHRIG_EXECUTOR'
+EXECUTORS = ('single', 'events')
+DEFAULT_EXECUTOR = 'single'
+#: s: the events executor's longest wait before the loop looks at the context again
+SPIN_SLICE = 1.0
+
+
+def chosen_executor(environ=os.environ) -> str:
+    """``FISHRIG_EXECUTOR``'s value (``DEFAULT_EXECUTOR`` when unset or empty), or StartupError."""
+    value = environ.get(EXECUTOR_ENV, '').strip() or DEFAULT_EXECUTOR
+    if value not in EXECUTORS:
+        raise StartupError(f'bad environment variable {EXECUTOR_ENV}: {value!r} is not one of '
+                           f'{", ".join(EXECUTORS)}')
+    return value
+
+
+class Spinner:
+    """Spins ``node`` until ``guard`` (a StopGuard) requests the stop or the context shuts down;
+    ``release()`` detaches the executor from the node before the node is destroyed."""
+
+    def __init__(self, node, guard, kind: str):
+        self.node, self.guard = node, guard
+        self.kind = 'single' if kind == 'events' and any(True for _ in node.guards) else kind
+        if self.kind != kind:
+            node.get_logger().debug('spinning on the single-threaded executor: the events executor '
+                                    'cannot wait on the guard conditions this node has')
+        self.executor = self.stop = self.failure = None
+
+    def spin(self):
+        if self.kind == 'events':
+            self._spin_events()
+        else:
+            self._spin_single()
+
+    def _spin_single(self):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        # a guard condition of the node: triggering it (thread-safe) makes spin_once return
+        wake = self.node.create_guard_condition(lambda: None)
+        self.guard.on_stop(lambda: _trigger(wake))
+        while not self.guard.requested.is_set() and rclpy.ok():
+            self.executor.spin_once()
+
+    def _spin_events(self):
+        import rclpy
+        from rclpy.experimental import EventsExecutor
+        from rclpy.task import Future
+        self.executor = EventsExecutor()
+        # a future of no executor runs its done callbacks where it is completed (the guard's thread,
+        # or a callback that failed), and the executor's one stops the spin (thread-safe)
+        self.stop = Future()
+        self._guard_callbacks()
+        self.executor.add_node(self.node)
+        self.guard.on_stop(self._stop)
+        try:
+            while not self.stop.done() and rclpy.ok():
+                self.executor.spin_until_future_complete(self.stop, timeout_sec=SPIN_SLICE)
+        except BaseException:
+            if self.failure is None:
+                raise
+        if self.failure is not None:
+            raise self.failure
+
+    def _stop(self):
+        if not self.stop.done():
+            self.stop.set_result(True)
+
+    def _guard_callbacks(self):
+        """Wrap the callbacks of the node's timers, subscriptions and services, and of those it
+        creates later (the executor reads an entity's ``callback`` at each event)."""
+        node = self.node
+        for entity in (*node.timers, *node.subscriptions, *node.services):
+            entity.callback = self._guarded(entity.callback)
+        for create in ('create_timer', 'create_subscription', 'create_service'):
+            setattr(node, create, self._guarded_create(getattr(node, create)))
+
+    def _guarded_create(self, create):
+        @functools.wraps(create)
+        def guarded_create(*args, **kwargs):
+            entity = create(*args, **kwargs)
+            entity.callback = self._guarded(entity.callback)
+            return entity
+        return guarded_create
+
+    def _guarded(self, callback):
+        # functools.wraps keeps the signature: the executor passes a TimerInfo only to a timer
+        # callback that takes an argument
+        @functools.wraps(callback)
+        def guarded(*args):
+            try:
+                return callback(*args)
+            except BaseException as err:
+                if self.failure is None:
+                    self.failure = err
+                self._stop()
+                # a service's (request, response): the executor still sends a response
+                return args[1] if len(args) == 2 else None
+        return guarded
+
+    def release(self):
+        """The events executor keeps the node's entities in use (their handles entered) until it
+        is shut down: before ``destroy_node()``, so they are destroyed then, not at exit."""
+        if self.kind == 'events' and self.executor is not None:
+            self.executor.shutdown(timeout_sec=0.5)
+
+
+def _trigger(guard_condition):
+    try:
+        guard_condition.trigger()
+    except Exception:   # already destroyed: the node is on its way out anyway
+        pass
