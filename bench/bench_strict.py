@@ -32,52 +32,98 @@ ROOT = Path(__file__).resolve().parents[1]
 ROLES = {'sim_node': 'fish_sim', 'display_node': 'display', 'agent_node': 'q_agent',
          'tracker_node': 'tracker', 'fishrig_tools.protocol': 'protocol'}
 TICK = os.sysconf('SC_CLK_TCK')
+EXECUTORS = ('single', 'events')        # fish_node.executor's FISHRIG_EXECUTOR values
 
 
-def _cpu_by_role(run_dir, protocol_pid):
-    """CPU seconds of this run's processes: tools/protocol marks each with FISHRIG_RUN=<its folder>, so
+def _run_pids(run_dir, protocol_pid):
+    """(role, pid) of this run's processes: tools/protocol marks each with FISHRIG_RUN=<its folder>, so
     other graphs on the machine (another engineer's tests) are not counted."""
     marker = f'FISHRIG_RUN={Path(run_dir).resolve()}'.encode()
-    out = {}
+    out = []
     for pid in os.listdir('/proc'):
         if not pid.isdigit():
             continue
         try:
             cmd = Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
-            fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
             environ = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
         except OSError:
             continue
         if marker not in environ and int(pid) != protocol_pid:
             continue
-        for key, role in ROLES.items():
-            if key in cmd:
-                out[(role, pid)] = (int(fields[11]) + int(fields[12])) / TICK
+        out += [(role, pid) for key, role in ROLES.items() if key in cmd]
     return out
 
 
+def _counters(pid):
+    """(CPU seconds of the whole process, voluntary, involuntary context switches of its threads)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    switches = [0, 0]
+    for task in os.listdir(f'/proc/{pid}/task'):
+        try:
+            for line in Path(f'/proc/{pid}/task/{task}/status').read_text().splitlines():
+                if line.startswith('voluntary_ctxt_switches'):
+                    switches[0] += int(line.split()[1])
+                elif line.startswith('nonvoluntary_ctxt_switches'):
+                    switches[1] += int(line.split()[1])
+        except OSError:             # a thread that ended between the listing and the read
+            continue
+    return ((int(fields[11]) + int(fields[12])) / TICK, *switches)
+
+
 class CpuSampler(threading.Thread):
+    """Samples every 0.5 s the counters of each of the run's processes: ``series`` holds
+    (monotonic time, {(role, pid): (cpu s, voluntary, involuntary)})."""
+
     def __init__(self, run_dir, protocol_pid):
         super().__init__(daemon=True)
         self.run_dir, self.protocol_pid = run_dir, protocol_pid
-        self.last, self.stop_flag = {}, threading.Event()
+        self.series, self.stop_flag = [], threading.Event()
+        self.pids, self.pids_at = [], 0.0
 
     def run(self):
         while not self.stop_flag.wait(0.5):
-            self.last.update(_cpu_by_role(self.run_dir, self.protocol_pid))
+            now = time.monotonic()
+            if now - self.pids_at > 2.0:        # the /proc scan is dearer than the counters
+                self.pids, self.pids_at = _run_pids(self.run_dir, self.protocol_pid), now
+            sample = {}
+            for key in self.pids:
+                try:
+                    sample[key] = _counters(key[1])
+                except OSError:     # the process ended
+                    continue
+            self.series.append((now, sample))
 
     def totals(self):
+        """CPU seconds by role at each process's last sample (start-up included)."""
+        last = {}
+        for _, sample in self.series:
+            last.update(sample)
         by_role = {}
-        for (role, _), sec in self.last.items():
-            by_role[role] = by_role.get(role, 0.0) + sec
+        for (role, _), counters in last.items():
+            by_role[role] = by_role.get(role, 0.0) + counters[0]
         return by_role
 
+    def steady_rates(self, start=0.3, end=0.9):
+        """Per role: (CPU s, voluntary, involuntary switches) per wall second between the samples at
+        ``start`` and ``end`` of the series, for the processes alive at both."""
+        if len(self.series) < 4:
+            return {}
+        (t0, a), (t1, b) = self.series[int(start * (len(self.series) - 1))], \
+            self.series[int(end * (len(self.series) - 1))]
+        rates = {}
+        for key in a.keys() & b.keys():
+            delta = [(y - x) / (t1 - t0) for x, y in zip(a[key], b[key])]
+            old = rates.get(key[0], [0.0, 0.0, 0.0])
+            rates[key[0]] = [o + d for o, d in zip(old, delta)]
+        return rates
 
-def run_protocol(out, *args):
+
+def run_protocol(out, *args, env=None):
     t0 = time.monotonic()
     proc = subprocess.Popen([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--no-progress',
                              '--no-analysis', '--cache-dir', str(ROOT / 'runs' / 'cache'), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **(env or {})})
     sampler = CpuSampler(out, proc.pid)
     sampler.start()
     stdout, stderr = proc.communicate()
@@ -92,7 +138,8 @@ def run_protocol(out, *args):
     phase_wall = sum(p['wall_s'] for p in meta['phases'])
     missed = sum(p['missed_boundaries'] for p in meta['phases'])
     return {'steps': steps, 'phase_wall': phase_wall, 'rate': steps / phase_wall, 'wall': wall,
-            'missed': missed, 'cpu': sampler.totals()}
+            'missed': missed, 'cpu': sampler.totals(), 'steady': sampler.steady_rates(),
+            'load': os.getloadavg()[0]}
 
 
 SCHOOLS = {'centroid': [], 'ibm': ['--set', 'fish_sim.school_model=ibm', '--set', 'fish_sim.n_fish=5']}
@@ -116,6 +163,54 @@ def compare_schools(rounds, scale, sets):
     print(f'ratio ibm / centroid: {med["ibm"] / med["centroid"]:.2f}')
 
 
+def compare_executors(rounds, scale, sets):
+    """Strict sim runs on each executor, alternating; prints each run, then per executor the medians
+    of steps/s, CPU ms and context switches per step by process, and the ratio events / single."""
+    runs = {kind: [] for kind in EXECUTORS}
+    with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
+        for i in range(rounds):
+            for kind in EXECUTORS:
+                r = run_protocol(Path(tmp) / f'{kind}{i}', '--config', 'sim', '--speedup', 'max',
+                                 '--seed', '3', '--steps-scale', str(scale), *sets,
+                                 env={'FISHRIG_EXECUTOR': kind})
+                runs[kind].append(r)
+                print(f'{kind:6s} run {i + 1}: {r["steps"]} steps, {r["rate"]:6.1f} steps/s, '
+                      f'{r["missed"]} boundaries missed, load {r["load"]:.1f}; per step '
+                      + _per_step_text(r), flush=True)
+    med = {kind: _median_run(v) for kind, v in runs.items()}
+    for kind in EXECUTORS:
+        print(f'{kind:6s} median: {med[kind]["rate"]:6.1f} steps per wall second; per step '
+              + _per_step_text(med[kind]))
+    loads = [r['load'] for v in runs.values() for r in v]
+    print(f'load average (1 min) over the runs: {min(loads):.1f}-{max(loads):.1f} on {os.cpu_count()} cores')
+    single, events = med['single'], med['events']
+    print(f'ratio events / single: {events["rate"] / single["rate"]:.2f} steps/s, '
+          f'{_all_cpu_ms(events) / _all_cpu_ms(single):.2f} CPU per step')
+
+
+def _per_step(r):
+    """role -> (CPU ms, voluntary, involuntary switches) per step, from the run's steady rates."""
+    return {role: (cpu * 1e3 / r['rate'], vol / r['rate'], invol / r['rate'])
+            for role, (cpu, vol, invol) in r['steady'].items()}
+
+
+def _per_step_text(r):
+    per = _per_step(r)
+    switches = sum(v[1] + v[2] for v in per.values())
+    return ', '.join(f'{role} {ms:.1f} ms {vol:.0f}+{inv:.0f} sw'
+                     for role, (ms, vol, inv) in sorted(per.items())) \
+        + f'; all {_all_cpu_ms(r):.1f} ms {switches:.0f} sw'
+
+
+def _all_cpu_ms(r):
+    return sum(v[0] for v in _per_step(r).values())
+
+
+def _median_run(runs):
+    """The run of median rate (an odd count; the lower middle of an even one)."""
+    return sorted(runs, key=lambda r: r['rate'])[(len(runs) - 1) // 2]
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--paced-scale', type=float, default=0.2, help='steps-scale of the 25x run (default 0.2)')
@@ -125,13 +220,18 @@ def main(argv=None):
     p.add_argument('--compare-schools', type=int, default=0, metavar='R',
                    help='instead: R strict sim runs of each school model, alternating, and their ratio')
     p.add_argument('--compare-scale', type=float, default=0.25,
-                   help='steps-scale of the --compare-schools runs (default 0.25)')
+                   help='steps-scale of the --compare-schools and --executors runs (default 0.25)')
+    p.add_argument('--executors', type=int, nargs='?', const=2, default=0, metavar='R',
+                   help='instead: R strict sim runs (default 2) on each executor, alternating, and '
+                        'their ratio (CPU ms and context switches per step by process)')
     args = p.parse_args(argv)
     os.environ.setdefault('ROS_DOMAIN_ID', '151')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     sets = [a for s in args.set for a in ('--set', s)]
     if args.compare_schools:
         return compare_schools(args.compare_schools, args.compare_scale, sets)
+    if args.executors:
+        return compare_executors(args.executors, args.compare_scale, sets)
     with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
         tmp = Path(tmp)
         strict = run_protocol(tmp / 'strict', '--config', 'sim', '--speedup', 'max', '--seed', '3', *sets)

@@ -1,5 +1,6 @@
 """fish_node.run on either executor (``FISHRIG_EXECUTOR=single|events``, issue 20): a probe node with
-a timer on the simulated clock, a subscription and a service works the same on both; SIGINT and
+a timer on the simulated clock, subscriptions (message; message and info) and a service works the
+same on both; SIGINT and
 SIGTERM end it within 2 s with exit code 0 and no traceback; a callback that raises ends it with that
 error (one traceback, exit code 1) within seconds, not a spin that ignores signals (rclpy 7.1's
 events executor without a deadline); a bad value of the variable is one line and exit code 2."""
@@ -37,6 +38,7 @@ class Probe(Node):
             Parameter('use_sim_time', Parameter.Type.BOOL, True)])
         self.create_timer(0.1, self.tick)
         self.create_subscription(String, 'exec_probe/in', self.heard, 10)
+        self.create_subscription(String, 'exec_probe/in', self.heard_with_info, 10)
         self.create_service(Trigger, 'exec_probe/ask', self.ask)
         print('probe ready', flush=True)
 
@@ -47,6 +49,9 @@ class Probe(Node):
         print(f'heard {msg.data}', flush=True)
         if msg.data == 'raise':
             raise ValueError('the probe was asked to fail')
+
+    def heard_with_info(self, msg, info):
+        print(f'heard {msg.data} sent at {info["source_timestamp"]}', flush=True)
 
     def ask(self, request, response):
         response.success, response.message = True, 'answered'
@@ -101,6 +106,7 @@ def test_timers_on_sim_time_subscriptions_services_and_the_stop(probe, rclpy_nod
     assert len(ticks) >= 5 and ticks == sorted(ticks), probe.output
     assert 0.1 <= ticks[0] and ticks[-1] <= t + 1e-9, f'not the simulated clock ({t:.2f} s):\n{probe.output}'
     assert 'heard hello' in probe.output, probe.output
+    assert re.search(r'^heard hello sent at \d+$', probe.output, re.M), probe.output   # (message, info)
     answer = call_service(rclpy_node, rclpy_node.create_client(Trigger, 'exec_probe/ask'), Trigger.Request())
     assert answer is not None and answer.message == 'answered', probe.output
     dt = _stop(probe, sig)

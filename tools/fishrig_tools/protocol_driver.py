@@ -14,7 +14,6 @@ import json
 import time
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -26,6 +25,7 @@ from fish_core.timing import stamp_to_ns
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
 from fish_node.drain import take_waiting
+from fish_node.executor import Spinner, chosen_executor
 from fish_node.messages import message_class
 from fish_node.stop import take_stop
 
@@ -72,8 +72,8 @@ class RosDriver(Node):
         from .events import EVENTS_QOS, event_text
         self._event_text = event_text
         self.events_pub = self.create_publisher(String, topics.EVENTS, EVENTS_QOS)
-        self.executor_ = SingleThreadedExecutor()
-        self.executor_.add_node(self)
+        # the nodes' executor (FISHRIG_EXECUTOR, fish_node.executor)
+        self.spinner = Spinner(self, chosen_executor())
 
     # -- the driver API ----------------------------------------------------------------------------
     def clock_running(self):
@@ -95,7 +95,7 @@ class RosDriver(Node):
             # every ready callback) only while spin_once's arguments stay the same; a new timeout each
             # turn rebuilt the wait set for every message (the protocol's heaviest cost in strict lockstep)
             left = end - time.monotonic()
-            self.executor_.spin_once(timeout_sec=0.02 if left >= 0.02 else max(0.0, left))
+            self.spinner.spin_once(timeout_sec=0.02 if left >= 0.02 else max(0.0, left))
             if time.monotonic() >= end:
                 return
 
@@ -186,6 +186,13 @@ def start(namespace='', strict=False, use_sim_time=True):
     for a graph that runs on it: the rig)."""
     from rclpy.signals import SignalHandlerOptions
 
+    from fish_node.parameters import StartupError
+
+    from .cli import UsageError
+    try:
+        chosen_executor()
+    except StartupError as err:         # a bad FISHRIG_EXECUTOR: 'protocol: error: ...', exit 2
+        raise UsageError(str(err)) from None
     # no rclpy signal handlers: Ctrl-C is fish_node.stop's (spin() unwinds); rclpy's would shut the
     # context down under a running phase (RCLError "context is invalid" instead of a clean stop)
     rclpy.init(args=['fishrig_protocol', '--ros-args', *namespace_ros_args(namespace)],
@@ -195,5 +202,6 @@ def start(namespace='', strict=False, use_sim_time=True):
 
 def stop(driver):
     if driver is not None:
+        driver.spinner.release()
         driver.destroy_node()
     rclpy.try_shutdown()

@@ -50,48 +50,55 @@ def chosen_executor(environ=os.environ) -> str:
 
 
 class Spinner:
-    """Spins ``node`` until ``guard`` (a StopGuard) requests the stop or the context shuts down;
-    ``release()`` detaches the executor from the node before the node is destroyed."""
+    """The executor ``node`` spins on (``kind``: one of EXECUTORS). ``spin_until(guard)``: until a
+    StopGuard requests the stop or the context shuts down (fish_node.run); ``spin_once(timeout_sec)``:
+    at most one callback, as rclpy's ``spin_once`` (a loop of its own: tools/protocol's driver);
+    ``release()`` detaches the executor before the node is destroyed."""
 
-    def __init__(self, node, guard, kind: str):
-        self.node, self.guard = node, guard
+    def __init__(self, node, kind: str):
+        self.node = node
         self.kind = 'single' if kind == 'events' and any(True for _ in node.guards) else kind
         if self.kind != kind:
             node.get_logger().debug('spinning on the single-threaded executor: the events executor '
                                     'cannot wait on the guard conditions this node has')
-        self.executor = self.stop = self.failure = None
-
-    def spin(self):
+        self.failure = self.stop = None
         if self.kind == 'events':
-            self._spin_events()
+            from rclpy.experimental import EventsExecutor
+            from rclpy.task import Future
+            self.executor = EventsExecutor()
+            # a future of no executor runs its done callbacks where it is completed (the guard's
+            # thread, or a callback that failed), and the executor's one stops the spin (thread-safe)
+            self.stop = Future()
+            self._guard_callbacks()
         else:
-            self._spin_single()
+            from rclpy.executors import SingleThreadedExecutor
+            self.executor = SingleThreadedExecutor()
+        self.executor.add_node(node)
 
-    def _spin_single(self):
+    def spin_until(self, guard):
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
-        # a guard condition of the node: triggering it (thread-safe) makes spin_once return
-        wake = self.node.create_guard_condition(lambda: None)
-        self.guard.on_stop(lambda: _trigger(wake))
-        while not self.guard.requested.is_set() and rclpy.ok():
-            self.executor.spin_once()
+        if self.kind == 'single':
+            # a guard condition of the node: triggering it (thread-safe) makes spin_once return
+            wake = self.node.create_guard_condition(lambda: None)
+            guard.on_stop(lambda: _trigger(wake))
+            while not guard.requested.is_set() and rclpy.ok():
+                self.executor.spin_once()
+            return
+        guard.on_stop(self._stop)
+        while not self.stop.done() and rclpy.ok():
+            self._events(self.executor.spin_until_future_complete, self.stop, timeout_sec=SPIN_SLICE)
 
-    def _spin_events(self):
-        import rclpy
-        from rclpy.experimental import EventsExecutor
-        from rclpy.task import Future
-        self.executor = EventsExecutor()
-        # a future of no executor runs its done callbacks where it is completed (the guard's thread,
-        # or a callback that failed), and the executor's one stops the spin (thread-safe)
-        self.stop = Future()
-        self._guard_callbacks()
-        self.executor.add_node(self.node)
-        self.guard.on_stop(self._stop)
+    def spin_once(self, timeout_sec: float | None = None):
+        if self.kind == 'single':
+            self.executor.spin_once(timeout_sec=timeout_sec)
+        else:
+            self._events(self.executor.spin_once,
+                         timeout_sec=SPIN_SLICE if timeout_sec is None else timeout_sec)
+
+    def _events(self, spin, *args, **kwargs):
+        """``spin(...)`` of the events executor; the exception a wrapped callback kept is raised."""
         try:
-            while not self.stop.done() and rclpy.ok():
-                self.executor.spin_until_future_complete(self.stop, timeout_sec=SPIN_SLICE)
+            spin(*args, **kwargs)
         except BaseException:
             if self.failure is None:
                 raise
@@ -107,25 +114,30 @@ class Spinner:
         creates later (the executor reads an entity's ``callback`` at each event)."""
         node = self.node
         for entity in (*node.timers, *node.subscriptions, *node.services):
-            entity.callback = self._guarded(entity.callback)
+            self._guard(entity)
         for create in ('create_timer', 'create_subscription', 'create_service'):
             setattr(node, create, self._guarded_create(getattr(node, create)))
 
     def _guarded_create(self, create):
         @functools.wraps(create)
         def guarded_create(*args, **kwargs):
-            entity = create(*args, **kwargs)
-            entity.callback = self._guarded(entity.callback)
-            return entity
+            return self._guard(create(*args, **kwargs))
         return guarded_create
 
-    def _guarded(self, callback):
+    def _guard(self, entity):
+        # rclpy 7.1's events executor passes a (message, info) callback ONE argument, the pair
+        unpack = getattr(entity, '_callback_type', None) is not None and \
+            entity._callback_type == entity.CallbackType.WithMessageInfo
+        entity.callback = self._guarded(entity.callback, unpack)
+        return entity
+
+    def _guarded(self, callback, unpack):
         # functools.wraps keeps the signature: the executor passes a TimerInfo only to a timer
-        # callback that takes an argument
+        # callback that takes an argument, and a subscription keeps its callback type
         @functools.wraps(callback)
         def guarded(*args):
             try:
-                return callback(*args)
+                return callback(*args[0]) if unpack and len(args) == 1 else callback(*args)
             except BaseException as err:
                 if self.failure is None:
                     self.failure = err

@@ -57,8 +57,8 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
             node = _build(node_factory)
         if not guard.requested.is_set():
             guard.stage('spinning')
-            spinner = Spinner(node, guard, kind)
-            spinner.spin()
+            spinner = Spinner(node, kind)
+            spinner.spin_until(guard)
     except StartupError as err:
         rclpy.logging.get_logger(name).error(str(err))
         code = 2
