@@ -72,6 +72,9 @@ class IBMSchool:
         seeded = FastRNG.from_seed(int(seed))
         rng = FastRNG(np.empty(IBM_RNG_BUFFER), np.array([IBM_RNG_BUFFER, 0], dtype=np.int64), seeded.state)
         self.sim = FastIBM(params, rng=rng)
+        # numba loads a compiled loop from its cache at its first call: a throw-away school's first
+        # tick does it now, at start, not in the first step of the loop
+        FastIBM(params, rng=FastRNG.from_seed(0)).advance(0.1)
         self.position = self._finite(self.sim.measured[:2], (0.5, 0.5))
         self.virtual_x = None            # the last virtual point's x (paced: the group's heading)
         self.heading = 1.0
