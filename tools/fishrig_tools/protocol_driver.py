@@ -87,17 +87,7 @@ class RosDriver(Node):
         return self.last_ns or time.time_ns()
 
     def spin(self, seconds):
-        end = time.monotonic() + seconds
-        while True:
-            if take_stop():         # Ctrl-C (fish_node.stop): unwind from here, a known point
-                raise KeyboardInterrupt
-            # the same timeout every turn: rclpy's executor keeps its ready-callback generator (one wait,
-            # every ready callback) only while spin_once's arguments stay the same; a new timeout each
-            # turn rebuilt the wait set for every message (the protocol's heaviest cost in strict lockstep)
-            left = end - time.monotonic()
-            self.spinner.spin_once(timeout_sec=0.02 if left >= 0.02 else max(0.0, left))
-            if time.monotonic() >= end:
-                return
+        self.spinner.spin_for(seconds, check=_unwind_on_stop)
 
     def send_mode(self, mode, direction, switch_every, timeout):
         """Send SetMode (after waiting for the service) and return its future without waiting."""
@@ -179,6 +169,11 @@ class RosDriver(Node):
             done = self._Done(participant='protocol')
             done.header.stamp = msg.header.stamp
             self.done_pub.publish(done)
+
+
+def _unwind_on_stop():
+    if take_stop():         # Ctrl-C (fish_node.stop): unwind from here, a known point
+        raise KeyboardInterrupt
 
 
 def start(namespace='', strict=False, use_sim_time=True):

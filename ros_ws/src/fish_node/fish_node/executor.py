@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import os
+import time
 
 from .parameters import StartupError
 
@@ -38,6 +39,8 @@ EXECUTORS = ('single', 'events')
 DEFAULT_EXECUTOR = 'single'
 #: s: the events executor's longest wait before the loop looks at the context again
 SPIN_SLICE = 1.0
+#: s: the longest events spin of ``spin_for`` between two of its caller's checks
+EVENTS_TURN = 0.1
 
 
 def chosen_executor(environ=os.environ) -> str:
@@ -51,9 +54,9 @@ def chosen_executor(environ=os.environ) -> str:
 
 class Spinner:
     """The executor ``node`` spins on (``kind``: one of EXECUTORS). ``spin_until(guard)``: until a
-    StopGuard requests the stop or the context shuts down (fish_node.run); ``spin_once(timeout_sec)``:
-    at most one callback, as rclpy's ``spin_once`` (a loop of its own: tools/protocol's driver);
-    ``release()`` detaches the executor before the node is destroyed."""
+    StopGuard requests the stop or the context shuts down (fish_node.run); ``spin_for(seconds)``:
+    for a while (a loop of its own: tools/protocol's driver); ``release()`` detaches the executor
+    before the node is destroyed."""
 
     def __init__(self, node, kind: str):
         self.node = node
@@ -88,12 +91,31 @@ class Spinner:
         while not self.stop.done() and rclpy.ok():
             self._events(self.executor.spin_until_future_complete, self.stop, timeout_sec=SPIN_SLICE)
 
-    def spin_once(self, timeout_sec: float | None = None):
-        if self.kind == 'single':
-            self.executor.spin_once(timeout_sec=timeout_sec)
-        else:
-            self._events(self.executor.spin_once,
-                         timeout_sec=SPIN_SLICE if timeout_sec is None else timeout_sec)
+    def spin_for(self, seconds: float, check=None, turn: float = 0.02):
+        """Run callbacks for ``seconds`` (a loop of its own: tools/protocol's driver), calling
+        ``check()`` (which may raise: a Ctrl-C seen) at least every ``turn`` s on ``single``, every
+        ``EVENTS_TURN`` s on ``events``, which runs every callback of that time in one call into C++
+        (the single-threaded executor returns after each)."""
+        end = time.monotonic() + seconds
+        if self.kind == 'events':
+            while True:
+                if check is not None:
+                    check()
+                left = end - time.monotonic()
+                if left <= 0:
+                    return
+                self._events(self.executor.spin_until_future_complete, self.stop,
+                             timeout_sec=min(left, EVENTS_TURN))
+        while True:
+            if check is not None:
+                check()
+            # the same timeout every turn: rclpy's executor keeps its ready-callback generator (one
+            # wait, every ready callback) only while spin_once's arguments stay the same; a new
+            # timeout each turn rebuilt the wait set for every message
+            left = end - time.monotonic()
+            self.executor.spin_once(timeout_sec=turn if left >= turn else max(0.0, left))
+            if time.monotonic() >= end:
+                return
 
     def _events(self, spin, *args, **kwargs):
         """``spin(...)`` of the events executor; the exception a wrapped callback kept is raised."""
