@@ -18,7 +18,8 @@ ROW_KEYS = {'policy', 'school_model', 'n_fish', 'seed', 'warm_start', 'phase', '
 @pytest.fixture(scope='module')
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp('transfer')
-    assert transfer.main(QUICK + ['--n-fish', '1,5', '--out', str(out)]) == 0
+    args = ['--n-fish', '1,5', '--out', str(out), '--cache-dir', str(out / 'cache')]
+    assert transfer.main(QUICK + args) == 0
     return out, json.loads((out / 'transfer.json').read_text())
 
 
@@ -55,8 +56,9 @@ def test_guidance_where_the_policy_learned_it_and_none_without_stimulus(quick_ru
 
 
 def test_the_same_numbers_with_two_jobs(tmp_path, quick_run):
-    _, doc = quick_run
-    assert transfer.main(QUICK + ['--n-fish', '1,5', '--jobs', '2', '--out', str(tmp_path)]) == 0
+    first, doc = quick_run
+    assert transfer.main(QUICK + ['--n-fish', '1,5', '--jobs', '2', '--out', str(tmp_path),
+                                  '--cache-dir', str(first / 'cache')]) == 0
     again = json.loads((tmp_path / 'transfer.json').read_text())
     assert again['rows'] == doc['rows']
 
@@ -85,3 +87,34 @@ def test_fast_path_samples_stay_in_the_viewport():
     for ph in phases.values():
         assert np.all((ph['x_real'] >= 0) & (ph['x_real'] <= 1)) and np.all(ph['displacement'] >= 0)
         assert np.allclose(ph['reward'], ph['direction'] * (2 * ph['x_real'] - 1))
+
+
+def test_graph_check_compares_the_statistics_of_the_two_paths(tmp_path):
+    from fishrig_tools import transfer_graph as tg
+    rng = np.random.default_rng(0)
+    d = np.repeat([1, -1] * 5, 60)
+
+    def phase(shift):         # x_real = 1/2 + shift towards the target + noise
+        x = np.clip(0.5 + shift * d + rng.normal(0, 0.1, d.size), 0, 1)
+        return {'x_real': x, 'direction': d, 'reward': d * (2 * x - 1)}
+
+    runs = [{'warm': 'centroid', 'school': 'ibm', 'n_fish': 5, 'seed': s,
+             'phases': {'learned': phase(0.05), 'stay_at_edge': phase(0.05), 'no_stimulus': phase(0.0)}}
+            for s in (0, 1)]
+    rows = [{'policy': policy, 'school_model': 'ibm', 'n_fish': 5, 'seed': run['seed'],
+             **transfer.cell_stats(run['phases'][name], run['seed'])}
+            for policy, name in tg.CONDITIONS.items() for run in runs]
+    samples = tmp_path / 'samples.csv'          # as tools/analyze writes it; stay_at_edge guides far more
+    lines = ['condition,step,t,direction,x_real,y_real,x_virtual,reward,mode,stamp_ns',
+             'learned,0,0.0,0,,,,,learned,0']        # a step of unknown direction: left out
+    for name, shift in (('learned', 0.05), ('stay_at_edge', 0.2), ('no_stimulus', 0.0)):
+        ph = phase(shift)
+        lines += [f'{name},{i},{i}.0,{ph["direction"][i]},{float(x)!r},0.5,,{float(r)!r},{name},0'
+                  for i, (x, r) in enumerate(zip(ph['x_real'], ph['reward']))]
+    samples.write_text('\n'.join(lines) + '\n')
+    graph = tg.read_samples(samples)
+    assert len(graph['learned']['x_real']) == d.size
+    out = {c['phase']: c for c in tg.compare(rows, runs, graph, 0, 5, transfer.cell_stats)}
+    assert {k: c['agrees'] for k, c in out.items()} == {'learned': True, 'stay_at_edge': False,
+                                                         'no_stimulus': True}
+    assert out['stay_at_edge']['graph']['difference'] > 0.3 and out['learned']['tolerance'] >= tg.TOLERANCE

@@ -114,6 +114,21 @@ def _verdict(doc, policy) -> str:
     return f'8 fish guide better than 5 ({change:+.0%}): the opposite of the lab\'s finding'
 
 
+def _transfer_lines(doc) -> list[str]:
+    """How much of the centroid-trained table's guidance survives the other school, and how the
+    learned tables compare with simply staying at the edge."""
+    own = _mean_difference(doc, 'centroid_trained', 'centroid', None)
+    L = []
+    for n in doc['params']['n_fish']:
+        d = {p: _mean_difference(doc, p, 'ibm', n)
+             for p in ('centroid_trained', 'ibm_trained', 'stay_at_edge')}
+        kept = f'{d["centroid_trained"] / own:.0%}' if math.isfinite(own) and own > 0 else '-'
+        L.append(f'- {n} fish: the centroid-trained table keeps {kept} of the guidance it has on its own '
+                 f'model ({own:.3f}); centroid-trained {d["centroid_trained"]:.3f}, IBM-trained '
+                 f'{d["ibm_trained"]:.3f}, stay_at_edge {d["stay_at_edge"]:.3f}.')
+    return L
+
+
 def lab_comparison(doc) -> list[str]:
     """What the individual-based school says about 5 versus 8 fish, in numbers, beside the lab's
     finding (PPO on live rummy-nose tetras: guidance worked with 5 fish, degraded markedly with 8)."""
@@ -127,6 +142,7 @@ def lab_comparison(doc) -> list[str]:
     for policy in doc['policies']:
         by_n = ', '.join(f'{n}: {_mean_difference(doc, policy, "ibm", n):.3f}' for n in ns)
         L.append(f'- **{policy}**: difference by number of fish {by_n}; {_verdict(doc, policy)}.')
+    L += ['', 'Between the schools, and against staying at the edge:', '', *_transfer_lines(doc)]
     return L + ['', 'Differences are means over seeds; the per-seed values and their spread are in '
                 'the tables above and in `transfer.json`.', '']
 
