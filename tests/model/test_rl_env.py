@@ -88,3 +88,27 @@ def test_bad_input_is_refused_with_the_name():
         env.step(np.array([5, 0]))
     with pytest.raises(ParameterError, match='one index per env'):
         env.step(np.array([1]))
+
+
+def test_policy_file_round_trip_and_hostile_files(tmp_path):
+    from fish_core.policy_net import PolicyError, load_policy, save_policy
+    rng = np.random.default_rng(0)
+    layers = [(rng.normal(size=(8, obs_size(5))), rng.normal(size=8)), (rng.normal(size=(5, 8)), np.zeros(5))]
+    path = save_policy(tmp_path / 'p.npz', layers, {'seed': 1})
+    net = load_policy(path)
+    obs = VecSchoolEnv(2).reset()
+    expected = np.tanh(obs @ layers[0][0].T + layers[0][1]) @ layers[1][0].T
+    np.testing.assert_allclose(net.logits(obs), expected)
+    np.testing.assert_allclose(net.probabilities(obs).sum(axis=1), 1.0)
+    assert net.meta['seed'] == 1 and net.greedy(obs).shape == (2,)
+    data = path.read_bytes()
+    (tmp_path / 'cut.npz').write_bytes(data[:len(data) // 2])
+    np.savez(tmp_path / 'pickled.npz', w0=np.array([object()], dtype=object), meta=np.array('{}'))
+    save_policy(tmp_path / 'bad_shape.npz', [(np.zeros((5, 3)), np.zeros(5))], {})
+    save_policy(tmp_path / 'nan.npz', [(np.full((5, obs_size(5)), np.nan), np.zeros(5))], {})
+    for name, message in (('cut.npz', 'unreadable'), ('pickled.npz', 'unreadable'),
+                          ('bad_shape.npz', 'does not fit'), ('nan.npz', 'non-finite'),
+                          ('absent.npz', 'does not exist')):
+        with pytest.raises(PolicyError, match=message) as err:
+            load_policy(tmp_path / name)
+        assert str(tmp_path / name) in str(err.value) and '\n' not in str(err.value)

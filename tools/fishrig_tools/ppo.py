@@ -13,9 +13,11 @@ state after each rollout and no step is a terminal one.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 os.environ.setdefault('XLA_FLAGS', '--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1')
 os.environ.setdefault('JAX_PLATFORMS', 'cpu')
@@ -26,14 +28,20 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
+# compiled XLA programs are kept on disk (as numba's caches are): a worker that starts later loads them
+# instead of compiling the update again (~5 CPU s)
+JAX_CACHE = Path(__file__).resolve().parents[2] / 'runs' / 'cache' / 'jax'
+jax.config.update('jax_compilation_cache_dir', str(JAX_CACHE))
+jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.5)
+
 
 @dataclass(frozen=True)
 class PPOConfig:
     """PPO's hyperparameters (defaults: the usual ones for small discrete tasks; gamma 0.95 looks
     about 20 steps ahead, the school's reaction to the virtual fish takes a few)."""
     total_steps: int = 1_000_000     # environment steps (all envs together)
-    n_envs: int = 32
-    rollout: int = 64                # steps per env between updates
+    n_envs: int = 64
+    rollout: int = 32                # steps per env between updates (64 x 32 = 2048 per update)
     epochs: int = 4
     minibatches: int = 4
     learning_rate: float = 3e-4
@@ -94,6 +102,13 @@ def _update(nets, opt_state, optimiser, batch, clip, entropy, value_coef):
     return eqx.apply_updates(nets, updates), opt_state
 
 
+@functools.lru_cache(maxsize=8)
+def optimiser_for(learning_rate: float, max_grad_norm: float) -> optax.GradientTransformation:
+    """One optimiser object per setting: the jitted update takes it as a static argument, so a new
+    object would compile the update again."""
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate))
+
+
 def advantages(rewards: np.ndarray, values: np.ndarray, last_value: np.ndarray, gamma: float,
                lam: float) -> tuple[np.ndarray, np.ndarray]:
     """GAE over a rollout (T, n) of a continuing task -> (advantages, returns)."""
@@ -148,7 +163,7 @@ def train(env, cfg: PPOConfig, seed: int, progress=None) -> tuple[Networks, list
     key = jax.random.PRNGKey(seed)
     key, k = jax.random.split(key)
     nets = make_networks(env.obs_size, env.num_actions, cfg, k)
-    optimiser = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.learning_rate))
+    optimiser = optimiser_for(cfg.learning_rate, cfg.max_grad_norm)
     opt_state = optimiser.init(eqx.filter(nets, eqx.is_array))
     rng = np.random.default_rng(seed)
     obs = env.reset()

@@ -10,8 +10,9 @@ policy's differences against each baseline's. The table acts greedily on its cel
 its observation (fish_core.policy_net, numpy: what the rig would run).
 
 Each (policy, seed) is one task on dask.distributed: ``--cluster local:N`` (default local:2, worker
-processes on 127.0.0.1, no dashboard) or ``--scheduler tcp://HOST:PORT`` (an existing cluster). A
-task is seeded by (seed, policy) only, so results do not depend on the engine or the workers.
+processes, everything on 127.0.0.1, the scheduler's HTTP endpoint on a free port) or
+``--scheduler tcp://HOST:PORT`` (an existing cluster). A task is seeded by (seed, policy) only, so
+results do not depend on the engine or the workers.
 
 Writes to --out DIR: results.json, report.md, fig_learning_steps.png, fig_learning_wall.png,
 ppo_policy.npz and q_table.npz (seed 0's).
@@ -40,7 +41,7 @@ POLICIES = ('q_table', 'ppo', 'stay_at_edge', 'no_stimulus')
 BASELINES = ('stay_at_edge', 'no_stimulus')
 PRESETS = {
     'full': dict(seeds=5, q_steps=10 ** 6, ppo_steps=500_000, eval_steps=900, curve_points=40),
-    'quick': dict(seeds=2, q_steps=10 ** 4, ppo_steps=2 * 2048, eval_steps=120, curve_points=4),
+    'quick': dict(seeds=2, q_steps=10 ** 4, ppo_steps=2048, eval_steps=120, curve_points=4),
 }
 EVAL_SEED, TRAIN_SEED = 20_000, 10_000
 
@@ -117,8 +118,8 @@ def open_client(cfg):
             return Client(cfg['scheduler'], timeout=20), None
         except (OSError, TimeoutError) as err:
             raise RunFailure(f'--scheduler {cfg["scheduler"]}: cannot connect ({err})') from None
-    cluster = LocalCluster(n_workers=cfg['workers'], threads_per_worker=1, processes=True,
-                           host='127.0.0.1', dashboard_address=None, silence_logs=logging.ERROR)
+    cluster = LocalCluster(n_workers=cfg['workers'], threads_per_worker=1, processes=True, host='127.0.0.1',
+                           dashboard_address='127.0.0.1:0', silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 

@@ -64,7 +64,7 @@ def save_policy(path: str | os.PathLike[str], layers: Sequence[tuple[np.ndarray,
     num_actions = int(np.asarray(layers[-1][0]).shape[0])
     full = {**dict(meta), 'obs_size': obs_size(num_actions), 'num_actions': num_actions,
             'observation': list(observation_fields(num_actions)), 'activation': 'tanh'}
-    arrays = {}
+    arrays: dict[str, Any] = {}
     for i, (w, b) in enumerate(layers):
         arrays[f'w{i}'] = np.asarray(w, dtype=np.float64)
         arrays[f'b{i}'] = np.asarray(b, dtype=np.float64)
