@@ -78,6 +78,21 @@ def test_a_state_of_another_school_is_refused_naming_it():
         ibm_core(n_fish=4).restore(json.loads(json.dumps(ibm.state())))
 
 
+@pytest.mark.parametrize('key, value', [
+    ('rng_state', [-1, 2, 3, 4]), ('rng_state', [1, 2, 3]), ('rng_state', [2 ** 70, 1, 2, 3]),
+    ('rng_buf', []), ('rng_ctl', [99, 0]), ('fish', 'abc'), ('fish', [[1, 2]]), ('counts', None),
+    ('virtual_x', 'a'), ('heading', None), ('position', [1]), ('sim', [float('nan')] * 9),
+])
+def test_a_corrupt_state_is_refused_with_the_error_the_node_reports(key, value):
+    # sim_node turns ParameterError into 'bad parameter state_file: ...' and exit 2; anything else
+    # would be a traceback, and a bad buffer index a compiled loop reading past its array
+    core = ibm_core(n_fish=2)
+    state = json.loads(json.dumps(core.state()))
+    state[key] = value
+    with pytest.raises(ParameterError):
+        ibm_core(n_fish=2).restore(state)
+
+
 def test_held_points_face_the_group_the_way_it_last_moved():
     school = IBMSchool(IBMParams(n_fish=2), 0)
     for x in (0.5, 0.6, 0.6):

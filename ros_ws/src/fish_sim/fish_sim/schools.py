@@ -127,12 +127,35 @@ class IBMSchool:
             if state.get(key) != getattr(self.params, key):
                 raise ParameterError(f'the saved sim state has {key} {state.get(key)}, this sim '
                                      f'{getattr(self.params, key)}')
-        arrays = {'fish': np.float64, 'sim': np.float64, 'counts': np.int64, 'rng_buf': np.float64,
-                  'rng_ctl': np.int64, 'rng_state': np.uint64}
-        self.sim.set_state({k: np.array(state[k], dtype=t) for k, t in arrays.items()})
-        self.position = (float(state['position'][0]), float(state['position'][1]))
-        self.virtual_x = None if state['virtual_x'] is None else float(state['virtual_x'])
-        self.heading = float(state['heading'])
+        try:
+            arrays = {k: np.array(state[k], dtype=t) for k, t in _STATE_ARRAYS.items()}
+            position = (float(state['position'][0]), float(state['position'][1]))
+            virtual_x = None if state['virtual_x'] is None else float(state['virtual_x'])
+            heading = float(state['heading'])
+        except (TypeError, ValueError, OverflowError, IndexError) as err:
+            raise ParameterError(f'not a state of the individual-based school ({err})') from None
+        _check_state_arrays(arrays)
+        self.sim.set_state(arrays)
+        self.position, self.virtual_x, self.heading = position, virtual_x, heading
+
+
+_STATE_ARRAYS = {'fish': np.float64, 'sim': np.float64, 'counts': np.int64, 'rng_buf': np.float64,
+                 'rng_ctl': np.int64, 'rng_state': np.uint64}
+
+
+def _check_state_arrays(arrays):
+    """What FastIBM.set_state does not check and a compiled loop must not meet: the uniform source's
+    shape and buffer index, and non-finite numbers (ParameterError naming the field)."""
+    shapes = {'rng_buf': (IBM_RNG_BUFFER,), 'rng_ctl': (2,), 'rng_state': (4,)}
+    for key, shape in shapes.items():
+        if arrays[key].shape != shape:
+            raise ParameterError(f'state[{key!r}] must have shape {shape}, got {arrays[key].shape}')
+    if not (0 <= arrays['rng_ctl'][0] <= IBM_RNG_BUFFER and arrays['rng_ctl'][1] == 0):
+        raise ParameterError(f"state['rng_ctl'] must be [0..{IBM_RNG_BUFFER}, 0], "
+                             f"got {arrays['rng_ctl'].tolist()}")
+    for key in ('fish', 'sim', 'rng_buf'):
+        if not np.isfinite(arrays[key]).all():
+            raise ParameterError(f'state[{key!r}] holds a number that is not finite')
 
 
 def make_school(school_model: str, params: SchoolParams, rng, x0, ibm: IBMParams | None, seed: int):
