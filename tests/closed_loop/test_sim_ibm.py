@@ -21,10 +21,11 @@ def stamp_ns(header):
 
 
 def test_the_tracker_sees_the_individual_fish_where_the_school_measures_them(processes, rclpy_node):
-    processes.ros2_run('virtual_fish_display', 'display_node', params={'output': 'headless', 'frame_rate': 10.0},
-                       env=LARGE_IMAGES_ENV)
+    processes.ros2_run('virtual_fish_display', 'display_node',
+                       params={'output': 'headless', 'frame_rate': 10.0}, env=LARGE_IMAGES_ENV)
     sim = processes.ros2_run('fish_sim', 'sim_node', env=LARGE_IMAGES_ENV, params={
-        'output': 'image', 'school_model': 'ibm', 'n_fish': 5, 'rate': 10.0, 'publish_truth': True, 'seed': 2})
+        'output': 'image', 'school_model': 'ibm', 'n_fish': 5, 'rate': 10.0, 'publish_truth': True,
+        'seed': 2})
     tracker = processes.ros2_run('fish_tracker', 'tracker_node', env=LARGE_IMAGES_ENV, params=TRACKER)
     sim.wait_for_output('fish_sim ready', timeout=60)
     assert 'school_model=ibm n_fish=5' in sim.output
