@@ -8,11 +8,16 @@ LABELS = {'q_table': 'tabular Q (fast trainer)', 'ppo': 'PPO (JAX)', 'stay_at_ed
           'no_stimulus': 'no stimulus'}
 
 
-def _mean_curve(runs, key):
-    """(x, mean, std) of the runs' curves on the first run's x (all runs of a policy share them)."""
+SMOOTH_UPDATES = 4     # PPO's rollouts: 32 steps each, half a switch period: averaged over 4 (128 steps)
+
+
+def _mean_curve(runs, key, window=1):
+    """(x, mean, std) of the runs' curves on the first run's x (all runs of a policy share them),
+    each run's rewards first a trailing mean over ``window`` points."""
+    from .stats import moving_average
     x = np.array([c[key] for c in runs[0]['curve']])
     n = min(len(r['curve']) for r in runs)
-    y = np.array([[c['guidance'] for c in r['curve'][:n]] for r in runs])
+    y = np.array([moving_average([c['guidance'] for c in r['curve'][:n]], window) for r in runs])
     if key == 'wall_s':
         x = np.mean([[c['wall_s'] for c in r['curve'][:n]] for r in runs], axis=0)
     return x[:n], y.mean(axis=0), y.std(axis=0)
@@ -30,13 +35,13 @@ def plot_curves(results, out):
             runs = [r for r in results if r['policy'] == policy and r['curve']]
             if not runs:
                 continue
-            x, m, s = _mean_curve(runs, key)
+            x, m, s = _mean_curve(runs, key, SMOOTH_UPDATES if policy == 'ppo' else 1)
             ax.plot(x, m, label=LABELS[policy])
             ax.fill_between(x, m - s, m + s, alpha=0.25)
         ax.set_xscale('log')
         ax.set_xlabel(label)
         ax.set_ylabel('mean reward r_n while training')
-        ax.set_title('Learning curves (mean ± std over seeds)')
+        ax.set_title('Learning curves (mean ± std over seeds; PPO: 4 updates averaged)', fontsize=9)
         ax.grid(True, which='both', alpha=0.3)
         ax.legend(fontsize=8)
         fig.tight_layout()
