@@ -56,6 +56,7 @@ def test_quick_writes_every_output_and_a_worker_repeats_this_process(tmp_path, c
     (['--seeds', '0'], '--seeds'),
     (['--p', '1.5'], 'p_ignore'),
     (['--reward', 'speed'], 'reward'),
+    (['--school', 'ibm', '--n-fish', '0'], '--n-fish'),
 ])
 def test_bad_input_one_line_exit_2(args, message, tmp_path):
     proc = subprocess.run([str(ROOT / 'tools' / 'rl_study'), '--quick', '--out', str(tmp_path / 'x'),

@@ -55,9 +55,15 @@ def _p(v):
     return 'n/a' if v is None or not np.isfinite(v) else f'{v:.2g}'
 
 
+def _school(cfg):
+    if cfg.get('school') == 'ibm':
+        return f'individual-based school of {cfg["n_fish"]} fish'
+    return 'centroid school'
+
+
 def markdown(cfg, rows, doc):
     L = ['# Tabular Q against PPO on the simulated school (issue 19)', '',
-         f'Preset `{cfg["preset"]}`, {cfg["seeds"]} seeds, centroid school p = {cfg["p"]}, target switched '
+         f'Preset `{cfg["preset"]}`, {cfg["seeds"]} seeds, {_school(cfg)} p = {cfg["p"]}, target switched '
          f'every {cfg["switch_every"]} steps; Q: N = {cfg["q_steps"]} steps; PPO: {cfg["ppo_steps"]} env '
          f'steps, reward `{cfg["reward"]}`; protocol evaluation: {cfg["eval_steps"]} steps per policy '
          f'and seed from a fresh start, the same draws for every policy of a seed; git '

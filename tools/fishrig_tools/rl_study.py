@@ -65,6 +65,9 @@ def build_parser():
     ap.add_argument('--p', type=float, default=0.6, help='ignore probability p (default 0.6)')
     ap.add_argument('--reward', choices=('guidance', 'cohesion'), default='guidance',
                     help="PPO's reward: the paper's r_n (default) or r_n with a cohesion penalty")
+    ap.add_argument('--school', choices=('centroid', 'ibm'), default='centroid',
+                    help="simulated school: the paper's centroid model (default) or the individual-based one")
+    ap.add_argument('--n-fish', type=int, default=5, help='--school ibm: number of fish (default 5)')
     ap.add_argument('--cluster', default='local:2', help='local:N worker processes (default local:2)')
     ap.add_argument('--scheduler', default=None, help='tcp://HOST:PORT of a running dask scheduler')
     ap.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -92,14 +95,18 @@ def resolve_config(args):
         SchoolParams(p_ignore=args.p)
     except ParameterError as err:
         raise UsageError(f'--p: {err}') from None
+    if not 1 <= args.n_fish <= 64:
+        raise UsageError(f'--n-fish must be 1..64, got {args.n_fish}')
     workers = None if args.scheduler else _workers(args.cluster)
     out = Path(args.out) if args.out else ROOT / 'runs' / 'rl_study'
     return dict(cfg, preset='quick' if args.quick else 'full', switch_every=args.switch_every, p=args.p,
-                reward=args.reward, workers=workers, scheduler=args.scheduler, out=out)
+                reward=args.reward, workers=workers, scheduler=args.scheduler, out=out, school=args.school,
+                n_fish=args.n_fish)
 
 
 def make_tasks(cfg):
-    keep = ('q_steps', 'ppo_steps', 'eval_steps', 'switch_every', 'p', 'reward', 'curve_points', 'preset')
+    keep = ('q_steps', 'ppo_steps', 'eval_steps', 'switch_every', 'p', 'reward', 'curve_points', 'preset',
+            'school', 'n_fish')
     return [dict({k: cfg[k] for k in keep}, policy=policy, seed=seed)
             for seed in range(cfg['seeds']) for policy in POLICIES]
 

@@ -15,13 +15,25 @@ from fish_core.rl_env import NO_STIMULUS, SchoolSpec, VecSchoolEnv
 from . import stats
 
 
+def school_of(task):
+    """The task's school: the centroid model, or the individual-based one with ``n_fish`` fish."""
+    if task.get('school', 'centroid') == 'ibm':
+        return SchoolSpec('ibm', p_ignore=task['p'], n_fish=task['n_fish'])
+    return SchoolSpec(p_ignore=task['p'])
+
+
 def train_table(task):
-    """Q-learning by the fast trainer, in ``curve_points`` chunks (the curve: mean training reward of
-    each chunk, epsilon-greedy as it trains) -> (q, curve)."""
+    """Q-learning by the fast trainer (of the task's school), in ``curve_points`` chunks (the curve:
+    mean training reward of each chunk, epsilon-greedy as it trains) -> (q, curve)."""
     from fish_core.fast import FastRNG, FastSim
     agent = AgentParams()
-    sim = FastSim(agent, SchoolParams(p_ignore=task['p']), VirtualParams(),
-                  FastRNG.from_seed([task['seed'], 1]))
+    rng = FastRNG.from_seed([task['seed'], 1])
+    if task.get('school', 'centroid') == 'ibm':
+        from fish_core.ibm import IBMParams
+        from fish_core.ibm_fast import FastIBM
+        sim = FastIBM(IBMParams(n_fish=task['n_fish'], p_ignore=task['p']), agent, VirtualParams(), rng)
+    else:
+        sim = FastSim(agent, SchoolParams(p_ignore=task['p']), VirtualParams(), rng)
     q = sim.new_q()
     N, chunks = task['q_steps'], max(1, min(task['curve_points'], task['q_steps']))
     edges = np.linspace(0, N, chunks + 1).astype(int)
@@ -38,7 +50,7 @@ def train_ppo(task):
     cfg = ppo.PPOConfig(total_steps=task['ppo_steps'])
     if task['preset'] == 'quick':
         cfg = ppo.PPOConfig(total_steps=task['ppo_steps'], n_envs=16, rollout=64, epochs=2, hidden=16)
-    env = VecSchoolEnv(cfg.n_envs, seed=10_000 + task['seed'], school=SchoolSpec(p_ignore=task['p']),
+    env = VecSchoolEnv(cfg.n_envs, seed=10_000 + task['seed'], school=school_of(task),
                        reward=task['reward'], switch_every=task['switch_every'])
     nets, curve = ppo.train(env, cfg, task['seed'])
     return ppo.policy_layers(nets), curve, ppo.config_dict(cfg)
@@ -63,7 +75,7 @@ def chooser(policy, q=None, net=None):
 def protocol_eval(task, choose):
     """E steps from a fresh start, target switched every K; the paper's statistics of x_real by
     direction, and R (the mean guidance reward)."""
-    env = VecSchoolEnv(1, seed=20_000 + task['seed'], school=SchoolSpec(p_ignore=task['p']),
+    env = VecSchoolEnv(1, seed=20_000 + task['seed'], school=school_of(task),
                        switch_every=task['switch_every'])
     obs = env.reset()
     xs, ds, rs = [], [], []
