@@ -5,6 +5,8 @@
   node at start-up with one line ``bad parameter NAME: ...`` (:class:`StartupError`, exit code 2);
   runtime changes of writable parameters are checked against the same table.
 - :mod:`fish_node.main`: one ``main()`` body for every node (init, spin, Ctrl-C as a normal stop).
+- :mod:`fish_node.executor`: the executor every node spins on (``FISHRIG_EXECUTOR``: events, the
+  default, or single).
 - :mod:`fish_node.guard`: :class:`InputGuard`, the throttled warning about malformed input (one per
   topic and kind of problem, with counts).
 - :mod:`fish_node.drain`: :func:`create_draining_subscription`, for topics that come in bursts (one

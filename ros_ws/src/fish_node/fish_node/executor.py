@@ -36,7 +36,9 @@ from .parameters import StartupError
 #: FISHRIG_EXECUTOR=single|events: the executor of every fish_node process
 EXECUTOR_ENV = 'FISHRIG_EXECUTOR'
 EXECUTORS = ('single', 'events')
-DEFAULT_EXECUTOR = 'single'
+#: events since issue 20: the golden runs, tests/closed_loop and tests/robustness pass on it, at about 0.6x
+#: the CPU per step of strict lockstep (docs/performance.md)
+DEFAULT_EXECUTOR = 'events'
 #: s: the events executor's longest wait before the loop looks at the context again
 SPIN_SLICE = 1.0
 #: s: the longest events spin of ``spin_for`` between two of its caller's checks
