@@ -139,18 +139,31 @@ class BagWriter:
         with self.lock:
             self._flush()
 
-    def _flush(self):
-        self._last_flush = time.monotonic()
+    def write_through(self):
+        """What is written so far handed to the kernel (MCAP: the open chunk closed and written;
+        sqlite3: committed), without the fsync of a periodic flush: a SIGKILL of this process then
+        loses none of it (a power cut still may). Strict lockstep's recorder calls it before it
+        answers a step, so an answered step is never one a kill can take with it."""
+        with self.lock:
+            self._write_through()
+
+    def _write_through(self):
         storage = self.writer.storage
         if storage is None:
-            return
+            return None
         if self.storage == 'mcap':
             if storage.chunk.bio.tell():
                 storage.close_chunk()
             storage.bio.flush()
-            os.fsync(storage.bio.fileno())
         else:
             storage.conn.commit()
+        return storage
+
+    def _flush(self):
+        self._last_flush = time.monotonic()
+        storage = self._write_through()
+        if storage is not None and self.storage == 'mcap':
+            os.fsync(storage.bio.fileno())
 
     def close(self):
         with self.lock:

@@ -127,7 +127,8 @@ class RecorderNode(Node):
     def _setup_lockstep(self):
         """Participant 'record' of fish_sim's strict lockstep: every agent/step (and every boundary the
         agent answered with lockstep/done instead) is answered with lockstep/done from 'record' once
-        it is queued for the bag, so the clock never runs ahead of the recorder. agent/step is
+        it is in the bag file (handed to the kernel: ``BagWriter.write_through``), so the clock never
+        runs ahead of the recorder and an answered step survives the recorder's SIGKILL. agent/step is
         subscribed at once (not at discovery: the first steps would be lost) and transient local: a
         restarted recorder gets the step of the boundary the clock holds at, and answers it; steps
         its predecessor recorded already (``args.recorded_until``), and a boundary stepped again by a
@@ -179,6 +180,9 @@ class RecorderNode(Node):
             self._last_step_ns = ns
             kill_point('record', 'saving', ns * 1e-9)
             self._put(self.resolve_topic_name(topics.AGENT_STEP), data)
+            # in the file before it is answered: a SIGKILL after the answer cannot take the step with
+            # it (queued only, it went when the agent's latched history went too: a double fault)
+            self.thread.call(self.writer.write_through)
             kill_point('record', 'saved', ns * 1e-9)
         self._answer(ns)
         kill_point('record', 'published', ns * 1e-9)
