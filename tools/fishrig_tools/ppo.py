@@ -22,11 +22,11 @@ from pathlib import Path
 os.environ.setdefault('XLA_FLAGS', '--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1')
 os.environ.setdefault('JAX_PLATFORMS', 'cpu')
 
-import equinox as eqx  # noqa: E402
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import optax  # noqa: E402
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
 
 # compiled XLA programs are kept on disk (as numba's caches are): a worker that starts later loads them
 # instead of compiling the update again (~5 CPU s)
