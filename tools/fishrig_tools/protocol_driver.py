@@ -75,6 +75,12 @@ class RosDriver(Node):
         # the nodes' executor (FISHRIG_EXECUTOR, fish_node.executor)
         self.spinner = Spinner(self, chosen_executor())
 
+    def destroy_node(self):
+        # the events executor keeps the node's entities in use until it is shut down (a destroyed
+        # driver's topics stayed in the graph of the process that made it)
+        self.spinner.release()
+        super().destroy_node()
+
     # -- the driver API ----------------------------------------------------------------------------
     def clock_running(self):
         return not self.use_sim_time or self.get_clock().now().nanoseconds > 0
@@ -197,6 +203,5 @@ def start(namespace='', strict=False, use_sim_time=True):
 
 def stop(driver):
     if driver is not None:
-        driver.spinner.release()
         driver.destroy_node()
     rclpy.try_shutdown()
