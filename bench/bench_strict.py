@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import subprocess
 import sys
 import tempfile
@@ -225,7 +226,8 @@ def main(argv=None):
                    help='instead: R strict sim runs (default 2) on each executor, alternating, and '
                         'their ratio (CPU ms and context switches per step by process)')
     args = p.parse_args(argv)
-    os.environ.setdefault('ROS_DOMAIN_ID', '151')
+    # a domain of its own (as tools/soak): two benches at once on one fixed domain saw each other's steps
+    os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randrange(101, 200)))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     sets = [a for s in args.set for a in ('--set', s)]
     if args.compare_schools:
