@@ -262,7 +262,7 @@ def test_strict_lockstep_recorder_misses_no_step_at_its_start_or_while_it_restar
 
     from fishrig_tools import bagio
     b = bagio.read_bag(bag)
-    assert not b.truncated, b.note                              # the restarted recorder joined its part
+    assert not b.truncated, f'{b.note}\n{proc.output[-3000:]}'  # the restarted recorder joined its part
     steps = [m for _, m in b.deserialize('/agent/step')]
     t = [m.header.stamp.sec for m in steps]
     assert len(t) > 50 and t == list(range(1, 1 + len(t))), t     # from the first boundary, each once
