@@ -18,6 +18,7 @@ A tool is a parser and a body; the harness maps what the body raises to the exit
 
 from __future__ import annotations
 
+import argparse
 import os
 import random
 import sys
@@ -138,3 +139,12 @@ def namespace_ros_args(namespace: str) -> list[str]:
     if not namespace:
         return []
     return ['-r', f'__ns:={namespace}', '-r', f'/clock:={namespace}/clock']
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage error is one line, ``TOOL: MESSAGE (see --help)``, exit 2, without
+    the usage dump (TOOL: the last part of ``prog``)."""
+
+    def error(self, message):
+        print(f'{self.prog.rsplit("/", 1)[-1]}: {message} (see --help)', file=sys.stderr)
+        raise SystemExit(2)

@@ -33,7 +33,7 @@ import numpy as np
 from fish_core import AgentParams, ParameterError, SchoolParams, save_q
 from fish_core.atomic import atomic_write
 
-from .cli import RunFailure, UsageError, run_tool
+from .cli import OneLineParser, RunFailure, UsageError, run_tool
 
 PROG = 'rl_study'
 ROOT = Path(__file__).resolve().parents[2]
@@ -46,14 +46,8 @@ PRESETS = {
 EVAL_SEED, TRAIN_SEED = 20_000, 10_000
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):     # one line, no usage dump
-        print(f'{PROG}: {message} (see --help)', file=sys.stderr)
-        raise SystemExit(2)
-
-
 def build_parser():
-    ap = _Parser(prog='tools/rl_study', description=__doc__,
+    ap = OneLineParser(prog='tools/rl_study', description=__doc__,
                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--quick', action='store_true', help='a few seconds: 2 seeds, tiny budgets')
     ap.add_argument('--out', default=None, help='output folder (default runs/rl_study)')

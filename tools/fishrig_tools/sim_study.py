@@ -48,7 +48,7 @@ from fish_core.study import (  # noqa: F401
     warm_start_metadata,
 )
 
-from .cli import RunFailure, UsageError, run_tool
+from .cli import OneLineParser, RunFailure, UsageError, run_tool
 
 PROG = 'sim_study'
 ROOT = Path(__file__).resolve().parents[2]
@@ -76,15 +76,9 @@ def _count(text):
     return int(v)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):     # one line, no usage dump
-        print(f'{PROG}: {message} (see --help)', file=sys.stderr)
-        raise SystemExit(2)
-
-
 def build_parser():
-    ap = _Parser(prog='tools/sim_study', description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(prog='tools/sim_study', description=__doc__,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     preset = ap.add_mutually_exclusive_group()
     preset.add_argument('--quick', action='store_true', help='N = 1e2..1e5, 3 trials (default)')
     preset.add_argument('--paper', action='store_true', help='full grid: N = 1e2..1e7, 10 trials')
