@@ -14,15 +14,13 @@ import tempfile
 import threading
 import time
 from collections import deque
-from pathlib import Path
 
 from fish_node import dds
 from fish_node.stop import PARENT_ENV, STOP_SIGNALS
 
 from .cli import USAGE
-from .graph_config import RECORDER_NAME, SUPERVISION_DEFAULTS, GraphDied
+from .graph_config import RECORDER_NAME, ROOT, SUPERVISION_DEFAULTS, GraphDied
 
-ROOT = Path(__file__).resolve().parents[2]
 TAIL_LINES = 40
 CONFIG_ERROR = USAGE            # the exit code of a process that refused its configuration
 # a ROS log line's level and stamp: '[ERROR] [1797860930.962148395] [q_agent]: bad parameter ...'
