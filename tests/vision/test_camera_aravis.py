@@ -5,12 +5,12 @@ loopback-only network namespace): the source in this process, and the camera nod
 import pytest
 from camera_helpers import Probe, check_hardware_trigger_waits, check_stamps, median_interval
 
-from fish_camera.genicam import NO_FRAME, Grab, camera_settings
+from fish_vision.genicam import NO_FRAME, Grab, camera_settings
 
 
 @pytest.mark.graph
 def test_aravis_source_counts_the_incomplete_frames_of_a_lossy_link(fake_camera):
-    from fish_camera.aravis_source import AravisSource
+    from fish_vision.aravis_source import AravisSource
 
     fake_camera.start('LOSSY1', loss_per_thousand=3)   # 0.3 % of GVSP packets lost: ~half the frames
     src = AravisSource('LOSSY1', camera_settings({'fps': 25.0, 'width': 640, 'height': 480}))

@@ -1,10 +1,10 @@
-"""fish_camera.genicam without hardware: source URIs, parameter validation, pixel formats -> bgr8,
+"""fish_vision.genicam without hardware: source URIs, parameter validation, pixel formats -> bgr8,
 the camera -> ROS clock fit and the grab loop."""
 
 import numpy as np
 import pytest
 
-from fish_camera.genicam import (
+from fish_vision.genicam import (
     NO_FRAME,
     CameraSettingError,
     ClockMapper,

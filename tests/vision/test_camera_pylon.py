@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from camera_helpers import Probe, check_hardware_trigger_waits, check_stamps, median_interval
 
-from fish_camera.genicam import NO_FRAME, Grab, GrabLoop, camera_settings
+from fish_vision.genicam import NO_FRAME, Grab, GrabLoop, camera_settings
 from fish_vision.sources import Reopener
 
 SERIAL = '0815-0000'          # the emulated camera's serial number
@@ -17,7 +17,7 @@ SERIAL = '0815-0000'          # the emulated camera's serial number
 def test_pylon_source_survives_removal_and_counts_failed_buffers(pylon_emulation):
     """The emulation can fake a device removal (FirePnPCallback) and failed buffers (ForceFailedBuffer):
     the node's own Reopener and grab loop close the removed camera, reopen it and publish again."""
-    from fish_camera.pylon_source import PylonSource, list_cameras
+    from fish_vision.pylon_source import PylonSource, list_cameras
 
     assert any(SERIAL in line for line in list_cameras())
     settings = camera_settings({'fps': 50.0, 'width': 128, 'height': 96, 'pixel_format': 'BayerRG8'})

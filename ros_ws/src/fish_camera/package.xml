@@ -15,12 +15,6 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
-  <!-- machine-vision cameras (scripts/setup with the cameras option): Aravis through GObject
-       introspection (the typelib is a local rosdep key, requirements/rosdep.yaml), Basler's pylon -->
-  <exec_depend>aravis</exec_depend>
-  <exec_depend>gir1.2-aravis</exec_depend>
-  <exec_depend>python3-gi</exec_depend>
-  <exec_depend>python3-pypylon-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,5 +1,5 @@
 """Thin ROS wrapper of fish_camera.sources: a device, video file or image folder -> camera/image_raw;
-machine-vision cameras (aravis://, pylon://; fish_camera.genicam) -> camera/image_raw from a grab thread."""
+machine-vision cameras (aravis://, pylon://; fish_vision.genicam) -> camera/image_raw from a grab thread."""
 
 import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
 
@@ -18,9 +18,8 @@ from sensor_msgs.msg import Image
 from fish_core import topics
 from fish_core.image import fill_image
 from fish_node import Param, StartupError, declare_table, run
+from fish_vision import genicam
 from fish_vision.sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, next_delay, open_source
-
-from . import genicam
 
 PARAMETERS = (
     Param('source', '/dev/video0', '/dev/videoN or a camera index (V4L2/UVC), a video file, a folder of '
@@ -150,7 +149,7 @@ class CameraNode(Node):
         self.source.close()
         return super().destroy_node()
 
-    # --- machine-vision cameras (aravis://, pylon://): logic in fish_camera.genicam ----------------
+    # --- machine-vision cameras (aravis://, pylon://): logic in fish_vision.genicam ----------------
     def _start_camera(self, p):
         from diagnostic_msgs.msg import DiagnosticArray
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 
-from fish_vision.sources import SourceError
+from .sources import SourceError
 
 from .genicam import NO_FRAME, GenICamSource, Grab, TriggerPacer, close_enough, to_bgr
 

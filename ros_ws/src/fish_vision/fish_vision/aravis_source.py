@@ -15,7 +15,7 @@ from __future__ import annotations
 import re
 import time
 
-from fish_vision.sources import SourceError
+from .sources import SourceError
 
 from .genicam import NO_FRAME, GenICamSource, Grab, TriggerPacer, close_enough, raw_array, to_bgr
 

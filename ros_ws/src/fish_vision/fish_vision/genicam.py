@@ -24,7 +24,7 @@ import time
 import cv2
 import numpy as np
 
-from fish_vision.sources import SourceError
+from .sources import SourceError
 
 SCHEMES = ('aravis', 'pylon')
 TRIGGERS = ('free', 'software', 'hardware')
