@@ -1,0 +1,81 @@
+"""The faster tracker pipeline (byte pre-test + compiled exact test, region of interest) against the
+one it replaced (an L1 pre-test by cv2.transform, kept here as the reference): the same foreground,
+the same real pixels and the same centroid on the same frames."""
+
+import cv2
+import numpy as np
+import pytest
+
+from fish_vision.pipeline import Tracker, tank_roi
+
+
+class ReferenceTracker(Tracker):
+    """Step 1 as it was before the byte pre-test (commit 18e6f09): L1 pre-test, exact test in numpy."""
+
+    def foreground_points(self, frame):
+        diff = cv2.absdiff(frame, self.background)
+        ones = np.ones((1, 3), np.float32)
+        if self.threshold < 255:
+            cand = cv2.compare(cv2.transform(diff, ones), self.threshold, cv2.CMP_GT)
+        else:
+            sq = cv2.transform(cv2.multiply(diff, diff, dtype=cv2.CV_16U), ones)
+            cand = cv2.compare(sq, min(self.threshold ** 2, 65534.0), cv2.CMP_GT)
+        pts = cv2.findNonZero(cand)
+        if pts is None:
+            return np.empty((0, 2), np.int32), np.empty((0, 3), np.uint8)
+        pts = pts.reshape(-1, 2)
+        flat = pts[:, 1] * self.width + pts[:, 0]
+        d = np.take(diff.reshape(-1, 3), flat, axis=0).astype(np.int32)
+        keep = np.einsum('ij,ij->i', d, d) > self.threshold ** 2
+        pts, flat = pts[keep], flat[keep]
+        return pts, np.take(frame.reshape(-1, 3), flat, axis=0)
+
+
+def same_result(a, b):
+    return (a.centroid, a.centroid_camera, a.n_foreground, a.n_real, a.n_final) == \
+        (b.centroid, b.centroid_camera, b.n_foreground, b.n_real, b.n_final)
+
+
+@pytest.mark.parametrize('theta', [0.5, 3.0, 40.0, 40.5, 120.5, 254.0, 255.0, 300.0, 441.0])
+def test_step1_equals_the_reference_on_random_images(theta):
+    rng = np.random.default_rng(int(theta * 2))
+    bg = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    changed = (rng.random(bg.shape[:2]) < 0.5)[..., None]
+    frame = np.clip(bg.astype(int) + rng.integers(-60, 61, bg.shape) * changed, 0, 255).astype(np.uint8)
+    new, old = Tracker(bg, threshold=theta), ReferenceTracker(bg, threshold=theta)
+    for f in (frame, rng.integers(0, 256, bg.shape, dtype=np.uint8)):
+        (p1, c1), (p0, c0) = new.foreground_points(f), old.foreground_points(f)
+        assert np.array_equal(p1, p0) and np.array_equal(c1, c0)
+
+
+def rendered_frames(rig, n):
+    rng = np.random.default_rng(5)
+    return [rig.view.render(rig.display(tuple(rng.uniform(0.2, 0.8, 2)), seed=k),
+                            tuple(rng.uniform(0.2, 0.8, 2)))[0] for k in range(n)]
+
+
+def test_pipeline_centroids_equal_the_reference_on_rendered_rig_frames(sim_rig, trained):
+    lut = trained[1]
+    frames = rendered_frames(sim_rig, 8)
+    old = ReferenceTracker(sim_rig.background, lut, calibration=sim_rig.cal)
+    for roi in (None, 'tank'):
+        new = Tracker(sim_rig.background, lut, calibration=sim_rig.cal, roi=roi)
+        for f in frames:
+            a, b = new.process(f, want_mask=True), old.process(f, want_mask=True)
+            assert a.centroid is not None and same_result(a, b), roi
+            assert np.array_equal(a.mask, b.mask) and np.array_equal(a.real_points, b.real_points)
+
+
+def test_tank_roi_is_the_calibrated_viewport_and_ignores_what_lies_outside(sim_rig):
+    # the rig's camera sees the viewport over pixels 20..620 x 15..525 of its 640x540 frames
+    assert tank_roi(sim_rig.cal, (640, 540)) == (20, 15, 621, 526)
+    assert tank_roi(sim_rig.cal, (1280, 1080)) == (40, 30, 1241, 1051)     # rescaled onto the frame
+    frame = sim_rig.background.copy()
+    frame[2:8, 2:8] = 0                                                   # outside the tank
+    frame[200:210, 300:310] = 0                                           # inside
+    inside = Tracker(sim_rig.background, calibration=sim_rig.cal, opening_iterations=0, roi='tank')
+    whole = Tracker(sim_rig.background, calibration=sim_rig.cal, opening_iterations=0)
+    assert inside.process(frame).n_foreground == 100 and whole.process(frame).n_foreground == 136
+    assert inside.process(frame).centroid_camera == (304.5, 204.5)
+    with pytest.raises(ValueError, match='roi'):
+        Tracker(sim_rig.background, roi=(0, 0, 700, 10))
