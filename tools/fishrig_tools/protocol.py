@@ -5,6 +5,7 @@
   tools/protocol --protocol my_protocol.yaml --out runs/mine      # your own phases (see config/protocol/)
   tools/protocol --namespace tank2 --out runs/tank2               # the whole graph under /tank2
   tools/protocol --config sim-image --console --out runs/watched  # + the rig console: prints its URL
+  tools/protocol --policy runs/rl_study/ppo_policy.npz --out runs/ppo   # a PPO policy, not the table
 
 Steps: (1) the protocol file (config/protocol/paper.yaml) gives the phases; (2) warm-start Q from the
 offline trainer (paper: p = 0.6, N = 1e6; trained on demand and cached); (3) start the graph (fish_sim
@@ -104,6 +105,10 @@ def build_parser():
                    help='the offline warm start switches the target every K steps (default: the '
                         'protocol\'s own K); 0 = guide one way only, the table of the paper\'s '
                         'simulation study')
+    p.add_argument('--policy', default=None, metavar='FILE',
+                   help='evaluate a PPO policy (DIR/ppo_policy.npz of tools/rl_study) instead of the '
+                        'warm-started table: q_agent runs policy:=ppo, the learned phase acts from it; the '
+                        'train phase and the warm start are skipped (the policy is trained offline)')
     p.add_argument('--cache-dir', default=str(ROOT / 'runs' / 'cache'),
                    help='where warm-start tables are cached')
     p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
@@ -163,9 +168,26 @@ def check_args(args):
         raise UsageError('--warm-start-steps must be >= 1')
     if args.warm_start and args.no_warm_start:
         raise UsageError('--warm-start and --no-warm-start exclude each other')
+    if getattr(args, 'policy', None):
+        check_policy_args(args)
     if getattr(args, 'attach', False):
         from .protocol_attach import check_attach
         check_attach(args)
+
+
+def check_policy_args(args):
+    """--policy: a policy file that loads (checked as the agent checks it), and no option of the
+    table's training or of a running graph's agent."""
+    from fish_core.policy_net import PolicyError, load_policy
+    for flag, given in (('--warm-start', args.warm_start), ('--no-warm-start', args.no_warm_start),
+                        ('--train-steps', args.train_steps), ('--attach', getattr(args, 'attach', False))):
+        if given:
+            raise UsageError(f'--policy and {flag} exclude each other (a policy is trained offline; '
+                             'the rig trains only the table)')
+    try:
+        load_policy(args.policy)
+    except PolicyError as err:
+        raise UsageError(f'--policy: {err}') from None
 
 
 def summary_table(results, conditions=CONDITIONS):

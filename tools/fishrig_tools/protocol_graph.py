@@ -81,6 +81,8 @@ def node_overrides(args, config_nodes, plan_steps, k_used, out, strict, q_path, 
         overrides['fish_sim']['lockstep_step_period'] = step_period
     if q_path:
         overrides['q_agent']['q_table'] = str(Path(q_path).resolve())
+    if getattr(args, 'policy', None):      # the learned phase acts from the PPO policy (q_agent policy:=ppo)
+        overrides['q_agent'].update(policy='ppo', policy_file=str(Path(args.policy).resolve()))
     for node in list(overrides):
         if node not in config_nodes:
             overrides.pop(node)         # e.g. the rig has no fish_sim: no seed/p/speed-up to set

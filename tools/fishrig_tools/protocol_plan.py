@@ -190,6 +190,12 @@ def override(protocol: Protocol, train_steps=None, eval_steps=None, rest_steps=N
                    switch_every=protocol.switch_every if switch_every is None else switch_every)
 
 
+def without_training(protocol: Protocol) -> Protocol:
+    """The protocol for a policy trained offline (tools/protocol --policy): no train phase, no warm
+    start; the rests and evaluation phases as they are."""
+    return replace(protocol, phases=tuple(p for p in protocol.phases if p.mode != 'train'), warm_start=None)
+
+
 def scaled(n: int, scale: float) -> int:
     return max(1, int(round(n * scale)))
 

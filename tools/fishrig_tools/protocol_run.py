@@ -18,7 +18,7 @@ from .cli import UsageError, check_namespace, choose_domain, parse_sets
 from .protocol_attach import WARM_START as ATTACHED_WARM_START
 from .protocol_attach import AttachedGraph, attach_domain
 from .protocol_graph import node_overrides, start_graph
-from .protocol_plan import load_protocol, make_plan, override, train_steps
+from .protocol_plan import load_protocol, make_plan, override, train_steps, without_training
 from .protocol_runner import ProtocolError, ProtocolRunner
 from .run_leftovers import stop_leftovers
 from .warm_start import ensure_warm_start, warm_start_path
@@ -50,6 +50,9 @@ def prepare_out(out, force, names):
 
 def resolve_warm_start(args, protocol, k_used, log):
     """(path or None, {'how', 'p_ignore', 'N', 'switch_every'}) of the run's warm start."""
+    if getattr(args, 'policy', None):
+        return None, {'how': f'none (policy {args.policy}: trained offline, no train phase)',
+                      'p_ignore': None, 'N': None, 'switch_every': None}
     if args.no_warm_start or (protocol.warm_start is None and not args.warm_start
                               and args.warm_start_steps is None):
         return None, {'how': 'none (Q = 0)', 'p_ignore': None, 'N': None, 'switch_every': None}
@@ -124,6 +127,8 @@ class ProtocolRun:
         self.namespace = check_namespace(args.namespace)
         self.protocol = override(load_protocol(args.protocol), args.train_steps, args.eval_steps,
                                  args.rest_steps, args.switch_every)
+        if getattr(args, 'policy', None):
+            self.protocol = without_training(self.protocol)
         self.plan, self.k_used = make_plan(self.protocol, args.steps_scale)
         sim_params = self.config_nodes.get('fish_sim', {}).get('parameters', {})
         # the speed-up in force: --speedup, else the configuration's own (image mode runs slower)
@@ -183,6 +188,8 @@ class ProtocolRun:
                 'switch_every': self.k_used, 'switch_every_requested': self.protocol.switch_every,
                 'virtual_state_source': args.virtual_state_source,
                 'warm_start': {'path': str(self.q_path) if self.q_path else None, **self.warm},
+                'policy': {'kind': 'ppo', 'file': str(Path(args.policy).resolve())} if getattr(
+                    args, 'policy', None) else {'kind': 'table'},
                 'plan': [p.as_dict() for p in self.plan], 'attached': self.attach,
                 'overrides': {} if self.attach else self.overrides,
                 'phases': [], 'events': [], 'gaps': []}

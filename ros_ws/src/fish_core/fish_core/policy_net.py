@@ -33,6 +33,11 @@ class PolicyError(ValueError):
     """A policy file that cannot be used (names the file)."""
 
 
+def softmax(z: np.ndarray) -> np.ndarray:
+    z = np.exp(z - z.max(axis=-1, keepdims=True))
+    return z / z.sum(axis=-1, keepdims=True)
+
+
 class PolicyNet:
     """The policy's layers [(w, b), ...] and metadata; ``probabilities(obs)``, ``greedy(obs)``."""
 
@@ -49,9 +54,12 @@ class PolicyNet:
         return h
 
     def probabilities(self, obs: np.ndarray) -> np.ndarray:
+        return softmax(self.logits(obs))
+
+    def greedy_and_probabilities(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`greedy`, :meth:`probabilities`) from one pass through the layers (the agent's step)."""
         z = self.logits(obs)
-        z = np.exp(z - z.max(axis=-1, keepdims=True))
-        return z / z.sum(axis=-1, keepdims=True)
+        return np.argmax(z, axis=-1), softmax(z)
 
     def greedy(self, obs: np.ndarray) -> np.ndarray:
         """The most probable action index per observation (ties: the lowest index)."""

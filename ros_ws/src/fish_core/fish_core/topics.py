@@ -14,6 +14,7 @@ VIRTUAL_CENTROID = 'virtual/centroid'      # geometry_msgs/PointStamped, the vir
 AGENT_ACTION = 'agent/action'              # std_msgs/Int8, absolute cell displacement (+ = right)
 AGENT_REWARD = 'agent/reward'              # std_msgs/Float32, r_n of the paper
 AGENT_STEP = 'agent/step'                  # fish_msgs/msg/AgentStep, one record per step
+AGENT_POLICY = 'agent/policy'              # std_msgs/Float32MultiArray, policy:=ppo: its action probabilities
 VIRTUAL_MOTION = 'virtual/motion'          # fish_msgs/msg/VirtualMotion, the virtual group's lag law
 DISPLAY_IMAGE = 'display/image'            # sensor_msgs/Image, the display's frame (headless mode)
 DISPLAY_CALIBRATION_PATTERN = 'display/calibration_pattern'   # std_msgs/String (JSON), the markers shown

@@ -62,6 +62,7 @@ from fish_core.policies import POLICIES, action_index, displacement, heuristic_a
 from fish_core.timing import boundaries_skipped, boundary_index
 
 STATE_SOURCES = ('measured', 'commanded')
+POLICY_KINDS = ('table', 'ppo')      # what the learned mode acts from: the Q table or a PPO policy file
 NAN = float('nan')
 FUTURE_STEPS = 100     # a stamp more than this many step periods ahead of the clock is refused
 MAX_GAP = 100_000      # boundaries: a larger jump ahead restarts the step timing (as a jump back does)
@@ -86,9 +87,13 @@ class AgentConfig:
     heuristic_lead: int = 3
     state_variant: str = 'paper'
     strict_lockstep: bool = False
+    policy: str = 'table'
 
     def __post_init__(self):
         check_mode(self.mode)
+        if self.policy not in POLICY_KINDS:
+            raise ParameterError(f'policy must be one of {", ".join(POLICY_KINDS)}, got {self.policy!r}')
+        check_policy_mode(self.policy, self.mode)
         check_direction_param(self.direction)
         if not isinstance(self.train_steps, int) or self.train_steps < 1:
             raise ParameterError(f'train_steps (N) must be an integer >= 1, got {self.train_steps!r}')
@@ -117,6 +122,14 @@ class AgentConfig:
 def check_mode(mode):
     if mode not in POLICIES:
         raise ParameterError(f'mode must be one of {", ".join(POLICIES)}, got {mode!r}')
+    return mode
+
+
+def check_policy_mode(policy, mode):
+    """A PPO policy is trained offline (tools/rl_study): the rig trains only the table."""
+    if policy == 'ppo' and mode == 'train':
+        raise ParameterError('mode train needs policy table (the rig trains the Q table; a PPO policy is '
+                             'trained offline with tools/rl_study): use mode learned with policy ppo')
     return mode
 
 
@@ -179,11 +192,19 @@ class _Prev:
 
 
 class AgentCore:
-    def __init__(self, config: AgentConfig, rng=None, q=None, train_steps_done=0):
+    def __init__(self, config: AgentConfig, rng=None, q=None, train_steps_done=0, policy_net=None):
+        """``policy_net`` (a ``fish_core.policy_net.PolicyNet``, needed with ``config.policy`` ppo):
+        the learned mode acts from it instead of the table (:mod:`q_agent.ppo_actor`)."""
         self.config = config
         self.params = config.agent_params()
         self.rng = rng if rng is not None else np.random.default_rng()
         self.learner = QLearner(self.params, self.rng, q)
+        self.actor = None
+        if config.policy == 'ppo':
+            from .ppo_actor import PPOActor
+            if policy_net is None:
+                raise ParameterError('policy ppo needs a policy file (policy_file)')
+            self.actor = PPOActor(policy_net, self.params.num_actions)
         self.mode = config.mode
         self.direction = int(config.direction)
         self.switch_every = int(config.switch_every)
@@ -217,7 +238,7 @@ class AgentCore:
 
     # -- requests -----------------------------------------------------------------------------------
     def request_mode(self, mode):
-        self._pending_mode = check_mode(mode)
+        self._pending_mode = check_policy_mode(self.config.policy, check_mode(mode))
 
     def request_direction(self, direction):
         self._pending_direction = check_direction_param(direction)
@@ -439,7 +460,11 @@ class AgentCore:
             w_virtual, xv, yv, state_valid = self._virtual_state(t)
         state = self._state(w_real, w_virtual, x, prev, after_gap)
         learned = self._learn(prev, after_gap, state_valid, r, state)
-        ai, eps = self._choose(state, w_real, w_virtual)
+        obs = None if self.actor is None else self.actor.observe(
+            x, y, xv, yv, d, self.steps_since_switch, self.switch_every, after_gap)
+        ai, eps = self._choose(state, w_real, w_virtual, obs)
+        if self.actor is not None:
+            self.actor.taken(ai)
         dw, dw_abs, w_t, x_t, y_t, q_max = self._target(ai, w_virtual, y, state)
 
         rec = StepRecord(
@@ -504,8 +529,9 @@ class AgentCore:
         self.dirty = True
         return True
 
-    def _choose(self, state, w_real, w_virtual):
-        """(action index or None when the mode shows nothing, epsilon) of the mode's policy."""
+    def _choose(self, state, w_real, w_virtual, obs=None):
+        """(action index or None when the mode shows nothing, epsilon) of the mode's policy (learned:
+        the table's greedy action, or the PPO policy's on ``obs`` with policy ppo)."""
         cfg, p, mode = self.config, self.params, self.mode
         eps = 0.0
         ai = None
@@ -513,6 +539,8 @@ class AgentCore:
             eps = self.learner.epsilon(self.train_steps_done, cfg.train_steps)
             ai = self.learner.select(state, eps)
             self.train_steps_done += 1
+        elif mode == 'learned' and self.actor is not None:
+            ai = self.actor.act(obs)
         elif mode == 'learned':
             ai = self.learner.greedy(state)
         elif mode == 'stay_at_edge':
@@ -535,7 +563,8 @@ class AgentCore:
         # the target's y is the school's, kept on the display (a centroid may lie a little outside)
         x_t, y_t, w_t = cells.target_point(w_virtual, dw, min(max(y, 0.0), 1.0), d, p.num_cells)
         self._commanded_x = x_t
-        q_max = float(self.learner.q[tuple(state)].max()) if self.mode in ('train', 'learned') else 0.0
+        uses_q = self.mode in ('train', 'learned') and self.actor is None
+        q_max = float(self.learner.q[tuple(state)].max()) if uses_q else 0.0
         return dw, dw_abs, w_t, x_t, y_t, q_max
 
     def _state(self, w_real, w_virtual, x, prev, after_gap):

@@ -3,7 +3,9 @@
 Subscribes school/centroid and virtual/centroid (geometry_msgs/PointStamped); takes one step per
 step_period of its ROS clock in the school/centroid callback (see agent_core for the rule) and
 publishes agent/action (std_msgs/Int8, absolute cells, + = right; nothing in no_stimulus),
-agent/reward (std_msgs/Float32) and agent/step (fish_msgs/msg/AgentStep). Mode and direction are
+agent/reward (std_msgs/Float32) and agent/step (fish_msgs/msg/AgentStep); with policy:=ppo, on
+each learned step, agent/policy (std_msgs/Float32MultiArray: the policy's probabilities of dw =
+-dw_max..dw_max). Mode and direction are
 switched by the service ~/set_mode (fish_msgs/srv/SetMode) or the parameters `mode` and `direction`,
 from the next step. Topic names are relative (a namespace moves the whole node). See the package
 README for parameters and choices.
@@ -20,17 +22,19 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PointStamped
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Float32, Int8
+from std_msgs.msg import Float32, Float32MultiArray, Int8, MultiArrayDimension
 
 from fish_core import agent_step, topics
 from fish_core.atomic import write_state
 from fish_core.learner import QTableError
 from fish_core.params import ParameterError
 from fish_core.policies import POLICIES
+from fish_core.policy_net import PolicyError, load_policy
 from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import stamp_to_seconds
 from fish_msgs.msg import AgentStep
@@ -38,9 +42,11 @@ from fish_msgs.srv import SetMode
 from fish_node import InputGuard, Param, StartupError, create_draining_subscription, declare_table, run
 from fish_node.killpoint import kill_point
 from q_agent.agent_core import (
+    POLICY_KINDS,
     STATE_SOURCES,
     AgentConfig,
     AgentCore,
+    check_policy_mode,
     load_table,
     resume_count,
     write_checkpoint,
@@ -84,6 +90,11 @@ PARAMETERS = (
           lo=-1, hi=2 ** 62),
     Param('log_every', 100, 'log a one-line summary every this many steps (0 = never)', 'steps',
           lo=0, hi=BIG, read_only=False),
+    Param('policy', 'table', 'what the learned mode acts from: table = the Q table (greedy), ppo = the PPO '
+          'policy of policy_file (greedy; mode train is refused: the rig trains only the table)',
+          choices=POLICY_KINDS),
+    Param('policy_file', '', "policy:=ppo: the policy (.npz from tools/rl_study or fish_core.policy_net."
+          "save_policy); checked on load, '' = none"),
     Param('strict_lockstep', False, "with fish_sim strict_lockstep: w_virtual from the display's "
           'virtual/motion law at the boundary itself, a step waits for that law, and a boundary without '
           'a school is answered on lockstep/done'),
@@ -104,7 +115,7 @@ class AgentNode(Node):
         self.checkpoint_path = values['checkpoint']
         self.state_path = self.checkpoint_path + '.state.json' if self.checkpoint_path else ''
         q, done, source, resumed = self._initial_table(values)
-        self.core = AgentCore(self.config, rng, q, train_steps_done=done)
+        self.core = AgentCore(self.config, rng, q, train_steps_done=done, policy_net=self._policy_net(values))
         if resumed is not None:
             self.core.restore(resumed)
             done = self.core.train_steps_done
@@ -116,6 +127,7 @@ class AgentNode(Node):
             self.save_checkpoint('start')
             self._save_state()
 
+        self.add_on_set_parameters_callback(self._check_params)
         self.add_post_set_parameters_callback(self._apply_params)
         self._create_interfaces(values['strict_lockstep'])
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -130,9 +142,27 @@ class AgentNode(Node):
             f'q_agent ready: mode={self.core.mode} direction={self.core.direction:+d} '
             f'train_steps={self.config.train_steps} (done {done}) switch_every={self.config.switch_every} '
             f'step_period={self.config.step_period} s state={self.config.virtual_state_source} '
+            f'{"policy ppo from " + values["policy_file"] + " " if self.core.actor else ""}'
             f'Q from {source} checkpoint={self.checkpoint_path or "-"} '
             f'{"resumed: run " + str(self.core.restarts) + " of this checkpoint, " if resumed else ""}'
             f'use_sim_time={self.get_parameter("use_sim_time").value}')
+
+    def _policy_net(self, values):
+        """The checked PPO policy of policy_file with policy:=ppo (None with the table)."""
+        if values['policy'] != 'ppo':
+            return None
+        if not values['policy_file']:
+            raise StartupError('bad parameter policy_file: policy:=ppo needs a policy file '
+                               '(policy_file:=PATH)')
+        try:
+            net = load_policy(values['policy_file'])
+        except PolicyError as exc:
+            raise StartupError(f'bad parameter policy_file: {exc}') from None
+        if net.meta['num_actions'] != self.config.agent_params().num_actions:
+            raise StartupError(f'bad parameter policy_file: {values["policy_file"]} has '
+                               f'{net.meta["num_actions"]} actions, dw_max {self.config.dw_max} needs '
+                               f'{self.config.agent_params().num_actions}')
+        return net
 
     def _initial_table(self, values):
         """(Q or None for zeros, train steps done, where Q came from, run state to resume or None): the
@@ -173,6 +203,8 @@ class AgentNode(Node):
             depth=OUTPUT_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_step = self.create_publisher(AgentStep, topics.AGENT_STEP, step_qos)
+        self.pub_policy = (self.create_publisher(Float32MultiArray, topics.AGENT_POLICY, output)
+                           if self.core.actor is not None else None)
         create_draining_subscription(self, PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)
         self._deferred = []         # strict lockstep: centroids waiting for the display's law, in order
         if self.config.strict_lockstep:
@@ -249,6 +281,8 @@ class AgentNode(Node):
             self.pub_action.publish(Int8(data=int(rec.action_absolute)))
         self.pub_reward.publish(Float32(data=float(rec.reward)))
         self.pub_step.publish(agent_step.to_message(rec, AgentStep(), msg.header.stamp))
+        if self.pub_policy is not None and self.core.actor.probabilities is not None:
+            self.pub_policy.publish(self._probabilities_message(rec.step))
         kill_point('q_agent', 'published', rec.stamp)
         if self._paused:
             self._paused = False
@@ -286,6 +320,15 @@ class AgentNode(Node):
             return
         if (err := write_state(self.state_path, self.core.run_state())):
             self.get_logger().error(f'run state {err}', throttle_duration_sec=10.0)
+
+    def _probabilities_message(self, step):
+        """agent/policy: the probabilities of dw = -dw_max..dw_max (mirrored frame, like AgentStep's
+        action); the dimension's label names the step they chose."""
+        probs = self.core.actor.probabilities
+        dim = MultiArrayDimension(label=f'step {step}', size=len(probs), stride=len(probs))
+        msg = Float32MultiArray(data=[float(p) for p in probs])
+        msg.layout.dim = [dim]
+        return msg
 
     def _after_step(self, rec):
         core = self.core
@@ -331,6 +374,16 @@ class AgentNode(Node):
                                       throttle_duration_sec=5.0)
 
     # -- mode / direction ---------------------------------------------------------------------------
+    def _check_params(self, params):
+        """Refuses mode train with policy ppo (the rig trains only the table)."""
+        for p in params:
+            if p.name == 'mode':
+                try:
+                    check_policy_mode(self.config.policy, p.value)
+                except ParameterError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
     def _apply_params(self, params):
         for p in params:
             if p.name == 'mode':
