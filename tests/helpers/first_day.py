@@ -25,6 +25,7 @@ from helpers.ports import free_port
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / 'runs' / 'test-artifacts' / 'first-day'
 TOKEN = 'first-day-token-0123456789abcdef'
+CLICK_RADIUS = 2           # pixels around each click the classifier trains on (the page's #cls-radius)
 
 # a short protocol: every mode once, a few steps each (the paper's is config/protocol/paper.yaml)
 QUICK = ('phases:\n  - {name: train, mode: train, steps: 12}\n'
@@ -151,7 +152,7 @@ def train_classifier(page, url, files, shots, want):
             box = canvas.bounding_box()
             canvas.click(position={'x': (u + 0.5) / w * box['width'], 'y': (v + 0.5) / h * box['height']})
     assert text(page, 'cls-count') == '6 real, 6 virtual'
-    page.fill('#cls-radius', '2')
+    page.fill('#cls-radius', str(CLICK_RADIUS))
     page.click('#cls-train')
     write_result(page, 'cls', shots, '03-classifier', 'the tracker re-read the LUT', 180)
     assert files['lut_file'].is_file()
@@ -238,10 +239,15 @@ def dark_and_red(img):
 
 
 def dark_and_bright(img):
-    """The fake camera's test pattern: its darkest pixels labelled real, its brightest virtual."""
+    """The fake camera's test pattern: its darkest pixels labelled real, its brightest virtual; only
+    pixels whose whole click disc (CLICK_RADIUS) lies in their class, as a person clicks a fish's middle,
+    not its edge. The pattern's ramp wraps from 255 to 0, so a disc at the wrap held both classes' colours:
+    many support vectors and an exact LUT whose compile took minutes on some frames."""
     grey = img.mean(axis=2)
     lo, hi = np.percentile(grey, 5), np.percentile(grey, 95)
-    return np.argwhere(grey <= lo), np.argwhere(grey >= hi)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * CLICK_RADIUS + 3,) * 2)
+    inside = [cv2.erode((mask).astype(np.uint8), disc) > 0 for mask in (grey <= lo, grey >= hi)]
+    return np.argwhere(inside[0]), np.argwhere(inside[1])
 
 
 
