@@ -180,6 +180,9 @@ def check_policy_args(args):
     table's training or of a running graph's agent."""
     from fish_core.policy_net import PolicyError, load_policy
     for flag, given in (('--warm-start', args.warm_start), ('--no-warm-start', args.no_warm_start),
+                        ('--warm-start-steps', args.warm_start_steps is not None),
+                        ('--warm-start-p', args.warm_start_p is not None),
+                        ('--warm-start-switch-every', args.warm_start_switch_every is not None),
                         ('--train-steps', args.train_steps), ('--attach', getattr(args, 'attach', False))):
         if given:
             raise UsageError(f'--policy and {flag} exclude each other (a policy is trained offline; '
