@@ -16,7 +16,8 @@ SMALL = ['--quick', '--N-max', '1e3', '--trials', '2', '--heuristic-trials', '2'
 
 def test_quick_writes_every_output(tmp_path, capsys):
     out = tmp_path / 'study'
-    assert sim_study.main(SMALL + ['--out', str(out), '--variants', 'paper,heading', '--seed', '4']) == 0
+    assert sim_study.main(SMALL + ['--out', str(out), '--variants', 'paper,heading', '--seed', '4',
+                                   '--jobs', '1']) == 0
     for name in ('results.csv', 'results.json', 'fig_reward_vs_N.png', 'fig_reward_vs_N.svg',
                  'fig_ratio_vs_N.png', 'fig_ratio_vs_N.svg', 'report.md'):
         assert (out / name).stat().st_size > 0, name

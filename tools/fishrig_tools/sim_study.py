@@ -7,7 +7,9 @@ pi-hat (w_real + 3, clipped). ratio = mean R / R_hat.
 
 Presets: --quick (default; N = 1e2..1e5, 3 trials each) and --paper (N = 1e2..1e7, 10 trials,
 10 heuristic trials, M = 9000). Grid options override the preset. Results are reproducible:
-the same --seed gives the same numbers whatever --jobs is.
+the same --seed gives the same numbers whatever the engine and its number of workers: every trial
+is a task of fishrig_tools.sweep (--cluster local:N, the default local:2; --scheduler
+tcp://HOST:PORT, an existing dask cluster; --jobs N, the forked pool of before, 1: in this process).
 
 Writes to --out DIR: results.csv (every trial), results.json (params, rows, seed, software
 versions, git revision), fig_reward_vs_N.png/.svg, fig_ratio_vs_N.png/.svg, report.md, and the
@@ -21,7 +23,6 @@ import argparse
 import csv
 import json
 import math
-import multiprocessing as mp
 import platform
 import subprocess
 import sys
@@ -48,6 +49,7 @@ from fish_core.study import (  # noqa: F401
     warm_start_metadata,
 )
 
+from . import sweep
 from .cli import OneLineParser, RunFailure, UsageError, run_tool
 
 PROG = 'sim_study'
@@ -84,7 +86,7 @@ def build_parser():
     preset.add_argument('--paper', action='store_true', help='full grid: N = 1e2..1e7, 10 trials')
     ap.add_argument('--out', default=None,
                     help='output folder (default runs/sim_study, or runs/sim_study_paper)')
-    ap.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
+    sweep.add_arguments(ap, jobs=True)
     ap.add_argument('--seed', type=int, default=0, help='study seed (default 0)')
     ap.add_argument('--p', type=_float_list, default=list(GRID_P), metavar='P,P,..',
                     help='ignore probabilities (default 0,0.3,0.6,0.9)')
@@ -115,8 +117,7 @@ def resolve_config(args):
         cfg['trials'] = args.trials
     if args.heuristic_trials is not None:
         cfg['heuristic_trials'] = args.heuristic_trials
-    if args.jobs < 1:
-        raise UsageError(f'--jobs must be >= 1, got {args.jobs}')
+    engine = sweep.resolve(args)
     if cfg['trials'] < 1 or cfg['heuristic_trials'] < 1:
         raise UsageError('--trials and --heuristic-trials must be >= 1')
     if args.M < 1:
@@ -144,7 +145,7 @@ def resolve_config(args):
         raise UsageError('--school ibm supports --variants paper only')
     return dict(preset=preset, Ns=Ns, ps=[float(p) for p in args.p], trials=cfg['trials'],
                 heuristic_trials=cfg['heuristic_trials'], M=args.M, variants=variants, out=out,
-                seed=args.seed, jobs=args.jobs, q_tables=not args.no_q_tables, school=school)
+                seed=args.seed, engine=engine, q_tables=not args.no_q_tables, school=school)
 
 
 def make_tasks(cfg, agent_base=AgentParams(), school=SchoolParams(), virtual=VirtualParams()):
@@ -167,45 +168,24 @@ def _cost(task):
     return task['N'] + task['M']
 
 
-def run_tasks(tasks, jobs, progress=True):
-    """Run every task (largest first), in ``jobs`` forked workers; results keyed by position."""
+def _warm_up(tasks):
+    """Compile / load the numba caches once, here, before the pool forks: its workers inherit them."""
     from fish_core import fast
-    fast.warm_up()     # compile / load the numba cache once, before forking: workers inherit it
+    fast.warm_up()
     if any(task.get('school_model') == 'ibm' for task in tasks):
         from fish_core import ibm_fast
         ibm_fast.warm_up()
-    order = sorted(range(len(tasks)), key=lambda i: -_cost(tasks[i]))
-    total = sum(_cost(t) for t in tasks)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=total, unit='step', unit_scale=True, desc='sim_study', file=sys.stderr,
-                   smoothing=0.1, dynamic_ncols=True)
-    results = [None] * len(tasks)
-    ordered = [dict(tasks[i], _index=i) for i in order]
-    try:
-        if jobs == 1:
-            it = map(_run_indexed, ordered)
-            pool = None
-        else:
-            ctx = mp.get_context('fork') if 'fork' in mp.get_all_start_methods() else mp.get_context()
-            pool = ctx.Pool(jobs)
-            it = pool.imap_unordered(_run_indexed, ordered, chunksize=1)
-        for res in it:
-            results[res['_index']] = res
-            if bar is not None:
-                bar.update(_cost(res))
-        if pool is not None:
-            pool.close()
-            pool.join()
-    finally:
-        if bar is not None:
-            bar.close()
-    return results
 
 
-def _run_indexed(task):
-    return run_trial(task)
+def _label(task):
+    return f'{task["kind"]} variant={task["variant"]} p={task["p"]:g} N={task["N"]} trial={task["trial"]}'
+
+
+def run_tasks(tasks, engine, progress=True):
+    """Every trial through the sweep engine (largest first): (results in task order, its record)."""
+    swept = sweep.run(run_trial, tasks, engine, desc=PROG, progress=progress, cost=_cost, unit='step',
+                      label=_label, warm_up=lambda: _warm_up(tasks))
+    return swept.results, swept.record
 
 
 def summarise(cfg, results):
@@ -259,8 +239,8 @@ def _atomic_write_text(path, text):
     atomic_write(path, lambda f: f.write(text), binary=False)
 
 
-def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams(), school=SchoolParams(),
-                  virtual=VirtualParams()):
+def write_outputs(cfg, results, rows_by_variant, wall, argv, record, agent=AgentParams(),
+                  school=SchoolParams(), virtual=VirtualParams()):
     out = cfg['out']
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -296,7 +276,8 @@ def write_outputs(cfg, results, rows_by_variant, wall, argv, agent=AgentParams()
     }
     doc = {
         'params': params, 'rows': rows_by_variant[primary], 'state_variant': primary,
-        'rows_by_variant': rows_by_variant, 'seed': cfg['seed'], 'jobs': cfg['jobs'],
+        'rows_by_variant': rows_by_variant, 'seed': cfg['seed'], 'jobs': cfg['engine']['workers'],
+        'engine': sweep.describe(cfg['engine']), 'sweep': record,
         'software': software_versions(), 'git_revision': git_revision(),
         'command': ['tools/sim_study'] + list(argv),
         'wall_time_s': wall,
@@ -373,7 +354,7 @@ def report_markdown(cfg, rows_by_variant, doc):
     L = ['# Simulation study (Nishii & Kawashima, section 4.2)', '',
          f'Preset `{cfg["preset"]}`, seed {cfg["seed"]}, {cfg["trials"]} trials per (p, N), '
          f'R_hat from {cfg["heuristic_trials"]} heuristic trials, M = {cfg["M"]} evaluation steps; '
-         f'git {doc["git_revision"]}; wall time {doc["wall_time_s"]:.1f} s with {cfg["jobs"]} job(s).', '',
+         f'git {doc["git_revision"]}; wall time {doc["wall_time_s"]:.1f} s on {doc["engine"]}.', '',
          f'## Ratio R / R_hat (state variant `{primary}`)', ''] + _ratio_table(cfg, rows_by_variant[primary])
     L += ['', 'Paper (section 4.2.2): the ratio reaches about 1.0 for p = 0, 0.3, 0.6 for large N and about '
           '0.7 for p = 0.9 at N = 1e7.', '', '## Mean reward R (± std over trials)', '',
@@ -396,13 +377,13 @@ def report_markdown(cfg, rows_by_variant, doc):
         L += ['', '`heading`: the state also holds whether the school moved towards the target end over the '
               'last step (see ros_ws/src/q_agent/README.md).']
     L += ['', 'Figures: `fig_reward_vs_N.png`, `fig_ratio_vs_N.png`. Every trial: `results.csv`. '
-          'Q tables (trial 0): `q_tables/`.', '']
+          'Q tables (trial 0): `q_tables/`.', '', '## The sweep', '', *sweep.report_lines(doc['sweep']), '']
     return '\n'.join(L)
 
 
 def print_summary(cfg, rows_by_variant, wall, files):
     print(f'{PROG}: {cfg["preset"]} grid, {len(cfg["ps"])} p x {len(cfg["Ns"])} N x {cfg["trials"]} trials '
-          f'x {len(cfg["variants"])} variant(s) in {wall:.1f} s with {cfg["jobs"]} job(s)')
+          f'x {len(cfg["variants"])} variant(s) in {wall:.1f} s on {sweep.describe(cfg["engine"])}')
     for variant, rows in rows_by_variant.items():
         print(f'ratio R/R_hat ({variant}):')
         for line in _ratio_table(cfg, rows):
@@ -415,10 +396,10 @@ def body(args):
         cfg = resolve_config(args)
         t0 = time.monotonic()
         tasks = make_tasks(cfg)
-        results = run_tasks(tasks, cfg['jobs'], progress=not args.no_progress)
+        results, record = run_tasks(tasks, cfg['engine'], progress=not args.no_progress)
         wall = time.monotonic() - t0
         rows_by_variant = summarise(cfg, results)
-        files = write_outputs(cfg, results, rows_by_variant, wall, args._argv)
+        files = write_outputs(cfg, results, rows_by_variant, wall, args._argv, record)
     except ParameterError as err:       # a model parameter out of its range; it names it
         raise UsageError(str(err)) from None
     except OSError as err:              # an output that cannot be written

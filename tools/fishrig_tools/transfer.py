@@ -20,7 +20,9 @@ x_real, of the reward and of the per-step displacement of the measured centroid.
 Writes DIR/transfer.json (one row per cell), DIR/report.md (tables, the comparison with the lab's
 5-versus-8-fish finding), DIR/fig_difference_vs_fish.png, DIR/fig_gap_vs_fish.png and the
 individual-based tables in DIR/q_tables/. Reproducible: every run's stream is keyed by (seed,
-role, school, number of fish) only, so --jobs never changes a number.
+role, school, number of fish) only, so the engine never changes a number: the tables and then the
+protocol runs are two sweeps of fishrig_tools.sweep (--cluster local:N, the default local:2;
+--scheduler tcp://HOST:PORT; --jobs N, the forked pool of before, 1: in this process).
 """
 
 from __future__ import annotations
@@ -28,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing as mp
 import sys
 import time
 from dataclasses import asdict
@@ -40,7 +41,7 @@ from scipy.stats import wasserstein_distance
 from fish_core.atomic import atomic_write
 from fish_core.params import ParameterError
 
-from . import stats
+from . import stats, sweep
 from .analyze import jsonable
 from .cli import RunFailure, UsageError, run_tool
 from .protocol_plan import load_protocol, make_plan, train_steps
@@ -85,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--protocol', default=None, help='protocol file (default config/protocol/paper.yaml)')
     ap.add_argument('--quick', action='store_true',
                     help='protocol steps x 0.1 and N = 2e4: seconds, for the suite (not a result)')
-    ap.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
+    sweep.add_arguments(ap, jobs=True)
     ap.add_argument('--cache-dir', default=str(ROOT / 'runs' / 'cache'),
                     help="centroid warm starts' cache, shared with tools/protocol (default runs/cache)")
     ap.add_argument('--graph-check', action='store_true',
@@ -99,8 +100,7 @@ def resolve_config(args) -> dict:
     n_fish = _fish_list(args.n_fish)
     if args.seeds < 1:
         raise UsageError(f'--seeds must be >= 1, got {args.seeds}')
-    if args.jobs < 1:
-        raise UsageError(f'--jobs must be >= 1, got {args.jobs}')
+    engine = sweep.resolve(args)
     if args.train_fish < 1 or args.k_neighbours < 1:
         raise UsageError('--train-fish and --k-neighbours must be >= 1')
     protocol = load_protocol(args.protocol)           # ProtocolFileError is a UsageError
@@ -122,7 +122,7 @@ def resolve_config(args) -> dict:
             'p_ignore': ws.p_ignore, 'warm_steps': int(steps),
             'warm_switch_every': k if ws.switch_every is None else ws.switch_every,
             'train_fish': args.train_fish, 'k_neighbours': args.k_neighbours, 'quick': args.quick,
-            'jobs': args.jobs, 'out': Path(args.out), 'cache_dir': Path(args.cache_dir),
+            'engine': engine, 'out': Path(args.out), 'cache_dir': Path(args.cache_dir),
             'steps_scale': scale, 'protocol_path': args.protocol, 'graph_check': args.graph_check}
 
 
@@ -239,44 +239,19 @@ def protocol_task(task: dict) -> dict:
     return dict(task, phases=run_protocol(cfg, sim, np.array(task['q'], dtype=np.float64)))
 
 
-def run_pool(fn, tasks, jobs, bar) -> list[dict]:
-    """fn over tasks in ``jobs`` forked workers (the costliest first); results in task order."""
-    order = sorted(range(len(tasks)), key=lambda i: -tasks[i]['cost'])
-    results: list = [None] * len(tasks)
-    indexed = [(i, tasks[i]) for i in order]
-    if jobs == 1:
-        it = map(_indexed, [(fn, i, t) for i, t in indexed])
-        pool = None
-    else:
-        ctx = mp.get_context('fork') if 'fork' in mp.get_all_start_methods() else mp.get_context()
-        pool = ctx.Pool(jobs)
-        it = pool.imap_unordered(_indexed, [(fn, i, t) for i, t in indexed], chunksize=1)
-    try:
-        for i, res in it:
-            results[i] = res
-            if bar is not None:
-                bar.update(tasks[i]['cost'])
-    except BaseException:
-        if pool is not None:
-            pool.terminate()
-        raise
-    finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
-    return results
-
-
-def _indexed(item):
-    fn, i, task = item
-    return i, fn(task)
-
-
-def run_study(cfg: dict, progress: bool = True) -> tuple[list[dict], list[dict]]:
-    """(warm starts, protocol runs) of every seed, school and number of fish."""
+def _warm_up():
     from fish_core import fast, ibm_fast
     fast.warm_up()
-    ibm_fast.warm_up()       # compiled once before forking: the workers inherit it
+    ibm_fast.warm_up()       # compiled once before the pool forks: its workers inherit it
+
+
+def _label(task) -> str:
+    school = f' on {task["school"]} {task["n_fish"] or ""}'.rstrip() if 'school' in task else ''
+    return f'{task["warm"]} table seed={task["seed"]}{school}'
+
+
+def run_study(cfg: dict, progress: bool = True) -> tuple[list[dict], list[dict], dict]:
+    """(warm starts, protocol runs, the sweeps' record) of every seed, school and number of fish."""
     # cost: progress units, about 0.2 s each (an individual-based table: 1e6 steps ~ 10 s)
     ibm_cost = max(1, cfg['warm_steps'] // 20_000)
     warm_tasks = [{'cfg': cfg, 'warm': w, 'seed': s, 'cost': 1 if w == 'centroid' else ibm_cost}
@@ -285,21 +260,16 @@ def run_study(cfg: dict, progress: bool = True) -> tuple[list[dict], list[dict]]
     runs = [{'cfg': cfg, 'warm': w, 'seed': s, 'school': school, 'n_fish': n,
              'cost': 1 if school == 'centroid' else 3}
             for s in cfg['seeds'] for w in ('centroid', 'ibm') for school, n in schools]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=sum(t['cost'] for t in warm_tasks + runs), desc=PROG, unit='',
-                   file=sys.stderr, dynamic_ncols=True)
-    try:
-        warms = run_pool(train_warm_start, warm_tasks, cfg['jobs'], bar)
-        q_of = {(w['warm'], w['seed']): w['q'] for w in warms}
-        for run in runs:
-            run['q'] = q_of[(run['warm'], run['seed'])]
-        done = run_pool(protocol_task, runs, cfg['jobs'], bar)
-    finally:
-        if bar is not None:
-            bar.close()
-    return warms, done
+    common = dict(progress=progress, cost=lambda t: t['cost'], unit='', label=_label, warm_up=_warm_up)
+    first = sweep.run(train_warm_start, warm_tasks, cfg['engine'], desc=f'{PROG} tables', **common)
+    warms = first.results
+    q_of = {(w['warm'], w['seed']): w['q'] for w in warms}
+    for run in runs:
+        run['q'] = q_of[(run['warm'], run['seed'])]
+    second = sweep.run(protocol_task, runs, cfg['engine'], desc=f'{PROG} runs', **common)
+    record = dict(second.record, tasks=first.record['tasks'] + second.record['tasks'],
+                  retried=first.record['retried'] + second.record['retried'])
+    return warms, second.results, record
 
 
 # -- rows -----------------------------------------------------------------------------------------
@@ -344,7 +314,8 @@ def build_rows(runs: list[dict]) -> list[dict]:
     return rows
 
 
-def document(cfg: dict, warms: list[dict], rows: list[dict], wall: float, argv, graph_check=None) -> dict:
+def document(cfg: dict, warms: list[dict], rows: list[dict], wall: float, argv, graph_check=None,
+             record=None) -> dict:
     from fish_core.provenance import describe_revision, git_revision, software_versions
     params = {k: cfg[k] for k in ('n_fish', 'seeds', 'protocol', 'switch_every', 'n_train', 'p_ignore',
                                   'warm_steps', 'warm_switch_every', 'train_fish', 'k_neighbours',
@@ -360,7 +331,8 @@ def document(cfg: dict, warms: list[dict], rows: list[dict], wall: float, argv, 
                          'seconds': w['seconds'], 'R': w['meta'].get('R')} for w in warms],
         'software': software_versions('numpy', 'numba', 'scipy', 'matplotlib'),
         'git_revision': describe_revision(git_revision()), 'command': ['tools/transfer'] + list(argv),
-        'wall_time_s': wall, 'jobs': cfg['jobs'], 'graph_check': graph_check})
+        'wall_time_s': wall, 'jobs': cfg['engine']['workers'], 'engine': sweep.describe(cfg['engine']),
+        'sweep': record, 'graph_check': graph_check})
 
 
 # -- outputs --------------------------------------------------------------------------------------
@@ -385,20 +357,20 @@ def body(args) -> None:
     try:
         cfg = resolve_config(args)
         t0 = time.monotonic()
-        warms, runs = run_study(cfg, progress=not args.no_progress)
+        warms, runs, record = run_study(cfg, progress=not args.no_progress)
         rows = build_rows(runs)
         check = None
         if cfg['graph_check']:
             from .transfer_graph import run_graph_check
             check = run_graph_check(cfg, rows, runs, cell_stats)
-        doc = document(cfg, warms, rows, time.monotonic() - t0, args._argv, check)
+        doc = document(cfg, warms, rows, time.monotonic() - t0, args._argv, check, record)
         files = write_outputs(cfg, warms, doc)
     except ParameterError as err:        # a model parameter out of range; it names it
         raise UsageError(str(err)) from None
     except OSError as err:               # an output that cannot be written
         raise RunFailure(str(err)) from None
     print(f'{PROG}: {len(doc["rows"])} cells ({len(cfg["seeds"])} seed(s), fish {cfg["n_fish"]}) in '
-          f'{doc["wall_time_s"]:.1f} s with {cfg["jobs"]} job(s); guidance (difference right - left):')
+          f'{doc["wall_time_s"]:.1f} s on {doc["engine"]}; guidance (difference right - left):')
     for line in difference_table(doc):
         print('  ' + line)
     print(f'{PROG}: wrote {cfg["out"]}/ ({", ".join(files)})')

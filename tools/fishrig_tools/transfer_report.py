@@ -9,6 +9,7 @@ import numpy as np
 
 from fish_core.paper import TABLE4
 
+from .sweep import report_lines as report_lines_of_sweep
 from .transfer_graph import report_lines
 
 GAP_LABELS = {'w1_x_real': 'W1 x_real', 'w1_reward': 'W1 reward', 'w1_displacement': 'W1 displacement'}
@@ -54,7 +55,7 @@ def difference_table(doc) -> list[str]:
     return lines
 
 
-def _policy_table(doc, policy) -> list[str]:
+def policy_table(doc, policy) -> list[str]:
     """Paper Table 4/5 layout for one policy: a line per school (means over seeds)."""
     lines = [f'### {policy}', '',
              '| school | mean left | mean right | difference | Welch p (largest) | phase perm. p '
@@ -155,7 +156,7 @@ def report_markdown(doc, figures) -> str:
          f'target flipped every {p["switch_every"]} steps); offline tables p = {p["p_ignore"]:g}, '
          f'N = {p["warm_steps"]:.0e}, K = {p["warm_switch_every"]}; `ibm_trained` learned on '
          f'{p["train_fish"]} fish (top-{p["k_neighbours"]}); seeds {p["seeds"]}; git {doc["git_revision"]}; '
-         f'{doc["wall_time_s"]:.0f} s with {doc["jobs"]} job(s).' + (' **Quick form: not a result.**'
+         f'{doc["wall_time_s"]:.0f} s on {doc["engine"]}.' + (' **Quick form: not a result.**'
                                                                      if p['quick'] else ''), '',
          '## Guidance: difference of mean x_real (right - left), mean ± sd over seeds', '',
          *difference_table(doc), '',
@@ -165,12 +166,13 @@ def report_markdown(doc, figures) -> str:
          'Welch p on steps, the largest over seeds (steps are autocorrelated, so it overstates the '
          'evidence; the phase permutation p permutes whole target phases, as tools/analyze does).', '']
     for policy in doc['policies']:
-        L += _policy_table(doc, policy)
+        L += policy_table(doc, policy)
     L += ['## Sim-to-sim gap (RoboFish, Hocke et al. 2026)', '',
           '1-Wasserstein distance between the individual-based school\'s and the centroid model\'s '
           'distributions (same policy, same seed) of x_real, of the reward and of the per-step '
           'displacement of the measured centroid (viewport units); mean ± sd over seeds.', '',
           *_gap_table(doc), '', *lab_comparison(doc), *report_lines(doc.get('graph_check')),
+          *(['## The sweep', '', *report_lines_of_sweep(doc['sweep']), ''] if doc.get('sweep') else []),
           '## Figures', '']
     L += [f'![{name}]({name})' for name in figures]
     L += ['', '## How the numbers are made', '',
