@@ -1,5 +1,6 @@
-"""tools/rl_study --quick end to end on a local dask cluster: every output, the policy files load and
-act, a task gives the same numbers in a worker as in this process, bad options exit 2 naming them."""
+"""tools/rl_study --quick end to end on a local dask cluster: every output, every policy evaluated on
+every school in tools/transfer's layout, the policy files load and act, a task gives the same numbers
+in a worker as in this process, bad options exit 2 naming them."""
 
 import json
 import subprocess
@@ -23,32 +24,46 @@ def test_quick_writes_every_output_and_a_worker_repeats_this_process(tmp_path, c
     out = tmp_path / 'rl'
     assert rl_study.main(['--quick', '--cluster', 'local:1', '--out', str(out), '--no-progress']) == 0
     for name in ('results.json', 'report.md', 'fig_learning_steps.png', 'fig_learning_wall.png',
-                 'ppo_policy.npz', 'q_table.npz'):
+                 'ppo_policy.npz', 'ppo_policy_ibm.npz', 'q_table.npz'):
         assert (out / name).stat().st_size > 0, name
     doc = json.loads((out / 'results.json').read_text())
-    assert [r['policy'] for r in doc['rows']] == list(rl_study.POLICIES)
+    schools = [('centroid', None), ('ibm', 1), ('ibm', 5), ('ibm', 8)]
+    assert [(r['policy'], r['school_model'], r['n_fish']) for r in doc['summary']] == [
+        (p, s, n) for p in rl_study.POLICIES for s, n in schools]
+    cells = sorted((r['policy'], r['school_model'], r['n_fish'] or 0, r['seed']) for r in doc['rows'])
+    assert cells == sorted((p, s, n or 0, seed) for p in rl_study.POLICIES for s, n in schools
+                           for seed in (0, 1))
     assert len(doc['runs']) == 2 * len(rl_study.POLICIES)
-    for row in doc['rows']:
+    for row in doc['summary']:
         assert row['seeds'] == 2 and len(row['differences']) == 2
         assert {'vs_stay_at_edge', 'vs_no_stimulus', 'welch_p_median', 'bhattacharyya_mean'} <= set(row)
-    stay = next(r for r in doc['rows'] if r['policy'] == 'stay_at_edge')
-    assert stay['vs_stay_at_edge']['difference'] == 0.0
+    for stay in (r for r in doc['summary'] if r['policy'] == 'stay_at_edge'):
+        assert stay['vs_stay_at_edge']['difference'] == 0.0
     curves = {r['policy']: r['curve'] for r in doc['runs'] if r['seed'] == 0}
-    assert curves['ppo'][-1]['env_steps'] == doc['params']['ppo_steps']
-    assert curves['q_table'][-1]['env_steps'] == doc['params']['q_steps']
-    net = load_policy(out / 'ppo_policy.npz')
-    probs = net.probabilities(VecSchoolEnv(3).reset())
-    assert probs.shape == (3, 5) and np.allclose(probs.sum(axis=1), 1.0)
+    for school in rl_study.TRAIN_SCHOOLS:
+        assert curves[f'ppo_{school}_trained'][-1]['env_steps'] == doc['params']['ppo_steps']
+        assert curves[f'q_table_{school}_trained'][-1]['env_steps'] == doc['params']['q_steps']
+    for name in ('ppo_policy.npz', 'ppo_policy_ibm.npz'):
+        probs = load_policy(out / name).probabilities(VecSchoolEnv(3).reset())
+        assert probs.shape == (3, 5) and np.allclose(probs.sum(axis=1), 1.0)
     load_q(out / 'q_table.npz', expected_shape=AgentParams().q_shape)
-    assert 'Protocol evaluation' in (out / 'report.md').read_text()
-    assert 'ppo' in capsys.readouterr().out
-    # the seed-1 PPO task again, in this process: the same numbers as in the worker
+    report = (out / 'report.md').read_text()
+    assert '| policy | centroid model | IBM 1 fish | IBM 5 fish | IBM 8 fish |' in report
+    assert 'Against the baselines' in report and 'No task was re-run.' in report
+    assert 'ppo_ibm_trained' in capsys.readouterr().out
+    # the seed-1 IBM-trained PPO task again, in this process: the same numbers as in the worker
     task = next(t for t in rl_study.make_tasks(rl_study.resolve_config(
-        rl_study.build_parser().parse_args(['--quick']))) if t['policy'] == 'ppo' and t['seed'] == 1)
+        rl_study.build_parser().parse_args(['--quick'])))
+        if t['policy'] == 'ppo' and t['school'] == 'ibm' and t['seed'] == 1)
     here = rl_tasks.run(task)
-    there = next(r for r in doc['runs'] if r['policy'] == 'ppo' and r['seed'] == 1)
-    assert here['eval'] == pytest.approx(there['eval'], nan_ok=True)
-    assert [c['reward'] for c in here['curve']] == [c['reward'] for c in there['curve']]
+    there = [r for r in doc['rows'] if r['policy'] == 'ppo_ibm_trained' and r['seed'] == 1]
+    assert len(here['evals']) == len(there) == len(schools)
+    for mine in here['evals']:
+        theirs = next(r for r in there if (r['school_model'], r['n_fish']) == (mine['school_model'],
+                                                                                 mine['n_fish']))
+        assert {k: mine[k] for k in theirs} == pytest.approx(theirs, nan_ok=True)
+    run = next(r for r in doc['runs'] if r['policy'] == 'ppo_ibm_trained' and r['seed'] == 1)
+    assert [c['reward'] for c in here['curve']] == [c['reward'] for c in run['curve']]
 
 
 @pytest.mark.parametrize('args, message', [
@@ -56,7 +71,9 @@ def test_quick_writes_every_output_and_a_worker_repeats_this_process(tmp_path, c
     (['--seeds', '0'], '--seeds'),
     (['--p', '1.5'], 'p_ignore'),
     (['--reward', 'speed'], 'reward'),
-    (['--school', 'ibm', '--n-fish', '0'], '--n-fish'),
+    (['--n-fish', '0'], '--n-fish'),
+    (['--train-fish', '0'], '--train-fish'),
+    (['--cluster', 'local:2', '--scheduler', 'tcp://127.0.0.1:8786'], '--cluster and --scheduler'),
 ])
 def test_bad_input_one_line_exit_2(args, message, tmp_path):
     proc = subprocess.run([str(ROOT / 'tools' / 'rl_study'), '--quick', '--out', str(tmp_path / 'x'),

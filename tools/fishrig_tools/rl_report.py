@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-LABELS = {'q_table': 'tabular Q (fast trainer)', 'ppo': 'PPO (JAX)', 'stay_at_edge': 'stay at edge',
-          'no_stimulus': 'no stimulus'}
+LABELS = {'q_table': 'tabular Q (fast trainer)', 'ppo': 'PPO (JAX)'}
+TRAINED = [(learner, school) for learner in ('q_table', 'ppo') for school in ('centroid', 'ibm')]
 
 
 SMOOTH_UPDATES = 4     # PPO's rollouts: 32 steps each, half a switch period: averaged over 4 (128 steps)
@@ -31,12 +31,13 @@ def plot_curves(results, out):
     for key, name, label in (('env_steps', 'fig_learning_steps', 'environment steps'),
                              ('wall_s', 'fig_learning_wall', 'wall seconds (one worker)')):
         fig, ax = plt.subplots(figsize=(5.5, 3.6))
-        for policy in ('q_table', 'ppo'):
-            runs = [r for r in results if r['policy'] == policy and r['curve']]
+        for learner, school in TRAINED:
+            runs = [r for r in results if r['learner'] == learner and r['school'] == school and r['curve']]
             if not runs:
                 continue
-            x, m, s = _mean_curve(runs, key, SMOOTH_UPDATES if policy == 'ppo' else 1)
-            ax.plot(x, m, label=LABELS[policy])
+            x, m, s = _mean_curve(runs, key, SMOOTH_UPDATES if learner == 'ppo' else 1)
+            where = 'centroid school' if school == 'centroid' else f'IBM {runs[0]["n_fish"]} fish'
+            ax.plot(x, m, label=f'{LABELS[learner]}, {where}', ls='-' if school == 'centroid' else '--')
             ax.fill_between(x, m - s, m + s, alpha=0.25)
         ax.set_xscale('log')
         ax.set_xlabel(label)
@@ -55,32 +56,44 @@ def _p(v):
     return 'n/a' if v is None or not np.isfinite(v) else f'{v:.2g}'
 
 
-def _school(cfg):
-    if cfg.get('school') == 'ibm':
-        return f'individual-based school of {cfg["n_fish"]} fish'
-    return 'centroid school'
-
-
-def markdown(cfg, rows, doc):
-    L = ['# Tabular Q against PPO on the simulated school (issue 19)', '',
-         f'Preset `{cfg["preset"]}`, {cfg["seeds"]} seeds, {_school(cfg)} p = {cfg["p"]}, target switched '
-         f'every {cfg["switch_every"]} steps; Q: N = {cfg["q_steps"]} steps; PPO: {cfg["ppo_steps"]} env '
-         f'steps, reward `{cfg["reward"]}`; protocol evaluation: {cfg["eval_steps"]} steps per policy '
-         f'and seed from a fresh start, the same draws for every policy of a seed; git '
-         f'{doc["git_revision"]}; wall {doc["wall_time_s"]:.0f} s.', '',
-         '## Protocol evaluation (the paper\'s statistics of x_real by target direction)', '',
-         '| policy | difference right - left (mean ± std) | median Welch p | mean D_B | R | '
+def _vs_table(doc):
+    """Per policy and evaluation school: Welch's test of its per-seed differences against each
+    baseline's on the same school."""
+    L = ['| policy | school | difference (mean ± sd) | median Welch p | mean D_B | R | '
          'vs stay at edge: Δdiff (Welch p) | vs no stimulus: Δdiff (Welch p) | training s |',
-         '|---|---|---|---|---|---|---|---|']
-    for r in rows:
-        L.append(f'| {r["policy"]} | {r["difference_mean"]:+.3f} ± {r["difference_std"]:.3f} | '
+         '|---|---|---|---|---|---|---|---|---|']
+    for r in doc['summary']:
+        where = 'centroid model' if r['school_model'] == 'centroid' else f'IBM {r["n_fish"]} fish'
+        L.append(f'| {r["policy"]} | {where} | {r["difference_mean"]:+.3f} ± {r["difference_std"]:.3f} | '
                  f'{_p(r["welch_p_median"])} | {r["bhattacharyya_mean"]:.3f} | {r["R_mean"]:+.3f} | '
                  f'{r["vs_stay_at_edge"]["difference"]:+.3f} ({_p(r["vs_stay_at_edge"]["welch_p"])}) | '
                  f'{r["vs_no_stimulus"]["difference"]:+.3f} ({_p(r["vs_no_stimulus"]["welch_p"])}) | '
                  f'{r["train_wall_s_mean"]:.1f} |')
-    L += ['', 'difference, Welch p, D_B: per seed as tools/analyze computes them for a rig phase '
-          '(stats.direction_stats), then over seeds; the "vs" columns: Welch\'s test of the per-seed '
-          'differences against the baseline\'s. R: mean r_n over the evaluation (mirrored frame).', '',
-          'Learning curves: `fig_learning_steps.png`, `fig_learning_wall.png` (mean r_n of the training '
-          'steps; the table explores with epsilon 1 -> 0, PPO samples its policy).', '']
+    return L
+
+
+def markdown(cfg, doc):
+    from .sweep import report_lines
+    from .transfer_report import difference_table, policy_table
+    L = ['# Tabular Q against PPO on the simulated schools (issue 19)', '',
+         f'Preset `{cfg["preset"]}`, {cfg["seeds"]} seeds, p = {cfg["p"]}, target switched every '
+         f'{cfg["switch_every"]} steps; every learner trained on the centroid school and on the '
+         f'individual-based school of {cfg["train_fish"]} fish; Q: N = {cfg["q_steps"]} steps; PPO: '
+         f'{cfg["ppo_steps"]} env steps, reward `{cfg["reward"]}`; protocol evaluation: '
+         f'{cfg["eval_steps"]} steps per policy, school and seed from a fresh start, the same draws for '
+         f'every policy of a seed on a school; git {doc["git_revision"]}; wall {doc["wall_time_s"]:.0f} s.',
+         '', '## Guidance: difference of mean x_real (right - left), mean ± sd over seeds', '',
+         'Rows: the policy and the school it learned on; columns: the school it is evaluated on '
+         '(tools/transfer\'s layout).', '', *difference_table(doc), '',
+         '## Against the baselines on the same school', '', *_vs_table(doc), '',
+         'difference, Welch p, D_B: per seed as tools/analyze computes them for a rig phase '
+         '(stats.direction_stats), then over seeds; the "vs" columns: Welch\'s test of the per-seed '
+         'differences against the baseline\'s. R: mean r_n over the evaluation (mirrored frame).', '',
+         '## Per policy (paper Tables 4/5)', '']
+    for policy in doc['policies']:
+        L += policy_table(doc, policy)
+    L += ['## Learning curves', '',
+          '`fig_learning_steps.png`, `fig_learning_wall.png` (mean r_n of the training steps; the table '
+          'explores with epsilon 1 -> 0, PPO samples its policy).', '',
+          '## The sweep', '', *report_lines(doc['sweep']), '']
     return '\n'.join(L)

@@ -1,8 +1,12 @@
-"""tools/rl_study's tasks, run in dask workers: train a policy (the table or PPO), then the protocol
-evaluation of it. Plain functions of a task dict; everything seeded by (seed, policy) only."""
+"""tools/rl_study's tasks, run by the sweep engine's workers: train a policy (the table or PPO) on
+its school, then the protocol evaluation of it on every evaluation school (the centroid model and
+individual-based schools of 1, 5, 8 fish). Plain functions of a task dict; training seeded by (seed,
+learner, school) only, the evaluation by (seed, evaluation school): every policy of a seed meets
+the same draws on a school."""
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 from dataclasses import asdict
@@ -12,14 +16,21 @@ import numpy as np
 from fish_core import AgentParams, SchoolParams, VirtualParams
 from fish_core.rl_env import NO_STIMULUS, SchoolSpec, VecSchoolEnv
 
-from . import stats
+EVAL_SEED = 20_000
 
 
 def school_of(task):
-    """The task's school: the centroid model, or the individual-based one with ``n_fish`` fish."""
+    """The task's training school: the centroid model, or the individual-based one of ``n_fish``."""
     if task.get('school', 'centroid') == 'ibm':
         return SchoolSpec('ibm', p_ignore=task['p'], n_fish=task['n_fish'])
     return SchoolSpec(p_ignore=task['p'])
+
+
+def policy_name(task):
+    """A trained policy by what it learned on (``ppo_centroid_trained``); a baseline by itself."""
+    if task['policy'] in ('q_table', 'ppo'):
+        return f'{task["policy"]}_{task.get("school", "centroid")}_trained'
+    return task['policy']
 
 
 def train_table(task):
@@ -72,11 +83,13 @@ def chooser(policy, q=None, net=None):
     return table
 
 
-def protocol_eval(task, choose):
-    """E steps from a fresh start, target switched every K; the paper's statistics of x_real by
-    direction, and R (the mean guidance reward)."""
-    env = VecSchoolEnv(1, seed=20_000 + task['seed'], school=school_of(task),
-                       switch_every=task['switch_every'])
+def protocol_eval(task, choose, school, n_fish):
+    """E steps from a fresh start on one school, target switched every K; the paper's statistics of
+    x_real by direction (tools/transfer's cell_stats: its table layout) and R (mean guidance)."""
+    from .transfer import cell_stats
+    spec = (SchoolSpec(p_ignore=task['p']) if school == 'centroid'
+            else SchoolSpec('ibm', p_ignore=task['p'], n_fish=n_fish))
+    env = VecSchoolEnv(1, seed=EVAL_SEED + task['seed'], school=spec, switch_every=task['switch_every'])
     obs = env.reset()
     xs, ds, rs = [], [], []
     for _ in range(task['eval_steps']):
@@ -84,20 +97,21 @@ def protocol_eval(task, choose):
         xs.append(info['x_real'][0])
         ds.append(info['direction'][0])
         rs.append(info['guidance'][0])
-    st = stats.direction_stats(np.array(xs), np.array(ds), stats.bin_edges(20), n_permutations=200)
-    keep = ('n_left', 'n_right', 'mean_left', 'mean_right', 'difference', 'welch_t', 'welch_p',
-            'bhattacharyya')
-    return dict({k: st[k] for k in keep}, R=float(np.mean(rs)))
+    st = cell_stats({'x_real': np.array(xs), 'direction': np.array(ds), 'reward': np.array(rs)},
+                    task['seed'])
+    return dict(st, R=st['mean_reward'])
 
 
 def run(task):
     """One (policy, seed): train, evaluate; the result dict (``layers``/``q``: the trained policy)."""
     from fish_core.policy_net import PolicyNet
     t0 = time.perf_counter()
-    out = dict(task, worker=socket.gethostname(), curve=[], train_wall_s=0.0)
     policy = task['policy']
+    out = dict(task, policy=policy_name(task), learner=policy, worker=socket.gethostname(),
+               pid=os.getpid(), curve=[], train_wall_s=0.0)
     meta = {'seed': task['seed'], 'p_ignore': task['p'], 'switch_every': task['switch_every'],
-            'source': 'tools/rl_study'}
+            'source': 'tools/rl_study', 'school': task.get('school', 'centroid'),
+            'n_fish': task['n_fish'] if task.get('school') == 'ibm' else None}
     net = q = None
     if policy == 'q_table':
         q, out['curve'] = train_table(task)
@@ -108,5 +122,7 @@ def run(task):
         out['layers'], out['policy_meta'] = layers, dict(meta, steps=task['ppo_steps'], ppo=out['ppo'],
                                                          reward=task['reward'])
     out['train_wall_s'] = time.perf_counter() - t0
-    out['eval'] = protocol_eval(task, chooser(policy, q, net))
+    choose = chooser(policy, q, net)
+    out['evals'] = [dict(protocol_eval(task, choose, school, n), policy=out['policy'], school_model=school,
+                         n_fish=n, seed=task['seed']) for school, n in task['eval_schools']]
     return out
