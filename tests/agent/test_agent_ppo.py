@@ -7,21 +7,12 @@ import sys
 
 import numpy as np
 import pytest
+from helpers.ppo_policy import A, random_net
 
 from fish_core.params import AgentParams, ParameterError
-from fish_core.policy_net import PolicyNet, save_policy
+from fish_core.policy_net import save_policy
 from fish_core.rl_obs import obs_size
 from q_agent.agent_core import AgentConfig, AgentCore
-
-A = AgentParams().num_actions
-
-
-def random_net(seed=0, hidden=8):
-    """A small policy with numpy-only weights (no training, no JAX)."""
-    rng = np.random.default_rng(seed)
-    layers = [(rng.normal(0, 1.0, (hidden, obs_size(A))), rng.normal(0, 0.1, hidden)),
-              (rng.normal(0, 1.0, (A, hidden)), rng.normal(0, 0.1, A))]
-    return PolicyNet(layers, {'num_actions': A})
 
 
 def ppo_core(net, **kw):

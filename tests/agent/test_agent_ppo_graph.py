@@ -6,6 +6,7 @@ refused (the rig trains only the table)."""
 import numpy as np
 import pytest
 from helpers.agent_graph import ScriptedEnv, agent_params
+from helpers.ppo_policy import random_net
 
 from fish_core.policy_net import save_policy
 
@@ -13,7 +14,6 @@ pytestmark = pytest.mark.timeout(120)
 
 
 def small_policy(path, seed=0):
-    from test_agent_ppo import random_net
     return save_policy(path, random_net(seed).layers, {'source': 'test'})
 
 

@@ -7,7 +7,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from test_agent_ppo import random_net
+from helpers.ppo_policy import random_net
 
 from fish_core.policy_net import save_policy
 

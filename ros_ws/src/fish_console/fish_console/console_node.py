@@ -29,7 +29,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float32, String
+from std_msgs.msg import Float32, Float32MultiArray, String
 
 from fish_core import topics
 from fish_core.image import FrameError, image_to_bgr
@@ -88,7 +88,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 IMAGE_TOPICS = {'camera': topics.CAMERA_IMAGE, 'mask': topics.TRACKER_DEBUG_IMAGE,
                 'display': topics.DISPLAY_IMAGE}
-AGENT_PARAMS = ('checkpoint', 'q_table', 'step_period', 'num_cells')
+AGENT_PARAMS = ('checkpoint', 'q_table', 'step_period', 'num_cells', 'policy', 'policy_file')
 TRACKER_PARAMS = ('threshold', 'opening_iterations', 'kernel_size', 'background_file', 'calibration_file',
                   'lut_file', 'debug')
 POLL_PERIOD = 0.01      # s between takes of the busy topics: at most this much is added to a frame's way
@@ -393,7 +393,8 @@ class TopicPoller(threading.Thread):
         self.tank = self.c.tank
         deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         for name, typ in ((topics.SCHOOL_CENTROID, PointStamped), (topics.VIRTUAL_CENTROID, PointStamped),
-                          (topics.AGENT_STEP, AgentStep), (topics.AGENT_REWARD, Float32)):
+                          (topics.AGENT_STEP, AgentStep), (topics.AGENT_REWARD, Float32),
+                          (topics.AGENT_POLICY, Float32MultiArray)):
             self.subs[name] = self.node.create_subscription(typ, self.c.topic(name), lambda m: None, deep)
 
     def _image_subs(self):
@@ -424,6 +425,8 @@ class TopicPoller(threading.Thread):
                     st.on_step(m, now=recv)
                 elif name == topics.AGENT_REWARD:
                     st.on_reward(m.data, now=recv)
+                elif name == topics.AGENT_POLICY:
+                    st.on_policy(m)
                 elif name == topics.SCHOOL_CENTROID:
                     st.on_centroid(m.point.x, m.point.y, stamp_to_seconds(m.header.stamp), now=recv)
                 else:

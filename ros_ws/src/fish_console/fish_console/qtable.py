@@ -1,5 +1,6 @@
 """The agent's Q table for the page (no rclpy): its values for the current state, and the whole table
-as a heat map.
+as a heat map; or, when the agent runs a PPO policy (``policy:=ppo``), that policy's file (its
+probabilities come live with each step, on agent/policy, in the page's state).
 
 The agent keeps its table in memory and writes it atomically to its ``checkpoint`` file (when it starts
 and every ``checkpoint_every`` steps; tools/graph and the protocol set one) and starts from its
@@ -16,6 +17,7 @@ import os
 import numpy as np
 
 from fish_core.learner import QTableError, load_q
+from fish_core.policy_net import PolicyError, load_policy
 
 
 def newest_table(paths):
@@ -36,6 +38,7 @@ def table_view(q: np.ndarray, meta: dict, path: str, mtime: float, state=None) -
     n_actions = q.shape[-1]
     dw_max = (n_actions - 1) // 2
     out = {
+        'kind': 'table',
         'path': path,
         'mtime': mtime,
         'shape': list(q.shape),
@@ -67,4 +70,19 @@ def read_table(paths, state=None):
     return table_view(q, meta, best[0], best[1], state)
 
 
-__all__ = ['QTableError', 'newest_table', 'read_table', 'table_view']
+def policy_view(path: str) -> dict:
+    """JSON-able view of the agent's PPO policy file (``fish_core.policy_net.load_policy``: checked, no
+    pickles): its actions (delta w, mirrored cells), layer sizes and where it came from. PolicyError
+    (naming the file) if it is unreadable."""
+    net = load_policy(path)
+    n_actions = int(net.meta['num_actions'])
+    dw_max = (n_actions - 1) // 2
+    meta = net.meta
+    return {'kind': 'ppo', 'path': path, 'mtime': os.path.getmtime(path),
+            'actions': list(range(-dw_max, dw_max + 1)),
+            'layers': [int(net.layers[0][0].shape[1])] + [int(w.shape[0]) for w, _ in net.layers],
+            'source': meta.get('source'), 'steps': meta.get('steps'), 'seed': meta.get('seed'),
+            'school': meta.get('school'), 'switch_every': meta.get('switch_every')}
+
+
+__all__ = ['PolicyError', 'QTableError', 'newest_table', 'policy_view', 'read_table', 'table_view']

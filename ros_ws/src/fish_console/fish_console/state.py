@@ -74,6 +74,7 @@ class ConsoleState:
             self.namespace = namespace
             self.meters = {t: RateMeter() for t in TOPICS}
             self.step = None
+            self.policy = None        # policy:=ppo: {'step', 'probabilities'} of the newest learned step
             self.centroid = None
             self.virtual = None
             self.reward = None
@@ -113,6 +114,14 @@ class ConsoleState:
                 m.tick(t)
             if topic == topics.CAMERA_IMAGE:
                 self.camera_published += max(1, int(count))
+
+    def on_policy(self, msg):
+        """agent/policy (std_msgs/Float32MultiArray): a PPO policy's probabilities of dw = -dw_max..dw_max
+        at the step its dimension's label names ('step N')."""
+        label = msg.layout.dim[0].label if msg.layout.dim else ''
+        step = int(label.split()[1]) if label.startswith('step ') and label.split()[1].isdigit() else None
+        with self._lock:
+            self.policy = {'step': step, 'probabilities': [round(float(p), 5) for p in msg.data]}
 
     def on_step(self, msg, now: float | None = None):
         now = self.clock() if now is None else now
@@ -309,6 +318,7 @@ class ConsoleState:
                 'namespace': self.namespace,
                 'tanks': list(getattr(self, 'tanks', [])),
                 'step': self.step,
+                'policy': self.policy,
                 'reward': self.reward,
                 'reward_avg': self._reward_avg(),
                 'centroid': list(self.centroid) if self.centroid else None,

@@ -4,7 +4,7 @@ newest camera, mask or display frame with the overlays drawn in."""
 from __future__ import annotations
 
 from . import overlay
-from .qtable import QTableError, read_table
+from .qtable import PolicyError, QTableError, policy_view, read_table
 from .router import ControlError, bytes_response, json_response, refuse
 from .workbench import resolve_path
 
@@ -19,6 +19,11 @@ class Views:
         params = self.port.agent_params
         if not params:
             raise ControlError('q_agent has not answered yet (parameters checkpoint, q_table)', 503)
+        if params.get('policy') == 'ppo':       # the learned mode acts from a PPO policy, not the table
+            try:
+                return policy_view(resolve_path(params.get('policy_file') or ''))
+            except PolicyError as err:
+                raise ControlError(str(err), 422) from None
         paths = [resolve_path(params.get(k) or '') for k in ('checkpoint', 'q_table')]
         step = self.state.step
         st = (step['w_real'], step['w_virtual']) if step and (step['w_virtual'] or 0) >= 0 else None

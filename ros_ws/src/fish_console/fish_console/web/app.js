@@ -710,10 +710,33 @@ function qState() {
   return row;
 }
 let qBarsKey = '';
+function drawPolicyBars(cv, g) {
+  // policy:=ppo: the policy's probabilities of each delta w at the newest learned step (agent/policy)
+  const pol = live.state && live.state.policy;
+  setText('q-title', 'PPO π(Δw | observation)');
+  setText('q-src', `${qtable.path.split('/').pop()}, MLP ${qtable.layers.join('-')}${pol && pol.step !== null ? `, step ${pol.step}` : ''}`);
+  $('q-heat').disabled = true;
+  if (!pol || !pol.probabilities.length) {
+    g.fillStyle = '#8796a5';
+    g.fillText('the policy acts in learned mode only: no probabilities yet', 6, 20);
+    return;
+  }
+  const p = pol.probabilities,
+    bw = cv.width / p.length,
+    best = p.indexOf(Math.max(...p));
+  p.forEach((v, i) => {
+    const h = v * (cv.height - 26);
+    g.fillStyle = i === best ? '#4fb3ff' : '#4a5866';
+    g.fillRect(i * bw + 6, cv.height - 16 - h, bw - 12, Math.max(1, h));
+    g.fillStyle = '#d9e1e8';
+    g.fillText(`${qtable.actions[i] > 0 ? '+' : ''}${qtable.actions[i]}: ${v.toFixed(2)}`, i * bw + 6, cv.height - 3);
+  });
+}
 function drawQBars() {
   if (Date.now() - qFetched > 10000) fetchQ();
   const st = live.state && live.state.step;
-  const key = `${qFetched}|${st ? st.w_real : ''}|${st ? st.w_virtual : ''}`;
+  const pol = live.state && live.state.policy;
+  const key = `${qFetched}|${st ? st.w_real : ''}|${st ? st.w_virtual : ''}|${pol ? pol.step : ''}`;
   if (key === qBarsKey) return; // nothing new to draw
   qBarsKey = key;
   const cv = $('qbars'),
@@ -721,6 +744,9 @@ function drawQBars() {
   g.fillStyle = '#05080b';
   g.fillRect(0, 0, cv.width, cv.height);
   g.font = '11px system-ui';
+  if (qtable && qtable.kind === 'ppo') return drawPolicyBars(cv, g);
+  setText('q-title', 'Q(state, ·)');
+  $('q-heat').disabled = false;
   if (!qtable || qtable.error) {
     g.fillStyle = '#8796a5';
     const words = (qtable ? qtable.error : 'no Q table yet').split(' ');
