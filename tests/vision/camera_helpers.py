@@ -166,3 +166,25 @@ def check_hardware_trigger_waits(processes, frames, source, line, quiet_s):
     assert len(frames.collect(quiet_s)) == 0 and len(frames.frames) == before
     assert 'camera lost' not in hw.output and hw.proc.poll() is None
     hw.stop()
+
+
+def rig_frames(tmp_path, rig, lut):
+    """Six rendered tank frames (PNG, in tmp_path/frames, for the emulator's ImageFileMode), their true
+    school centroids, and the tracker's background, LUT and calibration files beside them."""
+    import cv2
+
+    from fish_core.calibration import save_calibration
+    from fish_vision.background import save_background
+
+    folder = tmp_path / 'frames'
+    folder.mkdir()
+    truths = []
+    for k in range(6):
+        school = (0.25 + 0.1 * k, 0.4 + 0.04 * k)
+        img, truth = rig.view.render(rig.display((0.8 - 0.1 * k, 0.3), seed=k), school)
+        cv2.imwrite(str(folder / f'{k:03d}.png'), img)
+        truths.append(truth)
+    save_background(tmp_path / 'bg.png', rig.background)
+    lut.save(tmp_path / 'lut.npz')
+    save_calibration(tmp_path / 'cal.yaml', rig.cal)
+    return folder, truths

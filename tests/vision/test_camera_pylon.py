@@ -2,10 +2,9 @@
 namespace, since pylon's GigE transport layer broadcasts discovery): the source in this process, the
 camera node as its own `ros2 run` process, and the tracker in the loop on the emulated frames."""
 
-import cv2
 import numpy as np
 import pytest
-from camera_helpers import Probe, check_hardware_trigger_waits, check_stamps, median_interval
+from camera_helpers import Probe, check_hardware_trigger_waits, check_stamps, median_interval, rig_frames
 
 from fish_vision.genicam import NO_FRAME, Grab, GrabLoop, camera_settings
 from fish_vision.sources import Reopener
@@ -110,20 +109,7 @@ def test_tracker_in_the_loop_on_emulated_camera_frames(pylon_emulation, processe
                                                        tmp_path):
     """The emulated camera serves rendered tank frames (ImageFileMode) through the camera node to the
     real tracker node, which finds the school in them."""
-    from fish_core.calibration import save_calibration
-    from fish_vision.background import save_background
-
-    folder = tmp_path / 'frames'
-    folder.mkdir()
-    truths = []
-    for k in range(6):
-        school = (0.25 + 0.1 * k, 0.4 + 0.04 * k)
-        img, truth = small_rig.view.render(small_rig.display((0.8 - 0.1 * k, 0.3), seed=k), school)
-        cv2.imwrite(str(folder / f'{k:03d}.png'), img)
-        truths.append(truth)
-    save_background(tmp_path / 'bg.png', small_rig.background)
-    trained[1].save(tmp_path / 'lut.npz')
-    save_calibration(tmp_path / 'cal.yaml', small_rig.cal)
+    folder, truths = rig_frames(tmp_path, small_rig, trained[1])
     frames = Probe(processes)
     tracker = processes.ros2_run('fish_tracker', 'tracker_node', params={
         'background_file': str(tmp_path / 'bg.png'), 'lut_file': str(tmp_path / 'lut.npz'),

@@ -19,7 +19,8 @@ from fish_core import topics
 from fish_core.image import fill_image
 from fish_node import Param, StartupError, declare_table, run
 from fish_vision import genicam
-from fish_vision.sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, next_delay, open_source
+from fish_vision.camera_stream import camera_reopener, log_with
+from fish_vision.sources import KINDS, EndOfSource, Prefetcher, Reopener, SourceError, open_source
 
 PARAMETERS = (
     Param('source', '/dev/video0', '/dev/videoN or a camera index (V4L2/UVC), a video file, a folder of '
@@ -67,6 +68,7 @@ class Finished(Exception):
 class CameraNode(Node):
     def __init__(self):
         super().__init__('fish_camera')
+        self._log = log_with(self.get_logger())
         p = declare_table(self, PARAMETERS)
         self.grab = None
         if genicam.parse_camera_uri(p['source']) is not None:
@@ -166,17 +168,8 @@ class CameraNode(Node):
         self.count = 0
         self.busy = 0.0
         clock_ns = lambda: self.get_clock().now().nanoseconds  # noqa: E731 - receive time on the ROS clock
-        opener = lambda: genicam.open_camera(scheme, ident, settings, clock_ns)  # noqa: E731
-        reopener = Reopener(None, opener, maximum=p['reopen_max_delay'])
-        try:
-            reopener.source = opener()
-        except genicam.CameraSettingError:
-            raise
-        except SourceError as err:          # no camera, wrong id: say which are there, then keep trying
-            reopener.delay = next_delay(0.0, reopener.initial, 2.0, reopener.maximum)
-            reopener.retry_at = time.monotonic() + reopener.delay
-            self.get_logger().error(f'{err}; retrying in {reopener.delay:g} s, then with back-off')
-        self.source = reopener
+        self.source = reopener = camera_reopener(scheme, ident, settings, clock_ns, p['reopen_max_delay'],
+                                                 self._log)
         self.grab = genicam.GrabLoop(reopener, self._publish_grab, self._log,
                                      stamp_source=stamp_source, clock_window=p['clock_window'])
         self.add_on_set_parameters_callback(self._on_camera_parameters)
@@ -187,15 +180,6 @@ class CameraNode(Node):
         self.get_logger().info(f'camera ready: source {p["source"]} ({scheme}, trigger {settings.trigger}'
                                f'{f" at {settings.fps:g} fps" if settings.fps else ""}), publishing '
                                f'{self.pub.topic_name}, frame_id {self.frame_id}')
-
-    def _log(self, level, text):
-        # one call site per severity: rclpy refuses a severity change at the same caller
-        if level == 'error':
-            self.get_logger().error(text)
-        elif level == 'warn':
-            self.get_logger().warning(text)
-        else:
-            self.get_logger().info(text)
 
     def _publish_grab(self, grab, stamp_ns):
         if not self.context.ok():           # shutting down (Ctrl-C): the grab thread stops here

@@ -1,9 +1,12 @@
-"""Thin ROS wrapper of the tracker pipeline: camera/image_raw -> school/centroid (viewport frame)."""
+"""Thin ROS wrapper of the tracker pipeline: camera/image_raw -> school/centroid (viewport frame); or,
+with source:=camera, frames from a camera the node opens itself (fish_vision.camera_stream: no image
+message per frame), camera/image_raw published as a low-rate preview."""
 
 import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below is a quiet stop
 
 # isort: split
 
+import re
 import sys
 import time
 
@@ -12,6 +15,7 @@ from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.time import Time
 from sensor_msgs.msg import Image
 
 from fish_core import topics, validate
@@ -22,8 +26,10 @@ from fish_core.qos import OUTPUT_DEPTH
 from fish_core.setup_files import BY_PARAM, missing_message
 from fish_node import InputGuard, Param, StartupError, declare_table, run
 from fish_vision.background import load_background
+from fish_vision.camera_stream import CameraStream, log_with
 from fish_vision.classifier import ColourLut, ModelError
 from fish_vision.pipeline import Tracker
+from fish_vision.sources import SourceError
 
 from .setup_state import FILE_PARAMS, BadSetupFile, missing_files, read_setup_files, signature
 
@@ -50,19 +56,44 @@ PARAMETERS = (
           'errors', 's', lo=0.1, hi=3600.0),
     Param('wait_for_files', False, 'a set-up file named but not there yet (a rig not set up): run without '
           'tracking, say what is missing, track once it appears; false = exit 2 as for a bad file'),
+    Param('roi', 'frame', 'frame = every pixel of the frame; tank = only the pixels the calibration maps '
+          'into the viewport (the tank; faster, foreground outside it is ignored)',
+          choices=('frame', 'tank')),
+    # source:=camera - the camera in this process (a camera at full rate: no Image message per frame)
+    Param('source', 'topic', 'topic = frames from camera/image_raw (a camera node); camera = the tracker '
+          'opens camera_source itself and publishes camera/image_raw at preview_rate',
+          choices=('topic', 'camera')),
+    Param('camera_source', '', "source:=camera: a value of fish_camera's source parameter (/dev/videoN, a "
+          'video file, a folder of images, aravis://[ID], pylon://[SERIAL]); required then'),
+    Param('camera_fps', 0.0, 'source:=camera: frame rate (aravis/pylon: AcquisitionFrameRate; a file: the '
+          "rate it is read at); 0 = the camera's own, the file's own (none: as fast as tracked)", 'Hz',
+          lo=0.0, hi=1000.0),
+    Param('camera_width', 0, 'source:=camera: frame width asked of the camera (0 = leave)', 'px', lo=0,
+          hi=16384),
+    Param('camera_height', 0, 'source:=camera: frame height asked of the camera (0 = leave)', 'px', lo=0,
+          hi=16384),
+    Param('camera_pixel_format', '', "source:=camera, aravis/pylon: GenICam PixelFormat ('' = leave)"),
+    Param('camera_features', '', 'source:=camera, aravis/pylon: more GenICam features, "Name=Value; ..."'),
+    Param('camera_loop', False, 'source:=camera, a file or folder: start again at the end (else the node '
+          'exits 0)'),
+    Param('preview_rate', 2.0, 'source:=camera: camera/image_raw published this often (the console\'s live '
+          'view); 0 = never', 'Hz', lo=0.0, hi=60.0),
 )
+CAMERA_PARAMS = ('source', 'fps', 'width', 'height', 'pixel_format', 'features', 'loop')
 RUNTIME = {p.name: p for p in PARAMETERS if not p.read_only}
-TUNING = ('threshold', 'opening_iterations', 'kernel_size')
+TUNING = ('threshold', 'opening_iterations', 'kernel_size', 'roi')
 POLL_PERIOD = 2.0      # s between looks for the missing set-up files (a stat each)
 
 
 class TrackerNode(Node):
     def __init__(self):
         super().__init__('fish_tracker')
+        self._log = log_with(self.get_logger())
         p = declare_table(self, PARAMETERS)
         self.wait = bool(p['wait_for_files'])
         self.files = {k: p[k] for k in FILE_PARAMS}        # the set-up files named (re-read on change)
         self.tuning = {k: p[k] for k in TUNING}             # in force once there is a tracker
+        self.tuning['roi'] = None if p['roi'] == 'frame' else p['roi']
         files = self._read_or_refuse()
         self.frame_id = p['frame_id']
         self.debug = bool(p['debug'])
@@ -87,13 +118,63 @@ class TrackerNode(Node):
                 raise StartupError(f'bad parameter {err}') from None
         self.add_on_set_parameters_callback(self._check_runtime)
         self.add_post_set_parameters_callback(self._apply_runtime)
-        self.sub = self.create_subscription(Image, topics.CAMERA_IMAGE, self.on_image,
-                                            qos_profile_sensor_data)
         self.counts = dict(frames=0, published=0, no_fish=0, skipped=0, waiting=0)
         self.busy = 0.0
+        self.stream = None
+        if p['source'] == 'camera':
+            self._open_camera(p)
+        else:
+            self.sub = self.create_subscription(Image, topics.CAMERA_IMAGE, self.on_image,
+                                                qos_profile_sensor_data)
         self.create_timer(self.period, self.report)
         if self.wait:
             self.create_timer(POLL_PERIOD, self._poll)
+        if self.stream is not None:
+            self.stream.start()
+
+    # --- source:=camera: the camera in this process ------------------------------------------------
+    def _open_camera(self, p):
+        if not p['camera_source'].strip():
+            raise StartupError('bad parameter camera_source: required with source:=camera (a video file, '
+                               'a folder, /dev/videoN, aravis://[ID] or pylon://[SERIAL])')
+        self.preview_pub = self.create_publisher(Image, topics.CAMERA_IMAGE, qos_profile_sensor_data)
+        self.preview_period = 1.0 / p['preview_rate'] if p['preview_rate'] > 0 else None
+        self._next_preview = 0.0
+        clock_ns = lambda: self.get_clock().now().nanoseconds  # noqa: E731 - capture time, ROS clock
+        try:
+            self.stream = CameraStream(p['camera_source'].strip(), self.on_frame, self._log, clock_ns,
+                                       **{k: p[f'camera_{k}'] for k in CAMERA_PARAMS if k != 'source'})
+        except SourceError as err:      # the camera's messages name its parameters: name the tracker's
+            names = r'parameter (' + '|'.join(CAMERA_PARAMS) + r')\b'
+            raise StartupError(re.sub(names, r'parameter camera_\1', str(err))) from None
+        self.create_timer(0.2, self._watch_stream)
+        self.get_logger().info(f'camera in this process: {p["camera_source"]} ({self.stream.kind}'
+                               f'{f", {self.stream.rate:g} fps" if self.stream.rate else ""}), preview on '
+                               f'{self.preview_pub.topic_name} at {p["preview_rate"]:g} Hz')
+
+    def _watch_stream(self):
+        if self.stream.finished:
+            if self.stream.failed:
+                raise RuntimeError(self.stream.finished)
+            raise Finished(f'{self.stream.finished}, exiting')
+
+    def on_frame(self, frame, stamp_ns):
+        """A frame from the camera in this process (its grab thread): tracked, and now and then shown."""
+        stamp = Time(nanoseconds=stamp_ns).to_msg()
+        self._track(frame, stamp)
+        now = time.monotonic()
+        if self.preview_period is not None and now >= self._next_preview:
+            self._next_preview = now + self.preview_period
+            msg = Image()
+            msg.header.stamp = stamp
+            msg.header.frame_id = 'camera'
+            fill_image(msg, frame)
+            self.preview_pub.publish(msg)
+
+    def destroy_node(self):
+        if self.stream is not None:
+            self.stream.stop()
+        return super().destroy_node()
 
     def _read_or_refuse(self):
         try:
@@ -202,7 +283,8 @@ class TrackerNode(Node):
             name = 'threshold'
             tracker = Tracker(background, lut, threshold=float(new.get('threshold', t.threshold)),
                               opening_iterations=int(new.get('opening_iterations', t.opening_iterations)),
-                              kernel_size=int(new.get('kernel_size', t.kernel_size)), calibration=calibration)
+                              kernel_size=int(new.get('kernel_size', t.kernel_size)), calibration=calibration,
+                              roi=self.tuning['roi'])
         except StartupError as err:
             reason = str(err)
         except (FrameError, CalibrationError, ModelError, ValueError, TypeError) as err:
@@ -259,32 +341,45 @@ class TrackerNode(Node):
                 self._debug_publisher()
 
     def on_image(self, msg):
+        try:
+            frame = image_to_bgr(msg)
+        except FrameError as err:
+            self.counts['frames'] += 1
+            self.counts['skipped'] += 1
+            self.guard.reject(topics.CAMERA_IMAGE, err, 'frame skipped')
+            return
+        self._track(frame, msg.header.stamp, msg.header)
+
+    def _track(self, frame, stamp, header=None):
         self.counts['frames'] += 1
-        if self.tracker is None:       # waiting for set-up files: no centroid (said once, and in diagnostics)
+        tracker = self.tracker
+        if tracker is None:       # waiting for set-up files: no centroid (said once, and in diagnostics)
             self.counts['waiting'] += 1
             return
         t0 = time.perf_counter()
         try:
-            frame = image_to_bgr(msg)
-            result = self.tracker.process(frame, want_mask=self.debug)
+            result = tracker.process(frame, want_mask=self.debug)
         except FrameError as err:
             self.counts['skipped'] += 1
             self.guard.reject(topics.CAMERA_IMAGE, err, 'frame skipped')
             return
         if result.centroid is None and self.publish_empty:
-            self._publish(msg.header.stamp, (float('nan'), float('nan')))
+            self._publish(stamp, (float('nan'), float('nan')))
         if result.centroid is None:
             self.counts['no_fish'] += 1
             self.get_logger().warning(
                 f'no real-fish pixels (foreground {result.n_foreground}, real {result.n_real}); no centroid '
                 f'({self.counts["no_fish"]} such frames so far)', throttle_duration_sec=self.period)
         else:
-            self._publish(msg.header.stamp, result.centroid)
+            self._publish(stamp, result.centroid)
             self.counts['published'] += 1
         if self.debug and self.debug_pub is not None:
             dbg = Image()
-            dbg.header = msg.header
-            fill_image(dbg, self.tracker.debug_image(frame, result))
+            if header is not None:
+                dbg.header = header
+            else:
+                dbg.header.stamp, dbg.header.frame_id = stamp, 'camera'
+            fill_image(dbg, tracker.debug_image(frame, result))
             self.debug_pub.publish(dbg)
         self.busy += time.perf_counter() - t0
 
@@ -304,8 +399,12 @@ class TrackerNode(Node):
                 f'{c["skipped"]} skipped; {1e3 * self.busy / c["frames"]:.2f} ms per frame')
 
 
+class Finished(Exception):
+    """The in-process camera's file ended (not looping): the node stops with exit code 0."""
+
+
 def main(args=None):
-    return run(TrackerNode, 'fish_tracker')
+    return run(TrackerNode, 'fish_tracker', quiet_exceptions=(Finished,))
 
 
 if __name__ == '__main__':

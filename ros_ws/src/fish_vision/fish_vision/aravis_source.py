@@ -15,9 +15,8 @@ from __future__ import annotations
 import re
 import time
 
-from .sources import SourceError
-
 from .genicam import NO_FRAME, GenICamSource, Grab, TriggerPacer, close_enough, raw_array, to_bgr
+from .sources import SourceError
 
 _ARV = None
 

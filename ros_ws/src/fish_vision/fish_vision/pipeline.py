@@ -54,7 +54,10 @@ def check_frame(frame, name='frame'):
     return frame
 
 
-@numba.njit(cache=True, nogil=True, boundscheck=False)
+# compiled at import for every frame layout (a frame may be a strided view) and cached on disk, so no
+# first frame waits for the compiler
+@numba.njit('int64(int32[:, ::1], uint8[:, :, ::1], uint8[:, :, :], int64, int64, int64, int32[:, ::1], '
+            'uint8[:, ::1])', cache=True, nogil=True, boundscheck=False)
 def _exact_foreground(cand, diff, frame, x0, y0, theta2, points, colours):
     """The candidate bytes ``cand`` ((N, 2) x, y over the region's (h, 3w) byte view, row-major as
     cv2.findNonZero lists them) -> the pixels with dB^2 + dG^2 + dR^2 > theta2, their frame x, y in

@@ -14,9 +14,8 @@ from __future__ import annotations
 
 import time
 
-from .sources import SourceError
-
 from .genicam import NO_FRAME, GenICamSource, Grab, TriggerPacer, close_enough, to_bgr
+from .sources import SourceError
 
 
 def load_pylon():

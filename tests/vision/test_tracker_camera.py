@@ -1,0 +1,52 @@
+"""The tracker with the camera in its own process (source:=camera): Basler's camera emulation serves
+rendered tank frames (ImageFileMode), the tracker node opens it itself, publishes the school's
+centroid for every frame and camera/image_raw only as a low-rate preview. In a loopback-only network
+namespace, as the other emulator tests (camera_helpers)."""
+
+import numpy as np
+import pytest
+from camera_helpers import Probe, rig_frames
+from test_tracker_graph import rig_files  # noqa: F401 - the fixture
+
+
+@pytest.mark.graph
+def test_tracker_opens_the_camera_itself_and_publishes_a_preview(pylon_emulation, processes, small_rig,
+                                                                 trained, tmp_path):
+    folder, truths = rig_frames(tmp_path, small_rig, trained[1])
+    probe = Probe(processes)
+    tracker = processes.ros2_run('fish_tracker', 'tracker_node', params={
+        'background_file': str(tmp_path / 'bg.png'), 'lut_file': str(tmp_path / 'lut.npz'),
+        'calibration_file': str(tmp_path / 'cal.yaml'), 'roi': 'tank', 'source': 'camera',
+        'camera_source': 'pylon://', 'camera_fps': 30.0, 'camera_width': 320, 'camera_height': 270,
+        'camera_pixel_format': 'BGR8Packed', 'preview_rate': 1.0,
+        'camera_features': f'TestImageSelector=Off;ImageFilename={folder};ImageFileMode=On'})
+    tracker.wait_for_output('camera in this process: pylon:// (pylon, 30 fps)', timeout=30)
+    probe.wait(40, timeout=40, proc=tracker, kind='centroid')
+    frames, centroids = len(probe.frames), len(probe.records('centroid'))
+    window = probe.collect(3.0)
+    more = len(probe.records('centroid')) - centroids
+    assert more >= 30, f'{more} centroids in 3 s from a 30 fps camera'     # every frame tracked
+    assert 2 <= len(window) <= 5 and len(probe.frames) - frames == len(window)   # the 1 Hz preview
+    assert {(w, h, enc) for _, _, w, h, enc in window} == {(320, 270, 'bgr8')}
+    seen = set()
+    for m in probe.records('centroid'):
+        d = [np.hypot(m['x'] - tx, m['y'] - ty) for tx, ty in truths]
+        assert min(d) < 0.02, (m, truths)                      # each centroid is one rendered school's
+        seen.add(int(np.argmin(d)))
+    assert len(seen) >= 4
+    assert 'Traceback' not in tracker.output and tracker.proc.poll() is None
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('params, said', [
+    ({'source': 'camera'}, 'bad parameter camera_source: required with source:=camera'),
+    ({'source': 'camera', 'camera_source': '/nonexistent.avi'}, 'bad parameter camera_source: /nonexistent'),
+    ({'source': 'camera', 'camera_source': 'pylon://', 'camera_pixel_format': 'YUV9'},
+     'bad parameter camera_pixel_format:'),
+    ({'source': 'files'}, 'bad parameter source:'),
+    ({'preview_rate': 100.0}, 'bad parameter preview_rate:'),
+])
+def test_bad_camera_parameters_end_the_tracker_at_start(processes, rig_files, params, said):  # noqa: F811
+    proc = processes.ros2_run('fish_tracker', 'tracker_node', params={**rig_files, **params})
+    assert proc.proc.wait(60) == 2
+    proc.wait_for_output(said, timeout=5)
