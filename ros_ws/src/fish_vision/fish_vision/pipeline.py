@@ -8,10 +8,11 @@ Step 4  centroid = (m10 / m00, m01 / m00) of p''', then x_viewport = a u + b, y_
 How it stays fast (>= 500 frames/s at 1280x1080 on one core) while computing exactly the above:
 - Step 1 never squares the whole image. ||d||_2 <= sqrt(3) max(|dB|, |dG|, |dR|), so a pixel none of
   whose channel differences exceeds theta / sqrt(3) can never pass: cv2.absdiff and one cv2.compare
-  over the frame's bytes (SIMD, no per-pixel channel arithmetic) give that candidate byte mask,
-  cv2.findNonZero lists the (few) candidate bytes, and one compiled loop (numba) turns them into
-  pixels and runs the exact integer test dB^2 + dG^2 + dR^2 > theta^2 on them only, handing out the
-  survivors' positions and colours (the foreground only from here on).
+  over the frame's bytes (SIMD, no per-pixel channel arithmetic) give that byte mask, cv2.cvtColor to
+  grey merges each pixel's three bytes (non-zero iff one is), cv2.findNonZero lists the (few)
+  candidate pixels, and one compiled loop (numba) runs the exact integer test
+  dB^2 + dG^2 + dR^2 > theta^2 on them only, handing out the survivors' positions and colours (the
+  foreground only from here on).
 - Optionally only a region of interest is looked at (``roi``: the tank's calibrated area,
   ``tank_roi``): pixels outside it are never foreground.
 - Step 2 looks the candidates' colours up in the 2^24-entry bool table (no per-pixel SVM).
@@ -59,18 +60,11 @@ def check_frame(frame, name='frame'):
 @numba.njit('int64(int32[:, ::1], uint8[:, :, ::1], uint8[:, :, :], int64, int64, int64, int32[:, ::1], '
             'uint8[:, ::1])', cache=True, nogil=True, boundscheck=False)
 def _exact_foreground(cand, diff, frame, x0, y0, theta2, points, colours):
-    """The candidate bytes ``cand`` ((N, 2) x, y over the region's (h, 3w) byte view, row-major as
-    cv2.findNonZero lists them) -> the pixels with dB^2 + dG^2 + dR^2 > theta2, their frame x, y in
-    ``points`` and BGR in ``colours``; returns how many. A pixel's passing bytes are neighbours in the
-    list, so comparing with the last pixel seen lists each pixel once."""
+    """The candidate pixels ``cand`` ((N, 2) x, y in the region) -> those with dB^2 + dG^2 + dR^2 >
+    theta2: their frame x, y in ``points`` and BGR in ``colours``; returns how many."""
     n = 0
-    last_x = last_y = -1
     for i in range(cand.shape[0]):
-        y = cand[i, 1]
-        x = cand[i, 0] // 3
-        if x == last_x and y == last_y:
-            continue
-        last_x, last_y = x, y
+        x, y = cand[i, 0], cand[i, 1]
         d0 = np.int32(diff[y, x, 0])
         d1 = np.int32(diff[y, x, 1])
         d2 = np.int32(diff[y, x, 2])
@@ -143,8 +137,9 @@ class Tracker:
         """(N, 2) int32 x, y of pixels with ||p - p~|| > theta (exact), and their (N, 3) BGR colours."""
         x0, y0, x1, y1 = self.roi
         diff = cv2.absdiff(frame[y0:y1, x0:x1], self._background_roi)
-        cand = cv2.findNonZero(cv2.compare(diff.reshape(y1 - y0, 3 * (x1 - x0)), self._byte_threshold,
-                                           cv2.CMP_GT))
+        above = cv2.compare(diff.reshape(y1 - y0, 3 * (x1 - x0)), self._byte_threshold, cv2.CMP_GT)
+        # a pixel is a candidate if any of its bytes is: grey of 0/255 channels is 0 only for 0, 0, 0
+        cand = cv2.findNonZero(cv2.cvtColor(above.reshape(diff.shape), cv2.COLOR_BGR2GRAY))
         if cand is None:
             return np.empty((0, 2), np.int32), np.empty((0, 3), np.uint8)
         cand = cand.reshape(-1, 2)
