@@ -173,7 +173,7 @@ def attempt(fn, task, topic, index):
 
 
 def _dask(fn, tasks, order, engine, tick, desc):
-    from distributed import as_completed
+    from distributed import KilledWorker, as_completed
     client, cluster = open_client(engine)
     token = uuid.uuid4().hex[:12]           # keys of their own on a shared scheduler
     topic = f'fishrig-sweep-{token}'
@@ -186,7 +186,10 @@ def _dask(fn, tasks, order, engine, tick, desc):
         results: list = [None] * len(tasks)
         for fut in as_completed([f for _, f in futures.values()]):
             i = futures[fut.key][0]
-            results[i] = fut.result()
+            try:
+                results[i] = fut.result()
+            except KilledWorker as err:      # lost with more workers than the scheduler allows
+                raise RunFailure(f'{desc}: task {i} lost with every worker that ran it ({err})') from None
             fut.release()          # a gathered result must not be recomputed if its worker dies later
             tick(i)
         record = _record(client, engine, topic, {k: i for k, (i, _) in futures.items()}, len(tasks))
