@@ -50,3 +50,31 @@ def test_bad_camera_parameters_end_the_tracker_at_start(processes, rig_files, pa
     proc = processes.ros2_run('fish_tracker', 'tracker_node', params={**rig_files, **params})
     assert proc.proc.wait(60) == 2
     proc.wait_for_output(said, timeout=5)
+
+
+@pytest.mark.graph
+def test_tracker_reads_a_folder_itself_tracks_every_frame_and_ends_with_it(processes, rclpy_node, small_rig,
+                                                                           trained, tmp_path):
+    """source:=camera on a folder of frames: looping at camera_fps, a centroid per frame with
+    increasing capture stamps; not looping (and as fast as tracked: a folder has no rate of its own),
+    exit 0 at the folder's end."""
+    from geometry_msgs.msg import PointStamped
+    from helpers.graph import spin_until
+
+    folder, truths = rig_frames(tmp_path, small_rig, trained[1])
+    files = {k: str(tmp_path / v) for k, v in (('background_file', 'bg.png'), ('lut_file', 'lut.npz'),
+                                               ('calibration_file', 'cal.yaml'))}
+    got = []
+    rclpy_node.create_subscription(PointStamped, '/school/centroid', got.append, 100)
+    tracker = processes.ros2_run('fish_tracker', 'tracker_node', params={
+        **files, 'source': 'camera', 'camera_source': str(folder), 'camera_loop': True, 'camera_fps': 20.0})
+    assert spin_until(rclpy_node, lambda: len(got) >= 12, 40), tracker.output
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got]
+    assert stamps == sorted(stamps)
+    assert all(min(np.hypot(m.point.x - tx, m.point.y - ty) for tx, ty in truths) < 0.02 for m in got)
+    tracker.stop()
+    once = processes.ros2_run('fish_tracker', 'tracker_node', params={
+        **files, 'source': 'camera', 'camera_source': str(folder), 'preview_rate': 0.0})
+    assert once.proc.wait(60) == 0
+    once.wait_for_output('end of image folder', timeout=5)
+    assert 'tracked 6 frames' in once.output and 'Traceback' not in once.output
