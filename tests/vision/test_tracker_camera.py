@@ -3,6 +3,8 @@ rendered tank frames (ImageFileMode), the tracker node opens it itself, publishe
 centroid for every frame and camera/image_raw only as a low-rate preview. In a loopback-only network
 namespace, as the other emulator tests (camera_helpers)."""
 
+import time
+
 import numpy as np
 import pytest
 from camera_helpers import Probe, rig_frames
@@ -72,7 +74,8 @@ def test_tracker_reads_a_folder_itself_tracks_every_frame_and_ends_with_it(proce
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got]
     assert stamps == sorted(stamps)
     assert all(min(np.hypot(m.point.x - tx, m.point.y - ty) for tx, ty in truths) < 0.02 for m in got)
-    tracker.stop()
+    t0 = time.monotonic()
+    assert tracker.stop() == 0 and time.monotonic() - t0 < 2.0      # Ctrl-C while the grab thread runs
     once = processes.ros2_run('fish_tracker', 'tracker_node', params={
         **files, 'source': 'camera', 'camera_source': str(folder), 'preview_rate': 0.0})
     assert once.proc.wait(60) == 0

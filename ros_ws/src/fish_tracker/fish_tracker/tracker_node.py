@@ -160,6 +160,8 @@ class TrackerNode(Node):
 
     def on_frame(self, frame, stamp_ns):
         """A frame from the camera in this process (its grab thread): tracked, and now and then shown."""
+        if not self.context.ok():           # shutting down (Ctrl-C): the grab thread is being stopped
+            return
         stamp = Time(nanoseconds=stamp_ns).to_msg()
         self._track(frame, stamp)
         now = time.monotonic()
