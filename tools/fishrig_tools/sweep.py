@@ -153,11 +153,13 @@ def open_client(engine: dict):
             return Client(engine['address'], timeout=CONNECT_TIMEOUT_S), None
         except (OSError, TimeoutError) as err:
             raise RunFailure(f'--scheduler {engine["address"]}: cannot connect ({err})') from None
+    import dask
+    # no statistical profiler in the workers: its thread walks the task's stack every 10 ms
+    dask.config.set({'distributed.worker.profile.enabled': False})
     if 'fork' in mp.get_all_start_methods():
         # forked workers inherit what warm_up() compiled and imported: spawned ones took ~50 s at
         # load 28 to start and load the numba caches, against ~1 s (process-wide: a worker the
         # nanny restarts forks too)
-        import dask
         dask.config.set({'distributed.worker.multiprocessing-method': 'fork'})
     cluster = LocalCluster(n_workers=engine['workers'], threads_per_worker=1, processes=True,
                            host='127.0.0.1', dashboard_address='127.0.0.1:0', silence_logs=logging.ERROR)
