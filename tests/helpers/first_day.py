@@ -93,7 +93,13 @@ def open_console(ctx, url):
 def write_result(page, prefix, shots, name, reread, timeout_s):
     """A computed background / classifier / calibration (#PREFIX-result) looked at, then written: the
     toast says the tracker re-read it."""
-    page.wait_for_selector(f'#{prefix}-result:not([hidden])', timeout=timeout_s * 1000)
+    # the result, or the page's refusal (a 'bad' toast): a refusal fails at once with its words
+    page.wait_for_function(
+        f"!document.getElementById('{prefix}-result').hidden || "
+        "document.getElementById('toast').className.includes('bad')", timeout=timeout_s * 1000)
+    if page.locator(f'#{prefix}-result').is_hidden():
+        shot(page, shots, name + '-refused')
+        raise AssertionError(f'the page refused it: {text(page, "toast")}')
     page.wait_for_function(f"document.getElementById('{prefix}-preview').complete", timeout=10000)
     shot(page, shots, name)
     page.click(f'#{prefix}-confirm')

@@ -26,6 +26,23 @@ def test_step1_equals_the_reference_on_random_images(theta):
         assert np.array_equal(p1, p0) and np.array_equal(c1, c0)
 
 
+def test_step1_takes_read_only_and_strided_frames():
+    """The console's frozen frames and a message's buffer are read-only; a crop is a strided view: the
+    compiled test has a signature for each (a missing one raised TypeError in the console's training)."""
+    rng = np.random.default_rng(1)
+    bg = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    frame = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    want = ReferenceTracker(bg, threshold=40.0).foreground_points(frame)
+    tracker = Tracker(bg, threshold=40.0)
+    read_only = frame.copy()
+    read_only.setflags(write=False)
+    big = np.zeros((40, 100, 3), np.uint8)
+    big[:, ::2] = frame
+    for f in (read_only, big[:, ::2]):
+        got = tracker.foreground_points(f)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
 def rendered_frames(rig, n):
     rng = np.random.default_rng(5)
     return [rig.view.render(rig.display(tuple(rng.uniform(0.2, 0.8, 2)), seed=k),

@@ -55,10 +55,17 @@ def check_frame(frame, name='frame'):
     return frame
 
 
-# compiled at import for every frame layout (a frame may be a strided view) and cached on disk, so no
-# first frame waits for the compiler
-@numba.njit('int64(int32[:, ::1], uint8[:, :, ::1], uint8[:, :, :], int64, int64, int64, int32[:, ::1], '
-            'uint8[:, ::1])', cache=True, nogil=True, boundscheck=False)
+# compiled at import for every frame layout (a frame may be a strided view, or read-only: the console's
+# frozen frames, a message's buffer) and cached on disk, so no first frame waits for the compiler
+# (one signature: the frame typed read-only, which a writable array converts to without ambiguity)
+def _foreground_signature():
+    t = numba.types
+    frame = t.Array(t.uint8, 3, 'A', readonly=True)
+    return t.int64(t.int32[:, ::1], t.uint8[:, :, ::1], frame, t.int64, t.int64, t.int64, t.int32[:, ::1],
+                   t.uint8[:, ::1])
+
+
+@numba.njit(_foreground_signature(), cache=True, nogil=True, boundscheck=False)
 def _exact_foreground(cand, diff, frame, x0, y0, theta2, points, colours):
     """The candidate pixels ``cand`` ((N, 2) x, y in the region) -> those with dB^2 + dG^2 + dR^2 >
     theta2: their frame x, y in ``points`` and BGR in ``colours``; returns how many."""
