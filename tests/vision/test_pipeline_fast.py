@@ -74,3 +74,16 @@ def test_tank_roi_is_the_calibrated_viewport_and_ignores_what_lies_outside(sim_r
     assert inside.process(frame).centroid_camera == (304.5, 204.5)
     with pytest.raises(ValueError, match='roi'):
         Tracker(sim_rig.background, roi=(0, 0, 700, 10))
+
+
+def test_the_spread_is_the_final_masks_second_moments_in_the_viewport(sim_rig, trained):
+    """TrackResult.spread (published on school/spread): the population (var_x, var_y, cov_xy) of the
+    final mask's pixels mapped through the calibration, computed here from the mask itself."""
+    tracker = Tracker(sim_rig.background, trained[1], calibration=sim_rig.cal)
+    for frame in rendered_frames(sim_rig, 3):
+        result = tracker.process(frame, want_mask=True)
+        v, u = np.nonzero(result.mask)
+        x, y = sim_rig.cal.camera_to_viewport(u * tracker.sx, v * tracker.sy)
+        want = (np.var(x), np.var(y), np.mean((x - x.mean()) * (y - y.mean())))
+        assert np.allclose(result.spread, want, rtol=1e-9, atol=1e-15)
+        assert np.allclose(result.centroid, (x.mean(), y.mean()), rtol=1e-9)

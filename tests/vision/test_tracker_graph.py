@@ -5,7 +5,7 @@ import pytest
 from helpers.graph import spin_until
 
 from fish_core.calibration import save_calibration
-from fish_core.image import fill_image
+from fish_core.image import fill_image, image_to_bgr
 from fish_vision.background import save_background
 
 
@@ -20,7 +20,7 @@ def rig_files(tmp_path, small_rig, trained):   # the LUT is colour-only: the 640
 
 def start_tracker(processes, rclpy_node, rig_files):
     """The tracker node running on the rig files -> (process, received centroids, image publisher)."""
-    from geometry_msgs.msg import PointStamped
+    from geometry_msgs.msg import PointStamped, Vector3Stamped
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
@@ -28,14 +28,18 @@ def start_tracker(processes, rclpy_node, rig_files):
     node.wait_for_output('tracker ready', timeout=30)
     got = []
     rclpy_node.create_subscription(PointStamped, '/school/centroid', got.append, 10)
+    node.spreads = []
+    rclpy_node.create_subscription(Vector3Stamped, '/school/spread', node.spreads.append, 10)
     pub = rclpy_node.create_publisher(Image, '/camera/image_raw', qos_profile_sensor_data)
     assert spin_until(rclpy_node, lambda: pub.get_subscription_count() > 0, timeout=20)
     return node, got, pub
 
 
 def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rclpy_node, rig_files,
-                                                                  small_rig):
+                                                                  small_rig, trained):
     from sensor_msgs.msg import Image
+
+    from fish_vision.pipeline import Tracker
 
     node, got, pub = start_tracker(processes, rclpy_node, rig_files)
 
@@ -77,6 +81,16 @@ def test_tracker_node_publishes_centroids_and_survives_bad_frames(processes, rcl
         assert m.header.frame_id == 'viewport' and m.header.stamp.nanosec == 5
         assert np.isfinite(m.point.x) and np.isfinite(m.point.y)
         assert np.hypot(m.point.x - truth[0], m.point.y - truth[1]) < 0.01
+    # beside each centroid its spread, stamped alike: the pipeline's second-order moments of that frame
+    spreads = {m.header.stamp.sec: m for m in node.spreads}
+    assert set(frames) <= set(spreads), sorted(spreads)
+    local = Tracker(small_rig.background, trained[1], calibration=small_rig.cal, kernel_size=3)
+    for sec in frames:
+        m = spreads[sec]
+        assert m.header.frame_id == 'viewport' and m.header.stamp.nanosec == 5
+        want = local.process(image_to_bgr(frames[sec][0])).spread
+        assert np.allclose((m.vector.x, m.vector.y, m.vector.z), want, rtol=1e-12, atol=0)
+        assert m.vector.x > 0 and m.vector.y > 0
     node.wait_for_output('frame skipped', timeout=10)
     out = node.output
     assert 'unsupported encoding' in out or 'empty image' in out or 'background' in out

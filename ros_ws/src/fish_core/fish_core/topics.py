@@ -10,6 +10,7 @@ from __future__ import annotations
 
 CAMERA_IMAGE = 'camera/image_raw'          # sensor_msgs/Image, bgr8, sensor-data QoS
 SCHOOL_CENTROID = 'school/centroid'        # geometry_msgs/PointStamped, viewport coordinates
+SCHOOL_SPREAD = 'school/spread'            # geometry_msgs/Vector3Stamped, (var_x, var_y, cov_xy) viewport^2
 VIRTUAL_CENTROID = 'virtual/centroid'      # geometry_msgs/PointStamped, the virtual group's position
 AGENT_ACTION = 'agent/action'              # std_msgs/Int8, absolute cell displacement (+ = right)
 AGENT_REWARD = 'agent/reward'              # std_msgs/Float32, r_n of the paper

@@ -1,4 +1,5 @@
-"""Thin ROS wrapper of the tracker pipeline: camera/image_raw -> school/centroid (viewport frame); or,
+"""Thin ROS wrapper of the tracker pipeline: camera/image_raw -> school/centroid (viewport frame) and
+school/spread beside it; or,
 with source:=camera, frames from a camera the node opens itself (fish_vision.camera_stream: no image
 message per frame), camera/image_raw published as a low-rate preview."""
 
@@ -11,7 +12,7 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -101,6 +102,7 @@ class TrackerNode(Node):
         self.period = float(p['diagnostics_period'])
         self.guard = InputGuard(self.get_logger(), self.period)
         self.pub = self.create_publisher(PointStamped, topics.SCHOOL_CENTROID, OUTPUT_DEPTH)
+        self.spread_pub = self.create_publisher(Vector3Stamped, topics.SCHOOL_SPREAD, OUTPUT_DEPTH)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.debug_pub = None
         if self.debug:
@@ -374,6 +376,7 @@ class TrackerNode(Node):
                 f'({self.counts["no_fish"]} such frames so far)', throttle_duration_sec=self.period)
         else:
             self._publish(stamp, result.centroid)
+            self._publish_spread(stamp, result.spread)
             self.counts['published'] += 1
         if self.debug and self.debug_pub is not None:
             dbg = Image()
@@ -391,6 +394,14 @@ class TrackerNode(Node):
         out.header.frame_id = self.frame_id
         out.point.x, out.point.y = xy
         self.pub.publish(out)
+
+    def _publish_spread(self, stamp, spread):
+        """Beside each centroid, stamped alike: the school's (var_x, var_y, cov_xy) in the viewport."""
+        out = Vector3Stamped()
+        out.header.stamp = stamp
+        out.header.frame_id = self.frame_id
+        out.vector.x, out.vector.y, out.vector.z = spread
+        self.spread_pub.publish(out)
 
     def report(self):
         c = self.counts

@@ -40,6 +40,7 @@ class TrackResult:
     n_foreground: int = 0            # pixels passing step 1
     n_real: int = 0                  # pixels passing steps 1 + 2
     n_final: int = 0                 # pixels left after the opening (m00)
+    spread: tuple = None             # viewport (var_x, var_y, cov_xy) of the final pixels (population)
     mask: np.ndarray = None          # p''' over the whole frame (uint8 0/255), only when asked for
     foreground: np.ndarray = None    # (N, 2) x, y of step-1 pixels, only when asked for
     real_points: np.ndarray = None   # (N, 2) x, y of step-2 pixels, only when asked for
@@ -189,7 +190,18 @@ class Tracker:
         x, y = self.calibration.camera_to_viewport(u * self.sx, v * self.sy)
         if np.isfinite(x) and np.isfinite(y):
             result.centroid = (float(x), float(y))
+            result.spread = self._spread(m)
         return result
+
+    def _spread(self, m):
+        """The school's second-order moments in the viewport from the mask's central moments (pixel
+        units): the calibration is linear per axis, x = a u' + b with u' = u sx, so the variances scale by
+        (a sx)^2 and (c sy)^2 and the covariance by their product."""
+        kx = self.calibration.a * self.sx
+        ky = self.calibration.c * self.sy
+        n = m['m00']
+        return (float(kx * kx * m['mu20'] / n), float(ky * ky * m['mu02'] / n),
+                float(kx * ky * m['mu11'] / n))
 
     def debug_image(self, frame, result):
         """Frame with step-1 pixels tinted blue, step-2 green, final mask red, centroid cross."""
