@@ -336,8 +336,10 @@ class StrictLockstep:
             return [(self.boundary, False)]
         key = round(self.boundary, 9)
         self.law = self.motions.pop(key)
+        # every answer held is to this boundary or an older one (on_done takes none newer): spent.
+        # A restarted recorder answers the agent's whole step history again, which stayed here for good
         for p in self.participants:
-            self.done[p].discard(key)
+            self.done[p].clear()
         for stale in [k for k in self.motions if k < key]:
             del self.motions[stale]
         first = core.ticks + 1
