@@ -55,3 +55,22 @@ def test_bad_school_parameters_are_refused_at_start(processes, params, expect):
     assert proc.proc.wait(30) == 2
     assert f'bad parameter {expect}' in proc.output, proc.output
     assert 'Traceback' not in proc.output
+
+
+def test_the_centroid_output_publishes_the_schools_spread_beside_each_centroid(processes, rclpy_node):
+    from geometry_msgs.msg import Vector3Stamped
+
+    sim = processes.ros2_run('fish_sim', 'sim_node', params={
+        'output': 'centroid', 'school_model': 'ibm', 'n_fish': 5, 'rate': 10.0, 'seed': 2})
+    sim.wait_for_output('fish_sim ready', timeout=60)
+    centroids, spreads = {}, {}
+    rclpy_node.create_subscription(PointStamped, '/school/centroid',
+                                   lambda m: centroids.update({stamp_ns(m.header): m}), 100)
+    rclpy_node.create_subscription(Vector3Stamped, '/school/spread',
+                                   lambda m: spreads.update({stamp_ns(m.header): m}), 100)
+    assert spin_until(rclpy_node, lambda: len(set(centroids) & set(spreads)) >= 20, timeout=60), sim.output
+    for k in sorted(set(centroids) & set(spreads)):
+        v = spreads[k].vector
+        assert spreads[k].header.frame_id == 'viewport'
+        # 5 fish of 3 cm in a 30.4 x 12.5 cm view: not a point, not the whole viewport
+        assert 0 < v.x < 0.25 and 0 < v.y < 0.25 and v.z * v.z <= v.x * v.y

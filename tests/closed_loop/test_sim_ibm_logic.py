@@ -113,3 +113,12 @@ def test_the_cameras_view_of_the_fish_has_the_schools_measured_centroid():
         errs.append(np.hypot(truth[0] - core.position[0], truth[1] - core.position[1]))
     # the model's raster is 0.25 cm (122 x 50 for the tank), the camera's 640 x 540
     assert max(errs) < 0.01
+
+
+def test_the_ibm_school_has_the_measured_spread_the_centroid_model_none():
+    core = ibm_core()
+    run(core, 5, (0.3, 0.5))
+    assert core.model.spread() == core.model.sim.measured[2:5]
+    var_x, var_y, cov = core.model.spread()
+    assert var_x > 0 and var_y > 0 and cov * cov <= var_x * var_y
+    assert SimCore(SchoolParams(), 10.0, 3).model.spread() is None

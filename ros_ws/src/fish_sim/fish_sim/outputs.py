@@ -8,13 +8,14 @@ published now; ``on_ready`` is set to a callable to call when that changes) and 
 Register new modes in OUTPUTS as 'module:Class' (imported on demand, so a mode's heavy imports cost
 nothing to the others):
 
-- ``centroid`` (here): school/centroid, geometry_msgs/PointStamped, frame_id "viewport"
+- ``centroid`` (here): school/centroid, geometry_msgs/PointStamped, frame_id "viewport", and beside it
+  school/spread (geometry_msgs/Vector3Stamped, same stamp) when the school has one (the IBM's)
 - ``image`` (fish_sim/image_output.py, class ImageOutput): camera/image_raw
 """
 
 import importlib
 
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, Vector3Stamped
 
 from fish_core import topics
 from fish_core.qos import OUTPUT_DEPTH
@@ -33,16 +34,26 @@ class CentroidOutput:
         self.pub = node.create_publisher(PointStamped, topics.SCHOOL_CENTROID, OUTPUT_DEPTH)
         self.msg = PointStamped()
         self.msg.header.frame_id = 'viewport'
+        self.spread_pub = node.create_publisher(Vector3Stamped, topics.SCHOOL_SPREAD, OUTPUT_DEPTH)
+        self.spread_msg = None          # the last school/spread sent (None: the school has none)
 
     def publish(self, stamp, core):
         m = self.msg
         m.header.stamp = stamp
         m.point.x, m.point.y = core.model.position
         self.pub.publish(m)
+        spread = core.model.spread()
+        if spread is not None:
+            s = self.spread_msg = Vector3Stamped()
+            s.header.stamp, s.header.frame_id = stamp, 'viewport'
+            s.vector.x, s.vector.y, s.vector.z = (float(v) for v in spread)
+            self.spread_pub.publish(s)
 
     def republish(self):
         """Send the last message again, unchanged (strict lockstep's resend of a boundary tick)."""
         self.pub.publish(self.msg)
+        if self.spread_msg is not None:
+            self.spread_pub.publish(self.spread_msg)
 
     def ready(self, t, waited):
         """Strict lockstep: whether the tick at sim time t can be published now (always, here)."""

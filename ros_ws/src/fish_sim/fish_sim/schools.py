@@ -6,6 +6,8 @@ A school has
 - ``advance(dt, virtual)``: dt seconds on, seeing the virtual group ``virtual``: None (no virtual
   fish), an (x, y) point held over dt (the latest virtual/centroid) or a ``core.TickMotion`` (strict
   lockstep: the display's exact law during the tick, callable s -> (x, y));
+- ``spread()``: the school's (var_x, var_y, cov_xy) as the tracker measures it (school/spread), or
+  None (the centroid model is a point: it has none);
 - ``fish()``: None (the centroid model has no fish of its own: the image output draws some around
   its centroid), or every fish as a viewport ellipse (centre, half axes) for the camera view;
 - ``state()`` / ``restore(state)``: everything its future depends on, JSON-able (the sim's state
@@ -39,6 +41,9 @@ class CentroidSchool(SchoolModel):
     school_model = 'centroid'
 
     def fish(self):
+        return None
+
+    def spread(self):
         return None
 
     def state(self) -> dict:
@@ -103,6 +108,12 @@ class IBMSchool:
         measured = self.sim.advance(clock + dt, law, heading=heading)
         self.position = self._finite(measured, self.position)
         return self.position
+
+    def spread(self) -> tuple[float, float, float] | None:
+        """The silhouettes' second-order moments at the last tick (``FastIBM.measured``; None: no fish
+        in the frame)."""
+        m = self.sim.measured[2:5]
+        return m if all(math.isfinite(v) for v in m) else None
 
     def fish(self) -> np.ndarray:
         """(n, 6): each fish's silhouette (body length x body height along its swimming direction,
