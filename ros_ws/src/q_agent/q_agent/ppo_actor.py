@@ -5,8 +5,10 @@ no JAX, no rclpy here).
 What goes into the observation at each step (``rl_obs.ObservationBuilder``, the env's own builder):
 the school's centroid (x_real, y_real) and the two before it, the virtual group's position at the
 boundary (the display's law in strict lockstep, else the latest virtual/centroid; the viewport
-centre (0.5, 0.5) when none is shown, as at an env's reset), the spread (0: neither the tracker nor
-fish_sim publishes one yet; the centroid model the policies are trained on has none either), the
+centre (0.5, 0.5) when none is shown, as at an env's reset), the spread (0 here: school/spread, which
+the tracker and the individual-based fish_sim publish beside each centroid, is not read yet: strict
+lockstep would have to wait for it as for the centroid to stay deterministic; the centroid model's
+envs have 0 too, the individual-based ones the silhouettes' standard deviations), the
 target direction, the steps since the last switch over the agent's ``switch_every``, and the action
 index taken at the previous step (-1: nothing shown). After a missed boundary (or at the first
 step) the history restarts from the current centroid, as an env's reset does.
