@@ -23,7 +23,8 @@ FASTRTPS_DEFAULT_PROFILES_FILE=...).
 
 Last lines: the long-lived process's KiB per peer restart over the first and the second half of the
 kills (a level-off shows as a much smaller second half), the Python heap's share, and the verdict:
-BOUNDED when the second half's slope is under a quarter of the first's, else LINEAR.
+BOUNDED when the second half's slope is under a quarter of the first's (or under 2 KiB), else
+LINEAR. Figures and findings: docs/performance.md.
 """
 
 from __future__ import annotations
