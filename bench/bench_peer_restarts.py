@@ -133,7 +133,10 @@ def run_graph(args, out: Path, env: dict):
             before = handle.processes[LONG_LIVED].starts
             _signal(handle.processes[LONG_LIVED], signal.SIGKILL)
             wait_recovered(handle, soak, LONG_LIVED, before)
-        soak.spin(args.settle + 8.0)      # the heap's first figure (warm-up 5 s, every 2 s)
+        # the first figure once a (respawned) fish_sim's own start-up is over: sampled 11 s after
+        # its start, the first kill (of the recorder) came with +6 MB, which may be the sim's own
+        # start-up still; the heap's first figure needs 7 s (warm-up 5 s, every 2 s)
+        soak.spin(30.0)
         rows.append(sample_graph(handle, soak, heap_dir, 0))
         for k in range(args.kills):
             victim = victims[k % len(victims)]
