@@ -2,14 +2,31 @@
 
 import numpy as np
 import pytest
+from sim_rig import SimRig, trained_on
 
 from fish_vision.pipeline import Tracker
 
 
-@pytest.fixture(scope='module')
-def tracker(sim_rig, trained):
-    return Tracker(sim_rig.background, trained[1], threshold=40.0, opening_iterations=2, kernel_size=5,
-                   calibration=sim_rig.cal)
+@pytest.fixture
+def sim_rig_and_lut():
+    """A rig of each test's own, its classifier trained on it first, then the test's frames: the
+    session's shared rig has rendered (noise, fish moving) whatever the tests before in that worker
+    rendered, so these frames, and whether the worst of them passed, depended on the order the tests
+    ran in. This is the sequence the module saw when it ran first in a session."""
+    rig = SimRig()
+    return rig, trained_on(rig)[1]
+
+
+@pytest.fixture
+def sim_rig(sim_rig_and_lut):
+    return sim_rig_and_lut[0]
+
+
+@pytest.fixture
+def tracker(sim_rig_and_lut):
+    rig, lut = sim_rig_and_lut
+    return Tracker(rig.background, lut, threshold=40.0, opening_iterations=2, kernel_size=5,
+                   calibration=rig.cal)
 
 
 def test_centroid_error_below_001_including_overlaps(sim_rig, tracker):
