@@ -112,7 +112,13 @@ def checklist_says_what_is_missing(page, shots):
     for key, tool in (('background', 'tools/background'), ('classifier', 'tools/train_classifier'),
                       ('calibration', 'tools/calibrate')):
         wait_item(page, key, False)
-        assert tool in item(page, key).inner_text(), item(page, key).inner_text()
+        # missing until the tracker answers too ("has not answered yet"): then it names the tool
+        try:
+            page.wait_for_function(
+                f"document.querySelector('#ck-items li[data-key=\"{key}\"]').textContent.includes('{tool}')",
+                timeout=60000)
+        except Exception:
+            raise AssertionError(item(page, key).inner_text()) from None
     assert page.locator('#c-apply').is_disabled() and page.locator('#p-start').is_disabled()
     assert 'set the rig up first' in page.locator('#c-apply').get_attribute('title')
     assert 'set the rig up first' in text(page, 'c-blocked')
@@ -129,8 +135,18 @@ def capture_background(page, files, shots):
     assert cv2.imread(str(files['background_file'])) is not None
 
 
-def _frozen_frame(page, url, want):
-    """Freeze camera frames until ``want(img)`` gives (real, virtual) pixel lists, both long enough."""
+def _on_foreground(points, img, background):
+    """The points whose whole click disc is foreground (the console trains on foreground pixels only:
+    tracker threshold 40, here 60 for the preview's JPEG error), as a person clicks fish, not the tank."""
+    d = img - background.astype(int)
+    fg = (np.einsum('ijk,ijk->ij', d, d) > 60 ** 2).astype(np.uint8)
+    inside = cv2.erode(fg, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * CLICK_RADIUS + 3,) * 2)) > 0
+    return points[inside[points[:, 0], points[:, 1]]]
+
+
+def _frozen_frame(page, url, want, background):
+    """Freeze camera frames until ``want(img)`` gives (real, virtual) pixel lists of foreground pixels,
+    both long enough."""
     for _ in range(20):
         page.click('#cls-freeze')
         page.wait_for_function(
@@ -138,7 +154,7 @@ def _frozen_frame(page, url, want):
         fid = page.evaluate('frozen.id')
         with urllib.request.urlopen(f'{url}api/preview/{fid}.jpg', timeout=10) as r:
             img = cv2.imdecode(np.frombuffer(r.read(), np.uint8), cv2.IMREAD_COLOR).astype(int)
-        real, virtual = want(img)
+        real, virtual = (_on_foreground(p, img, background) for p in want(img))
         if len(real) > 40 and len(virtual) > 20:
             return img, real, virtual
         page.click('#cls-live')
@@ -148,7 +164,8 @@ def _frozen_frame(page, url, want):
 
 def train_classifier(page, url, files, shots, want):
     page.locator('#setup-cls').scroll_into_view_if_needed()
-    img, real, virtual = _frozen_frame(page, url, want)
+    background = cv2.imread(str(files['background_file']))     # written by the step before
+    img, real, virtual = _frozen_frame(page, url, want, background)
     h, w = img.shape[:2]
     rng = np.random.default_rng(0)
     canvas = page.locator('#scam')
