@@ -35,7 +35,9 @@ class CentroidOutput:
         self.msg = PointStamped()
         self.msg.header.frame_id = 'viewport'
         self.spread_pub = node.create_publisher(Vector3Stamped, topics.SCHOOL_SPREAD, OUTPUT_DEPTH)
-        self.spread_msg = None          # the last school/spread sent (None: the school has none)
+        self.spread_msg = Vector3Stamped()
+        self.spread_msg.header.frame_id = 'viewport'
+        self.spread_sent = False        # the school has a spread (the centroid model has none)
 
     def publish(self, stamp, core):
         m = self.msg
@@ -44,15 +46,16 @@ class CentroidOutput:
         self.pub.publish(m)
         spread = core.model.spread()
         if spread is not None:
-            s = self.spread_msg = Vector3Stamped()
-            s.header.stamp, s.header.frame_id = stamp, 'viewport'
+            s = self.spread_msg
+            s.header.stamp = stamp
             s.vector.x, s.vector.y, s.vector.z = (float(v) for v in spread)
             self.spread_pub.publish(s)
+            self.spread_sent = True
 
     def republish(self):
         """Send the last message again, unchanged (strict lockstep's resend of a boundary tick)."""
         self.pub.publish(self.msg)
-        if self.spread_msg is not None:
+        if self.spread_sent:
             self.spread_pub.publish(self.spread_msg)
 
     def ready(self, t, waited):

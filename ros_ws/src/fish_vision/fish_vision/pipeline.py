@@ -126,7 +126,6 @@ class Tracker:
         self.sx = cw / self.width
         self.sy = ch / self.height
         # roi: None = the whole frame; 'tank' = tank_roi of the calibration; or (x0, y0, x1, y1)
-        self.roi_name = 'frame' if roi is None else roi if isinstance(roi, str) else 'box'
         if roi == 'tank':
             roi = tank_roi(self.calibration, (self.width, self.height))
         elif isinstance(roi, str):
