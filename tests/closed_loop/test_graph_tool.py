@@ -155,6 +155,44 @@ def test_a_configuration_error_is_not_respawned_a_crash_is():
         handle.stop(timeout=2.0)
 
 
+def test_the_recorder_stops_once_the_nodes_have_published_their_last_message(tmp_path):
+    # 'slow' closes its release pipe on SIGINT and then lingers 1.5 s (a DDS teardown that hangs until
+    # the node's deadline); 'plain' never touches the pipe and exits 0.2 s after its SIGINT. The
+    # recorder must be signalled once both are done publishing: after plain's exit, before slow's
+    stamps = tmp_path / 'stamps'
+    (tmp_path / 'slow.py').write_text(f"""import os, signal, sys, time
+def note(what):
+    with open({str(stamps)!r}, 'a') as fh:
+        fh.write(f'{{what}} {{time.time()}}\\n')
+def stop(*_):
+    os.close(int(os.environ['FISHRIG_RELEASE_FD']))
+    note('released')
+    time.sleep(1.5)
+    note('slow_exit')
+    sys.exit(0)
+signal.signal(signal.SIGINT, stop)
+note('ready')
+while True:
+    time.sleep(0.05)
+""")
+    note = f'echo "$0 $(date +%s.%N)" >> {stamps}'
+    loop = 'INT; ' + note.replace('$0', 'ready') + '; while :; do sleep 0.05; done'
+    plain = "trap 'sleep 0.2; " + note.replace('$0', 'plain_exit') + "; exit 0' " + loop
+    rec = "trap '" + note.replace('$0', 'recorder_sigint') + "; exit 0' " + loop
+    handle = graph.GraphHandle({'path': 'test'}, log=None)
+    handle.processes = {'slow': _supervised('slow', f'exec python3 {tmp_path / "slow.py"}'),
+                        'plain': _supervised('plain', plain),
+                        graph.RECORDER_NAME: _supervised(graph.RECORDER_NAME, rec)}
+    end = time.monotonic() + 20
+    while time.monotonic() < end and (not stamps.exists() or stamps.read_text().count('ready') < 3):
+        time.sleep(0.05)
+    result = handle.stop(timeout=5.0)
+    assert result == {'plain': (0, False), 'slow': (0, False), graph.RECORDER_NAME: (0, False)}
+    t = {name: float(at) for name, at in (line.split() for line in stamps.read_text().splitlines())}
+    assert t['released'] < t['recorder_sigint'] < t['slow_exit'] - 1.0, t
+    assert t['plain_exit'] <= t['recorder_sigint'], t
+
+
 @pytest.mark.graph
 def test_cli_ends_the_run_on_a_required_nodes_configuration_error_without_respawning_it(processes, tmp_path):
     cfg = tmp_path / 'g.yaml'

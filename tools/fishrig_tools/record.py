@@ -29,7 +29,7 @@ from pathlib import Path
 
 from fish_core import topics
 from fish_node.dds import apply_policy
-from fish_node.stop import StopGuard
+from fish_node.stop import StopGuard, exit_now
 
 from . import bagio
 from .cli import RunFailure, UsageError, check_namespace, namespace_ros_args, run_tool
@@ -359,4 +359,4 @@ def _plain(v):
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    exit_now(main())     # the run's files are closed: skip Fast DDS's teardown at exit

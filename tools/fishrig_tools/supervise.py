@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import re
+import select
 import shutil
 import signal
 import subprocess
@@ -16,7 +17,7 @@ import time
 from collections import deque
 
 from fish_node import dds
-from fish_node.stop import PARENT_ENV, STOP_SIGNALS
+from fish_node.stop import PARENT_ENV, RELEASE_ENV, STOP_SIGNALS
 
 from .cli import USAGE
 from .graph_config import RECORDER_NAME, ROOT, SUPERVISION_DEFAULTS, GraphDied
@@ -77,11 +78,16 @@ class GraphProcess:
         # instead of a KeyboardInterrupt traceback from the wrapper's line 0
         blocked = signals_blocked_start(self.cmd, self._env)
         old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS) if blocked else None
+        self._close_release()
+        # the node closes its end once it has published its last message (fish_node.stop.RELEASE_ENV)
+        self._release, release_w = os.pipe()
         try:
             self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, text=True, bufsize=1, errors='replace',
-                                         env=self._env, start_new_session=True)
+                                         env={**self._env, RELEASE_ENV: str(release_w)},
+                                         start_new_session=True, pass_fds=(release_w,))
         finally:
+            os.close(release_w)
             if old is not None:
                 signal.pthread_sigmask(signal.SIG_SETMASK, old)
         self.pid = self.proc.pid
@@ -89,6 +95,19 @@ class GraphProcess:
         self.exit_seen = False
         self._reader = threading.Thread(target=self._read, name=f'graph-{self.name}', daemon=True)
         self._reader.start()
+
+    def _close_release(self):
+        if getattr(self, '_release', None) is not None:
+            os.close(self._release)
+            self._release = None
+
+    def released(self, timeout=0.0):
+        """Whether the process has published its last message: it closed its release pipe (a
+        fishrig node after its spin and close()) or it has exited; waits up to ``timeout`` s."""
+        if self.proc.poll() is not None or self._release is None:
+            return True
+        ready, _, _ = select.select([self._release], [], [], max(0.0, timeout))
+        return bool(ready) or self.proc.poll() is not None
 
     def restart(self):
         self._reader.join(1.0)
@@ -278,8 +297,9 @@ class GraphHandle:
             time.sleep(poll if end is None else max(0.0, min(poll, end - time.monotonic())))
 
     def stop(self, timeout=10.0):
-        """SIGINT to every node (reverse start order), wait up to `timeout` s; then the same for
-        the recorder (so it records to the end); SIGKILL to any straggler. Returns
+        """SIGINT to every node (reverse start order), wait up to `timeout` s for each to have
+        published its last message (``released``); then SIGINT to the recorder (so it records to the
+        end); wait up to `timeout` s for every exit; SIGKILL to any straggler. Returns
         {name: (exit code, killed)}; idempotent."""
         result = {}
         with self._lock:                 # no restart may start while the graph stops
@@ -288,29 +308,41 @@ class GraphHandle:
                 p.stopping = True
         nodes = [p for p in reversed(list(self.processes.values())) if p.name != RECORDER_NAME]
         recorder = self.processes.get(RECORDER_NAME)
-        for group in (nodes, [recorder] if recorder else []):
-            for p in group:
-                p.stopping = True
-                p.send(signal.SIGINT)
-            end = time.monotonic() + timeout
-            for p in group:
-                code = p.wait(max(0.0, end - time.monotonic()))
-                killed = False
-                if code is None:
-                    p.send(signal.SIGKILL)
-                    code = p.wait(5.0)
-                    killed = True
-                    if self.log is not None:
-                        self.log(f'[graph] {p.name} did not stop within {timeout:g} s after SIGINT: killed')
-                result[p.name] = (code, killed)
+        for p in nodes:
+            p.send(signal.SIGINT)
+        end = time.monotonic() + timeout
+        # the recorder records until every node has published its last message, not until every
+        # node's DDS teardown is over (one can hang there up to its stop deadline)
+        for p in nodes:
+            while not p.released(min(0.1, max(0.0, end - time.monotonic()))) and time.monotonic() < end:
+                pass
+        if recorder is not None:
+            recorder.send(signal.SIGINT)
+        recorder_end = time.monotonic() + timeout
+        for p in nodes:
+            result[p.name] = self._reap(p, end, timeout)
+        if recorder is not None:
+            result[recorder.name] = self._reap(recorder, recorder_end, timeout)
         for p in self.processes.values():
             p._reader.join(1.0)
+            p._close_release()
         if self._supervisor is not None:
             self._supervisor.join(2.0)
         if not self.stopped:
             self._tmp.cleanup()
         self.stopped = True
         return result
+
+    def _reap(self, p, end, timeout):
+        """Wait for ``p`` to exit until ``end``, then SIGKILL it; -> (exit code, killed)."""
+        code = p.wait(max(0.0, end - time.monotonic()))
+        if code is not None:
+            return code, False
+        p.send(signal.SIGKILL)
+        code = p.wait(5.0)
+        if self.log is not None:
+            self.log(f'[graph] {p.name} did not stop within {timeout:g} s after SIGINT: killed')
+        return code, True
 
     def __enter__(self):
         return self

@@ -3,12 +3,13 @@
 init, build the node, spin; SIGINT and SIGTERM are normal ways to stop, never a traceback, in every
 state: while the node is being built, idle, busy in callbacks, with its peers gone. The signals go
 to a :class:`~fish_node.stop.StopGuard` (not to rclpy's handlers, ``SignalHandlerOptions.NO``): it
-wakes the executor, the spin loop ends, ``node.close()`` (save a checkpoint, close a window) and
-``destroy_node()`` run in the main thread, then ``rclpy.try_shutdown()``; if that is not over 1.5 s
-after the signal (a DDS teardown waiting on a dead process's shared-memory lock, a driver that
-blocks), the guard ends the process (one line on stderr, exit code 0). A :class:`StartupError` is
-one error line and exit code 2. Before ``rclpy.init`` the process's Fast DDS configuration is put
-in force (:mod:`fish_node.dds`: the graph's traffic stays on the loopback interface unless asked).
+wakes the executor, the spin loop ends, ``node.close()`` (save a checkpoint, close a window) runs,
+the pipe from tools/graph is closed (the node has published its last message: the graph's recorder
+may stop; ``fish_node.stop.RELEASE_ENV``) and ``destroy_node()`` runs, all in the main thread, then
+``rclpy.try_shutdown()``; if that is not over 1.5 s after the signal (a DDS teardown waiting on a
+dead process's shared-memory lock, a driver that blocks), the guard ends the process (one line on
+stderr, exit code 0). A :class:`StartupError` is one error line and exit code 2. Before
+``rclpy.init`` the process's Fast DDS configuration is put in force (:mod:`fish_node.dds`: the graph's traffic stays on the loopback interface unless asked).
 Once all that is done the process ends with ``os._exit`` (stdout and stderr flushed), skipping the
 interpreter's finalization: Fast DDS's static teardown there can crash (SIGSEGV, exit -11) after peers
 were killed, as in ros2/rmw_fastrtps#761, whose workaround this is; nothing of the node is left to
@@ -19,13 +20,12 @@ from __future__ import annotations
 
 import faulthandler
 import os
-import sys
 from collections.abc import Callable
 
 from .executor import Spinner, chosen_executor
 from .heapwatch import start_if_asked
 from .parameters import StartupError
-from .stop import StopGuard
+from .stop import StopGuard, exit_now, release_supervisor, take_release_fd
 
 
 def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple = (),
@@ -39,6 +39,7 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
     faulthandler.enable()
     start_if_asked(name)                # a memory benchmark's tracemalloc (FISHRIG_TRACEMALLOC_DIR)
     guard = StopGuard(name).install()
+    release_fd = take_release_fd()
     from .dds import apply_policy
     apply_policy(os.environ)
 
@@ -75,6 +76,7 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
             if close is not None:
                 guard.stage('closing the node')
                 close()
+            release_supervisor(release_fd)     # nothing more is published: the recorder may stop
             guard.stage('destroying the node')
             if spinner is not None:
                 spinner.release()
@@ -83,17 +85,8 @@ def run(node_factory: Callable[[], object], name: str, quiet_exceptions: tuple =
         rclpy.try_shutdown()
         guard.stage('exiting')      # the deadline stays armed: an interpreter exit that hangs is cut too
     if quick_exit:
-        _quick_exit(code)
+        exit_now(code)
     return code
-
-
-def _quick_exit(code):
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:           # a closed pipe: nothing more can be said anyway
-            pass
-    os._exit(code)
 
 
 def _build(node_factory):

@@ -58,6 +58,11 @@ FORCED_TEXT = 'still stopping'
 #: sit in sessions of their own), the process stops itself as on SIGTERM instead of running on orphaned
 PARENT_ENV = 'FISHRIG_PARENT_PID'
 PARENT_POLL = 0.5           # s between checks of the parent
+#: FISHRIG_RELEASE_FD=<fd>: set by tools/graph for the processes it starts: the write end of a pipe
+#: that the node closes once it has published its last message (its spin is over and ``close()`` ran),
+#: before the DDS teardown. The graph stops its recorder then, not when the node's process is gone:
+#: a teardown that hangs until the stop deadline no longer delays the recorder's own stop
+RELEASE_ENV = 'FISHRIG_RELEASE_FD'
 #: the native deadline (see the module docstring); FISHRIG_STOP_LIB overrides the path
 NATIVE_LIB = 'libfishrig_stop.so'
 
@@ -282,6 +287,41 @@ def watch_parent(environ=os.environ) -> bool:
 
     threading.Thread(target=watch, name='parent-watch', daemon=True).start()
     return True
+
+
+def take_release_fd(environ=os.environ) -> int | None:
+    """The ``FISHRIG_RELEASE_FD`` pipe end this process got from tools/graph (None: none), taken out
+    of the environment and made non-inheritable, so only this process holds it."""
+    value = environ.pop(RELEASE_ENV, None)
+    if value is None or not value.isdigit():
+        return None
+    fd = int(value)
+    try:
+        os.set_inheritable(fd, False)
+    except OSError:             # not open (a process started some other way with the variable set)
+        return None
+    return fd
+
+
+def release_supervisor(fd: int | None) -> None:
+    """Tell tools/graph that this process has published its last message (close the pipe end)."""
+    if fd is not None:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
+def exit_now(code: int):
+    """End the process now: flush stdout and stderr, then ``os._exit``, skipping the interpreter's
+    finalization, where Fast DDS's static teardown costs 0.2-0.4 s and can crash after peers were
+    killed (ros2/rmw_fastrtps#761). For a node or tool whose run is over (its files closed)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:           # a closed pipe: nothing more can be said anyway
+            pass
+    os._exit(code)
 
 
 def _ignore_in_main_thread(signum, frame):
