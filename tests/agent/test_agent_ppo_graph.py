@@ -3,6 +3,9 @@ the scripted environment. A bad policy file is one line naming policy_file and e
 mode acts greedily from the policy and publishes its probabilities on agent/policy; mode train is
 refused (the rig trains only the table)."""
 
+import signal
+from pathlib import Path
+
 import numpy as np
 import pytest
 from helpers.agent_graph import ScriptedEnv, agent_params
@@ -10,6 +13,7 @@ from helpers.ppo_policy import random_net
 
 from fish_core.policy_net import save_policy
 
+ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(120)
 
 
@@ -87,3 +91,84 @@ def test_the_learned_mode_acts_from_the_policy_and_publishes_its_probabilities(p
         assert int(np.argmax(p)) == s.action + 2 and s.q_max == 0.0
         actions.add(s.action)
     assert len(actions) >= 1
+
+
+def _spread_probe(path):
+    """A one-layer policy whose logits are the observation's spread entries (std x, std y / 0.25)
+    and 0: its probabilities on agent/policy say what spread the step saw (p0 / p2 = e^(obs[8]))."""
+    from fish_core.rl_obs import obs_size
+    w = np.zeros((5, obs_size(5)))
+    w[0, 8] = w[1, 9] = 1.0
+    return save_policy(path, [(w, np.zeros(5))], {'source': 'test: spread probe'})
+
+
+def _seconds(stamp):
+    return round(stamp.sec + 1e-9 * stamp.nanosec, 9)
+
+
+def _step_of(probabilities):
+    return int(probabilities.layout.dim[0].label.split()[1])
+
+
+def _ibm_ppo_run(processes, node, name, policy, n_steps=30):
+    """tools/graph sim (strict lockstep) on the individual-based school, the agent on ``policy``:
+    ({step: AgentStep fields and stamp}, agent/policy messages, {stamp: school/spread vector}) heard
+    by ``node`` until it has ``n_steps`` steps, their probabilities and the spreads of their stamps."""
+    from fish_core.agent_step import from_message
+    from fish_msgs.msg import AgentStep
+    from geometry_msgs.msg import Vector3Stamped
+    from helpers.graph import spin_until
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float32MultiArray
+    steps, probs, spreads = {}, [], {}
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    late = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)   # the agent keeps its steps so
+    subs = [node.create_subscription(AgentStep, '/agent/step', lambda m: steps.update(
+                {m.step: dict(from_message(m), stamp=_seconds(m.header.stamp))}), late),
+            node.create_subscription(Float32MultiArray, '/agent/policy', probs.append, qos),
+            node.create_subscription(Vector3Stamped, '/school/spread',
+                                     lambda m: spreads.update({_seconds(m.header.stamp): m.vector}), qos)]
+    proc = processes.start([str(ROOT / 'tools' / 'graph'), 'sim', '--set', 'fish_sim.school_model=ibm',
+                            '--set', 'fish_sim.n_fish=5', '--set', 'q_agent.policy=ppo',
+                            '--set', f'q_agent.policy_file={policy}'], name=f'tools/graph {name}')
+    try:
+        def enough():
+            heard = [m for m in probs if steps.get(_step_of(m), {}).get('stamp') in spreads]
+            return len(steps) >= n_steps and len(heard) >= n_steps - 5
+        assert spin_until(node, enough, timeout=150), proc.output[-3000:]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.proc.wait(40) == 0, proc.output[-3000:]
+        for sub in subs:
+            node.destroy_subscription(sub)
+    return steps, probs, spreads
+
+
+@pytest.mark.graph
+@pytest.mark.timeout(400)
+def test_strict_lockstep_takes_the_ibm_schools_spread_of_each_boundary_the_same_in_every_run(processes,
+                                                                                              rclpy_node,
+                                                                                              tmp_path):
+    """The agent (policy:=ppo) in the strict-lockstep sim graph on the individual-based school: each
+    step's observation holds the spread fish_sim published with the step's stamp (sqrt of its
+    variances), and two runs of the same seed take the same steps."""
+    policy = _spread_probe(tmp_path / 'probe.npz')
+    steps, probs, spreads = _ibm_ppo_run(processes, rclpy_node, 'a', policy)
+    checked = 0
+    for m in probs:
+        s = steps[_step_of(m)]
+        if s['stamp'] not in spreads:
+            continue                      # published before this node heard the topic
+        v = spreads[s['stamp']]
+        p = np.array(m.data, dtype=np.float64)
+        seen = 0.25 * np.log(p[:2] / p[2])
+        np.testing.assert_allclose(seen, np.sqrt([v.x, v.y]), atol=2e-6)
+        assert seen.min() > 0.005                            # five fish: not a point
+        checked += 1
+    assert checked >= 25, (checked, len(probs), len(spreads))
+    again, _, _ = _ibm_ppo_run(processes, rclpy_node, 'b', policy)
+    common = sorted(set(steps) & set(again))
+    nan_free = [{k: None if v != v else v for k, v in steps[i].items()} for i in common]
+    assert len(common) >= 30 and nan_free == [{k: None if v != v else v for k, v in again[i].items()}
+                                              for i in common]

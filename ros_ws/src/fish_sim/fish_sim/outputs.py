@@ -34,7 +34,10 @@ class CentroidOutput:
         self.pub = node.create_publisher(PointStamped, topics.SCHOOL_CENTROID, OUTPUT_DEPTH)
         self.msg = PointStamped()
         self.msg.header.frame_id = 'viewport'
-        self.spread_pub = node.create_publisher(Vector3Stamped, topics.SCHOOL_SPREAD, OUTPUT_DEPTH)
+        # only a school with a spread (the IBM's) offers school/spread: an agent (policy ppo) that sees
+        # a publisher in strict lockstep waits for each boundary's, and the centroid model has none
+        self.spread_pub = (node.create_publisher(Vector3Stamped, topics.SCHOOL_SPREAD, OUTPUT_DEPTH)
+                           if node.core.model.school_model != 'centroid' else None)
         self.spread_msg = Vector3Stamped()
         self.spread_msg.header.frame_id = 'viewport'
         self.spread_sent = False        # the school has a spread (the centroid model has none)
@@ -44,7 +47,7 @@ class CentroidOutput:
         m.header.stamp = stamp
         m.point.x, m.point.y = core.model.position
         self.pub.publish(m)
-        spread = core.model.spread()
+        spread = core.model.spread() if self.spread_pub is not None else None
         if spread is not None:
             s = self.spread_msg
             s.header.stamp = stamp

@@ -66,6 +66,7 @@ POLICY_KINDS = ('table', 'ppo')      # what the learned mode acts from: the Q ta
 NAN = float('nan')
 FUTURE_STEPS = 100     # a stamp more than this many step periods ahead of the clock is refused
 MAX_GAP = 100_000      # boundaries: a larger jump ahead restarts the step timing (as a jump back does)
+SPREAD_HISTORY = 32    # policy ppo: school/spread messages kept by stamp (a few steps' frames)
 
 
 @dataclass(frozen=True)
@@ -222,6 +223,8 @@ class AgentCore:
         self._prev: _Prev | None = None
         self._virtual = None              # (x, y, t) latest measured virtual centroid
         self._laws = {}                   # strict lockstep: t0 -> LagMotion of the display
+        self._spreads = {}                # policy ppo: stamp -> the school's (std x, std y)
+        self.spread_source = False        # policy ppo: something publishes school/spread (the node says)
         self._judged_stamp = None         # strict lockstep: stamp of the last boundary judged
         self._virtual_absent = False      # the display reports no virtual fish
         self._commanded_x = None          # absolute x of the last commanded target
@@ -288,6 +291,53 @@ class AgentCore:
             self._reject(bad)
             return
         self._laws[round(law.t0, 9)] = law
+
+    def on_spread(self, var_x, var_y, t, now=None):
+        """The school's spread beside the centroid stamped t (school/spread's var_x, var_y in the
+        viewport; policy ppo), kept by stamp for that step. A NaN, infinite or larger than 1 variance
+        (no school fits that in the viewport), or a stamp far from ``now``, is not used (``rejection``
+        says why)."""
+        self.rejection = None
+        if t <= 0.0 and now is not None:
+            t = now                       # an unstamped spread: its arrival, as for the centroid
+        bad = validate.number_problem(var_x, 'school/spread var_x') or validate.number_problem(
+            var_y, 'school/spread var_y')
+        if bad is None and max(abs(var_x), abs(var_y)) > 1.0:
+            bad = validate.Invalid('outside', f'school/spread ({var_x:.6g}, {var_y:.6g}) is not a variance '
+                                              'of points in the viewport')
+        if bad is None and now is not None:
+            bad = self._stamp_problem(t, now, 'school/spread')
+        if bad is not None:
+            self._reject(bad)
+            return
+        from .ppo_actor import spread_std
+        self.spread_source = True
+        self._spreads[round(t, 9)] = spread_std(var_x, var_y)
+        while len(self._spreads) > SPREAD_HISTORY:
+            del self._spreads[min(self._spreads)]
+
+    def spread_pending(self, x, y, stamp):
+        """Strict lockstep, policy ppo, something publishing school/spread: whether the centroid (x, y)
+        stamped ``stamp`` starts a step (a boundary's own tick, not judged yet, a school seen) whose
+        spread, stamped alike, has not come yet; the step waits for it so that it is the same in every
+        run. The table ignores the spread and never waits."""
+        if self.actor is None or not self.spread_source or not self.config.strict_lockstep:
+            return False
+        if stamp <= 0.0 or not (math.isfinite(x) and math.isfinite(y)):
+            return False
+        k = self.boundary_of(stamp)
+        if stamp - k * self.config.step_period > 1e-6:
+            return False
+        if self._checked_boundary is not None and 0 <= self._checked_boundary - k <= 1:
+            return False                  # judged already (or a clock jump: it restarts the timing)
+        return round(stamp, 9) not in self._spreads
+
+    def _spread_at(self, t):
+        """The spread of the step at t: the one stamped t if it has come, else the latest one stamped no
+        more than stale_timeout before t, else (0, 0) (nothing publishes one, or nothing came yet)."""
+        t9 = round(t, 9)
+        keys = [k for k in self._spreads if t9 - self.config.stale_timeout <= k <= t9]
+        return self._spreads[max(keys)] if keys else (0.0, 0.0)
 
     def strict_ready(self):
         """Strict lockstep: whether the display's answer to the last boundary judged (or, before the
@@ -461,7 +511,7 @@ class AgentCore:
         state = self._state(w_real, w_virtual, x, prev, after_gap)
         learned = self._learn(prev, after_gap, state_valid, r, state)
         obs = None if self.actor is None else self.actor.observe(
-            x, y, xv, yv, d, self.steps_since_switch, self.switch_every, after_gap)
+            x, y, xv, yv, d, self.steps_since_switch, self.switch_every, after_gap, self._spread_at(t))
         ai, eps = self._choose(state, w_real, w_virtual, obs)
         if self.actor is not None:
             self.actor.taken(ai)

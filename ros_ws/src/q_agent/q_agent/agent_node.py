@@ -1,6 +1,7 @@
 """q_agent node: thin ROS wiring around q_agent.agent_core.AgentCore.
 
-Subscribes school/centroid and virtual/centroid (geometry_msgs/PointStamped); takes one step per
+Subscribes school/centroid and virtual/centroid (geometry_msgs/PointStamped) and, with policy:=ppo,
+school/spread (geometry_msgs/Vector3Stamped, for the policy's observation); takes one step per
 step_period of its ROS clock in the school/centroid callback (see agent_core for the rule) and
 publishes agent/action (std_msgs/Int8, absolute cells, + = right; nothing in no_stimulus),
 agent/reward (std_msgs/Float32) and agent/step (fish_msgs/msg/AgentStep); with policy:=ppo, on
@@ -21,7 +22,7 @@ import sys
 import time
 
 import numpy as np
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -207,6 +208,8 @@ class AgentNode(Node):
                            if self.core.actor is not None else None)
         create_draining_subscription(self, PointStamped, topics.SCHOOL_CENTROID, self._on_centroid, reliable)
         self._deferred = []         # strict lockstep: centroids waiting for the display's law, in order
+        if self.core.actor is not None:     # policy ppo: the spread goes into its observation
+            self.create_subscription(Vector3Stamped, topics.SCHOOL_SPREAD, self._on_spread, reliable)
         if self.config.strict_lockstep:
             self._setup_strict()
         else:
@@ -245,14 +248,38 @@ class AgentNode(Node):
                                             msg.visible), self._now())
         kill_point('q_agent', 'answered', t0)      # the display answered this agent's step
         self._check_input(topics.VIRTUAL_MOTION)
-        while self._deferred and self.core.strict_ready():
-            self._take_centroid(self._deferred.pop(0))
+        self._release_deferred()
+
+    def _on_spread(self, msg):
+        self.core.on_spread(msg.vector.x, msg.vector.y, stamp_to_seconds(msg.header.stamp), self._now())
+        self._check_input(topics.SCHOOL_SPREAD)
+        if self.config.strict_lockstep:
+            self._release_deferred()
 
     def _on_centroid(self, msg):
-        if self.config.strict_lockstep and (self._deferred or not self.core.strict_ready()):
-            self._deferred.append(msg)    # the display's law for the last boundary is still on its way
+        if self.config.strict_lockstep:
+            self._deferred.append(msg)    # the display's law for the last boundary may still be on its way
+            self._release_deferred()
             return
         self._take_centroid(msg)
+
+    def _release_deferred(self):
+        """Strict lockstep: the waiting centroids in order, while the display has answered the last
+        boundary and (policy ppo) the first one's school/spread has come, when something publishes
+        one; a later centroid behind it means none will (a frame without fish has no spread)."""
+        while self._deferred and self.core.strict_ready() and not self._spread_pending(self._deferred[0]):
+            self._take_centroid(self._deferred.pop(0))
+
+    def _spread_pending(self, msg):
+        core = self.core
+        if core.actor is None:            # the table ignores the spread
+            return False
+        if not core.spread_source and self.count_publishers(topics.SCHOOL_SPREAD) > 0:
+            core.spread_source = True     # the IBM fish_sim or the tracker (the centroid model: none)
+        t = stamp_to_seconds(msg.header.stamp)
+        if any(stamp_to_seconds(m.header.stamp) > t for m in self._deferred):
+            return False
+        return core.spread_pending(msg.point.x, msg.point.y, t)
 
     def _take_centroid(self, msg):
         self._last_centroid_wall = time.monotonic()
