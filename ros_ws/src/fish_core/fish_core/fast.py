@@ -57,6 +57,21 @@ _U19 = np.uint64(19)
 _INV53 = 1.0 / 9007199254740992.0   # 2**-53
 
 
+@nb.njit(cache=True, inline='always', error_model='numpy')
+def xoshiro_next(s0, s1, s2, s3):
+    """One xoshiro256+ step: (output, next state). Its top bits make the uniforms (53 here, 52 in
+    ``fast_lanes``)."""
+    result = s0 + s3
+    t = s1 << _U17
+    s2 ^= s0
+    s3 ^= s1
+    s1 ^= s2
+    s0 ^= s3
+    s2 ^= t
+    s3 = (s3 << _U45) | (s3 >> _U19)
+    return result, s0, s1, s2, s3
+
+
 @nb.njit(cache=True)
 def _refill(buf, st):
     """xoshiro256+ -> buf (doubles in [0, 1) from the top 53 bits)."""
@@ -65,14 +80,7 @@ def _refill(buf, st):
     s2 = st[2]
     s3 = st[3]
     for i in range(buf.shape[0]):
-        result = s0 + s3
-        t = s1 << _U17
-        s2 ^= s0
-        s3 ^= s1
-        s1 ^= s2
-        s0 ^= s3
-        s2 ^= t
-        s3 = (s3 << _U45) | (s3 >> _U19)
+        result, s0, s1, s2, s3 = xoshiro_next(s0, s1, s2, s3)
         buf[i] = np.float64(result >> _U11) * _INV53
     st[0] = s0
     st[1] = s1
@@ -417,6 +425,14 @@ def policy_mode_and_q(policy: str, q: np.ndarray | None, agent: AgentParams) -> 
     return mode, q
 
 
+def trainer_config(agent: AgentParams, school: SchoolParams, virtual: VirtualParams, h: float) -> np.ndarray:
+    """The compiled loops' float parameters (``fast._steps``, ``fast_lanes._lanes`` read them by index)."""
+    return np.array([
+        agent.gamma, agent.alpha, school.dt_max, school.theta * school.theta, 1.0 - school.p_ignore,
+        school.dx_max, school.dy_max, school.inv_tau_real, virtual.inv_tau_virtual, h,
+        lag_factor(school.inv_tau_real, h), lag_factor(virtual.inv_tau_virtual, h)], dtype=np.float64)
+
+
 class FastSim:
     """Compiled counterpart of ``reference.ReferenceSim`` + ``run_policy`` (direction +1)."""
 
@@ -430,10 +446,7 @@ class FastSim:
         if not h > 0:
             raise ParameterError(f'step_period must be > 0, got {step_period!r}')
         W = agent.num_cells
-        self.cfg = np.array([
-            agent.gamma, agent.alpha, school.dt_max, school.theta * school.theta, 1.0 - school.p_ignore,
-            school.dx_max, school.dy_max, school.inv_tau_real, virtual.inv_tau_virtual, h,
-            lag_factor(school.inv_tau_real, h), lag_factor(virtual.inv_tau_virtual, h)], dtype=np.float64)
+        self.cfg = trainer_config(agent, school, virtual, h)
         H = 2 if agent.state_variant == 'heading' else 1
         self.icfg = np.array([W, agent.dw_max, agent.num_actions, H, int(lead)], dtype=np.int64)
         self.bounds = np.array([k / W for k in range(W + 1)], dtype=np.float64)
