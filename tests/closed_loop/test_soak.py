@@ -46,6 +46,25 @@ def test_the_memory_slope_ignores_a_one_time_step_and_sees_a_steady_growth():
     assert soak.theil_sen_slope([0, 1, 2, 3], [0, 1, 2, 300]) == pytest.approx(1.0)
 
 
+def test_the_memory_slope_takes_out_one_allocation_on_top_of_small_rises_but_not_a_staircase():
+    # seed 7's fish_sim#46 (issue 23), in shape: flat, four small rises after peer restarts, then one
+    # +1.9 MB allocation of which 0.9 MB is given back: Theil-Sen alone called it 2.96 MB per sim hour
+    ts = [36.0 * i for i in range(101)]
+    mb = 1024.0
+
+    def kib(t):
+        level = 150.0 * mb + sum(130 for at in (1400, 1550, 1650, 1800) if t >= at)
+        return int(level + (1880 if t >= 2250 else 0) - (940 if t >= 2320 else 0))
+
+    one_step = [(t, kib(t)) for t in ts]
+    staircase = [(t, int(70 * mb + 0.25 * mb * (t // 360))) for t in ts]    # 0.25 MB every 0.1 sim h
+    raw = soak.rss_slopes({'one#1': one_step, 'stairs#1': staircase}, raw=True)
+    slopes = soak.rss_slopes({'one#1': one_step, 'stairs#1': staircase})
+    assert raw['one#1'] > soak.RSS_SLOPE_LIMIT > slopes['one#1']
+    assert slopes['stairs#1'] == pytest.approx(2.5, rel=0.15) and slopes['stairs#1'] > soak.RSS_SLOPE_LIMIT
+    assert list(soak.without_largest_rise([1, 1, 5, 5, 6])) == [1, 1, 1, 1, 2]
+
+
 def test_a_fault_counts_as_recovered_only_once_the_loop_moved_on_past_it():
     # issue 23: a kill of fish_sim right after it published boundary b was 'recovered after 0 s' (the
     # agent's step on b came after the kill) although the loop stalled at b for good

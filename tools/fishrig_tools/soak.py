@@ -23,8 +23,9 @@ recorder down, or the agent down and counting them as lost), unaccounted (the re
 q_regressions (agent restarts after which its train-step count went back by more than
 checkpoint_every: must be 0), rss_slope_mb_per_sim_h (the fastest memory growth of a process
 incarnation that lived RSS_WARMUP_SIM_HOURS + RSS_FIT_SIM_HOURS of sim time: the Theil-Sen slope of
-its RSS after the warm-up; must stay below RSS_SLOPE_LIMIT; a one-time step does not count, a steady
-growth does), zombies (processes left behind: must be 0); DIR/soak.png the timeline.
+its RSS after the warm-up, its largest rise between two samples taken out; must stay below
+RSS_SLOPE_LIMIT; a one-time step does not count, a steady growth does; rss_slopes_with_largest_rise
+keeps that rise in, for comparison), zombies (processes left behind: must be 0); DIR/soak.png the timeline.
 Exit code 0 when every criterion holds, 1 when one fails, 2 on bad arguments.
 """
 
@@ -151,12 +152,34 @@ def theil_sen_slope(xs, ys) -> float:
     return float(slopes[(len(slopes) - 1) // 2])        # the lower median: half the pairs flat -> 0
 
 
+def without_largest_rise(ys):
+    """``ys`` with its largest rise between two consecutive samples taken out (every later sample
+    lowered by it): what a one-time allocation that stays leaves of a series."""
+    import numpy as np
+    y = np.asarray(ys, dtype=float)
+    if len(y) < 2:
+        return y
+    rises = np.diff(y)
+    k = int(np.argmax(rises))
+    if rises[k] <= 0:
+        return y
+    out = y.copy()
+    out[k + 1:] -= rises[k]
+    return out
+
+
 def rss_slopes(samples: dict, warmup_sim_hours: float = 0.3, min_fit_sim_hours: float = 0.5,
-               min_samples: int = 30) -> dict:
+               min_samples: int = 30, raw: bool = False) -> dict:
     """MB per sim hour of every process incarnation that lived ``warmup_sim_hours`` and then at least
     ``min_fit_sim_hours`` more: the Theil-Sen slope of its RSS over what follows the warm-up (start-up
     allocations are not growth, and neither is a DDS history filling up: the deepest, agent/step's,
-    holds 1000 steps, 0.28 sim hours). ``samples``: name -> [(sim s, RSS KiB), ...]."""
+    holds 1000 steps, 0.28 sim hours), with the series' largest rise between two samples taken out
+    (``without_largest_rise``; ``raw``: kept). Theil-Sen alone ignores a lone step in a flat series,
+    but not one on top of a few small rises (issue 23: fish_sim#46 of seed 7, flat for 0.33 sim h,
+    then +0.54 MB over four peer restarts and one +1.9 MB allocation, 0.9 MB of it given back
+    20 sim min later, measured 2.96 MB per sim hour); with the step out it is what the rises say.
+    A steady growth keeps its rate: one sample interval of it is taken out.
+    ``samples``: name -> [(sim s, RSS KiB), ...]."""
     out = {}
     for key, values in samples.items():
         values = [(t, kib) for t, kib in values if kib]
@@ -165,7 +188,8 @@ def rss_slopes(samples: dict, warmup_sim_hours: float = 0.3, min_fit_sim_hours: 
         tail = [(t, kib) for t, kib in values if t - values[0][0] >= warmup_sim_hours * 3600.0]
         if len(tail) < min_samples or (tail[-1][0] - tail[0][0]) / 3600.0 < min_fit_sim_hours:
             continue
-        out[key] = theil_sen_slope([t / 3600.0 for t, _ in tail], [kib / 1024.0 for _, kib in tail])
+        mb = [kib / 1024.0 for _, kib in tail]
+        out[key] = theil_sen_slope([t / 3600.0 for t, _ in tail], mb if raw else without_largest_rise(mb))
     return out
 
 
@@ -593,7 +617,8 @@ def tally(watch: Watch):
 
 
 #: the memory criterion: no process incarnation grows faster than RSS_SLOPE_LIMIT MB per sim hour
-#: (Theil-Sen slope) over the RSS_FIT_SIM_HOURS or more it lived after its first RSS_WARMUP_SIM_HOURS
+#: (Theil-Sen slope, its largest single rise taken out: rss_slopes) over the RSS_FIT_SIM_HOURS or
+#: more it lived after its first RSS_WARMUP_SIM_HOURS
 RSS_SLOPE_LIMIT = 2.0
 RSS_WARMUP_SIM_HOURS = 0.3
 RSS_FIT_SIM_HOURS = 0.5
@@ -603,6 +628,7 @@ def report(watch: Watch, problem, wall, codes, zombies) -> dict:
     c, soak, args = watch.c, watch.soak, watch.c.args
     acc, down_sim = tally(watch)
     slopes = rss_slopes(watch.rss, RSS_WARMUP_SIM_HOURS, RSS_FIT_SIM_HOURS)
+    raw = rss_slopes(watch.rss, RSS_WARMUP_SIM_HOURS, RSS_FIT_SIM_HOURS, raw=True)
     who = max(slopes, key=slopes.get, default='')
     faults = [f.as_dict() for f in c.faults if f.done_wall is not None]
     unrecovered = [f for f in faults if f['recovered_after_s'] is None]
@@ -618,6 +644,8 @@ def report(watch: Watch, problem, wall, codes, zombies) -> dict:
         'agent_restarts': len(watch.agent_restarts),
         'rss_slope_mb_per_sim_h': round(slopes.get(who, 0.0), 3), 'rss_slope_process': who,
         'rss_slopes_measured': len(slopes), 'rss_slope_limit': RSS_SLOPE_LIMIT,
+        'rss_slopes': {k: round(v, 3) for k, v in slopes.items()},
+        'rss_slopes_with_largest_rise': {k: round(v, 3) for k, v in raw.items()},
         'rss_warmup_sim_hours': RSS_WARMUP_SIM_HOURS, 'rss_fit_sim_hours': RSS_FIT_SIM_HOURS,
         'zombies': zombies, 'exit_codes': codes, 'events': len(watch.handle.events), 'problem': problem,
         'recorder_down_sim_s': [[round(a, 1), round(b, 1)] for a, b in down_sim],
