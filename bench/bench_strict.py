@@ -167,26 +167,32 @@ def compare_schools(rounds, scale, sets):
 def compare_executors(rounds, scale, sets):
     """Strict sim runs on each executor, alternating; prints each run, then per executor the medians
     of steps/s, CPU ms and context switches per step by process, and the ratio events / single."""
-    runs = {kind: [] for kind in EXECUTORS}
+    variants = {kind: {'FISHRIG_EXECUTOR': kind} for kind in EXECUTORS}
+    compare_variants(variants, rounds, scale, sets, 'events', 'single')
+
+
+def compare_variants(variants, rounds, scale, sets, new, old):
+    """Strict sim runs of each variant (name -> environment), alternating; prints each run, then per
+    variant the medians of steps/s, CPU ms and context switches per step by process, and the ratio
+    of ``new`` to ``old``."""
+    runs = {name: [] for name in variants}
     with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
         for i in range(rounds):
-            for kind in EXECUTORS:
-                r = run_protocol(Path(tmp) / f'{kind}{i}', '--config', 'sim', '--speedup', 'max',
-                                 '--seed', '3', '--steps-scale', str(scale), *sets,
-                                 env={'FISHRIG_EXECUTOR': kind})
-                runs[kind].append(r)
-                print(f'{kind:6s} run {i + 1}: {r["steps"]} steps, {r["rate"]:6.1f} steps/s, '
+            for name, env in variants.items():
+                r = run_protocol(Path(tmp) / f'{name}{i}', '--config', 'sim', '--speedup', 'max',
+                                 '--seed', '3', '--steps-scale', str(scale), *sets, env=env)
+                runs[name].append(r)
+                print(f'{name:6s} run {i + 1}: {r["steps"]} steps, {r["rate"]:6.1f} steps/s, '
                       f'{r["missed"]} boundaries missed, load {r["load"]:.1f}; per step '
                       + _per_step_text(r), flush=True)
-    med = {kind: _median_run(v) for kind, v in runs.items()}
-    for kind in EXECUTORS:
-        print(f'{kind:6s} median: {med[kind]["rate"]:6.1f} steps per wall second; per step '
-              + _per_step_text(med[kind]))
+    med = {name: _median_run(v) for name, v in runs.items()}
+    for name in variants:
+        print(f'{name:6s} median: {med[name]["rate"]:6.1f} steps per wall second; per step '
+              + _per_step_text(med[name]))
     loads = [r['load'] for v in runs.values() for r in v]
     print(f'load average (1 min) over the runs: {min(loads):.1f}-{max(loads):.1f} on {os.cpu_count()} cores')
-    single, events = med['single'], med['events']
-    print(f'ratio events / single: {events["rate"] / single["rate"]:.2f} steps/s, '
-          f'{_all_cpu_ms(events) / _all_cpu_ms(single):.2f} CPU per step')
+    print(f'ratio {new} / {old}: {med[new]["rate"] / med[old]["rate"]:.2f} steps/s, '
+          f'{_all_cpu_ms(med[new]) / _all_cpu_ms(med[old]):.2f} CPU per step')
 
 
 def _per_step(r):
@@ -225,6 +231,10 @@ def main(argv=None):
     p.add_argument('--executors', type=int, nargs='?', const=2, default=0, metavar='R',
                    help='instead: R strict sim runs (default 2) on each executor, alternating, and '
                         'their ratio (CPU ms and context switches per step by process)')
+    p.add_argument('--compare-env', metavar='NAME=VALUE',
+                   help='instead: strict sim runs with NAME=VALUE in the environment (before) and without '
+                        '(after), alternating, --rounds of each, and their ratio')
+    p.add_argument('--rounds', type=int, default=3, help='rounds of --compare-env (default 3)')
     args = p.parse_args(argv)
     # a domain of its own (as tools/soak): two benches at once on one fixed domain saw each other's steps
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randrange(101, 200)))
@@ -234,6 +244,10 @@ def main(argv=None):
         return compare_schools(args.compare_schools, args.compare_scale, sets)
     if args.executors:
         return compare_executors(args.executors, args.compare_scale, sets)
+    if args.compare_env:
+        name, _, value = args.compare_env.partition('=')
+        return compare_variants({'before': {name: value}, 'after': {}}, args.rounds, args.compare_scale,
+                                sets, 'after', 'before')
     with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
         tmp = Path(tmp)
         strict = run_protocol(tmp / 'strict', '--config', 'sim', '--speedup', 'max', '--seed', '3', *sets)

@@ -18,12 +18,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.time import Time
 from std_msgs.msg import String
 
 from fish_core import topics
 from fish_core.timing import stamp_to_ns
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
+from fish_node import sampled_clock
 from fish_node.drain import take_waiting
 from fish_node.executor import Spinner, chosen_executor
 from fish_node.messages import message_class
@@ -38,7 +40,12 @@ class RosDriver(Node):
     def __init__(self, namespace='', use_sim_time=True, strict=False):
         super().__init__('fishrig_protocol', namespace=namespace or '/')
         self.strict = strict
-        if use_sim_time:
+        self._sim_clock = None
+        if use_sim_time and strict and sampled_clock.wanted():
+            # strict lockstep: the clock is read when loop messages are routed, so the newest /clock is
+            # sampled then (fish_node.sampled_clock), not taken on every tick by rclpy's time source
+            self._sim_clock = sampled_clock.SampledClock(self)
+        elif use_sim_time:
             self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
         self.use_sim_time = use_sim_time
         self.routing = PhaseRouting()
@@ -79,14 +86,25 @@ class RosDriver(Node):
         # the events executor keeps the node's entities in use until it is shut down (a destroyed
         # driver's topics stayed in the graph of the process that made it)
         self.spinner.release()
+        if self._sim_clock is not None:
+            self._sim_clock.destroy()
         super().destroy_node()
+
+    def _now_ns(self):
+        """This process's clock (ns): the graph's sim time (0 before its first /clock), or the wall clock."""
+        if self._sim_clock is not None:
+            return self._sim_clock.nanoseconds()
+        return self.get_clock().now().nanoseconds
 
     # -- the driver API ----------------------------------------------------------------------------
     def clock_running(self):
-        return not self.use_sim_time or self.get_clock().now().nanoseconds > 0
+        return not self.use_sim_time or self._now_ns() > 0
 
-    def stamp_ns(self):
-        ns = self.get_clock().now().nanoseconds
+    def stamp_ns(self, ns=None):
+        """The bag's log time now (``ns``: this process's clock, read already): the clock, never going
+        back (a step's own stamp may be ahead of it); wall time before any sim time."""
+        if ns is None:
+            ns = self._now_ns()
         if ns > 0:
             self.last_ns = max(ns, self.last_ns)
             return self.last_ns
@@ -130,7 +148,8 @@ class RosDriver(Node):
         before any step of this process that is the clock's own time: 0 at a fresh start (the sim waits
         to begin), the boundary a resumed sim publishes again after a restart."""
         done = self._Done(participant='protocol')
-        done.header.stamp = self._held if self._held is not None else self.get_clock().now().to_msg()
+        done.header.stamp = (self._held if self._held is not None
+                             else Time(nanoseconds=self._now_ns()).to_msg())
         self.done_pub.publish(done)
 
     def publish_event(self, ev):
@@ -147,20 +166,23 @@ class RosDriver(Node):
             while (got := take_waiting(sub)) is not None:
                 batch.append((got[1]['source_timestamp'], name, got[0]))
         batch.sort(key=lambda item: item[0])        # stable: each topic keeps its own order
+        # sim time: one read per batch (rclpy's sim clock cannot move inside a callback); the wall
+        # clock (the rig) is read for each message
+        now = self._now_ns() if self.use_sim_time else None
         for _, name, raw in batch:
             if name == self._step_topic:
-                self._on_step(raw)
+                self._on_step(raw, now)
             else:
-                self.routing.on_other(name, raw, self.stamp_ns())
+                self.routing.on_other(name, raw, self.stamp_ns(now))
 
-    def _on_step(self, data):
+    def _on_step(self, data, now):
         m = deserialize_message(data, AgentStep)
         self.last_step = int(m.step)
         self.last_step_wall = time.monotonic()
         self.steps_seen += 1
         # bag time is sim time; in strict lockstep a step can arrive before this node's first /clock
         self.last_ns = max(self.last_ns, stamp_to_ns(m.header.stamp))
-        verdict = self.routing.on_step(m, data, self.stamp_ns())
+        verdict = self.routing.on_step(m, data, self.stamp_ns(now))
         if self.strict:
             if verdict == LAST:
                 self._held = m.header.stamp     # released when the next phase's mode is in

@@ -11,6 +11,8 @@
   topic and kind of problem, with counts).
 - :mod:`fish_node.drain`: :func:`create_draining_subscription`, for topics that come in bursts (one
   executor cycle per burst instead of one per message).
+- :mod:`fish_node.sampled_clock`: :class:`SampledClock`, the newest /clock read when asked (no
+  callback per tick) for nodes that read sim time only at step boundaries.
 
 Dependencies point one way: node packages, the console and the tools -> fish_node, fish_vision and
 fish_core; fish_node itself depends on nothing of the project (it takes rclpy and DDS, not the model).

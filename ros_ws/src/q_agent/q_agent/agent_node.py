@@ -40,7 +40,15 @@ from fish_core.qos import OUTPUT_DEPTH
 from fish_core.timing import stamp_to_seconds
 from fish_msgs.msg import AgentStep
 from fish_msgs.srv import SetMode
-from fish_node import InputGuard, Param, StartupError, create_draining_subscription, declare_table, run
+from fish_node import (
+    InputGuard,
+    Param,
+    StartupError,
+    create_draining_subscription,
+    declare_table,
+    run,
+    sampled_clock,
+)
 from fish_node.killpoint import kill_point
 from q_agent.agent_core import (
     POLICY_KINDS,
@@ -128,6 +136,14 @@ class AgentNode(Node):
             self.save_checkpoint('start')
             self._save_state()
 
+        # strict lockstep on sim time: the agent reads the clock only when a centroid or the display's
+        # answer comes, so it samples the newest /clock then (fish_node.sampled_clock) instead of taking
+        # every tick's in a callback (rclpy's time source); its timer runs on wall time
+        self._sim_clock = None
+        strict_sim_time = self.config.strict_lockstep and self.get_parameter('use_sim_time').value
+        if strict_sim_time and sampled_clock.wanted():
+            self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
+            self._sim_clock = sampled_clock.SampledClock(self)
         self.add_on_set_parameters_callback(self._check_params)
         self.add_post_set_parameters_callback(self._apply_params)
         self._create_interfaces(values['strict_lockstep'])
@@ -146,7 +162,7 @@ class AgentNode(Node):
             f'{"policy ppo from " + values["policy_file"] + " " if self.core.actor else ""}'
             f'Q from {source} checkpoint={self.checkpoint_path or "-"} '
             f'{"resumed: run " + str(self.core.restarts) + " of this checkpoint, " if resumed else ""}'
-            f'use_sim_time={self.get_parameter("use_sim_time").value}')
+            f'use_sim_time={self._sim_clock is not None or self.get_parameter("use_sim_time").value}')
 
     def _policy_net(self, values):
         """The checked PPO policy of policy_file with policy:=ppo (None with the table)."""
@@ -219,6 +235,8 @@ class AgentNode(Node):
 
     # -- time ---------------------------------------------------------------------------------------
     def _now(self):
+        if self._sim_clock is not None:
+            return self._sim_clock.seconds()
         return self.get_clock().now().nanoseconds * 1e-9
 
     # -- callbacks ----------------------------------------------------------------------------------
@@ -471,6 +489,11 @@ class AgentNode(Node):
             if self.save_checkpoint('shutdown'):
                 print(f'q_agent: checkpoint written on shutdown: {self.checkpoint_path} '
                       f'({self.core.step_count} steps, {self.core.updates} updates)', flush=True)
+
+    def destroy_node(self):
+        if getattr(self, '_sim_clock', None) is not None:      # also when __init__ failed half-way
+            self._sim_clock.destroy()
+        super().destroy_node()
 
 
 def main(args=None):
