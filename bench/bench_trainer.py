@@ -2,7 +2,9 @@
 the full --paper grid.
 
 Prints (last lines): the host's load; the fast trainer's learning steps/s on one core and the ratio
-to the kernel before the constant shape (``fast._run_generic``, same run, identical Q tables); what a
+to the kernel before the constant shape (``fast._run_generic``, same run, identical Q tables); the
+lanes kernel (``fish_core.fast_lanes``, many trials per call, its own stream) against today's kernel
+in the same run, its passes per step, ns per lane-pass and exp cost; what a
 step's time goes to that no rewrite of the loop removes (libm exp calls, uniforms drawn); reference
 steps/s and the ratio; the wall time of `tools/sim_study --paper --jobs 2` (skip with --skip-grid).
 Steps/s are on CPU time of this process (time.process_time), the fairer one-core figure on a shared
@@ -53,6 +55,60 @@ def kernel_rates(agent, school, n, chunks=10):
     if not np.array_equal(runs['today'][1], runs['fast'][1]):
         raise SystemExit('bench_trainer: the two kernels learned different Q tables')
     return {name: chunk / t for name, t in best.items()}
+
+
+def lanes_rates(agent, school, n, chunks=10):
+    """CPU steps/s of the lanes kernel (fish_core.fast_lanes: LANES trials per call, its own stream)
+    and of today's kernel (fast._run, one trial), training in alternating chunks of n / chunks steps
+    per trial (best chunk each); and the lanes kernel's passes per step and ns per lane-pass."""
+    from fish_core import VirtualParams
+    from fish_core import fast_lanes as fl
+    from fish_core.fast import FastRNG, FastSim
+    lanes = fl.LaneSim(agent, [school] * fl.LANES, VirtualParams(), [[1, k] for k in range(fl.LANES)])
+    today = FastSim(agent, school, rng=FastRNG.from_seed(1))
+    q = today.new_q()
+    chunk = n // chunks
+    best = {'lanes': math.inf, 'today': math.inf}
+    passes = 0
+    for i in range(chunks):
+        c0 = time.process_time()
+        n_end = float(lanes.st[fl._I * fl.LANES] + chunk)
+        passes += fl._run_lanes(fl.MODE['train'], n_end, n, lanes.cfg, lanes.icfg, lanes.p_react, lanes.q,
+                                lanes.st, lanes.rs)
+        best['lanes'] = min(best['lanes'], (time.process_time() - c0) / fl.LANES)
+        c0 = time.process_time()
+        today.run('train', chunk, q, n_start=i * chunk, n_total=n)
+        best['today'] = min(best['today'], time.process_time() - c0)
+    rates = {k: chunk / t for k, t in best.items()}
+    per_step = passes / (chunks * chunk)
+    return rates, per_step, 1e9 / rates['lanes'] / per_step
+
+
+def exp_neg_ns(n=10 ** 7):
+    """CPU ns of one fast_lanes._exp_neg (vectorised, 4 a vector) and of one libm exp (a call each) in
+    the same array loop."""
+    import numba as nb
+    from fish_core.fast_lanes import _exp_neg
+
+    @nb.njit
+    def arith(x, out):
+        for i in range(x.shape[0]):
+            out[i] = _exp_neg(x[i])
+
+    @nb.njit
+    def libm(x, out):
+        for i in range(x.shape[0]):
+            out[i] = math.exp(x[i])
+
+    x = -np.random.default_rng(0).random(n) * 3.0
+    out = np.zeros_like(x)      # touched: the first loop would pay the page faults
+    arith(x[:10], out[:10]), libm(x[:10], out[:10])
+    times = []
+    for fn in (arith, libm):
+        c0 = time.process_time()
+        fn(x, out)
+        times.append((time.process_time() - c0) / n * 1e9)
+    return times
 
 
 def libm_exp_ns(n=10 ** 7):
@@ -135,6 +191,12 @@ def main(argv=None):
     paper = kernel_rates(AgentParams(), school, n_fast)
     heading = kernel_rates(AgentParams(state_variant='heading'), school, n_fast // 2)
     exp_ns = libm_exp_ns()
+    from fish_core.fast_lanes import LANES
+    from fish_core.fast_lanes import warm_up as warm_up_lanes
+    warm_up_lanes()
+    lanes, lane_passes, pass_ns = lanes_rates(AgentParams(), school, n_fast // 10)
+    lanes_heading, _, _ = lanes_rates(AgentParams(state_variant='heading'), school, n_fast // 20)
+    arith_exp_ns, array_exp_ns = exp_neg_ns()
     exp_calls, uniforms = per_step_counts(school)
 
     rng = np.random.default_rng(1)
@@ -157,6 +219,14 @@ def main(argv=None):
           f'would allow {1e3 / exp_step_ns:.0f} M steps/s), {uniforms:.2f} uniforms per step')
     print(f'fast trainer: {fast_cpu / 1e6:.1f} M learning steps/s on one core = {step_ns:.0f} ns per step '
           '(cpu time, best of 10 chunks)  [target >= 50]')
+    print(f'lanes kernel ({LANES} trials per call, stream "lanes"): {lanes["lanes"] / 1e6:.1f} M steps/s per '
+          f'core (cpu); today\'s kernel in the same run {lanes["today"] / 1e6:.1f}: ratio '
+          f'{lanes["lanes"] / lanes["today"]:.2f}x  [target >= 50]')
+    print(f'lanes kernel (heading state): {lanes_heading["lanes"] / 1e6:.1f} M steps/s; today\'s '
+          f'{lanes_heading["today"] / 1e6:.1f}: ratio {lanes_heading["lanes"] / lanes_heading["today"]:.2f}x')
+    print(f'lanes kernel, bound: {lane_passes:.2f} passes (events) per step x {pass_ns:.0f} ns per lane-pass '
+          f'(4 lanes per AVX2 vector); exp in arithmetic {arith_exp_ns:.1f} ns vectorised vs libm '
+          f'{array_exp_ns:.1f} ns in the same loop')
     print(f'reference: {ref_cpu / 1e3:.1f} k learning steps/s (cpu time; wall {ref_wall / 1e3:.1f} k/s)')
     print(f'ratio fast/reference: {fast_cpu / ref_cpu:.0f}x  [target >= 100]')
     if grid is not None:

@@ -36,7 +36,6 @@ from collections.abc import Sequence
 
 import numba as nb
 import numpy as np
-from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
@@ -75,7 +74,7 @@ def _f64_from_bits(typingctx, bits):
     sig = types.float64(types.uint64)
 
     def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.DoubleType())
+        return builder.bitcast(args[0], context.get_value_type(types.float64))
     return sig, codegen
 
 
@@ -85,11 +84,11 @@ def _bits_of_f64(typingctx, x):
     sig = types.uint64(types.float64)
 
     def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.IntType(64))
+        return builder.bitcast(args[0], context.get_value_type(types.uint64))
     return sig, codegen
 
 
-def _stack_buffer(dtype, llvm_type, count):
+def _stack_buffer(dtype, count):
     """An intrinsic returning a pointer to ``count`` elements on the kernel's stack: memory that
     LLVM can tell apart from the Q table, so the lane loop's stores need no run-time alias check
     against the table's indexed loads (which it cannot bound) and the loop vectorises."""
@@ -98,13 +97,13 @@ def _stack_buffer(dtype, llvm_type, count):
         sig = types.CPointer(dtype)()
 
         def codegen(context, builder, signature, args):
-            return cgutils.alloca_once(builder, llvm_type, size=count)
+            return cgutils.alloca_once(builder, context.get_value_type(dtype), size=count)
         return sig, codegen
     return buffer
 
 
-_stack_state = _stack_buffer(types.float64, ir.DoubleType(), _FIELDS * LANES)
-_stack_rng = _stack_buffer(types.uint64, ir.IntType(64), 4 * LANES)
+_stack_state = _stack_buffer(types.float64, _FIELDS * LANES)
+_stack_rng = _stack_buffer(types.uint64, 4 * LANES)
 
 
 @nb.njit(cache=True, inline='always', error_model='numpy')
