@@ -8,14 +8,15 @@
   tools/graph path/to/my.yaml --print               # show the commands and parameters, run nothing
   tools/graph --list
 
-A configuration (config/graph/<name>.yaml) lists the nodes with package, executable and parameters,
-and a global use_sim_time given to every node. Each process's output is printed line by line with
-its name in front. Ctrl-C (or SIGTERM) stops the graph: SIGINT to every node, wait until each has
-published its last message, SIGINT to the recorder, wait, SIGKILL to stragglers. A process that
-exits on its own is reported with its exit code and last log lines and restarted as its supervision
-says (respawn, respawn_delay, max_restarts in restart_window; its respawn_env joins its environment
-from the first restart on), except one that exits with code 2, a configuration error (a bad parameter or file), which is reported with its error
-line and not restarted; a required process down for good stops the others and the tool exits 1.
+A configuration (config/graph/<name>.yaml) lists the nodes with package, executable and parameters, and
+a global use_sim_time given to every node. Each process's output is printed line by line with its name
+in front. Ctrl-C (or SIGTERM) stops the graph: SIGINT to every node, wait until each has published its
+last message, SIGINT to the recorder, wait, SIGKILL to stragglers. A process that exits on its own is
+reported with its exit code and last log lines and restarted as its supervision says (respawn,
+respawn_delay, max_restarts in restart_window; its respawn_env joins its environment from the first
+restart on), except one that exits with code 2, a configuration error (a bad parameter or file), which
+is reported with its error line and not restarted; a required process down for good stops the others and
+the tool exits 1.
 
 Python API (used by tools/protocol):
 

@@ -1,19 +1,20 @@
 """One ``main()`` body for every fishrig node, as in ros2/demos (jazzy), with a Ctrl-C that always works.
 
 init, build the node, spin; SIGINT and SIGTERM are normal ways to stop, never a traceback, in every
-state: while the node is being built, idle, busy in callbacks, with its peers gone. The signals go
-to a :class:`~fish_node.stop.StopGuard` (not to rclpy's handlers, ``SignalHandlerOptions.NO``): it
-wakes the executor, the spin loop ends, ``node.close()`` (save a checkpoint, close a window) runs,
-the pipe from tools/graph is closed (the node has published its last message: the graph's recorder
-may stop; ``fish_node.stop.RELEASE_ENV``) and ``destroy_node()`` runs, all in the main thread, then
-``rclpy.try_shutdown()``; if that is not over 1.5 s after the signal (a DDS teardown waiting on a
-dead process's shared-memory lock, a driver that blocks), the guard ends the process (one line on
-stderr, exit code 0). A :class:`StartupError` is one error line and exit code 2. Before
-``rclpy.init`` the process's Fast DDS configuration is put in force (:mod:`fish_node.dds`: the graph's traffic stays on the loopback interface unless asked).
-Once all that is done the process ends with ``os._exit`` (stdout and stderr flushed), skipping the
-interpreter's finalization: Fast DDS's static teardown there can crash (SIGSEGV, exit -11) after peers
-were killed, as in ros2/rmw_fastrtps#761, whose workaround this is; nothing of the node is left to
-save by then. ``faulthandler`` prints the Python stack of any crash on stderr.
+state: while the node is being built, idle, busy in callbacks, with its peers gone. The signals go to a
+:class:`~fish_node.stop.StopGuard` (not to rclpy's handlers, ``SignalHandlerOptions.NO``): it wakes the
+executor, the spin loop ends, ``node.close()`` (save a checkpoint, close a window) runs, the pipe from
+tools/graph is closed (the node has published its last message: the graph's recorder may stop;
+``fish_node.stop.RELEASE_ENV``) and ``destroy_node()`` runs, all in the main thread, then
+``rclpy.try_shutdown()``; if that is not over 1.5 s after the signal (a DDS teardown waiting on a dead
+process's shared-memory lock, a driver that blocks), the guard ends the process (one line on stderr,
+exit code 0). A :class:`StartupError` is one error line and exit code 2. Before ``rclpy.init`` the
+process's Fast DDS configuration is put in force (:mod:`fish_node.dds`: the graph's traffic stays on the
+loopback interface unless asked). Once all that is done the process ends with ``os._exit`` (stdout and
+stderr flushed), skipping the interpreter's finalization: Fast DDS's static teardown there can crash
+(SIGSEGV, exit -11) after peers were killed, as in ros2/rmw_fastrtps#761, whose workaround this is;
+nothing of the node is left to save by then. ``faulthandler`` prints the Python stack of any crash on
+stderr.
 """
 
 from __future__ import annotations
