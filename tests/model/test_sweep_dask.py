@@ -89,3 +89,16 @@ def test_one_engine_named_on_bad_options(args, message, tmp_path):
     assert proc.returncode == 2
     err = proc.stderr.strip().splitlines()
     assert len(err) == 1 and message in err[0] and 'Traceback' not in proc.stderr
+
+
+def test_small_tasks_go_to_dask_in_units_each_large_one_in_its_own():
+    from fishrig_tools import sweep
+    costs = [10 ** 7] * 12 + [10 ** 6] * 12 + [10 ** 4] * 60
+    order = sorted(range(len(costs)), key=lambda i: -costs[i])
+    units = sweep.batches(order, costs, workers=2)
+    assert [i for u in units for i in u] == order                     # every task once, in cost order
+    limit = sum(costs) / (2 * sweep.BATCH_SHARE)
+    assert all(len(u) == 1 or sum(costs[i] for i in u) <= limit for u in units)
+    assert [costs[u[0]] for u in units[:24]] == costs[:24]           # the large ones each start a unit
+    assert len(units) < len(costs) // 2
+    assert sweep.batches([0, 1, 2], [1, 1, 1], workers=2) == [[0], [1], [2]]   # equal costs: one each

@@ -9,11 +9,13 @@ Engines:
 - ``--jobs N`` (sim_study and transfer): the forked process pool those tools had before dask, kept
   as it was (N = 1: in this process); a worker lost there is not re-run.
 
-On dask a worker that dies loses nothing: the scheduler runs the tasks it held again elsewhere (up
-to ``distributed.scheduler.allowed-failures`` losses per task); a task that raises is retried
-``RETRIES`` times. Every attempt logs an event (task index, worker, pid) on the scheduler before it
-starts, and the scheduler logs the tasks it had to move when it removed a worker; ``Sweep.record``
-names every task that started more than once, and the workers it was lost with. The same seeds give
+On dask the small tasks go in units together (``batches``: fewer round trips, which a loaded host
+makes slow); a unit is what the scheduler runs, moves and retries. A worker that dies loses nothing:
+the scheduler runs the units it held again elsewhere (up to ``distributed.scheduler.allowed-failures``
+losses per unit); a unit that raises is retried ``RETRIES`` times. Every attempt logs an event (the
+task indices, worker, pid) on the scheduler before it starts, and the scheduler logs the units it
+had to move when it removed a worker; ``Sweep.record`` names every task that started more than once,
+and the workers it was lost with. The same seeds give
 the same numbers whatever the engine and the number of workers: a task's result depends on its
 dict only.
 """
@@ -32,6 +34,7 @@ from .cli import RunFailure, UsageError
 DEFAULT_CLUSTER = 'local:2'
 RETRIES = 2          # a task that raised (not a lost worker: the scheduler re-runs those by itself)
 CONNECT_TIMEOUT_S = 20
+BATCH_SHARE = 64     # on dask, tasks smaller than a worker's share / this go in units together (batches)
 
 
 @dataclass
@@ -102,7 +105,7 @@ def run(fn, tasks: list, engine: dict, *, desc: str, progress: bool = True, cost
             results = _pool(fn, tasks, order, engine['workers'], tick)
             record = {'engine': describe(engine), 'tasks': len(tasks), 'retried': []}
         else:
-            results, record = _dask(fn, tasks, order, engine, tick, desc)
+            results, record = _dask(fn, tasks, order, [cost(t) for t in tasks], engine, tick, desc)
     finally:
         if bar is not None:
             bar.close()
@@ -154,8 +157,17 @@ def open_client(engine: dict):
         except (OSError, TimeoutError) as err:
             raise RunFailure(f'--scheduler {engine["address"]}: cannot connect ({err})') from None
     import dask
-    # no statistical profiler in the workers: its thread walks the task's stack every 10 ms
-    dask.config.set({'distributed.worker.profile.enabled': False})
+    dask.config.set({
+        # no statistical profiler in the workers: its thread walks the task's stack every 10 ms
+        'distributed.worker.profile.enabled': False,
+        # the servers' bookkeeping on their event loops (the loop's own tick every 20 ms, host
+        # metrics for the dashboard every 500 ms, the nanny's memory check every 100 ms) took 0.028
+        # cores in this process and 0.014 in each worker while idle, 0.007 and 0.003 at these
+        # intervals; on a loaded host a sweep's wall time grows and that cost with it
+        'distributed.admin.tick.interval': '1s',
+        'distributed.admin.system-monitor.interval': '5s',
+        'distributed.worker.memory.monitor-interval': '1s',
+    })
     if 'fork' in mp.get_all_start_methods():
         # forked workers inherit what warm_up() compiled and imported: spawned ones took ~50 s at
         # load 28 to start and load the numba caches, against ~1 s (process-wide: a worker the
@@ -166,35 +178,59 @@ def open_client(engine: dict):
     return Client(cluster), cluster
 
 
-def attempt(fn, task, topic, index):
-    """One attempt of a task in a worker: logged on the scheduler (``topic``) before it starts."""
+def batches(order, costs, workers) -> list[list[int]]:
+    """The task indices (``order``: costliest first) in the units sent to dask: a task alone when it
+    costs more than 1/BATCH_SHARE of a worker's share of the sweep, smaller ones together up to that
+    (in order). Every unit is a few scheduler-worker round trips, each a wake-up of the worker's
+    event loop and executor threads; on a loaded host each wake-up waits its turn for a core (tens of
+    ms at load 10), which a forked pool, reading its next task from a pipe, never does. Units that
+    small keep the tail as balanced as the pool's one-at-a-time (at most 1/BATCH_SHARE of a share)."""
+    limit = sum(costs[i] for i in order) / (max(1, workers) * BATCH_SHARE)
+    units: list[list[int]] = []
+    cost = 0.0
+    for i in order:
+        if units and cost + costs[i] <= limit:
+            units[-1].append(i)
+            cost += costs[i]
+        else:
+            units.append([i])
+            cost = costs[i]
+    return units
+
+
+def attempt(fn, tasks, topic, indices):
+    """One attempt of a unit of tasks in a worker: logged on the scheduler (``topic``) before it starts."""
     from distributed import get_worker
     worker = get_worker()
-    worker.log_event(topic, {'index': index, 'worker': worker.address, 'pid': os.getpid()})
-    return fn(task)
+    worker.log_event(topic, {'indices': indices, 'worker': worker.address, 'pid': os.getpid()})
+    return [fn(task) for task in tasks]
 
 
-def _dask(fn, tasks, order, engine, tick, desc):
+def _dask(fn, tasks, order, costs, engine, tick, desc):
     from distributed import KilledWorker, as_completed
     client, cluster = open_client(engine)
     token = uuid.uuid4().hex[:12]           # keys of their own on a shared scheduler
     topic = f'fishrig-sweep-{token}'
     try:
-        futures = {}
-        for rank, i in enumerate(order):
-            fut = client.submit(attempt, fn, tasks[i], topic, i, key=f'{desc}-{token}-{i}', pure=False,
-                                retries=RETRIES, priority=len(order) - rank)
-            futures[fut.key] = (i, fut)
+        workers = engine['workers'] or sum(client.nthreads().values())
+        units = {}
+        for rank, unit in enumerate(batches(order, costs, workers)):
+            fut = client.submit(attempt, fn, [tasks[i] for i in unit], topic, unit,
+                                key=f'{desc}-{token}-{unit[0]}', pure=False, retries=RETRIES,
+                                priority=len(order) - rank)
+            units[fut.key] = (unit, fut)
         results: list = [None] * len(tasks)
-        for fut in as_completed([f for _, f in futures.values()]):
-            i = futures[fut.key][0]
+        for fut in as_completed([f for _, f in units.values()]):
+            unit = units[fut.key][0]
             try:
-                results[i] = fut.result()
+                results_of_unit = fut.result()
             except KilledWorker as err:      # lost with more workers than the scheduler allows
-                raise RunFailure(f'{desc}: task {i} lost with every worker that ran it ({err})') from None
+                raise RunFailure(f'{desc}: task {unit[0]} lost with every worker that ran it ({err})') from None
             fut.release()          # a gathered result must not be recomputed if its worker dies later
-            tick(i)
-        record = _record(client, engine, topic, {k: i for k, (i, _) in futures.items()}, len(tasks))
+            for i, res in zip(unit, results_of_unit):
+                results[i] = res
+                tick(i)
+        record = _record(client, engine, topic, {k: u for k, (u, _) in units.items()}, len(tasks))
     finally:
         client.close()
         if cluster is not None:
@@ -215,17 +251,18 @@ def report_lines(record) -> list[str]:
     return L
 
 
-def _record(client, engine, topic, index_of, n_tasks) -> dict:
+def _record(client, engine, topic, unit_of, n_tasks) -> dict:
     """Which tasks started more than once (their attempts' workers) and which workers were lost."""
     starts: dict[int, list] = {}
     for _, msg in client.get_events(topic):
-        starts.setdefault(msg['index'], []).append(msg['worker'])
+        for i in msg['indices']:
+            starts.setdefault(i, []).append(msg['worker'])
     lost_with: dict[int, list] = {}
     for _, msg in client.get_events('all'):
         if isinstance(msg, dict) and msg.get('action') == 'remove-worker':
             for key in list(msg.get('processing-tasks', ())) + list(msg.get('lost-computed-tasks', ())):
-                if key in index_of:
-                    lost_with.setdefault(index_of[key], []).append(msg['worker'])
+                for i in unit_of.get(key, ()):
+                    lost_with.setdefault(i, []).append(msg['worker'])
     retried = [{'index': i, 'attempts': len(starts[i]), 'workers': starts[i],
                 'lost_with': sorted(set(lost_with.get(i, [])))}
                for i in sorted(starts) if len(starts[i]) > 1]
