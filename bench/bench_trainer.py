@@ -73,8 +73,8 @@ def lanes_rates(agent, school, n, chunks=10):
     for i in range(chunks):
         c0 = time.process_time()
         n_end = float(lanes.st[fl._I * fl.LANES] + chunk)
-        passes += fl._run_lanes(fl.MODE['train'], n_end, n, lanes.cfg, lanes.icfg, lanes.p_react, lanes.q,
-                                lanes.st, lanes.rs)
+        passes += lanes.kernel(fl.MODE['train'], n_end, n, lanes.cfg, lanes.icfg, lanes.p_react, lanes.q,
+                               lanes.st, lanes.rs)
         best['lanes'] = min(best['lanes'], (time.process_time() - c0) / fl.LANES)
         c0 = time.process_time()
         today.run('train', chunk, q, n_start=i * chunk, n_total=n)

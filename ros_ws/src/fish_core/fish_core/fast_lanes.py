@@ -317,20 +317,30 @@ def _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st_out,
 
 
 @nb.njit(cache=True, error_model='numpy', nogil=True)
-def _run_lanes(mode, n_end, n_total, cfg, icfg, p_react, q, st, rs):
-    """:func:`_lanes` with the paper's shape (W = 10, dw_max = 2, |A| = 5) as constants (the loops
-    over actions unroll, so the loop over lanes is the innermost and vectorises), else read at run
-    time (the same results; LLVM then vectorises less)."""
-    W = icfg[0]
-    dw_max = icfg[1]
-    A = icfg[2]
-    H = icfg[3]
-    lead = icfg[4]
-    if W == 10 and dw_max == 2 and A == 5:
-        if H == 1:
-            return _lanes(10, 2, 5, 1, mode, n_end, n_total, cfg, lead, p_react, q, st, rs)
-        return _lanes(10, 2, 5, 2, mode, n_end, n_total, cfg, lead, p_react, q, st, rs)
-    return _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st, rs)
+def _run_paper(mode, n_end, n_total, cfg, icfg, p_react, q, st, rs):
+    """:func:`_lanes` with the paper's shape (W = 10, dw_max = 2, |A| = 5, the paper's state) as
+    constants: the loops over actions unroll, so the loop over lanes is the innermost and vectorises."""
+    return _lanes(10, 2, 5, 1, mode, n_end, n_total, cfg, icfg[4], p_react, q, st, rs)
+
+
+@nb.njit(cache=True, error_model='numpy', nogil=True)
+def _run_heading(mode, n_end, n_total, cfg, icfg, p_react, q, st, rs):
+    """:func:`_run_paper` with the heading state (H = 2)."""
+    return _lanes(10, 2, 5, 2, mode, n_end, n_total, cfg, icfg[4], p_react, q, st, rs)
+
+
+@nb.njit(cache=True, error_model='numpy', nogil=True)
+def _run_any(mode, n_end, n_total, cfg, icfg, p_react, q, st, rs):
+    """:func:`_lanes` with every shape read at run time (the same results; LLVM vectorises less).
+    Three functions, not one that branches on the shape: each compiles only when first used."""
+    return _lanes(icfg[0], icfg[1], icfg[2], icfg[3], mode, n_end, n_total, cfg, icfg[4], p_react, q, st, rs)
+
+
+def kernel_for(agent: AgentParams):
+    """The compiled kernel for an agent's shape."""
+    if (agent.num_cells, agent.dw_max) == (10, 2):
+        return _run_heading if agent.state_variant == 'heading' else _run_paper
+    return _run_any
 
 
 def _seed_state(seed: int | Sequence[int] | np.random.SeedSequence) -> np.ndarray:
@@ -375,6 +385,7 @@ class LaneSim:
         self.s0 = float((cell_of(x_real0[0], 1, W) * W + cell_of(x_virtual0[0], 1, W)) * H)
         self.x_real0 = tuple(float(v) for v in x_real0)
         self.x_virtual0 = tuple(float(v) for v in x_virtual0)
+        self.kernel = kernel_for(agent)
         self.mode = -1
         self.reset()
 
@@ -404,7 +415,7 @@ class LaneSim:
         total0 = self._field(_TOTAL).copy()
         n_end = float(self._field(_I)[0] + n_steps)
         if n_steps:
-            _run_lanes(mode, n_end, n_total, self.cfg, self.icfg, self.p_react, self.q, self.st, self.rs)
+            self.kernel(mode, n_end, n_total, self.cfg, self.icfg, self.p_react, self.q, self.st, self.rs)
         mean = (self._field(_TOTAL) - total0) / n_steps if n_steps else np.zeros(LANES)
         return mean[:self.n].copy()
 
