@@ -53,10 +53,8 @@ PASSES_PER_CHECK = 32
 # float state, field-major: st[F * LANES + lane]
 (_XR, _YR, _TX, _TY, _REM, _T, _XV0, _YV0, _TVX, _TVY, _XB, _TOTAL, _S, _A, _I, _FRESH) = range(16)
 # what the motion loop hands the Q loop in one pass
-# (and the Q loop the next pass's motion loop: the action chosen and its virtual target x, taken
-# where _END says the pass ended a step)
-(_SNEW, _WR, _WV, _R, _END, _UACT, _UTIE, _EXPLORE, _ANEW, _TVXN) = range(16, 26)
-_FIELDS = 26
+(_SNEW, _WR, _WV, _R, _END, _UACT, _UTIE, _EXPLORE) = range(16, 24)
+_FIELDS = 24
 
 _U12 = np.uint64(12)
 _U52 = np.uint64(52)
@@ -104,6 +102,7 @@ def _stack_buffer(dtype, count):
 
 _stack_state = _stack_buffer(types.float64, _FIELDS * LANES)
 _stack_rng = _stack_buffer(types.uint64, 4 * LANES)
+_stack_index = _stack_buffer(types.int64, LANES)
 
 
 @nb.njit(cache=True, inline='always', error_model='numpy')
@@ -182,17 +181,13 @@ def _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st_out,
     heading = H == 2
     st = _state_in(st_out)
     rs = _rng_in(rs_out)
+    ended = nb.carray(_stack_index(), (LANES,))
     passes = 0
     running = False
     for l in range(LANES):
         running = running or st[_I * LANES + l] < n_end
     while running:
         for _ in range(PASSES_PER_CHECK):
-            for l in range(LANES):          # where the last pass ended a step: its state and action
-                ended = st[_END * LANES + l] != 0.0
-                st[_S * LANES + l] = st[_SNEW * LANES + l] if ended else st[_S * LANES + l]
-                st[_A * LANES + l] = st[_ANEW * LANES + l] if ended else st[_A * LANES + l]
-                st[_TVX * LANES + l] = st[_TVXN * LANES + l] if ended else st[_TVX * LANES + l]
             for l in range(LANES):          # motion: vectorised, every choice a select
                 i = st[_I * LANES + l]
                 active = i < n_end
@@ -265,8 +260,13 @@ def _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st_out,
                 rs[LANES + l] = s1 if active else r1
                 rs[2 * LANES + l] = s2 if active else r2
                 rs[3 * LANES + l] = s3 if active else r3
-            for l in range(LANES):          # Q: update, then the next action from the updated row
+            n_ended = 0                     # the lanes whose pass ended a step (no branch)
+            for l in range(LANES):
+                ended[n_ended] = l
+                n_ended += 1 if st[_END * LANES + l] != 0.0 else 0
+            for e in range(n_ended):        # Q: update, then the next action from the updated row
                 # (no branch: masks are 0/1 factors; indices unsigned, so no negative-index fix-up)
+                l = ended[e]
                 s_old = int(st[_S * LANES + l])
                 a_old = max(int(st[_A * LANES + l]), 0)
                 row = l * SA + int(st[_SNEW * LANES + l]) * A
@@ -305,8 +305,9 @@ def _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st_out,
                 elif mode == 5:
                     a = a_random
                 wt = min(max(wv + a - dw_max, 0), W - 1)
-                st[_ANEW * LANES + l] = float(a)
-                st[_TVXN * LANES + l] = (wt + 0.5) / Wf if stim else st[_XV0 * LANES + l]
+                st[_S * LANES + l] = st[_SNEW * LANES + l]
+                st[_A * LANES + l] = float(a)
+                st[_TVX * LANES + l] = (wt + 0.5) / Wf if stim else st[_XV0 * LANES + l]
         passes += PASSES_PER_CHECK
         running = False
         for l in range(LANES):
