@@ -1,6 +1,7 @@
 """tools/protocol --policy FILE through the real graph (fish_sim, display, q_agent policy:=ppo) in
 strict lockstep: no train phase and no warm start, the learned phase acts from the policy, and the
-same seed gives the same steps (two runs, one after the other: the suite's ROS domain)."""
+same seed gives the same steps (two runs, one after the other: the suite's ROS domain), on the
+centroid school and on the individual-based one (whose spread each step waits for)."""
 
 import json
 import subprocess
@@ -45,6 +46,19 @@ def test_a_ppo_policy_runs_the_evaluation_phases_the_same_for_the_same_seed(tmp_
     learned = steps_of(tmp_path / 'a' / 'learned')
     assert {s['mode'] for s in learned} == {'learned'} and {s['q_max'] for s in learned} == {0.0}
     assert len({s['action'] for s in learned}) > 1       # the policy acts on what it sees, not a constant
+
+
+def test_on_the_individual_based_school_the_same_seed_gives_the_same_steps(tmp_path):
+    """fish_sim's IBM school publishes school/spread: each boundary's step waits for its spread (the
+    policy sees it), and two runs of one seed still take the same steps in every phase."""
+    policy = save_policy(tmp_path / 'ppo_policy.npz', random_net(2).layers, {'source': 'test'})
+    runs = [subprocess.run(protocol_cmd(tmp_path / name, policy, '--no-analysis', '--set',
+                                        'fish_sim.school_model=ibm'), capture_output=True, text=True,
+                           timeout=180) for name in ('a', 'b')]
+    assert [p.returncode for p in runs] == [0, 0], '\n'.join(p.stdout + p.stderr for p in runs)
+    for phase in ('learned', 'stay_at_edge', 'no_stimulus'):
+        a, b = steps_of(tmp_path / 'a' / phase), steps_of(tmp_path / 'b' / phase)
+        assert len(a) == 27 and a == b, phase
 
 
 def test_a_bad_policy_file_or_a_warm_start_option_is_refused_before_anything_starts(tmp_path):
