@@ -6,7 +6,8 @@ to the kernel before the constant shape (``fast._run_generic``, same run, identi
 lanes kernel (``fish_core.fast_lanes``, many trials per call, its own stream) against today's kernel
 in the same run, its passes per step, ns per lane-pass and exp cost; what a
 step's time goes to that no rewrite of the loop removes (libm exp calls, uniforms drawn); reference
-steps/s and the ratio; the wall time of `tools/sim_study --paper --jobs 2` (skip with --skip-grid).
+steps/s and the ratio; the wall time of `tools/sim_study --paper --jobs 2` on each stream
+(`--stream xoshiro`, then `--stream lanes`; skip both with --skip-grid).
 Steps/s are on CPU time of this process (time.process_time), the fairer one-core figure on a shared
 machine. Targets (issue 20): >= 50 M steps/s per core, grid < 8 s with 2 jobs; ratio >= 100x.
 
@@ -88,6 +89,7 @@ def exp_neg_ns(n=10 ** 7):
     """CPU ns of one fast_lanes._exp_neg (vectorised, 4 a vector) and of one libm exp (a call each) in
     the same array loop."""
     import numba as nb
+
     from fish_core.fast_lanes import _exp_neg
 
     @nb.njit
@@ -160,13 +162,14 @@ def per_step_counts(school, n=20000):
     return calls / n, rng.consumed / n
 
 
-def time_grid():
-    """(wall s, CPU s of the workers, load average at the end) of `sim_study --paper --jobs 2`."""
+def time_grid(stream='xoshiro'):
+    """(wall s, CPU s of the workers, load average at the end) of `sim_study --paper --jobs 2
+    --stream STREAM`."""
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         subprocess.run([str(ROOT / 'tools' / 'sim_study'), '--paper', '--jobs', '2', '--out', tmp,
-                        '--no-progress'], check=True, stdout=subprocess.DEVNULL)
+                        '--no-progress', '--stream', stream], check=True, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
         ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
@@ -204,6 +207,7 @@ def main(argv=None):
     rsim = ref.ReferenceSim(AgentParams(), school, rng=rng)
     ref_cpu, ref_wall = measure(lambda: ref.run_policy(rsim, 'train', n_ref, learner), n_ref)
     grid = None if args.skip_grid else time_grid()
+    grid_lanes = None if args.skip_grid else time_grid('lanes')
 
     fast_cpu = paper['fast']
     step_ns = 1e9 / fast_cpu
@@ -235,6 +239,10 @@ def main(argv=None):
               f'load average during the run {load:.1f}')
         print(f'full --paper grid, --jobs 2: {grid_wall:.1f} s wall (incl. start-up and outputs)  '
               '[target < 8]')
+        lanes_wall, lanes_cpu, load = grid_lanes
+        print(f'full --paper grid, --stream lanes: {lanes_cpu:.1f} CPU-s (= {lanes_cpu / 2:.1f} s on 2 idle '
+              f'cores), {lanes_wall:.1f} s wall with --jobs 2 (load average {load:.1f}); ratio of CPU-s '
+              f'{grid_cpu / lanes_cpu:.2f}x  [target < 8 s]')
     else:
         print('full --paper grid: skipped (--skip-grid)')
     return 0

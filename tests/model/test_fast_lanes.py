@@ -93,7 +93,8 @@ def test_a_trial_does_not_depend_on_its_lane_mates_nor_on_chunks():
     schools = [SchoolParams(p_ignore=p) for p in (0.0, 0.3, 0.6, 0.9)]
     seeds = [[7, k] for k in range(4)]
     together = fl.train_and_evaluate_lanes(500, 300, agent, schools, virtual, seeds)
-    alone = [fl.train_and_evaluate_lanes(500, 300, agent, [s], virtual, [k])[0] for s, k in zip(schools, seeds)]
+    alone = [fl.train_and_evaluate_lanes(500, 300, agent, [s], virtual, [k])[0]
+             for s, k in zip(schools, seeds)]
     for (r1, q1), (r2, q2) in zip(together, alone):
         assert r1 == r2 and np.array_equal(q1, q2)
     sim = fl.LaneSim(agent, schools, virtual, seeds)

@@ -64,3 +64,23 @@ def test_bad_input_one_line_nonzero(args, message, tmp_path):
     err = proc.stderr.strip().splitlines()
     assert len(err) == 1 and message in err[0] and 'Traceback' not in proc.stderr
     assert not (tmp_path / 'x').exists()
+
+
+def test_lanes_stream_runs_the_grid_and_says_so(tmp_path):
+    """--stream lanes: every trial (learned and heuristic) on the lanes kernel, grouped; results.json
+    records the stream; the same numbers whatever --jobs; an IBM school is refused."""
+    docs = []
+    for jobs in (1, 2):
+        out = tmp_path / f'lanes{jobs}'
+        assert sim_study.main(SMALL + ['--out', str(out), '--jobs', str(jobs), '--stream', 'lanes',
+                                       '--variants', 'paper,heading']) == 0
+        docs.append(json.loads((out / 'results.json').read_text()))
+    assert docs[0]['params']['stream'] == 'lanes' and docs[0]['rows'] == docs[1]['rows']
+    lines = (tmp_path / 'lanes1' / 'results.csv').read_text().strip().splitlines()
+    assert len(lines) == 1 + 2 * 4 * 2 + 2 * 2
+    for r in docs[0]['rows']:
+        assert r['trials'] == 2 and -1.0 <= r['R_mean'] <= 1.0 and r['R_hat'] > 0.2
+    load_q(tmp_path / 'lanes1' / 'q_tables' / 'q_p0.9_N1000.npz', expected_shape=AgentParams().q_shape)
+    proc = subprocess.run([str(ROOT / 'tools' / 'sim_study'), '--out', str(tmp_path / 'x'),
+                           '--stream', 'lanes', '--school', 'ibm'] + SMALL, capture_output=True, text=True)
+    assert proc.returncode == 2 and '--stream lanes' in proc.stderr

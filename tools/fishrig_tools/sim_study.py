@@ -10,6 +10,9 @@ Presets: --quick (default; N = 1e2..1e5, 3 trials each) and --paper (N = 1e2..1e
 the same --seed gives the same numbers whatever the engine and its number of workers: every trial
 is a task of fishrig_tools.sweep (--cluster local:N, the default local:2; --scheduler
 tcp://HOST:PORT, an existing dask cluster; --jobs N, the forked pool of before, 1: in this process).
+--stream picks the random stream and kernel: xoshiro (default, fast.py, the golden files' stream) or
+lanes (fast_lanes: 20 trials per vectorised kernel call, the same statistics, other numbers);
+results.json's params.stream says which made the numbers.
 
 Writes to --out DIR: results.csv (every trial), results.json (params, rows, seed, software
 versions, git revision), fig_reward_vs_N.png/.svg, fig_ratio_vs_N.png/.svg, report.md, and the
@@ -39,11 +42,14 @@ from fish_core.study import (  # noqa: F401
     GRID_N,
     GRID_P,
     HEURISTIC_TRIALS,
+    STREAMS,
     TRIALS,
     ensure_warm_start_q,
+    group_tasks,
     make_task,
     q_table_name,
     run_trial,
+    run_trial_group,
     school_fields,
     school_metadata,
     warm_start_metadata,
@@ -104,6 +110,10 @@ def build_parser():
     ap.add_argument('--n-fish', type=int, default=5, help='--school ibm: number of fish (default 5)')
     ap.add_argument('--k-neighbours', type=int, default=2,
                     help='--school ibm: neighbours each fish reacts to (default 2)')
+    ap.add_argument('--stream', choices=STREAMS, default='xoshiro',
+                    help='random stream and kernel: xoshiro (default; fast.py, one trial at a time, '
+                         'the golden files\' stream) or lanes (fast_lanes: 20 trials per vectorised '
+                         'call, ~1.2x, the same statistics, other numbers; centroid school only)')
     ap.add_argument('--no-progress', action='store_true', help='no progress bar')
     return ap
 
@@ -143,9 +153,12 @@ def resolve_config(args):
     school = school_fields(args.school, args.n_fish, args.k_neighbours)   # ParameterError names it
     if school and variants != ['paper']:
         raise UsageError('--school ibm supports --variants paper only')
+    if school and args.stream != 'xoshiro':
+        raise UsageError('--stream lanes runs the centroid school only (not --school ibm)')
     return dict(preset=preset, Ns=Ns, ps=[float(p) for p in args.p], trials=cfg['trials'],
                 heuristic_trials=cfg['heuristic_trials'], M=args.M, variants=variants, out=out,
-                seed=args.seed, engine=engine, q_tables=not args.no_q_tables, school=school)
+                seed=args.seed, engine=engine, q_tables=not args.no_q_tables, school=school,
+                stream=args.stream)
 
 
 def make_tasks(cfg, agent_base=AgentParams(), school=SchoolParams(), virtual=VirtualParams()):
@@ -168,10 +181,13 @@ def _cost(task):
     return task['N'] + task['M']
 
 
-def _warm_up(tasks):
+def _warm_up(tasks, stream='xoshiro'):
     """Compile / load the numba caches once, here, before the pool forks: its workers inherit them."""
     from fish_core import fast
     fast.warm_up()
+    if stream == 'lanes':
+        from fish_core import fast_lanes
+        fast_lanes.warm_up()
     if any(task.get('school_model') == 'ibm' for task in tasks):
         from fish_core import ibm_fast
         ibm_fast.warm_up()
@@ -181,8 +197,16 @@ def _label(task):
     return f'{task["kind"]} variant={task["variant"]} p={task["p"]:g} N={task["N"]} trial={task["trial"]}'
 
 
-def run_tasks(tasks, engine, progress=True):
-    """Every trial through the sweep engine (largest first): (results in task order, its record)."""
+def run_tasks(tasks, engine, progress=True, stream='xoshiro'):
+    """Every trial through the sweep engine (largest first): (results, its record); ``lanes``: the
+    trials in groups of one kernel call each (study.group_tasks), results in group order."""
+    if stream == 'lanes':
+        units = group_tasks(tasks)
+        swept = sweep.run(run_trial_group, units, engine, desc=PROG, progress=progress,
+                          cost=lambda u: sum(_cost(t) for t in u['group']), unit='step',
+                          label=lambda u: f'{_label(u["group"][0])} (+{len(u["group"]) - 1} lanes)',
+                          warm_up=lambda: _warm_up(tasks, stream))
+        return [r for group in swept.results for r in group], swept.record
     swept = sweep.run(run_trial, tasks, engine, desc=PROG, progress=progress, cost=_cost, unit='step',
                       label=_label, warm_up=lambda: _warm_up(tasks))
     return swept.results, swept.record
@@ -270,7 +294,7 @@ def write_outputs(cfg, results, rows_by_variant, wall, argv, record, agent=Agent
         'agent': asdict(agent), 'school': {k: v for k, v in asdict(school).items() if k != 'p_ignore'},
         'virtual': asdict(virtual), 'step_period_s': 1.0, 'direction': +1,
         'initial_positions': {'real': [0.5, 0.5], 'virtual': [0.5, 0.5]},
-        'heuristic_lead': 3, 'epsilon': '1 - n/(N-1)',
+        'heuristic_lead': 3, 'epsilon': '1 - n/(N-1)', 'stream': cfg.get('stream', 'xoshiro'),
         'evaluation': 'greedy on Q, fresh start, mean of M rewards',
         **(school_metadata(cfg['school']) if cfg.get('school') else {}),
     }
@@ -396,7 +420,7 @@ def body(args):
         cfg = resolve_config(args)
         t0 = time.monotonic()
         tasks = make_tasks(cfg)
-        results, record = run_tasks(tasks, cfg['engine'], progress=not args.no_progress)
+        results, record = run_tasks(tasks, cfg['engine'], progress=not args.no_progress, stream=cfg['stream'])
         wall = time.monotonic() - t0
         rows_by_variant = summarise(cfg, results)
         files = write_outputs(cfg, results, rows_by_variant, wall, args._argv, record)

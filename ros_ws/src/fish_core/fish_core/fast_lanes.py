@@ -25,14 +25,14 @@ without branches (every branch is a select), so LLVM vectorises it:
   stop LLVM vectorising it); the first pass computes it and already picks the next action from the
   updated row.
 
-Q tables: one (S, A) slice per lane, flat, lane-major (``q[l * S * A + s * A + a]``).
+Q tables: one (S, A) slice per lane, flat, lane-major (``q[lane * S * A + s * A + a]``).
 Supported: policies train, learned, heuristic, stay_at_edge, no_stimulus, random; both state
 variants; one-way guiding only (no target switching: the study's task).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numba as nb
 import numpy as np
@@ -41,7 +41,7 @@ from numba.extending import intrinsic
 
 from .cells import cell_of
 from .fast import trainer_config, xoshiro_next
-from .params import EVAL_STEPS, STEP_PERIOD, AgentParams, ParameterError, SchoolParams, VirtualParams
+from .params import STEP_PERIOD, AgentParams, ParameterError, SchoolParams, VirtualParams
 from .policies import HEURISTIC_LEAD, check_policy
 
 #: Trials per kernel call (a compile-time constant: 5 AVX2 vectors of doubles; the paper's grid has
@@ -184,25 +184,25 @@ def _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st_out,
     ended = nb.carray(_stack_index(), (LANES,))
     passes = 0
     running = False
-    for l in range(LANES):
-        running = running or st[_I * LANES + l] < n_end
+    for lane in range(LANES):
+        running = running or st[_I * LANES + lane] < n_end
     while running:
         for _ in range(PASSES_PER_CHECK):
-            for l in range(LANES):          # motion: vectorised, every choice a select
-                i = st[_I * LANES + l]
+            for lane in range(LANES):          # motion: vectorised, every choice a select
+                i = st[_I * LANES + lane]
                 active = i < n_end
-                fresh = st[_FRESH * LANES + l] != 0.0   # just reset, or a new policy: choose an action
-                xr = st[_XR * LANES + l]
-                yr = st[_YR * LANES + l]
-                tx = st[_TX * LANES + l]
-                ty = st[_TY * LANES + l]
-                rem = st[_REM * LANES + l]
-                t = st[_T * LANES + l]
-                xv0 = st[_XV0 * LANES + l]
-                yv0 = st[_YV0 * LANES + l]
-                tvx = st[_TVX * LANES + l]
-                tvy = st[_TVY * LANES + l]
-                r0, r1, r2, r3 = rs[l], rs[LANES + l], rs[2 * LANES + l], rs[3 * LANES + l]
+                fresh = st[_FRESH * LANES + lane] != 0.0   # just reset, or a new policy: choose an action
+                xr = st[_XR * LANES + lane]
+                yr = st[_YR * LANES + lane]
+                tx = st[_TX * LANES + lane]
+                ty = st[_TY * LANES + lane]
+                rem = st[_REM * LANES + lane]
+                t = st[_T * LANES + lane]
+                xv0 = st[_XV0 * LANES + lane]
+                yv0 = st[_YV0 * LANES + lane]
+                tvx = st[_TVX * LANES + lane]
+                tvy = st[_TVY * LANES + lane]
+                r0, r1, r2, r3 = rs[lane], rs[LANES + lane], rs[2 * LANES + lane], rs[3 * LANES + lane]
                 u0, s0, s1, s2, s3 = _xoshiro(r0, r1, r2, r3)
                 u1, s0, s1, s2, s3 = _xoshiro(s0, s1, s2, s3)
                 u2, s0, s1, s2, s3 = _xoshiro(s0, s1, s2, s3)
@@ -221,62 +221,62 @@ def _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st_out,
                 vy = tvy + (yv0 - tvy) * fv
                 ddx = vx - xr1
                 ddy = vy - yr1
-                react = stim and ddx * ddx + ddy * ddy <= theta2 and u1 < p_react[l]
+                react = stim and ddx * ddx + ddy * ddy <= theta2 and u1 < p_react[lane]
                 nx = vx if react else xr1 + dx_max * (2.0 * u2 - 1.0)
                 ny = vy if react else yr1 + dy_max * (2.0 * u3 - 1.0)
                 # at the step's end: the virtual group's lag, reward, next state
                 xv1 = xv0 if fresh else tvx + (xv0 - tvx) * e_v
                 yv1 = yv0 if fresh else tvy + (yv0 - tvy) * e_v
-                head = 1.0 if (heading and xr1 - st[_XB * LANES + l] > 0.0) else 0.0
+                head = 1.0 if (heading and xr1 - st[_XB * LANES + lane] > 0.0) else 0.0
                 r = 2.0 * (min(max(xr1, 0.0), 1.0) - 0.5)
                 wr = _cell(xr1, Wf)
                 wv = _cell(xv1, Wf)
                 end = active and not bnd               # a step's end (or a fresh lane's start)
                 stepped = end and not fresh
-                st[_SNEW * LANES + l] = st[_S * LANES + l] if fresh else (wr * Wf + wv) * Hf + head
-                st[_WR * LANES + l] = wr
-                st[_WV * LANES + l] = wv
-                st[_R * LANES + l] = r
-                st[_END * LANES + l] = (2.0 if stepped else 1.0) if end else 0.0
-                st[_UACT * LANES + l] = u1
-                st[_UTIE * LANES + l] = u2
-                st[_EXPLORE * LANES + l] = 1.0 if (learn and u0 < _epsilon(i if fresh else i + 1.0, denom)) \
-                    else 0.0
-                st[_XR * LANES + l] = xr1 if active else xr
-                st[_YR * LANES + l] = yr1 if active else yr
-                st[_TX * LANES + l] = (min(max(nx, 0.0), 1.0) if bnd else tx) if active else tx
-                st[_TY * LANES + l] = (min(max(ny, 0.0), 1.0) if bnd else ty) if active else ty
-                st[_REM * LANES + l] = (dt_max * (1.0 - u0) if bnd else (rem if fresh else rem - left)) \
+                st[_SNEW * LANES + lane] = st[_S * LANES + lane] if fresh else (wr * Wf + wv) * Hf + head
+                st[_WR * LANES + lane] = wr
+                st[_WV * LANES + lane] = wv
+                st[_R * LANES + lane] = r
+                st[_END * LANES + lane] = (2.0 if stepped else 1.0) if end else 0.0
+                st[_UACT * LANES + lane] = u1
+                st[_UTIE * LANES + lane] = u2
+                eps = _epsilon(i if fresh else i + 1.0, denom)
+                st[_EXPLORE * LANES + lane] = 1.0 if (learn and u0 < eps) else 0.0
+                st[_XR * LANES + lane] = xr1 if active else xr
+                st[_YR * LANES + lane] = yr1 if active else yr
+                st[_TX * LANES + lane] = (min(max(nx, 0.0), 1.0) if bnd else tx) if active else tx
+                st[_TY * LANES + lane] = (min(max(ny, 0.0), 1.0) if bnd else ty) if active else ty
+                st[_REM * LANES + lane] = (dt_max * (1.0 - u0) if bnd else (rem if fresh else rem - left)) \
                     if active else rem
-                st[_T * LANES + l] = (tb if bnd else 0.0) if active else t
-                st[_XV0 * LANES + l] = xv1 if end else xv0
-                st[_YV0 * LANES + l] = yv1 if end else yv0
-                st[_TVY * LANES + l] = (yr1 if stim else yv1) if end else tvy
-                st[_XB * LANES + l] = xr1 if end else st[_XB * LANES + l]
-                st[_TOTAL * LANES + l] += r if stepped else 0.0
-                st[_I * LANES + l] = i + 1.0 if stepped else i
-                st[_FRESH * LANES + l] = 0.0 if active else st[_FRESH * LANES + l]
-                rs[l] = s0 if active else r0
-                rs[LANES + l] = s1 if active else r1
-                rs[2 * LANES + l] = s2 if active else r2
-                rs[3 * LANES + l] = s3 if active else r3
+                st[_T * LANES + lane] = (tb if bnd else 0.0) if active else t
+                st[_XV0 * LANES + lane] = xv1 if end else xv0
+                st[_YV0 * LANES + lane] = yv1 if end else yv0
+                st[_TVY * LANES + lane] = (yr1 if stim else yv1) if end else tvy
+                st[_XB * LANES + lane] = xr1 if end else st[_XB * LANES + lane]
+                st[_TOTAL * LANES + lane] += r if stepped else 0.0
+                st[_I * LANES + lane] = i + 1.0 if stepped else i
+                st[_FRESH * LANES + lane] = 0.0 if active else st[_FRESH * LANES + lane]
+                rs[lane] = s0 if active else r0
+                rs[LANES + lane] = s1 if active else r1
+                rs[2 * LANES + lane] = s2 if active else r2
+                rs[3 * LANES + lane] = s3 if active else r3
             n_ended = 0                     # the lanes whose pass ended a step (no branch)
-            for l in range(LANES):
-                ended[n_ended] = l
-                n_ended += 1 if st[_END * LANES + l] != 0.0 else 0
+            for lane in range(LANES):
+                ended[n_ended] = lane
+                n_ended += 1 if st[_END * LANES + lane] != 0.0 else 0
             for e in range(n_ended):        # Q: update, then the next action from the updated row
                 # (no branch: masks are 0/1 factors; indices unsigned, so no negative-index fix-up)
-                l = ended[e]
-                s_old = int(st[_S * LANES + l])
-                a_old = max(int(st[_A * LANES + l]), 0)
-                row = l * SA + int(st[_SNEW * LANES + l]) * A
+                lane = ended[e]
+                s_old = int(st[_S * LANES + lane])
+                a_old = max(int(st[_A * LANES + lane]), 0)
+                row = lane * SA + int(st[_SNEW * LANES + lane]) * A
                 m = q[np.uint64(row)]
                 for b in range(1, A):
                     m = max(m, q[np.uint64(row + b)])
-                i_sa = np.uint64(l * SA + s_old * A + a_old)
+                i_sa = np.uint64(lane * SA + s_old * A + a_old)
                 q_sa = q[i_sa]
-                update = 1.0 if (learn and st[_END * LANES + l] == 2.0) else 0.0
-                q[i_sa] = q_sa + (update * alpha) * (st[_R * LANES + l] + gamma * m - q_sa)
+                update = 1.0 if (learn and st[_END * LANES + lane] == 2.0) else 0.0
+                q[i_sa] = q_sa + (update * alpha) * (st[_R * LANES + lane] + gamma * m - q_sa)
                 # greedy: the max of the row as updated, ties by the floor(u k)-th in index order
                 best = q[np.uint64(row)]
                 for b in range(1, A):
@@ -284,17 +284,17 @@ def _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st_out,
                 k = 0
                 for b in range(A):
                     k += int(q[np.uint64(row + b)] == best)
-                j = int(st[_UTIE * LANES + l] * k)
+                j = int(st[_UTIE * LANES + lane] * k)
                 a_greedy = 0
                 c = 0
                 for b in range(A):
                     hit = int(q[np.uint64(row + b)] == best)
                     a_greedy += b * hit * int(c == j)
                     c += hit
-                a_random = int(st[_UACT * LANES + l] * A)
-                wr = int(st[_WR * LANES + l])
-                wv = int(st[_WV * LANES + l])
-                e = int(st[_EXPLORE * LANES + l])
+                a_random = int(st[_UACT * LANES + lane] * A)
+                wr = int(st[_WR * LANES + lane])
+                wv = int(st[_WV * LANES + lane])
+                e = int(st[_EXPLORE * LANES + lane])
                 a = e * a_random + (1 - e) * a_greedy
                 if mode == 2:
                     a = min(max(wr + lead - wv, -dw_max), dw_max) + dw_max
@@ -305,13 +305,13 @@ def _lanes(W, dw_max, A, H, mode, n_end, n_total, cfg, lead, p_react, q, st_out,
                 elif mode == 5:
                     a = a_random
                 wt = min(max(wv + a - dw_max, 0), W - 1)
-                st[_S * LANES + l] = st[_SNEW * LANES + l]
-                st[_A * LANES + l] = float(a)
-                st[_TVX * LANES + l] = (wt + 0.5) / Wf if stim else st[_XV0 * LANES + l]
+                st[_S * LANES + lane] = st[_SNEW * LANES + lane]
+                st[_A * LANES + lane] = float(a)
+                st[_TVX * LANES + lane] = (wt + 0.5) / Wf if stim else st[_XV0 * LANES + lane]
         passes += PASSES_PER_CHECK
         running = False
-        for l in range(LANES):
-            running = running or st[_I * LANES + l] < n_end
+        for lane in range(LANES):
+            running = running or st[_I * LANES + lane] < n_end
     st_out[:] = st
     rs_out[:] = rs
     return passes
@@ -337,7 +337,7 @@ def _run_any(mode, n_end, n_total, cfg, icfg, p_react, q, st, rs):
     return _lanes(icfg[0], icfg[1], icfg[2], icfg[3], mode, n_end, n_total, cfg, icfg[4], p_react, q, st, rs)
 
 
-def kernel_for(agent: AgentParams):
+def kernel_for(agent: AgentParams) -> Callable[..., int]:
     """The compiled kernel for an agent's shape."""
     if (agent.num_cells, agent.dw_max) == (10, 2):
         return _run_heading if agent.state_variant == 'heading' else _run_paper

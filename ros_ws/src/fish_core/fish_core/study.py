@@ -3,7 +3,8 @@ trainer, as plain functions: seeding, one trial, the warm-start Q table for the 
 
 Seeding: every trial has its own generator, ``FastRNG.from_seed(trial_key(...))``, keyed by
 (seed, kind, state variant, p, N, trial) only — so a trial's result does not depend on which other
-trials run, in which order, or on how many worker processes (``tools/sim_study --jobs``).
+trials run, in which order, or on how many worker processes (``tools/sim_study --jobs``). The same
+holds for the ``lanes`` stream (``run_trial_group``: a lane's numbers are its own).
 """
 
 from __future__ import annotations
@@ -109,6 +110,57 @@ def run_trial(task: dict[str, Any]) -> dict[str, Any]:
     else:
         R = heuristic()
     out['R'] = float(R)
+    return out
+
+
+#: Random streams (and kernels) of the centroid model's trials: ``xoshiro`` (fast.py, one trial at a
+#: time, bit-identical to the reference for one stream; the golden files' stream) and ``lanes``
+#: (fast_lanes, up to LANES trials in one vectorised kernel call: the same statistics, other numbers).
+STREAMS = ('xoshiro', 'lanes')
+
+
+def _group_key(task: dict[str, Any]) -> tuple:
+    school = {k: v for k, v in task['school'].items() if k != 'p_ignore'}
+    return (task['kind'], task['N'], task['M'], task['variant'], repr(sorted(task['agent'].items())),
+            repr(sorted(task['virtual'].items())), repr(sorted(school.items())))
+
+
+def group_tasks(tasks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The ``lanes`` stream's work units: ``{'group': [task, ...]}`` of up to LANES tasks that one
+    kernel call runs together (same kind, N, M, variant, agent, virtual fish, and school but for p),
+    in the order given. Only the centroid model's one-way trials (ParameterError otherwise)."""
+    from .fast_lanes import LANES
+    by_key: dict[tuple, list[dict[str, Any]]] = {}
+    for task in tasks:
+        if task.get('school_model', 'centroid') != 'centroid' or task.get('switch_every', 0):
+            raise ParameterError('the lanes stream runs the centroid model one way only '
+                                 '(no school_model ibm, no switch_every)')
+        by_key.setdefault(_group_key(task), []).append(task)
+    return [{'group': same[k:k + LANES]} for same in by_key.values() for k in range(0, len(same), LANES)]
+
+
+def run_trial_group(unit: dict[str, Any]) -> list[dict[str, Any]]:
+    """The tasks of one :func:`group_tasks` unit on the lanes kernel, each seeded by its own
+    ``trial_key`` (so a trial's result does not depend on its group) -> run_trial's outputs."""
+    from .fast_lanes import evaluate_lanes, train_and_evaluate_lanes
+    tasks = unit['group']
+    t0 = tasks[0]
+    agent, virtual = AgentParams(**t0['agent']), VirtualParams(**t0['virtual'])
+    schools = [SchoolParams(**t['school']) for t in tasks]
+    learned = t0['kind'] == 'learned'
+    seeds = [trial_key(t['seed'], KIND_LEARNED if learned else KIND_HEURISTIC, agent.state_variant,
+                       school.p_ignore, t['N'], t['trial']) for t, school in zip(tasks, schools)]
+    runs: list[tuple[float, np.ndarray | None]]
+    if learned:
+        runs = list(train_and_evaluate_lanes(t0['N'], t0['M'], agent, schools, virtual, seeds))
+    else:
+        runs = [(R, None) for R in evaluate_lanes('heuristic', t0['M'], agent, schools, virtual, seeds)]
+    out = []
+    for task, (R, q) in zip(tasks, runs):
+        res = dict(task, R=float(R))
+        if learned:
+            res['q'] = q if task.get('return_q', True) else None
+        out.append(res)
     return out
 
 
