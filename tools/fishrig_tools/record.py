@@ -283,6 +283,8 @@ def record(args, guard, out, thread):
         pass
     finally:
         if node is not None:
+            if guard.requested.is_set():
+                take_the_rest(node)
             node.finish()
         try:
             if node is not None:
@@ -296,6 +298,28 @@ def record(args, guard, out, thread):
             node.destroy_node()
         rclpy.try_shutdown()
     return counts, failures
+
+
+#: on a stop, messages published before it may still be on their way (tools/graph signals the recorder
+#: once the nodes have published their last one, not once their processes are gone): the recorder takes
+#: what arrives until none has for QUIET_S, at most DRAIN_S
+QUIET_S = 0.05
+DRAIN_S = 0.3
+
+
+def take_the_rest(node, quiet=QUIET_S, most=DRAIN_S):
+    """Record what is still arriving after a stop request; returns how many messages."""
+    start = last = time.monotonic()
+    taken = 0
+    while True:
+        now = time.monotonic()
+        got = node.take_waiting()
+        taken += got
+        if got:
+            last = now
+        elif now - last >= quiet or now - start >= most:
+            return taken
+        time.sleep(0.005)
 
 
 def write_failure(out, err, writer):

@@ -326,6 +326,18 @@ class RecorderNode(Node):
             for c in job['clients']:
                 self.destroy_client(c)
 
+    def take_waiting(self) -> int:
+        """Record every message already waiting in a reader (the executor takes one per cycle);
+        returns how many."""
+        from fish_node.drain import take_waiting
+        taken = 0
+        for entry in list(self.subs.values()):
+            sub = entry['sub']
+            while (got := take_waiting(sub)) is not None:
+                sub.callback(got[0])
+                taken += 1
+        return taken
+
     def finish(self):
         for fqn in list(self.pending):
             self._drop(fqn)
