@@ -54,7 +54,8 @@ def main(argv=None):
     cpu = {e: statistics.median(c) for e, c in cpus.items()}
     print(f'median --jobs 2 {med["jobs"]:.1f} s, --cluster local:2 {med["dask"]:.1f} s: '
           f'ratio {med["dask"] / med["jobs"]:.2f} (target <= 1.10); CPU {cpu["jobs"]:.1f} s and '
-          f'{cpu["dask"]:.1f} s: ratio {cpu["dask"] / cpu["jobs"]:.2f}; rows equal: {rows["jobs"] == rows["dask"]}')
+          f'{cpu["dask"]:.1f} s: ratio {cpu["dask"] / cpu["jobs"]:.2f}; '
+          f'rows equal: {rows["jobs"] == rows["dask"]}')
     with open('/proc/loadavg') as f:
         print(f'host load {f.read().split()[0]}')
     return 0 if rows['jobs'] == rows['dask'] else 1

@@ -114,12 +114,13 @@ def _ibm_ppo_run(processes, node, name, policy, n_steps=30):
     """tools/graph sim (strict lockstep) on the individual-based school, the agent on ``policy``:
     ({step: AgentStep fields and stamp}, agent/policy messages, {stamp: school/spread vector}) heard
     by ``node`` until it has ``n_steps`` steps, their probabilities and the spreads of their stamps."""
-    from fish_core.agent_step import from_message
-    from fish_msgs.msg import AgentStep
     from geometry_msgs.msg import Vector3Stamped
     from helpers.graph import spin_until
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float32MultiArray
+
+    from fish_core.agent_step import from_message
+    from fish_msgs.msg import AgentStep
     steps, probs, spreads = {}, [], {}
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     late = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,

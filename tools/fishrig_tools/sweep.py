@@ -225,7 +225,8 @@ def _dask(fn, tasks, order, costs, engine, tick, desc):
             try:
                 results_of_unit = fut.result()
             except KilledWorker as err:      # lost with more workers than the scheduler allows
-                raise RunFailure(f'{desc}: task {unit[0]} lost with every worker that ran it ({err})') from None
+                raise RunFailure(f'{desc}: task {unit[0]} lost with every worker that ran it '
+                                 f'({err})') from None
             fut.release()          # a gathered result must not be recomputed if its worker dies later
             for i, res in zip(unit, results_of_unit):
                 results[i] = res

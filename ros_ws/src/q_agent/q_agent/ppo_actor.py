@@ -2,16 +2,16 @@
 built from what the agent receives, and the policy's greedy action (numpy: ``fish_core.policy_net``;
 no JAX, no rclpy here).
 
-What goes into the observation at each step (``rl_obs.ObservationBuilder``, the env's own builder):
-the school's centroid (x_real, y_real) and the two before it, the virtual group's position at the
-boundary (the display's law in strict lockstep, else the latest virtual/centroid; the viewport
-centre (0.5, 0.5) when none is shown, as at an env's reset), the school's spread (``spread_std``
-of school/spread, which the tracker and the individual-based fish_sim publish beside each centroid
-with its stamp: the standard deviations sqrt(var_x), sqrt(var_y), as the individual-based envs
-measure them; the agent core picks the one of the step, see q_agent's README; 0 when nothing
-publishes one, as the centroid model, a point, and its envs), the target direction, the steps since the last switch over the agent's ``switch_every``, and the action
-index taken at the previous step (-1: nothing shown). After a missed boundary (or at the first
-step) the history restarts from the current centroid, as an env's reset does.
+What goes into the observation at each step (``rl_obs.ObservationBuilder``, the env's own builder): the
+school's centroid (x_real, y_real) and the two before it, the virtual group's position at the boundary
+(the display's law in strict lockstep, else the latest virtual/centroid; the viewport centre (0.5, 0.5)
+when none is shown, as at an env's reset), the school's spread (``spread_std`` of school/spread, which
+the tracker and the individual-based fish_sim publish beside each centroid with its stamp: the standard
+deviations sqrt(var_x), sqrt(var_y), as the individual-based envs measure them; the agent core picks the
+one of the step, see q_agent's README; 0 when nothing publishes one, as the centroid model, a point, and
+its envs), the target direction, the steps since the last switch over the agent's ``switch_every``, and
+the action index taken at the previous step (-1: nothing shown). After a missed boundary (or at the
+first step) the history restarts from the current centroid, as an env's reset does.
 
 Greedy (argmax of the logits, ties to the lowest index), as the paper's and rl_study's evaluations
 are; the probabilities (softmax) are kept for the agent to publish.
