@@ -120,11 +120,13 @@ class CpuSampler(threading.Thread):
 
 
 def run_protocol(out, *args, env=None):
+    timeline = Path(f'{out}.timeline.json')        # fish_sim's StepTimeline (where its wall time goes)
+    env = {'FISHRIG_SIM_TIMELINE': str(timeline), **(env or {})}
     t0 = time.monotonic()
     proc = subprocess.Popen([str(ROOT / 'tools' / 'protocol'), '--out', str(out), '--no-progress',
                              '--no-analysis', '--cache-dir', str(ROOT / 'runs' / 'cache'), *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, **(env or {})})
+                            env={**os.environ, **env})
     sampler = CpuSampler(out, proc.pid)
     sampler.start()
     stdout, stderr = proc.communicate()
@@ -140,7 +142,8 @@ def run_protocol(out, *args, env=None):
     missed = sum(p['missed_boundaries'] for p in meta['phases'])
     return {'steps': steps, 'phase_wall': phase_wall, 'rate': steps / phase_wall, 'wall': wall,
             'missed': missed, 'cpu': sampler.totals(), 'steady': sampler.steady_rates(),
-            'load': os.getloadavg()[0]}
+            'load': os.getloadavg()[0],
+            'timeline': json.loads(timeline.read_text()) if timeline.exists() else None}
 
 
 SCHOOLS = {'centroid': [], 'ibm': ['--set', 'fish_sim.school_model=ibm', '--set', 'fish_sim.n_fish=5']}
@@ -171,20 +174,20 @@ def compare_executors(rounds, scale, sets):
     compare_variants(variants, rounds, scale, sets, 'events', 'single')
 
 
-def compare_variants(variants, rounds, scale, sets, new, old):
-    """Strict sim runs of each variant (name -> environment), alternating; prints each run, then per
-    variant the medians of steps/s, CPU ms and context switches per step by process, and the ratio
-    of ``new`` to ``old``."""
+def compare_variants(variants, rounds, scale, sets, new, old, config='sim'):
+    """Strict runs of ``config`` for each variant (name -> environment), alternating; prints each run,
+    then per variant the medians of steps/s, CPU ms and context switches per step by process, and the
+    ratio of ``new`` to ``old``."""
     runs = {name: [] for name in variants}
     with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
         for i in range(rounds):
             for name, env in variants.items():
-                r = run_protocol(Path(tmp) / f'{name}{i}', '--config', 'sim', '--speedup', 'max',
+                r = run_protocol(Path(tmp) / f'{name}{i}', '--config', config, '--speedup', 'max',
                                  '--seed', '3', '--steps-scale', str(scale), *sets, env=env)
                 runs[name].append(r)
                 print(f'{name:6s} run {i + 1}: {r["steps"]} steps, {r["rate"]:6.1f} steps/s, '
                       f'{r["missed"]} boundaries missed, load {r["load"]:.1f}; per step '
-                      + _per_step_text(r), flush=True)
+                      + _per_step_text(r) + _timeline_text(r), flush=True)
     med = {name: _median_run(v) for name, v in runs.items()}
     for name in variants:
         print(f'{name:6s} median: {med[name]["rate"]:6.1f} steps per wall second; per step '
@@ -207,6 +210,19 @@ def _per_step_text(r):
     return ', '.join(f'{role} {ms:.1f} ms {vol:.0f}+{inv:.0f} sw'
                      for role, (ms, vol, inv) in sorted(per.items())) \
         + f'; all {_all_cpu_ms(r):.1f} ms {switches:.0f} sw'
+
+
+def _timeline_text(r):
+    """fish_sim's wall ms per step: waiting for the boundary's answers, for the display's frames, and
+    its own output work (fish_sim.core.StepTimeline)."""
+    tl = r.get('timeline')
+    if not tl:
+        return ''
+    return (f'; fish_sim wall per step: answers {tl["answers_ms_per_step"]:.1f} ms, display frames '
+            f'{tl["frame_wait_ms_per_step"]:.1f} ms, own output {tl["output_ms_per_step"]:.1f} ms '
+            f'(of {1e3 / r["rate"]:.1f} ms)'
+            + (f', {tl["backgrounds_reused"]} of {tl["ticks"]} backgrounds reused'
+               if tl.get('backgrounds_reused') is not None else ''))
 
 
 def _all_cpu_ms(r):
@@ -235,6 +251,9 @@ def main(argv=None):
                    help='instead: strict sim runs with NAME=VALUE in the environment (before) and without '
                         '(after), alternating, --rounds of each, and their ratio')
     p.add_argument('--rounds', type=int, default=3, help='rounds of --compare-env (default 3)')
+    p.add_argument('--image-only', action='store_true',
+                   help='only the sim-image run (--image-scale); with --compare-env: sim-image runs '
+                        '(steps-scale --image-scale) instead of sim')
     args = p.parse_args(argv)
     # a domain of its own (as tools/soak): two benches at once on one fixed domain saw each other's steps
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randrange(101, 200)))
@@ -246,8 +265,14 @@ def main(argv=None):
         return compare_executors(args.executors, args.compare_scale, sets)
     if args.compare_env:
         name, _, value = args.compare_env.partition('=')
+        if args.image_only:
+            return compare_variants({'before': {name: value}, 'after': {}}, args.rounds, args.image_scale,
+                                    sets, 'after', 'before', config='sim-image')
         return compare_variants({'before': {name: value}, 'after': {}}, args.rounds, args.compare_scale,
                                 sets, 'after', 'before')
+    if args.image_only:
+        return compare_variants({'image': {}}, 1, args.image_scale, sets, 'image', 'image',
+                                config='sim-image')
     with tempfile.TemporaryDirectory(prefix='bench_strict_') as tmp:
         tmp = Path(tmp)
         strict = run_protocol(tmp / 'strict', '--config', 'sim', '--speedup', 'max', '--seed', '3', *sets)

@@ -356,3 +356,25 @@ class StrictLockstep:
         if law is None or not law.visible:
             return None
         return TickMotion(law, self.core.time)
+
+
+class StepTimeline:
+    """Where strict lockstep's wall time goes in the sim, per step (``FISHRIG_SIM_TIMELINE=FILE``;
+    bench/bench_strict.py prints it): ``answers`` from the boundary's output out to its last answer
+    in (the tracker, agent, display and participants: everything downstream), ``frame_wait`` from a
+    tick's /clock out to the display's frame of that tick in (image mode; its deserialization
+    included), ``output`` the sim's own rendering and publishing of the ticks. Seconds of wall,
+    summed; ``summary()`` gives ms per step."""
+
+    def __init__(self):
+        self.sums = {'answers': 0.0, 'frame_wait': 0.0, 'output': 0.0}
+        self.steps = 0
+        self.ticks = 0
+
+    def add(self, part: str, seconds: float) -> None:
+        self.sums[part] += seconds
+
+    def summary(self) -> dict:
+        n = max(1, self.steps)
+        return {'steps': self.steps, 'ticks': self.ticks,
+                **{f'{k}_ms_per_step': v * 1e3 / n for k, v in self.sums.items()}}

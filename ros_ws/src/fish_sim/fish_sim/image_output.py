@@ -9,6 +9,10 @@ sim/school_truth when publish_truth:=true. Until the first display frame arrives
 (a camera looking at a dark display is not a frame the tracker's background matches).
 """
 
+import os
+
+import cv2
+import numpy as np
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
@@ -38,9 +42,21 @@ PARAMETERS = (
 )
 
 
+#: FISHRIG_SIM_IMAGE_FAST=0: the rendering as before issue 20's cuts (OpenCV's own thread count, the
+#: camera background warped again every tick), for bench/bench_strict.py's A/B; the pixels are the
+#: same either way. The cuts: OpenCV on one thread (a frame's operations are about a millisecond
+#: each, and splitting them over threads on the 2 cores that the display, the tracker and the agent
+#: share cost more wall, in wake-ups and threads descheduled mid-frame, than it saved), and the
+#: background kept while the display's pixels stay the same.
+FAST_ENV = 'FISHRIG_SIM_IMAGE_FAST'
+
+
 class ImageOutput:
     def __init__(self, node):
         self.node = node
+        self.fast = os.environ.get(FAST_ENV, '1') != '0'
+        if self.fast:
+            cv2.setNumThreads(1)
         p = declare_table(node, PARAMETERS)
         path = p['calibration'] or default_calibration_path()
         try:
@@ -65,6 +81,8 @@ class ImageOutput:
         self._warned = False
         self.msg = Image()
         self.msg.header.frame_id = p['camera_frame_id']
+        self._background = None         # (display frame, the camera's view of it) of the last tick
+        self.backgrounds_reused = 0
         node.get_logger().info(f'image output: {self.view.size[0]}x{self.view.size[1]} camera view of '
                                f'{cal.display_size[0]}x{cal.display_size[1]} display frames, '
                                f'calibration {path}')
@@ -109,19 +127,34 @@ class ImageOutput:
                                             '(display output:=headless)')
             return
         fish = core.model.fish()
+        background = self._camera_background()
         if fish is None:        # the centroid model: fish of the view's own wander about its centroid
             self.view.step_fish(core.dt)
-            frame, self.truth = self.view.render(self.display, core.model.position)
+            frame, self.truth = self.view.render(self.display, core.model.position, background=background)
         else:                   # individual fish: each at its own place and heading; the truth is the
             # school's own measured centroid (its silhouettes in the model's raster), which the
             # drawn pixels' centroid matches to the rasters' resolution
-            frame, _ = self.view.render(self.display, None, fish=fish)
+            frame, _ = self.view.render(self.display, None, fish=fish, background=background)
             self.truth = core.model.position
         m = self.msg
         m.header.stamp = stamp
         fill_image(m, frame)
         self.pub.publish(m)
         self.published += 1
+
+    def _camera_background(self):
+        """The camera's view of the display frame (warp, gain, blur: most of a frame's rendering),
+        computed again only when the display's pixels changed since the last tick (a hidden or
+        resting group, a no-stimulus phase: the same frame); a copy, which render draws into."""
+        if not self.fast:
+            return None
+        last = self._background
+        if last is None or (last[0] is not self.display and not np.array_equal(last[0], self.display)):
+            last = self._background = (self.display, self.view.background(self.display))
+        else:
+            self.backgrounds_reused += 1
+            self._background = (self.display, last[1])
+        return last[1].copy()
 
     def republish(self):
         if self.published:

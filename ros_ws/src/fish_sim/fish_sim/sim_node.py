@@ -10,6 +10,7 @@ import fish_node.early  # noqa: F401 - first: a Ctrl-C during the imports below 
 
 # isort: split
 
+import os
 import sys
 import time
 
@@ -28,7 +29,7 @@ from fish_core.timing import fill_stamp, stamp_to_seconds
 from fish_node import InputGuard, Param, StartupError, declare_table, run
 from fish_node.killpoint import kill_point
 
-from .core import SimCore, StepGate, StrictLockstep, TickPacer, VirtualInput
+from .core import SimCore, StepGate, StepTimeline, StrictLockstep, TickPacer, VirtualInput
 from .outputs import OUTPUTS, create_output
 from .schools import SCHOOL_MODELS
 
@@ -158,7 +159,6 @@ class SimNode(Node):
     # --- state, for coming back after a restart ----------------------------------------------
     def _load_state(self):
         import json
-        import os
         if not self.state_file or not os.path.exists(self.state_file):
             return None
         try:
@@ -213,6 +213,8 @@ class SimNode(Node):
         self._last_wait_log = 0.0
         self._last_sent = None        # (clock msg) of the boundary tick last published, for resending
         self._resent = 0
+        self._timeline_path = os.environ.get('FISHRIG_SIM_TIMELINE', '')
+        self._timeline = StepTimeline() if self._timeline_path else None
         self.create_timer(0.25, self._on_strict_watchdog, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _on_motion(self, msg):
@@ -242,6 +244,8 @@ class SimNode(Node):
                 if answered is not None:
                     kill_point('fish_sim', 'answered', answered)
                 self._waiting_since = time.monotonic()
+                if self._timeline is not None and answered is not None:
+                    self._timeline.add('answers', self._waiting_since - self._last_sent)
             t, advance = self._queue[0]
             if self._head_stamp is None:
                 if advance:
@@ -258,12 +262,34 @@ class SimNode(Node):
                 self._head_since = time.monotonic()
             if not self.output.ready(t, time.monotonic() - self._head_since):
                 return                  # woken again by the display's frame (or the watchdog)
+            emit_start = time.monotonic()
             self._emit(self._head_stamp)
             self._queue.pop(0)
             self._head_stamp = None
             self._last_sent = time.monotonic()
+            if self._timeline is not None:
+                self._time_tick(emit_start, not self._queue)
             if not self._queue:
                 kill_point('fish_sim', 'published', t)
+
+    def _time_tick(self, emit_start, boundary):
+        """FISHRIG_SIM_TIMELINE: the tick's wait for its display frame and its output's own time;
+        the summary written every 20 steps (and at close)."""
+        tl = self._timeline
+        tl.add('frame_wait', emit_start - self._head_since)
+        tl.add('output', self._last_sent - emit_start)
+        tl.ticks += 1
+        if boundary:
+            tl.steps += 1
+            if tl.steps % 20 == 0:
+                self._write_timeline()
+
+    def _write_timeline(self):
+        import json
+        summary = self._timeline.summary()
+        summary['backgrounds_reused'] = getattr(self.output, 'backgrounds_reused', None)
+        with open(self._timeline_path, 'w') as fh:
+            json.dump(summary, fh)
 
     def _on_strict_watchdog(self):
         if self._head_stamp is not None:
@@ -366,6 +392,8 @@ class SimNode(Node):
         self._emit(now.to_msg())
 
     def close(self):
+        if getattr(self, '_timeline', None) is not None:
+            self._write_timeline()
         self.output.close()
 
 

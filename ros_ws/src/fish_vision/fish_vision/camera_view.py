@@ -135,11 +135,15 @@ class CameraView:
         return mask
 
     # --- the frame ------------------------------------------------------------------------------
-    def render(self, display_frame, school_xy, fish=None):
+    def render(self, display_frame, school_xy, fish=None, background=None):
         """(image bgr8 at the render size, ground-truth viewport centroid of the real-fish pixels or
         None). The real fish: ``fish`` (rows of ``fish_mask_at``) when given, else the view's own
-        around ``school_xy``."""
-        img = self.background(display_frame) if display_frame is not None else None
+        around ``school_xy``. ``background``: ``background(display_frame)`` when the caller has it
+        already (a display frame seen before); it is drawn into."""
+        if background is not None:
+            img = background
+        else:
+            img = self.background(display_frame) if display_frame is not None else None
         w, h = self.size
         if img is None:
             img = np.full((h, w, 3), self.outside_colour, np.uint8)
