@@ -55,6 +55,8 @@ class ImageOutput:
     def __init__(self, node):
         self.node = node
         self.fast = os.environ.get(FAST_ENV, '1') != '0'
+        self.pipelined = self.fast      # strict lockstep: the next in-between tick's /clock goes out
+        # before this tick's frame is rendered (sim_node._clock_ahead)
         if self.fast:
             cv2.setNumThreads(1)
         p = declare_table(node, PARAMETERS)

@@ -207,6 +207,8 @@ class SimNode(Node):
             self.create_subscription(LockstepDone, topics.LOCKSTEP_DONE, self._on_done, handshake)
         self._queue = []              # ticks of the current stretch still to publish: (t, advance)
         self._head_stamp = None       # the first queued tick once its /clock is out
+        self._ahead = None            # (stamp, wall time) of the next tick's /clock sent ahead of it
+        self._pipelined = bool(getattr(self.output, 'pipelined', False))
         self._head_since = 0.0
         self.output.on_ready = self._pump
         self._waiting_since = time.monotonic()
@@ -256,13 +258,19 @@ class SimNode(Node):
                     kill_point('fish_sim', 'saving', t)
                     self._save_state()
                     kill_point('fish_sim', 'saved', t)
-                self._head_stamp = fill_stamp(Time(), t)
-                self._clock_msg.clock = self._head_stamp
-                self._clock_pub.publish(self._clock_msg)
-                self._head_since = time.monotonic()
+                if self._ahead is not None:         # its /clock went out during the tick before
+                    self._head_stamp, self._head_since = self._ahead
+                    self._ahead = None
+                else:
+                    self._head_stamp = fill_stamp(Time(), t)
+                    self._clock_msg.clock = self._head_stamp
+                    self._clock_pub.publish(self._clock_msg)
+                    self._head_since = time.monotonic()
             if not self.output.ready(t, time.monotonic() - self._head_since):
                 return                  # woken again by the display's frame (or the watchdog)
             emit_start = time.monotonic()
+            if self._pipelined and len(self._queue) > 2:
+                self._clock_ahead(self._queue[1][0])
             self._emit(self._head_stamp)
             self._queue.pop(0)
             self._head_stamp = None
@@ -271,6 +279,16 @@ class SimNode(Node):
                 self._time_tick(emit_start, not self._queue)
             if not self._queue:
                 kill_point('fish_sim', 'published', t)
+
+    def _clock_ahead(self, t_next):
+        """Image mode: the next in-between tick's /clock goes out before this tick's camera frame is
+        rendered, so the display draws its frame while the sim renders (two processes, two cores,
+        instead of one after the other). The school still moves to it only after this frame is out,
+        and a boundary tick never goes ahead: it is saved before its /clock (see the README)."""
+        stamp = fill_stamp(Time(), t_next)
+        self._clock_msg.clock = stamp
+        self._clock_pub.publish(self._clock_msg)
+        self._ahead = (stamp, time.monotonic())
 
     def _time_tick(self, emit_start, boundary):
         """FISHRIG_SIM_TIMELINE: the tick's wait for its display frame and its output's own time;
