@@ -363,8 +363,9 @@ class StepTimeline:
     bench/bench_strict.py prints it): ``answers`` from the boundary's output out to its last answer
     in (the tracker, agent, display and participants: everything downstream), ``frame_wait`` from a
     tick's /clock out to the display's frame of that tick in (image mode; its deserialization
-    included), ``output`` the sim's own rendering and publishing of the ticks. Seconds of wall,
-    summed; ``summary()`` gives ms per step."""
+    included; with the ``/clock`` sent a tick ahead it overlaps the tick before's ``output``), ``output``
+    the sim's own rendering and publishing of the ticks. Seconds of wall, summed; ``summary()`` gives
+    ms per step."""
 
     def __init__(self):
         self.sums = {'answers': 0.0, 'frame_wait': 0.0, 'output': 0.0}

@@ -157,11 +157,16 @@ class CameraView:
             m = cv2.moments(mask, binaryImage=True)
             if m['m00'] > 0:
                 truth = self.pixel_to_viewport(m['m10'] / m['m00'], m['m01'] / m['m00'])
-                ys, xs = np.nonzero(mask)
+                bx, by, bw, bh = cv2.boundingRect(mask)
+                # the fish's pixels, looked for in their bounding box only (a scan of the whole mask
+                # was a tenth of the sim's rendering)
+                ys, xs = np.nonzero(mask[by:by + bh, bx:bx + bw])
+                ys += by
+                xs += bx
                 colours = np.array(self.colours, np.uint8)
                 img[ys, xs] = colours[mask[ys, xs] - 1]            # each fish its own dark colour
                 if self.blur_sigma > 0:
-                    x0, y0, bw, bh = cv2.boundingRect(mask)
+                    x0, y0 = bx, by
                     pad = int(math.ceil(3 * self.blur_sigma)) + 1
                     x0, y0 = max(0, x0 - pad), max(0, y0 - pad)
                     x1, y1 = min(w, x0 + bw + 2 * pad), min(h, y0 + bh + 2 * pad)
