@@ -7,13 +7,16 @@ every graph process is sampled from /proc, so the figures say what bounds the ra
 
     source env.sh && python bench/bench_strict.py [--paced-scale 0.2] [--image-scale 0.05] [--set N.P=V]
     source env.sh && python bench/bench_strict.py --compare-schools 3 [--compare-scale 0.25]
+    source env.sh && python bench/bench_strict.py --image-only [--compare-env FISHRIG_SIM_IMAGE_FAST=0]
 
 Last lines: steps per wall second of each run, the ratio strict / 25x, the whole strict protocol's
 wall time, and each process's share of CPU during the strict run. ``--set`` goes to every run
 (e.g. ``--set fish_sim.school_model=ibm``). ``--compare-schools R`` instead runs strict `sim` R times
 with each school model, alternating (the centroid model, then the individual-based school of 5
 fish), and prints both medians and their ratio: on a shared host the rate drifts by up to 2x within
-an hour, so only runs side by side compare.
+an hour, so only runs side by side compare. ``--image-only`` runs only the strict sim-image run (with
+``--compare-env``: sim-image runs, alternating); every run also prints fish_sim's wall per step
+(FISHRIG_SIM_TIMELINE: the boundary's answers, the display's frames, its own output).
 """
 
 from __future__ import annotations
