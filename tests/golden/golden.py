@@ -3,10 +3,15 @@
   scripts/with-env python tests/golden/golden.py --update     # re-run it and rewrite golden_steps.csv
   scripts/with-env python tests/golden/golden.py --check      # re-run it and compare (what the test does)
   ... --school ibm                                            # the same for golden_steps_ibm.csv
+  ... --school sim-image                                      # golden_steps_image.csv (see below)
 
 golden_steps.csv holds one row per step of the recorded phases (in order) with every AgentStep field,
 floats written exactly (repr), so a behaviour change shows in review as a diff of this file. The
 individual-based school's run (fish_sim school_model ibm, 5 fish) has its own file, golden_steps_ibm.csv.
+The `sim-image` graph's (fish_sim renders each tick's camera frame from the display's, the real tracker
+measures it) runs a shorter protocol, golden_protocol_image.yaml, into golden_steps_image.csv: it was
+written with FISHRIG_SIM_IMAGE_FAST=0, the sim-image loop before issue 20's overlap of rendering and
+drawing, so the test holds the faster loop to the old one's steps.
 """
 
 from __future__ import annotations
@@ -31,6 +36,8 @@ SCHOOLS = {
     'centroid': (EXPECTED, ()),
     'ibm': (HERE / 'golden_steps_ibm.csv',
             ('--set', 'fish_sim.school_model=ibm', '--set', 'fish_sim.n_fish=5')),
+    'sim-image': (HERE / 'golden_steps_image.csv',
+                  ('--config', 'sim-image', '--protocol', str(HERE / 'golden_protocol_image.yaml'))),
 }
 SEED = 7
 PHASES = ('train', 'learned', 'stay_at_edge', 'no_stimulus')
@@ -39,9 +46,11 @@ FIELDS = ('phase', 'stamp', *agent_step.FIELDS)   # the csv's columns
 
 def run_protocol(out: Path, cache: Path, extra=(), env=None,
                  school='centroid') -> subprocess.CompletedProcess:
-    cmd = [str(ROOT / 'tools' / 'protocol'), '--protocol', str(PROTOCOL), '--speedup', 'max',
+    extra_school = SCHOOLS[school][1]
+    protocol = () if '--protocol' in extra_school else ('--protocol', str(PROTOCOL))
+    cmd = [str(ROOT / 'tools' / 'protocol'), *protocol, '--speedup', 'max',
            '--seed', str(SEED), '--out', str(out), '--cache-dir', str(cache), '--no-progress',
-           *SCHOOLS[school][1], *extra]
+           *extra_school, *extra]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
 
 
@@ -97,7 +106,8 @@ def main(argv=None) -> int:
     g.add_argument('--update', action='store_true', help='rewrite golden_steps.csv from a fresh run')
     g.add_argument('--check', action='store_true', help='compare a fresh run with golden_steps.csv')
     p.add_argument('--school', choices=tuple(SCHOOLS), default='centroid',
-                   help="fish_sim's school model (ibm: golden_steps_ibm.csv)")
+                   help="fish_sim's school model (ibm: golden_steps_ibm.csv; sim-image: the camera "
+                        "graph, golden_steps_image.csv)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix='fishrig-golden-') as tmp:
         proc = run_protocol(Path(tmp) / 'run', Path(tmp) / 'cache', ['--no-analysis'], school=args.school)

@@ -58,3 +58,17 @@ def test_golden_run_of_the_individual_based_school_gives_its_committed_steps(tmp
                           'golden_steps_ibm.csv)')
     meta = json.loads((tmp_path / 'run' / 'protocol.json').read_text())
     assert all(p['missed_boundaries'] == 0 for p in meta['phases'])
+
+
+def test_golden_run_of_the_camera_graph_gives_the_steps_of_the_loop_before_its_overlap(tmp_path):
+    # sim-image: fish_sim renders every tick's camera frame and the real tracker measures it; the golden
+    # file was written with FISHRIG_SIM_IMAGE_FAST=0 (rendering and the display's drawing one after the
+    # other), so the overlapped loop must give the same steps
+    proc = golden.run_protocol(tmp_path / 'run', tmp_path / 'cache', ['--no-analysis'], school='sim-image')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    diff = golden.first_difference(golden.read_expected('sim-image'), golden.step_rows(tmp_path / 'run'))
+    assert diff is None, (f'{diff}\nIf the change is intended, regenerate: scripts/with-env python '
+                          'tests/golden/golden.py --update --school sim-image (and review the diff of '
+                          'golden_steps_image.csv)')
+    meta = json.loads((tmp_path / 'run' / 'protocol.json').read_text())
+    assert all(p['missed_boundaries'] == 0 for p in meta['phases'])
