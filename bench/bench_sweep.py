@@ -5,7 +5,11 @@ CPU time (user + system of the tool and every process it waited for: its workers
 each and their ratios, and checks that both gave the same rows. On a host shared with other work the
 wall times follow its load from one run to the next; the CPU times do not.
 
-    source env.sh && python bench/bench_sweep.py [--repeats 3] [--N-max 1e7] [--trials 3]
+    source env.sh && python bench/bench_sweep.py [--repeats 3] [--N-max 1e7] [--trials 10]
+
+By default the sweep is the paper's grid (tools/sim_study --paper: p x N up to 1e7, 10 trials, ~20 s on
+2 cores); ``--trials 3`` is a short one, where dask's fixed ~0.9 s (importing distributed, the cluster's
+start and stop) weighs more.
 """
 
 import argparse
@@ -37,7 +41,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--repeats', type=int, default=3, help='runs per engine, alternated (default 3)')
     ap.add_argument('--N-max', default='1e7', help="the grid's largest N (default 1e7: the paper's)")
-    ap.add_argument('--trials', type=int, default=3, help='trials per (p, N) (default 3)')
+    ap.add_argument('--trials', type=int, default=10,
+                    help="trials per (p, N) (default 10: the paper's grid, tools/sim_study --paper)")
     args = ap.parse_args(argv)
     walls = {e: [] for e in ENGINES}
     cpus = {e: [] for e in ENGINES}
