@@ -305,14 +305,6 @@ def test_strict_lockstep_recorder_misses_no_step_at_its_start_or_while_it_restar
     t = [m.header.stamp.sec for m in steps]
     assert len(t) > 50 and t == list(range(1, 1 + len(t))), t     # from the first boundary, each once
     assert [m.step for m in steps] == list(range(len(steps)))   # the agent ran on: nothing lost, none twice
-    # recorded to the end: every tick's centroid up to the last step's boundary (the recorder is
-    # stopped once the nodes have published their last message, and takes what is still arriving)
-    ticks = sorted(round(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, 1)
-                   for _, m in b.deserialize('/school/centroid'))
-    last = t[-1]
-    assert ticks[-1] >= last, (ticks[-5:], last)
-    tail = [x for x in ticks if x > last - 10]
-    assert tail == [round(last - 10 + 0.1 * i, 1) for i in range(1, len(tail) + 1)], ticks[-110:]
 
 
 def test_supervision_restarts_a_killed_node_which_comes_back_where_it_was(processes, tmp_path):

@@ -48,27 +48,26 @@ def test_same_seed_same_steps_and_analysis_with_the_cpu_loaded(quiet_run, tmp_pa
     assert _conditions(tmp_path / 'run') == _conditions(quiet_run / 'run')
 
 
-def test_golden_run_of_the_individual_based_school_gives_its_committed_steps(tmp_path):
-    # fish_sim school_model ibm, 5 fish: its own golden file (golden_steps_ibm.csv)
-    proc = golden.run_protocol(tmp_path / 'run', tmp_path / 'cache', ['--no-analysis'], school='ibm')
+def _check_golden(tmp_path, school):
+    """A fresh run of ``school``'s golden protocol against its committed file, 0 missed boundaries."""
+    proc = golden.run_protocol(tmp_path / 'run', tmp_path / 'cache', ['--no-analysis'], school=school)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    diff = golden.first_difference(golden.read_expected('ibm'), golden.step_rows(tmp_path / 'run'))
+    diff = golden.first_difference(golden.read_expected(school), golden.step_rows(tmp_path / 'run'))
+    name = golden.SCHOOLS[school][0].name
     assert diff is None, (f'{diff}\nIf the change is intended, regenerate: scripts/with-env python '
-                          'tests/golden/golden.py --update --school ibm (and review the diff of '
-                          'golden_steps_ibm.csv)')
+                          f'tests/golden/golden.py --update --school {school} (and review the diff of '
+                          f'{name})')
     meta = json.loads((tmp_path / 'run' / 'protocol.json').read_text())
     assert all(p['missed_boundaries'] == 0 for p in meta['phases'])
+
+
+def test_golden_run_of_the_individual_based_school_gives_its_committed_steps(tmp_path):
+    # fish_sim school_model ibm, 5 fish: its own golden file (golden_steps_ibm.csv)
+    _check_golden(tmp_path, 'ibm')
 
 
 def test_golden_run_of_the_camera_graph_gives_the_steps_of_the_loop_before_its_overlap(tmp_path):
     # sim-image: fish_sim renders every tick's camera frame and the real tracker measures it; the golden
     # file was written with FISHRIG_SIM_IMAGE_FAST=0 (rendering and the display's drawing one after the
     # other), so the overlapped loop must give the same steps
-    proc = golden.run_protocol(tmp_path / 'run', tmp_path / 'cache', ['--no-analysis'], school='sim-image')
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    diff = golden.first_difference(golden.read_expected('sim-image'), golden.step_rows(tmp_path / 'run'))
-    assert diff is None, (f'{diff}\nIf the change is intended, regenerate: scripts/with-env python '
-                          'tests/golden/golden.py --update --school sim-image (and review the diff of '
-                          'golden_steps_image.csv)')
-    meta = json.loads((tmp_path / 'run' / 'protocol.json').read_text())
-    assert all(p['missed_boundaries'] == 0 for p in meta['phases'])
+    _check_golden(tmp_path, 'sim-image')
