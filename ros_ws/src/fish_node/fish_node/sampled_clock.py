@@ -17,15 +17,17 @@ import os
 
 from .drain import take_waiting
 
-#: FISHRIG_SAMPLED_CLOCK=0: rclpy's time source instead (every /clock in a callback, as before issue
-#: 20), for bench/bench_strict.py's before/after in one run
+#: FISHRIG_SAMPLED_CLOCK=1 turns the sampled clock on; the default is rclpy's time source (every /clock
+#: in a callback). Off by default: with it on, a strict graph on a quiet host ran so fast from its first
+#: boundary that tools/soak's node, 2.4 s late to hear /clock, saw the suite's 0.1-sim-hour campaign
+#: end before its faults came due (1 of 27 injected); bench/bench_strict.py --compare-env measures it
 ENV = 'FISHRIG_SAMPLED_CLOCK'
 _serial = itertools.count()
 
 
 def wanted(environ=os.environ) -> bool:
-    """Whether the nodes that can sample the clock do (``FISHRIG_SAMPLED_CLOCK``, default on)."""
-    return environ.get(ENV, '').strip() != '0'
+    """Whether the nodes that can sample the clock do (``FISHRIG_SAMPLED_CLOCK=1``; default off)."""
+    return environ.get(ENV, '').strip() == '1'
 
 
 class SampledClock:
