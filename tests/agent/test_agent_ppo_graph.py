@@ -158,6 +158,8 @@ def test_strict_lockstep_takes_the_ibm_schools_spread_of_each_boundary_the_same_
     steps, probs, spreads = _ibm_ppo_run(processes, rclpy_node, 'a', policy)
     checked = 0
     for m in probs:
+        if _step_of(m) not in steps:
+            continue                      # its step published before this node heard agent/step
         s = steps[_step_of(m)]
         if s['stamp'] not in spreads:
             continue                      # published before this node heard the topic
